@@ -75,6 +75,44 @@ def window_std(residual: FloatArray, window: int) -> FloatArray:
     return residual[..., -window:, :].std(axis=-2)
 
 
+def residual_power(log_std: FloatArray, n_models: int, scale_m: float = 1e-6) -> FloatArray:
+    """Balanced residual power per model, summed over the axes, from ``log`` std features.
+
+    The classifier feature of the multi-model method. Why power and not ``log`` std: the
+    residual of model ``i`` is ``e_i = d_i + n`` with the model's deterministic
+    difference to the plant ``d_i = W (H − H_i) U`` and the same noise ``n`` for every
+    model, so ``‖e_i‖² = ‖d_i‖² + 2 Re⟨d_i, n⟩ + ‖n‖²``: the noise power ``‖n‖²`` is one
+    common term and the model differences are *linear* in the noise (``‖e_i‖² − ‖e_j‖²``
+    is, for white ``n``, the log-likelihood ratio of models ``i`` and ``j``). A
+    covariance ellipsoid captures such a common term exactly; on the ``log`` scale
+    ``log‖e_i‖ − log‖e_j‖`` depends on ``‖n‖²`` non-linearly and the common noise
+    leaks into every model difference (rig A, s = 1, n_avg = 4: worst-pair Fisher ratio
+    8.9 for ``log`` std per model, 29.8 for power per model;
+    ``docs/paper_reproduction.md``). Summing over the axes gives one feature per model, so
+    the confidence regions are 4- instead of 16-dimensional and smaller at the same level.
+
+    Parameters
+    ----------
+    log_std : ndarray, shape (n_blocks, n_models · n_ax)
+        ``log`` of the balanced residual std per model and axis, model-major (as
+        :func:`detectors.training.synchronous_features`) [log m].
+    n_models : int
+        Number of bank models.
+    scale_m : float
+        Unit of the std [m]; the result is in ``scale_m²`` (default µm²).
+
+    Returns
+    -------
+    ndarray, shape (n_blocks, n_models)
+        ``Σ_a std_{i,a}²`` per block and model [scale_m²] (balanced units).
+    """
+    x = np.atleast_2d(np.asarray(log_std, float))
+    if x.shape[1] % n_models:
+        raise ValueError(f"{x.shape[1]} features are not a multiple of {n_models} models")
+    p = np.exp(2.0 * (x - np.log(scale_m)))
+    return p.reshape(len(x), n_models, -1).sum(axis=2)
+
+
 class ModelBank:
     """Bank of discrete models simulated block by block beside the plant.
 

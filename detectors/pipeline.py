@@ -20,7 +20,9 @@ Fitting (:meth:`FeatureExtractor.fit`) uses what a rig records:
    the transfer factors of monitoring records at the excited tones away from the speed
    harmonics.
 4. **Classifiers** (:func:`detectors.classify.fit_classifier`) on the features of
-   monitoring records of several seeds (random unbalance phase and noise).
+   monitoring records of several seeds (random unbalance phase and noise); the
+   multi-model one on the residual power per model
+   (:meth:`FeatureExtractor.mm_classifier_features`).
 
 Only :func:`build_default_extractor` and the simulation helpers of
 :mod:`detectors.training` use the plant model (:mod:`amb_env`).
@@ -42,6 +44,7 @@ from numpy.typing import NDArray
 from detectors.balancing import BalancingFilter, design_balancing_filter
 from detectors.classify import ClassifierConfig, ConfidenceClassifier, fit_classifier
 from detectors.identification import identify_experiment
+from detectors.multimodel import residual_power
 from detectors.significant import select_frequencies
 from detectors.statespace import DiscreteStateSpace
 from detectors.training import (
@@ -84,6 +87,11 @@ class PipelineConfig:
         Balancing band [Hz].
     speed_rpm : float
         Speed of the training records [rpm].
+    mm_features : {"power", "log"}
+        Input of the multi-model classifier, computed from :meth:`FeatureExtractor.
+        block_features`: ``"power"`` the balanced residual power per model, summed over
+        the axes (:func:`detectors.multimodel.residual_power`, 4 features; default, see
+        there why), ``"log"`` the ``log`` std per model and axis as they are (16).
     """
 
     fs: float = 10_000.0
@@ -96,6 +104,7 @@ class PipelineConfig:
     level: float = 0.9999
     band: tuple[float, float] = (20.0, 1000.0)
     speed_rpm: float = 2500.0
+    mm_features: str = "power"
 
     def key(self) -> str:
         """Stable JSON of the settings."""
@@ -116,7 +125,8 @@ class FeatureExtractor:
     freqs : tuple of float
         Significant Goertzel frequencies [Hz].
     mm_classifier, tf_classifier : ConfidenceClassifier or None
-        Trained on :meth:`block_features` at ``config.n_avg``.
+        Trained at ``config.n_avg`` on :meth:`mm_classifier_features` and on the
+        transfer factors of :meth:`block_features`.
     """
 
     def __init__(self, config: PipelineConfig, models: Mapping[str, DiscreteStateSpace],
@@ -170,6 +180,38 @@ class FeatureExtractor:
                                      speed_rpm or c.speed_rpm, skip)
         return mm, tf_features(T, self.tf_scale)
 
+    def mm_classifier_features(self, mm: FloatArray) -> FloatArray:
+        """Input of :attr:`mm_classifier` from the ``mm`` output of :meth:`block_features`.
+
+        Parameters
+        ----------
+        mm : ndarray, shape (n, 4 n_models)
+            ``log`` balanced residual std per model and axis [log m].
+
+        Returns
+        -------
+        ndarray
+            ``(n, n_models)`` residual power [µm²] (``config.mm_features == "power"``) or
+            ``mm`` itself (``"log"``).
+        """
+        kind = self.config.mm_features
+        if kind == "power":
+            return residual_power(mm, len(self.models))
+        if kind == "log":
+            return np.atleast_2d(np.asarray(mm, float))
+        raise ValueError(f"PipelineConfig.mm_features must be 'power' or 'log', got {kind!r}")
+
+    def classify(self, mm: FloatArray, tf: FloatArray) -> tuple[list[str], list[str]]:
+        """Both classifiers on the outputs of :meth:`block_features`.
+
+        Returns
+        -------
+        mm_labels, tf_labels : list of str
+            State names, ``"unknown"`` or ``"ambiguous"``, per block.
+        """
+        return (self.mm_classifier.predict(self.mm_classifier_features(mm)),
+                self.tf_classifier.predict(tf))
+
     @classmethod
     def fit(cls, identification: Mapping[str, tuple[FloatArray, FloatArray]],
             monitoring: Mapping[str, list[tuple[FloatArray, FloatArray]]],
@@ -213,7 +255,8 @@ class FeatureExtractor:
             f = [ex.block_features(u, y) for u, y in recs]
             mm[s] = np.concatenate([a for a, _ in f])
             tf[s] = np.concatenate([b for _, b in f])
-        ex.mm_classifier = fit_classifier(mm, ccfg)
+        ex.mm_classifier = fit_classifier(
+            {s: ex.mm_classifier_features(v) for s, v in mm.items()}, ccfg)
         ex.tf_classifier = fit_classifier(tf, ccfg)
         return ex
 
@@ -242,7 +285,7 @@ class FeatureExtractor:
         """Read a file written by :meth:`save`."""
         with np.load(path) as z:
             meta = json.loads(str(z["meta"]))
-            c = meta["config"]
+            c = {"mm_features": "log", **meta["config"]}  # files from before the field: log
             cfg = PipelineConfig(**{**c, "band": tuple(c["band"]), "orders": tuple(c["orders"])})
             models = {s: DiscreteStateSpace(*(z[f"m{i}_{k}"] for k in "ABCD"), 1 / cfg.fs)
                       for i, s in enumerate(meta["states"])}

@@ -9,7 +9,10 @@ Models: one broadband identification experiment per state (seed 100 + i,
 seeds 0..23 (20 blocks, 40 at n_avg = 12); evaluation on held-out seeds 100..102 (own
 unbalance phase and noise). All
 multi-model and Goertzel features go through :class:`detectors.synchronous.SynchronousBank`
-(the environment's feature path), at ``n_avg`` = 4 (main keys) and 12 (``_navg12``).
+(the environment's feature path), at ``n_avg`` = 4 (main keys, ``multimodel_window_blocks``)
+and 12 (``_navg12``). The multi-model classifier works on the balanced residual power per
+model (:meth:`detectors.pipeline.FeatureExtractor.mm_classifier_features`); the
+``_logstd`` keys give it on the ``log`` std per model and axis for comparison.
 """
 
 from __future__ import annotations
@@ -79,21 +82,29 @@ def accuracy(ex: FeatureExtractor, test, n_avg: int) -> tuple[float, float, floa
     for s, recs in test.items():
         for u, y in recs:
             mm, tf = ex.block_features(u, y, n_avg=n_avg)
-            hit_mm += int(np.sum(np.array(ex.mm_classifier.predict(mm)) == s))
-            hit_res += int(np.sum(np.array(res.predict(mm)) == s))
-            hit_tf += int(np.sum(np.array(ex.tf_classifier.predict(tf)) == s))
+            p_mm, p_tf = ex.classify(mm, tf)
+            hit_mm += int(np.sum(np.array(p_mm) == s))
+            hit_res += int(np.sum(np.array(res.predict(ex.mm_classifier_features(mm))) == s))
+            hit_tf += int(np.sum(np.array(p_tf) == s))
             tot += len(mm)
     return hit_mm / tot, hit_tf / tot, hit_res / tot
 
 
 def fit_at(rig, models, sev: float, n_avg: int, cfg0: PipelineConfig):
-    """Classifiers at severity ``sev`` and ``n_avg`` (models given); held-out accuracy."""
+    """Classifiers at severity ``sev`` and ``n_avg`` (models given); held-out accuracy.
+
+    Returns the extractor, the test records, the accuracies of :func:`accuracy` and the
+    multi-model accuracy with the classifier on the ``log`` std per model and axis
+    (``mm_features="log"``, the design before the residual-power features).
+    """
     cfg = PipelineConfig(**{**cfg0.__dict__, "n_avg": n_avg})
     train = simulate_monitoring(rig, severity=sev, n_blocks=20 if n_avg <= 4 else 40,
                                 seeds=TRAIN_SEEDS)
     ex = FeatureExtractor.fit({}, train, cfg, models=models)
     test = simulate_monitoring(rig, severity=sev, n_blocks=40, seeds=TEST_SEEDS)
-    return ex, test, accuracy(ex, test, n_avg)
+    ex_log = FeatureExtractor.fit({}, train, dataclasses.replace(cfg, mm_features="log"),
+                                  models=models)
+    return ex, test, accuracy(ex, test, n_avg), accuracy(ex_log, test, n_avg)[0]
 
 
 def snr_db(rig) -> tuple[float, np.ndarray, np.ndarray]:
@@ -294,11 +305,14 @@ def main(argv: list[str] | None = None) -> dict:
     for sev, tag in ((1.0, ""), (0.25, "_s025")):
         for n_avg in (4, 12):
             _log(f"classifiers: severity {sev}, n_avg {n_avg} ...")
-            ex, test, (a_mm, a_tf, a_res) = fit_at(rig, models, sev, n_avg, cfg)
+            ex, test, (a_mm, a_tf, a_res), a_log = fit_at(rig, models, sev, n_avg, cfg)
             sfx = tag + ("" if n_avg == 4 else "_navg12")
             out[f"multimodel_block_accuracy{sfx}"] = a_mm
+            out[f"multimodel_block_accuracy_logstd{sfx}"] = a_log
             out[f"multimodel_block_accuracy_resolved{sfx}"] = a_res
             out[f"goertzel_block_accuracy{sfx}"] = a_tf
+            if not sfx:
+                out["multimodel_window_blocks"] = n_avg
             if sev == 1.0 and n_avg == 4:
                 ex1, test1 = ex, test
     ex = ex1
@@ -307,11 +321,14 @@ def main(argv: list[str] | None = None) -> dict:
     feats = {s: np.concatenate([ex.block_features(u, y)[0] for u, y in r]) for s, r in test1.items()}
     feats_nf = {s: np.concatenate([ex.block_features(u, y, balancing=None)[0] for u, y in r])
                 for s, r in test1.items()}
-    sw, sn = separation(feats), separation(feats_nf)
+    # on the classifier's input (residual power per model), and on the log std per axis
+    sw, sn = (separation({s: ex.mm_classifier_features(v) for s, v in f.items()})
+              for f in (feats, feats_nf))
     out["balancing_separation_with"] = sw.worst
     out["balancing_separation_without"] = sn.worst
     out["balancing_separation_gain"] = sw.worst / sn.worst
     out["balancing_worst_pair"] = [list(sw.worst_pair), list(sn.worst_pair)]
+    out["balancing_separation_gain_logstd"] = separation(feats).worst / separation(feats_nf).worst
     _log("Goertzel vs LMS ...")
     total, fb, snr_bin = snr_db(rig)
     out["snr_db_at_significant_x1_per_block"] = {

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from detectors.balancing import BalancingFilter, band_flatness_db, design_balancing_filter
-from detectors.multimodel import ModelBank, PeriodicBank
+from detectors.classify import ClassifierConfig, fit_classifier
+from detectors.multimodel import ModelBank, PeriodicBank, residual_power
 from detectors.separation import pair_distance, separation
 from detectors.synthetic import fault_family
 
@@ -126,3 +127,43 @@ def test_separation_measures_known_values():
     assert pair_distance(a, b) == pytest.approx(0.5, rel=0.1)  # Δμ²/8
     with pytest.raises(ValueError):
         separation({"a": a})
+
+
+def test_residual_power_sums_axes_model_major():
+    std = np.array([[1e-6, 2e-6, 0.0 + 1e-9, 3e-6, 1e-6, 1e-6, 1e-6, 1e-6]])  # 2 models, 4 axes
+    p = residual_power(np.log(std), 2)
+    np.testing.assert_allclose(p, [[1 + 4 + 1e-6 + 9, 4.0]], rtol=1e-12)  # [µm²]
+    with pytest.raises(ValueError):
+        residual_power(np.zeros((3, 7)), 2)
+
+
+def _log_std_blocks(rng, plant: int, n: int, delta: float, m: int = 200) -> np.ndarray:
+    """``log`` std per axis (4 axes) of two models' residuals ``n + d_i``: model ``plant``
+    matches, the other is off by ``delta · v`` (unit-norm ``v``); the common noise ``n``
+    has a block-to-block level that varies by 30 % (log-normal), like the unbalance
+    leakage on the rig."""
+    v = np.sin(0.7 * np.arange(m))
+    v /= np.linalg.norm(v)
+    out = []
+    for _ in range(n):
+        noise = rng.normal(0, 1 / np.sqrt(m), m) * np.exp(0.3 * rng.normal())
+        e = [noise + (i != plant) * delta * v for i in range(2)]
+        out.append(np.log(np.concatenate([x.reshape(4, -1).std(axis=1) for x in e])))
+    return np.array(out)
+
+
+def test_residual_power_beats_log_std_under_common_noise():
+    """A common noise term cancels in power differences, not in log differences.
+
+    Golden values (seed 0, 400 blocks per class, level 0.999, this setup): accuracy
+    0.976 on residual power per model, 0.746 on ``log`` std per model and axis.
+    """
+    rng = np.random.default_rng(0)
+    tr = {c: _log_std_blocks(rng, k, 400, 0.5) for k, c in enumerate("ab")}
+    te = {c: _log_std_blocks(rng, k, 400, 0.5) for k, c in enumerate("ab")}
+    acc = {}
+    for name, fn in (("log", lambda x: x), ("power", lambda x: residual_power(x, 2))):
+        clf = fit_classifier({c: fn(x) for c, x in tr.items()}, ClassifierConfig(level=0.999))
+        acc[name] = np.mean([np.mean(np.array(clf.predict(fn(x))) == c) for c, x in te.items()])
+    assert acc["power"] >= 0.95
+    assert acc["log"] <= 0.8

@@ -115,12 +115,16 @@ def test_identification_noise_free_is_accurate():
 def test_classifiers_separate_reference_and_loose_nut(fitted):
     ex, r = fitted
     test = simulate_monitoring(r, states=("reference", "loose_nut"), n_blocks=20, seeds=(7,))
-    hit = tot = 0
+    hit = hit_mm = tot = 0
     for s, ((u, y),) in test.items():
-        _, tf = ex.block_features(u, y)
-        hit += sum(p == s for p in ex.tf_classifier.predict(tf))
+        mm, tf = ex.block_features(u, y)
+        p_mm, p_tf = ex.classify(mm, tf)
+        hit += sum(p == s for p in p_tf)
+        hit_mm += sum(p == s for p in p_mm)
         tot += len(tf)
     assert hit / tot >= 0.9
+    assert hit_mm / tot >= 0.9
+    assert ex.mm_classifier.means.shape == (2, 2)  # residual power of 2 models
 
 
 def test_save_load_roundtrip(fitted, tmp_path):
@@ -131,6 +135,8 @@ def test_save_load_roundtrip(fitted, tmp_path):
     a, b = ex.block_features(u, y), ex2.block_features(u, y)
     np.testing.assert_allclose(a[0], b[0], rtol=1e-9)
     np.testing.assert_allclose(a[1], b[1], rtol=1e-9)
+    assert ex2.config.mm_features == "power"
+    assert ex.classify(*a) == ex2.classify(*b)
 
 
 def test_runs_unchanged_on_mat_record(fitted, tmp_path):
