@@ -1,5 +1,23 @@
 """Balancing filter for the multi-model residuals (paper Fig. 9, our design).
 
+Two designs share the IIR machinery below:
+
+* :func:`design_noise_balancing_filter` (the bank's filter, from monitoring records):
+  ``|W_a(f)| ∝ 1/σ_a(f)`` with ``σ_a(f)`` the block-to-block scatter of the block
+  spectrum of axis ``a`` at the test tones, so that the *noise* in the balanced residual
+  is equally strong in every band. Why: the residual of model ``i`` is
+  ``W (d_i + n)`` with ``d_i = (H − H_i) U``; with white balanced noise, the residual
+  power difference of two models, ``Σ_f |W d_i|² − |W d_j|²`` plus a term linear in the
+  noise, weights every bin by its own signal-to-noise ratio (it is the Gaussian
+  log-likelihood ratio of the two models, the matched filter). A band with much noise
+  and little model difference no longer swamps the feature. On the simulated rigs the
+  noise at the test tones is mostly leakage of the 1x/2x speed lines (unbalance,
+  runout: not on the block's DFT grid, so the synchronous average of 4 blocks hardly
+  reduces it), strong near the harmonics and not shaped like ``|H_ref|``.
+* :func:`design_balancing_filter` (model based, the paper's description; used as the
+  weighting of the identification's output-error refit, :mod:`detectors.identification`),
+  explained next.
+
 Why: the process sensitivity of an AMB rotor is low-pass, so a given relative change of
 the transfer behaviour produces a much larger residual at low frequencies than at high
 ones, and the standard-deviation feature is dominated by the lowest modes. Faults that
@@ -28,6 +46,7 @@ Because ``W`` is linear and time invariant, ``W(y − ŷ) = W(y) − W(ŷ)``.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -248,3 +267,86 @@ def band_flatness_db(
         s = 10 * np.log10(_smooth_octave(f, x, smooth_octaves)[sel])
         spread.append(float(np.max(s.max(0) - s.min(0))))
     return spread[0], spread[1]
+
+
+def block_noise_spectrum(
+    records: Sequence[FloatArray], u_period: FloatArray, speed_rpm: float,
+    fs: float = 10_000.0, skip: int = 4, guard_hz: float = 25.0,
+) -> tuple[FloatArray, FloatArray]:
+    """Noise amplitude of the block spectrum at the test tones, from monitoring records.
+
+    Per record, the DFTs of its blocks on the tones excited by ``u_period`` minus their
+    mean over the record (the periodic test response, and anything else fixed in the
+    block), RMS over blocks and records. Tones within ``guard_hz`` of the speed
+    harmonics 1x–3x are left out (the bank's features leave them out too).
+
+    Parameters
+    ----------
+    records : sequence of ndarray, shape (n_blocks·N, n_ax)
+        Displacement records [m], block aligned with ``u_period``, several blocks each
+        (pool the states: the filter must not depend on the state).
+    u_period : ndarray, shape (N, n_in)
+        One period of the test signal [A].
+    speed_rpm : float
+        Shaft speed [rpm].
+    fs : float
+        Sample rate [Hz].
+    skip : int
+        Leading blocks dropped (start-up transient).
+    guard_hz : float
+        Half width of the band left out around each speed harmonic [Hz].
+
+    Returns
+    -------
+    f : ndarray, shape (n_f,)
+        Tone frequencies [Hz].
+    amp : ndarray, shape (n_f, n_ax)
+        RMS deviation of the block DFT [m] (DFT scaling of ``numpy.fft.rfft``).
+    """
+    n = len(u_period)
+    f = np.fft.rfftfreq(n, 1 / fs)
+    U = np.abs(np.fft.rfft(u_period, axis=0)).min(axis=1)
+    keep = (U > 1e-6 * U.max()) & (f > 0)
+    for h in (1, 2, 3):
+        keep &= np.abs(f - h * speed_rpm / 60.0) > guard_hz
+    dev2, count = 0.0, 0
+    for y in records:
+        nb = len(y) // n
+        X = np.fft.rfft(np.asarray(y, float)[: nb * n].reshape(nb, n, -1)[skip:], axis=1)[:, keep]
+        if len(X) < 2:
+            raise ValueError(f"a record needs at least {skip + 2} blocks")
+        dev2 = dev2 + np.sum(np.abs(X - X.mean(axis=0)) ** 2, axis=0)
+        count += len(X) - 1
+    if count == 0:
+        raise ValueError("no records")
+    return f[keep], np.sqrt(dev2 / count)
+
+
+def design_noise_balancing_filter(
+    records: Sequence[FloatArray], u_period: FloatArray, speed_rpm: float,
+    fs: float = 10_000.0, band: tuple[float, float] = (20.0, 1000.0), order: int = 8,
+    smooth_octaves: float = 1.0 / 6.0, rolloff: float = 1.0,
+) -> BalancingFilter:
+    """Balancing filter that whitens the residual noise over the band (module docstring).
+
+    :func:`block_noise_spectrum` of ``records``, then :func:`design_balancing_filter`
+    with that amplitude in place of ``|H|``: ``|W_a(f)| σ_a(f)`` is about constant over
+    the band. 1/6-octave smoothing (default): the noise spectrum has narrow features
+    (leakage near the speed harmonics, the housing and shaft modes); rig A, s = 1,
+    n_avg = 4: worst-pair Fisher ratio of the residual power 45.6 at 1/6 octave, 43.9 at
+    1/3 (model-based filter: 29.8).
+
+    Parameters
+    ----------
+    records, u_period, speed_rpm, fs :
+        As :func:`block_noise_spectrum`.
+    band, order, smooth_octaves, rolloff :
+        As :func:`design_balancing_filter`.
+
+    Returns
+    -------
+    BalancingFilter
+    """
+    f, amp = block_noise_spectrum(records, u_period, speed_rpm, fs)
+    return design_balancing_filter(amp.astype(complex), f, fs, band, order, smooth_octaves,
+                                   rolloff)

@@ -14,8 +14,10 @@ Fitting (:meth:`FeatureExtractor.fit`) uses what a rig records:
 1. **Models** (:mod:`detectors.identification`): one identification experiment per state,
    independent broadband noise on all four axes, identified by SIPCA with validated
    order and ``B``, ``D`` by least squares on the full-rate record.
-2. **Balancing filter** (:func:`detectors.balancing.design_balancing_filter`) from the
-   identified reference model.
+2. **Balancing filter** (:func:`detectors.balancing.design_noise_balancing_filter`)
+   from the block-to-block noise of the monitoring records: the residual noise is
+   equally strong in every band (the identification's output-error weighting stays the
+   model-based :func:`detectors.balancing.design_balancing_filter`).
 3. **Significant frequencies** (:func:`detectors.significant.select_frequencies`) from
    the transfer factors of monitoring records at the excited tones away from the speed
    harmonics.
@@ -41,7 +43,11 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from detectors.balancing import BalancingFilter, design_balancing_filter
+from detectors.balancing import (
+    BalancingFilter,
+    design_balancing_filter,
+    design_noise_balancing_filter,
+)
 from detectors.classify import ClassifierConfig, ConfidenceClassifier, fit_classifier
 from detectors.identification import identify_experiment
 from detectors.multimodel import residual_power
@@ -92,6 +98,13 @@ class PipelineConfig:
         block_features`: ``"power"`` the balanced residual power per model, summed over
         the axes (:func:`detectors.multimodel.residual_power`, 4 features; default, see
         there why), ``"log"`` the ``log`` std per model and axis as they are (16).
+    balancing : {"noise", "model"}
+        Design of the bank's balancing filter: ``"noise"`` whitens the residual noise,
+        estimated from the monitoring records
+        (:func:`detectors.balancing.design_noise_balancing_filter`; default), ``"model"``
+        flattens the identified reference model's response
+        (:func:`detectors.balancing.design_balancing_filter`, the identification's
+        weighting filter).
     """
 
     fs: float = 10_000.0
@@ -105,6 +118,7 @@ class PipelineConfig:
     band: tuple[float, float] = (20.0, 1000.0)
     speed_rpm: float = 2500.0
     mm_features: str = "power"
+    balancing: str = "noise"
 
     def key(self) -> str:
         """Stable JSON of the settings."""
@@ -239,11 +253,17 @@ class FeatureExtractor:
                     orders=c.orders, band=c.band, balancing=W)
                 W = info["balancing"] if W is None else W
         models = dict(models)
-        if W is None:
+        u_period = next(iter(monitoring.values()))[0][0][: c.block]
+        if c.balancing == "noise":  # the identification keeps its model-based weighting
+            W = design_noise_balancing_filter([y for recs in monitoring.values() for _, y in recs],
+                                              u_period, c.speed_rpm, c.fs, c.band)
+        elif c.balancing != "model":
+            raise ValueError(f"PipelineConfig.balancing must be 'noise' or 'model', "
+                             f"got {c.balancing!r}")
+        elif W is None:
             ref = next(iter(models.values()))
             fd = np.linspace(5.0, 2000.0, 800)
             W = design_balancing_filter(ref.frequency_response(fd), fd, c.fs, c.band)
-        u_period = next(iter(monitoring.values()))[0][0][: c.block]
         cand = candidate_tones(u_period, c.speed_rpm, c.fs)
         _, T = features_by_state(list(models.values()), W, u_period, cand, monitoring, c.n_avg,
                                  c.speed_rpm)
@@ -285,7 +305,8 @@ class FeatureExtractor:
         """Read a file written by :meth:`save`."""
         with np.load(path) as z:
             meta = json.loads(str(z["meta"]))
-            c = {"mm_features": "log", **meta["config"]}  # files from before the field: log
+            # files from before these fields: log features, model-based filter
+            c = {"mm_features": "log", "balancing": "model", **meta["config"]}
             cfg = PipelineConfig(**{**c, "band": tuple(c["band"]), "orders": tuple(c["orders"])})
             models = {s: DiscreteStateSpace(*(z[f"m{i}_{k}"] for k in "ABCD"), 1 / cfg.fs)
                       for i, s in enumerate(meta["states"])}
@@ -342,9 +363,9 @@ def build_default_extractor(rig: object, config: PipelineConfig | None = None,
     """Fit an extractor on simulated rig experiments (seeded), cached on disk.
 
     Identification: :func:`~detectors.training.simulate_identification` (3 s per state,
-    seed 100). Monitoring (frequencies, classifiers): ``n_blocks`` blocks per state for
-    each of ``seeds``. The cache key hashes the rig parameters, the config and these
-    settings; files live in :func:`cache_dir`.
+    seed 100). Monitoring (balancing filter, frequencies, classifiers): ``n_blocks``
+    blocks per state for each of ``seeds``. The cache key hashes the rig parameters, the
+    config and these settings; files live in :func:`cache_dir`.
 
     Parameters
     ----------
@@ -358,7 +379,7 @@ def build_default_extractor(rig: object, config: PipelineConfig | None = None,
 
     params = get_rig(rig) if isinstance(rig, str) else rig
     cfg = PipelineConfig() if config is None else config
-    tag = f"{params!r}|{cfg.key()}|{n_blocks}|{tuple(seeds)}|v3"
+    tag = f"{params!r}|{cfg.key()}|{n_blocks}|{tuple(seeds)}|v4"
     path = cache_dir() / f"extractor_{hashlib.sha256(tag.encode()).hexdigest()[:24]}.npz"
     if use_cache and path.exists():
         try:

@@ -5,7 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from detectors.balancing import BalancingFilter, band_flatness_db, design_balancing_filter
+from detectors.balancing import (
+    BalancingFilter,
+    band_flatness_db,
+    block_noise_spectrum,
+    design_balancing_filter,
+    design_noise_balancing_filter,
+)
 from detectors.classify import ClassifierConfig, fit_classifier
 from detectors.multimodel import ModelBank, PeriodicBank, residual_power
 from detectors.separation import pair_distance, separation
@@ -167,3 +173,45 @@ def test_residual_power_beats_log_std_under_common_noise():
         acc[name] = np.mean([np.mean(np.array(clf.predict(fn(x))) == c) for c, x in te.items()])
     assert acc["power"] >= 0.95
     assert acc["log"] <= 0.8
+
+
+def _coloured_records(n_rec: int = 6, n_blocks: int = 24, seed: int = 0):
+    """Multisine response (large, periodic) plus noise coloured by a 2nd-order low-pass
+    resonance at 300 Hz; returns records, one test period and the noise filter."""
+    from scipy.signal import butter, lfilter
+
+    rng = np.random.default_rng(seed)
+    t = np.arange(N) / 1e4
+    tones = np.arange(20.0, 1001.0, 20.0)
+    u = np.stack([np.sum(np.cos(2 * np.pi * tones[:, None] * t + rng.uniform(0, 6.3, (50, 1))),
+                         axis=0) for _ in range(4)], axis=1)
+    b, a = butter(2, 300.0, fs=1e4)
+    recs = []
+    for _ in range(n_rec):
+        noise = lfilter(b, a, rng.standard_normal((n_blocks * N, 4)), axis=0)
+        recs.append(np.tile(10 * u, (n_blocks, 1)) + noise)
+    return recs, u, (b, a)
+
+
+def test_block_noise_spectrum_ignores_the_periodic_response():
+    from scipy.signal import freqz
+
+    recs, u, (b, a) = _coloured_records()
+    f, amp = block_noise_spectrum(recs, u, speed_rpm=0.0, guard_hz=10.0)  # keeps 20 Hz
+    assert f[0] == 20.0 and f[-1] == 1000.0 and amp.shape == (50, 4)
+    expected = np.abs(freqz(b, a, worN=f, fs=1e4)[1]) * np.sqrt(N)  # rfft of unit white noise
+    ratio = amp / expected[:, None]
+    assert np.all(np.abs(np.median(ratio, axis=0) - 1) < 0.05)  # 6·20 blocks per bin
+    assert np.all((ratio > 0.7) & (ratio < 1.3))
+
+
+def test_noise_balancing_filter_whitens_the_residual_noise():
+    recs, u, _ = _coloured_records()
+    W = design_noise_balancing_filter(recs, u, speed_rpm=0.0)
+    f, amp = block_noise_spectrum(recs, u, speed_rpm=0.0)
+    sel = f >= 100.0  # away from the band edge
+    spread = lambda x: 20 * np.log10(x[sel].max(0) / x[sel].min(0))  # noqa: E731
+    assert np.all(spread(amp) > 15.0)  # the noise falls by > 15 dB over 100-1000 Hz
+    assert np.all(spread(np.abs(W.response(f)) * amp) < 4.0)  # within ±2 dB after W
+    for ai, bi in zip(W.a, W.b, strict=True):
+        assert np.max(np.abs(np.roots(ai))) < 1.0 and np.max(np.abs(np.roots(bi))) < 1.0
