@@ -26,6 +26,11 @@ noise) are drawn sequentially from the run's own :class:`numpy.random.Generator`
 and filtered with carried filter state, and the periodic parts are functions of the
 absolute sample index, so ``generate(1000)`` equals ``generate(500)`` followed by
 ``generate(500, 500)`` bit for bit.
+
+The periodic parts are evaluated as ``e^{j Omega t_k} = e^{j Omega t_a} e^{j Omega (t_k -
+t_a)}`` with an anchor ``t_a`` every :data:`ANCHOR` samples (``cos``/``sin`` once per
+anchor, a per-run table for the rotation within): a function of ``k`` alone, about 10x
+cheaper than ``cos``/``sin`` per sample, and within 1e-15 of them.
 """
 
 from __future__ import annotations
@@ -43,6 +48,7 @@ __all__ = ["DisturbanceConfig", "DisturbanceGenerator", "generate_batch", "hydra
            "unbalance_force"]
 
 N_DISTURBANCES = 6  # f_imp_x, f_imp_y, n_sens_x1, n_sens_y1, n_sens_x2, n_sens_y2
+ANCHOR = 500  # samples between exact evaluations of the rotating phasor
 
 
 @dataclass(frozen=True)
@@ -124,7 +130,7 @@ def _lowpass(band_hz: float, fs: float) -> tuple[np.ndarray, float]:
     return sos, float(np.sqrt(np.sum(scipy.signal.sosfilt(sos, impulse) ** 2)))
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _sosfilt_batch(sos: np.ndarray, x: np.ndarray, zi: np.ndarray) -> None:
     """Filter ``x`` (runs, n, c) in place along axis 1 through the SOS cascade.
 
@@ -141,6 +147,42 @@ def _sosfilt_batch(sos: np.ndarray, x: np.ndarray, zi: np.ndarray) -> None:
                     zi[r, s, c, 1] = sos[s, 2] * v - sos[s, 5] * y
                     v = y
                 x[r, k, c] = v
+
+
+@numba.njit(cache=True, nogil=True)
+def _fill_standard_normal(rng: np.random.Generator, out: np.ndarray) -> None:
+    """``out[:] = rng.standard_normal(out.size)``: numba's port of numpy's ziggurat on the
+    same bit generator (same values, same stream position), about 2x faster here."""
+    for i in range(out.size):
+        out[i] = rng.standard_normal()
+
+
+@numba.njit(cache=True, nogil=True)
+def _add_periodic(out: np.ndarray, start: int, omega_dt: np.ndarray, rot: np.ndarray,
+                  coef: np.ndarray) -> None:
+    """Add the 1x and 2x terms to ``out`` (runs, n, 6) in place.
+
+    ``e^{j phi_k}``, ``phi_k = omega_dt[r] k``, is ``e^{j phi_a} rot[r, k - a]`` with the
+    anchor ``a = k - k % ANCHOR``; ``coef[r]`` (4, 6) maps ``(cos, sin)`` of 1x and 2x to
+    the six inputs. Each value depends on the absolute index ``start + k`` only.
+    """
+    n_anchor = rot.shape[1]
+    for r in range(out.shape[0]):
+        ac, as_ = 1.0, 0.0
+        for k in range(out.shape[1]):
+            kk = start + k
+            j = kk % n_anchor
+            if k == 0 or j == 0:
+                phi = omega_dt[r] * (kk - j)
+                ac, as_ = np.cos(phi), np.sin(phi)
+            rc, rs = rot[r, j].real, rot[r, j].imag
+            c = ac * rc - as_ * rs
+            s = as_ * rc + ac * rs
+            c2 = c * c - s * s
+            s2 = 2.0 * c * s
+            for ch in range(out.shape[2]):
+                out[r, k, ch] += coef[r, 0, ch] * c + coef[r, 1, ch] * s + coef[r, 2, ch] * c2 \
+                    + coef[r, 3, ch] * s2
 
 
 class DisturbanceGenerator:
@@ -192,6 +234,7 @@ class DisturbanceGenerator:
             P[2 * h, 0::2], P[2 * h + 1, 0::2] = coef.real, -coef.imag
             P[2 * h, 1::2], P[2 * h + 1, 1::2] = coef.imag, coef.real
         self.periodic_coefficients = P
+        self.rotation = np.exp(1j * self.omega / self.fs * np.arange(ANCHOR))  # e^{j Omega n dt}
         self.rewind()
 
     def rewind(self) -> None:
@@ -250,16 +293,13 @@ def generate_batch(gens: list[DisturbanceGenerator], n_samples: int,
     out = np.empty((runs, n_samples, N_DISTURBANCES))
     for r, g in enumerate(gens):
         g.seek(start)
-        out[r] = g.rng.standard_normal((n_samples, N_DISTURBANCES))
+        _fill_standard_normal(g.rng, out[r].reshape(-1))
         g.position += n_samples
     zi = np.stack([g.zi[0] for g in gens])
     _sosfilt_batch(gens[0].sos, out[:, :, :2], zi)
     for r, g in enumerate(gens):
         g.zi[0] = zi[r]
     out *= np.stack([g.gain for g in gens])[:, None, :]
-    t = np.arange(start, start + n_samples) / gens[0].fs
-    theta = np.array([g.omega for g in gens])[:, None] * t  # (runs, n)
-    c, s = np.cos(theta), np.sin(theta)
-    basis = np.stack([c, s, c * c - s * s, 2 * c * s], axis=2)  # cos, sin of 1x and 2x
-    out += np.matmul(basis, np.stack([g.periodic_coefficients for g in gens]))
+    _add_periodic(out, start, np.array([g.omega / g.fs for g in gens]),
+                  np.stack([g.rotation for g in gens]), np.stack([g.periodic_coefficients for g in gens]))
     return out

@@ -52,6 +52,10 @@ class BlockSimulator:
         Initial variant of every run.
     chunk_runs : int
         Unused (kept for compatibility of the signature).
+    outputs : array_like of int, optional
+        Indices of the model outputs to compute (all by default); e.g. only the
+        displacements when the currents are not used, which saves part of the output
+        projection. ``step`` returns them in this order.
 
     Notes
     -----
@@ -66,6 +70,7 @@ class BlockSimulator:
         n_runs: int = 1,
         model_index: int | Sequence[int] | np.ndarray = 0,
         chunk_runs: int = 2,
+        outputs: Sequence[int] | np.ndarray | None = None,
     ) -> None:
         _check_variants(models)
         self.models = tuple(models)
@@ -89,6 +94,14 @@ class BlockSimulator:
             self._Cs[g, :k] = m.Cm.T.real
             self._Cs[g, n : n + k] = -m.Cm.T.imag
             self._Cs[g, 2 * n :] = np.asarray(m.D, dtype=float).T
+        if outputs is not None:
+            self.outputs = np.asarray(outputs, dtype=np.int64)
+            if self.outputs.ndim != 1 or np.any((self.outputs < 0) | (self.outputs >= self.n_out)):
+                raise ValueError(f"outputs = {outputs!r}: must be indices in 0..{self.n_out - 1}")
+            self._Cs = np.ascontiguousarray(self._Cs[:, :, self.outputs])
+            self.n_out = self.outputs.size
+        else:
+            self.outputs = np.arange(self.n_out)
         self._maps: dict[tuple[int, int], np.ndarray] = {}
         self._x_re = np.zeros((self.n_runs, n))
         self._x_im = np.zeros((self.n_runs, n))

@@ -5,8 +5,10 @@ Usage: ``python scripts/bench_env.py [--json] [--steps N] [--num-envs 64] [--rig
 * ``env_steps_per_s``: ``gym.make("amb_env/AMBPump-v0")`` (with every wrapper ``make``
   adds: passive checker, order enforcing), random actions, autoreset by hand; median of
   5 repeats.
-* ``vector_env_steps_per_s``: ``gym.make_vec(..., vectorization_mode="vector_entry_point")``
-  with ``num_envs`` sub-environments, total env-steps/s; median of 5 repeats.
+* ``vector_env_steps_per_s``: ``gym.make_vec(..., vectorization_mode="vector_entry_point",
+  num_workers=W)`` with ``num_envs`` sub-environments in ``W`` worker processes (default one
+  per core, at most 2), total env-steps/s; median of 5 repeats.
+  ``vector_env_steps_per_s_in_process`` is the same with ``num_workers=1``.
 * ``sync_vector_env_steps_per_s``: the same through Gymnasium's ``SyncVectorEnv`` (the named
   peer: what a user gets without the native vector env), and the same-run ratio.
 * ``construct_s``: time of the first ``gym.make`` in a fresh process, with an empty model
@@ -58,10 +60,10 @@ def single_rate(rig: str, steps: int, repeats: int = 5) -> float:
     return float(np.median(rates))
 
 
-def vector_rate(rig: str, num_envs: int, steps: int, mode: str, repeats: int = 5) -> float:
+def vector_rate(rig: str, num_envs: int, steps: int, mode: str, repeats: int = 5, **kwargs) -> float:
     import gymnasium as gym
 
-    venv = gym.make_vec("amb_env/AMBPump-v0", num_envs=num_envs, vectorization_mode=mode, rig=rig)
+    venv = gym.make_vec("amb_env/AMBPump-v0", num_envs=num_envs, vectorization_mode=mode, rig=rig, **kwargs)
     venv.reset(seed=0)
     venv.action_space.seed(0)
     rates = []
@@ -80,6 +82,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rig", choices=["A", "B"], default="A")
     ap.add_argument("--steps", type=int, default=400, help="single-env steps per repeat")
     ap.add_argument("--num-envs", type=int, default=64)
+    ap.add_argument("--num-workers", type=int, default=min(2, os.cpu_count() or 1),
+                    help="worker processes of the native vector env (default: one per core, at most 2)")
     ap.add_argument("--no-construct", action="store_true", help="skip the cold/warm construction timing")
     args = ap.parse_args(argv)
     import amb_env  # noqa: F401
@@ -89,12 +93,17 @@ def main(argv: list[str] | None = None) -> int:
     single = single_rate(args.rig, args.steps)
     print("timing native vector env ...", file=sys.stderr)
     vec_steps = max(10, args.steps // 8)
-    native = vector_rate(args.rig, args.num_envs, vec_steps, "vector_entry_point")
+    native = vector_rate(args.rig, args.num_envs, vec_steps, "vector_entry_point", num_workers=args.num_workers)
+    print("timing native vector env, in-process ...", file=sys.stderr)
+    native_1 = (native if args.num_workers == 1 else
+                vector_rate(args.rig, args.num_envs, vec_steps, "vector_entry_point", num_workers=1))
     print("timing SyncVectorEnv ...", file=sys.stderr)
     sync = vector_rate(args.rig, args.num_envs, max(3, vec_steps // 4), "sync", repeats=3)
     out = {
         "env_steps_per_s": single,
         "vector_env_steps_per_s": native,
+        "vector_env_steps_per_s_in_process": native_1,
+        "num_workers": args.num_workers,
         "sync_vector_env_steps_per_s": sync,
         "ratio_native_vs_sync": native / sync,
         "num_envs": args.num_envs,

@@ -122,6 +122,38 @@ def test_native_vector_env_matches_single_envs_and_sb3_vec_envs():
     np.testing.assert_array_equal(np.array(vec_mm), np.array(sb3_mm))
 
 
+def test_sharded_vector_env_equals_in_process_and_flat_equals_single():
+    """num_workers = 2 (two processes) gives the in-process batch's trajectories, infos
+    included; the batched flatten equals gymnasium's flatten of single envs."""
+    n, seed, steps = 5, 3, 14  # crosses an autoreset (episode_blocks = 12)
+    kw = dict(vectorization_mode="vector_entry_point", rig="A", flatten=True, **SMALL)
+    one = gym.make_vec(ENV_ID, num_envs=n, **kw)
+    two = gym.make_vec(ENV_ID, num_envs=n, num_workers=2, **kw)
+    try:
+        a, b = one.reset(seed=seed), two.reset(seed=seed)
+        assert np.array_equal(a[0], b[0])
+        single = gym.make(ENV_ID, rig="A", flatten=True, **SMALL)
+        assert np.array_equal(single.reset(seed=seed + 3)[0], a[0][3])
+        resets = 0
+        for k in range(steps):
+            act = np.full(n, k % 4)
+            ra, rb = one.step(act), two.step(act)
+            resets += "final_obs" in ra[4]
+            for x, y in zip(ra[:4], rb[:4], strict=True):
+                assert np.array_equal(x, y)
+            assert ra[4].keys() == rb[4].keys()
+            for key in ra[4]:
+                if ra[4][key].dtype != object:
+                    assert np.array_equal(ra[4][key], rb[4][key]), key
+                elif key == "state":
+                    assert list(ra[4][key]) == list(rb[4][key])
+        assert resets == 1
+    finally:
+        two.close()
+    with pytest.raises(ValueError, match="num_workers"):
+        gym.make_vec(ENV_ID, num_envs=2, num_workers=3, **kw)
+
+
 @pytest.mark.parametrize("kwargs, match", [
     (dict(rig="C"), "rig"),
     (dict(severity_range=(0.0, 1.5)), "severity_range"),

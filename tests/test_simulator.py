@@ -102,6 +102,15 @@ def test_batch_invariance_bitwise(model: DiscreteModalModel) -> None:
             assert np.array_equal(alone.step(u[i : i + 1])[0], y_b[i])
 
 
+def test_output_subset_equals_columns_of_all_outputs(model: DiscreteModalModel) -> None:
+    u = _u(np.random.default_rng(7), 3, 800)
+    full = BlockSimulator([model], n_runs=3).step(u)
+    part = BlockSimulator([model], n_runs=3, outputs=[5, 0, 2]).step(u)
+    np.testing.assert_allclose(part, full[:, :, [5, 0, 2]], rtol=0, atol=1e-14 * np.abs(full).max())
+    with pytest.raises(ValueError, match="outputs"):
+        BlockSimulator([model], outputs=[N_OUT])
+
+
 def test_mixed_models_in_batch(variants: list[DiscreteModalModel]) -> None:
     rng = np.random.default_rng(6)
     idx = np.array([0, 3, 3, 1, 2, 0, 1])

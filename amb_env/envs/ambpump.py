@@ -84,6 +84,9 @@ class AMBPumpEnv(gym.Env):
     average of the features, default 4), ``costs`` (dict), ``model`` (path of an augmented
     model from ``scripts/discrepancy.py``), ``blas_threads`` (cap on BLAS threads,
     process-wide, default 1; ``None`` leaves it), ``render_mode`` ("rgb_array" | "ansi").
+    ``gym.make_vec(..., vectorization_mode="vector_entry_point")`` also takes
+    ``num_workers`` (default 1): the batch is split over that many worker processes, one
+    per core, with the same trajectories (:mod:`amb_env.envs.sharded`).
 
     ``info`` holds the ground truth: ``state``, ``state_index``, ``severity``,
     ``fault_severity``, ``onset_s`` (-1 without fault), ``time_since_onset_s`` (-1 before
@@ -150,7 +153,7 @@ class AMBPumpEnv(gym.Env):
         """Hook for the active variant (choose the next block's tones)."""
 
     def _observe(self, out: dict[str, np.ndarray]):
-        feats = self._features.compute(out["u_test"], out["x"], out["i"], np.array([0]))
+        feats = self._features.compute(out["u_test"], out["x"], out.get("i"), np.array([0]))
         self._truth_now = out
         obs = {k: v[0] for k, v in feats.items()}
         if self.cfg.flatten:
@@ -190,20 +193,33 @@ def start_episodes(batch: PumpBatch, features: FeatureMap, runs: np.ndarray, rng
     features.reset_runs(runs, np.array([batch.episodes[r].scenario.speed_rpm for r in runs]))
 
 
+#: ``info`` keys with a float value, taken as they are from a batch step's truth
+_FLOAT_INFO = ("severity", "fault_severity", "onset_s", "time_since_onset_s", "speed_rpm", "time_s")
+
+
 def truth_info(out: dict[str, np.ndarray], r: int, block: int) -> dict[str, Any]:
     """Ground-truth ``info`` of run ``r`` from a batch step."""
     s = int(out["state"][r])
     return {
         "state": FAULT_STATES[s],
         "state_index": s,
-        "severity": float(out["severity"][r]),
-        "fault_severity": float(out["fault_severity"][r]),
-        "onset_s": float(out["onset_s"][r]),
-        "time_since_onset_s": float(out["time_since_onset_s"][r]),
-        "speed_rpm": float(out["speed_rpm"][r]),
+        **{k: float(out[k][r]) for k in _FLOAT_INFO},
         "episode_fault": FAULT_STATES[int(out["episode_fault"][r])],
-        "time_s": float(out["time_s"][r]),
         "block": int(block),
+    }
+
+
+def truth_infos(out: dict[str, np.ndarray], blocks: np.ndarray) -> dict[str, np.ndarray]:
+    """:func:`truth_info` of every run of a batch step, as vector-env arrays (same values;
+    state names as object arrays, like Gymnasium's ``SyncVectorEnv``)."""
+    names = np.array(FAULT_STATES, dtype=object)
+    s = np.asarray(out["state"], dtype=np.int64)
+    return {
+        "state": names[s],
+        "state_index": s.copy(),
+        **{k: np.array(out[k], dtype=float) for k in _FLOAT_INFO},
+        "episode_fault": names[np.asarray(out["episode_fault"], dtype=np.int64)],
+        "block": np.asarray(blocks, dtype=np.int64).copy(),
     }
 
 
@@ -212,4 +228,4 @@ def _tuple_kwargs(kwargs: dict) -> dict:
     return {k: tuple(v) if isinstance(v, list) else v for k, v in kwargs.items()}
 
 
-__all__ = ["AMBPumpEnv", "BLOCK", "FS", "limit_blas_threads", "start_episodes", "truth_info"]
+__all__ = ["AMBPumpEnv", "BLOCK", "FS", "limit_blas_threads", "start_episodes", "truth_info", "truth_infos"]

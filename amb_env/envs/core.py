@@ -49,8 +49,10 @@ def steady_state(model: DiscreteModalModel, u_block: np.ndarray) -> np.ndarray:
     n = u_block.shape[0]
     b = u_block @ model.Bm.T  # (N, n_modes)
     lam = model.lam
-    powers = lam[None, :] ** np.arange(n - 1, -1, -1)[:, None]
-    return np.sum(powers * b, axis=0) / (1.0 - lam**n)
+    powers = np.cumprod(np.broadcast_to(lam, (n, lam.size)), axis=0)  # lam^1 .. lam^N
+    # x[0] = sum_k lam^(N-1-k) b[k] / (1 - lam^N): row k needs lam^(N-1-k)
+    weights = np.vstack([powers[n - 2 :: -1], np.ones((1, lam.size))])
+    return np.sum(weights * b, axis=0) / (1.0 - powers[-1])
 
 
 class PumpBatch:
@@ -69,7 +71,10 @@ class PumpBatch:
             for key, m in zip(self.keys, build_variants(params, op, self.keys), strict=True):
                 self.index[speed, key] = len(self.models)
                 self.models.append(m)
-        self.sim = BlockSimulator(self.models, self.n_runs)
+        # the currents feed only the raw feature: without it, simulate the displacements only
+        self.with_currents = "raw" in cfg.features
+        outputs = None if self.with_currents else np.arange(IDX_DISP.start, IDX_DISP.stop)
+        self.sim = BlockSimulator(self.models, self.n_runs, outputs=outputs)
         scale = cfg.noise_scale
         base = DisturbanceConfig()
         self.dist_cfg = DisturbanceConfig(
@@ -84,6 +89,7 @@ class PumpBatch:
         self._dist_end = np.zeros(self.n_runs, dtype=np.int64)
         self.episodes: list[EpisodeState | None] = [None] * self.n_runs
         self.position = np.zeros(self.n_runs, dtype=np.int64)
+        self._last_switch = np.full(self.n_runs, -1, dtype=np.int64)  # last switch sample per run
 
     def set_test_block(self, test_block: np.ndarray) -> None:
         """Use another periodic test signal, one period (500, 4) [A], from the next block."""
@@ -140,6 +146,7 @@ class PumpBatch:
             m0 = int(models[0])
             self.sim.reset(runs=[r], state=self._steady_state(m0)[None, :], model_index=m0)
             self.position[r] = 0
+            self._last_switch[r] = int(sched[-1][0]) if len(sched) > 1 else -1
 
     def _steady_state(self, m: int) -> np.ndarray:
         key = (m, self._steady_key)
@@ -160,7 +167,7 @@ class PumpBatch:
         sel = np.arange(self.n_runs) if runs is None else np.asarray(runs, dtype=np.int64)
         u = np.empty((sel.size, BLOCK, len(INPUTS)))
         u[:, :, :4] = self.test_block
-        for r in sel:
+        for r in sel[self._last_switch[sel] >= self.position[sel]]:  # runs with switches ahead
             ep = self.episodes[r]
             k0 = int(self.position[r])
             due = (ep.switch_samples >= max(k0, 1)) & (ep.switch_samples < k0 + BLOCK)
@@ -170,7 +177,10 @@ class PumpBatch:
         y = self.sim.step(u, None if runs is None else sel)
         self.position[sel] += BLOCK
         truth = self._truth(sel, (self.position[sel] - 1) / FS)
-        return dict(u_test=u[:, :, :4], x=y[:, :, IDX_DISP], i=y[:, :, IDX_CURR], **truth)
+        signals = dict(u_test=u[:, :, :4], x=y[:, :, IDX_DISP])
+        if self.with_currents:
+            signals["i"] = y[:, :, IDX_CURR]
+        return dict(**signals, **truth)
 
     def _disturbances(self, sel: np.ndarray) -> np.ndarray:
         """Next block of disturbances of runs ``sel``, (runs, 500, 6).
@@ -204,8 +214,8 @@ class PumpBatch:
         ev = self._events[sel]  # (runs, 4): state index (0 = none), severity, onset, ramp
         has = ev[:, 0] > 0
         after = has & (t_end >= ev[:, 2])
-        with np.errstate(invalid="ignore", divide="ignore"):
-            frac = np.where(ev[:, 3] > 0, np.clip((t_end - ev[:, 2]) / ev[:, 3], 0.0, 1.0), 1.0)
+        ramped = ev[:, 3] > 0
+        frac = np.where(ramped, np.clip((t_end - ev[:, 2]) / np.where(ramped, ev[:, 3], 1.0), 0.0, 1.0), 1.0)
         return dict(
             state=np.where(after, ev[:, 0], 0).astype(np.int64),
             severity=np.where(after, ev[:, 1] * frac, 0.0),

@@ -21,7 +21,7 @@ from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
 from amb_env.channels import FAULT_STATES
-from amb_env.envs.ambpump import _tuple_kwargs, limit_blas_threads, start_episodes, truth_info
+from amb_env.envs.ambpump import _tuple_kwargs, limit_blas_threads, start_episodes, truth_infos
 from amb_env.envs.config import EnvConfig
 from amb_env.envs.core import PumpBatch
 from amb_env.envs.features import FeatureMap
@@ -100,7 +100,7 @@ class AMBPumpVectorEnv(gym.vector.VectorEnv):
 
     def _observe(self, out: dict[str, np.ndarray], runs: np.ndarray | None = None):
         """Observations and infos of the advanced runs (all, or ``runs`` in that order)."""
-        feats = self._features.compute(out["u_test"], out["x"], out["i"], runs)
+        feats = self._features.compute(out["u_test"], out["x"], out.get("i"), runs)
         sel = np.arange(self.num_envs) if runs is None else runs
         if runs is None:
             self._out = out
@@ -109,13 +109,38 @@ class AMBPumpVectorEnv(gym.vector.VectorEnv):
                 self._out[k][runs] = out[k]
         obs = feats
         if self.cfg.flatten:
-            obs = np.stack([spaces.flatten(self._dict_space, _index(feats, j)) for j in range(sel.size)])
+            # spaces.flatten of a Dict of Boxes, for the whole batch at once
+            obs = np.concatenate([feats[k].reshape(sel.size, -1) for k in self._dict_space.spaces], axis=1)
             obs = obs.astype(np.float32)
-        per = [truth_info(out, j, int(self._blocks[r])) for j, r in enumerate(sel)]
-        infos = {k: np.array([p[k] for p in per]) for k in per[0]}
-        for k in per[0]:
+        # state names as object arrays: a fixed-width str array would truncate a longer
+        # name written into it at an autoreset
+        infos = truth_infos(out, self._blocks[sel])
+        for k in list(infos):
             infos[f"_{k}"] = np.ones(sel.size, bool)
         return obs, infos
+
+
+def make_vector_env(num_envs: int = 1, num_workers: int = 1, **kwargs: Any) -> gym.vector.VectorEnv:
+    """The ``vector_entry_point``: one in-process batch, or ``num_workers`` process shards.
+
+    Parameters
+    ----------
+    num_envs : int
+        Number of sub-environments.
+    num_workers : int
+        1 (default): one :class:`AMBPumpVectorEnv` in this process. ``W > 1``: a
+        :class:`~amb_env.envs.sharded.ShardedVectorEnv` of ``W`` worker processes, each
+        stepping its share of the batch on its own core (same trajectories).
+    **kwargs
+        The environment's kwargs.
+    """
+    if not (isinstance(num_workers, int) and 1 <= num_workers <= max(1, int(num_envs))):
+        raise ValueError(f"num_workers = {num_workers!r}: must be an int in 1..num_envs ({num_envs})")
+    if num_workers == 1:
+        return AMBPumpVectorEnv(num_envs=num_envs, **kwargs)
+    from amb_env.envs.sharded import ShardedVectorEnv
+
+    return ShardedVectorEnv(num_envs=int(num_envs), num_workers=num_workers, **kwargs)
 
 
 def _index(obs, r: int):

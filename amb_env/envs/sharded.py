@@ -1,0 +1,172 @@
+"""Native vector environment sharded over worker processes (``num_workers`` > 1).
+
+``gym.make_vec("amb_env/AMBPump-v0", num_envs=N, vectorization_mode="vector_entry_point",
+num_workers=W)`` splits the ``N`` sub-environments into ``W`` contiguous shards. Every
+shard is an :class:`~amb_env.envs.vector.AMBPumpVectorEnv` in its own process (one
+batched simulation per shard and step), so the shards step in parallel on ``W`` cores.
+Sub-environment ``i`` still gets seed ``s + i`` and gives exactly the trajectory of a
+single ``AMBPump-v0`` reset with ``s + i``; the result does not depend on ``W``.
+
+Per step only actions go out and observations, rewards and infos come back (a few kB),
+so the cost of the pipes is small next to the simulation of a shard.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import traceback
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import AutoresetMode
+from gymnasium.vector.utils import batch_space
+
+
+def _worker(conn, num_envs: int, kwargs: dict) -> None:
+    """Serve one shard: commands ``(name, payload)`` in, ``("ok"|"error", value)`` out."""
+    try:
+        from amb_env.envs.vector import AMBPumpVectorEnv
+
+        env = AMBPumpVectorEnv(num_envs=num_envs, **kwargs)
+        conn.send(("ok", (env.single_observation_space, env.single_action_space)))
+    except Exception as exc:  # construction errors (bad kwargs) go to the parent as they are
+        conn.send(("error", (exc, traceback.format_exc())))
+        conn.close()
+        return
+    while True:
+        name, payload = conn.recv()
+        try:
+            if name == "step":
+                conn.send(("ok", env.step(payload)))
+            elif name == "reset":
+                conn.send(("ok", env.reset(**payload)))
+            elif name == "close":
+                env.close()
+                conn.send(("ok", None))
+                break
+        except Exception as exc:
+            conn.send(("error", (exc, traceback.format_exc())))
+    conn.close()
+
+
+def shard_sizes(num_envs: int, num_workers: int) -> list[int]:
+    """Contiguous shard sizes, as equal as possible, largest first."""
+    base, extra = divmod(num_envs, num_workers)
+    return [base + (1 if w < extra else 0) for w in range(num_workers)]
+
+
+class ShardedVectorEnv(gym.vector.VectorEnv):
+    """``num_envs`` pump episodes in ``num_workers`` processes (see module docstring).
+
+    Parameters
+    ----------
+    num_envs : int
+        Total number of sub-environments.
+    num_workers : int
+        Worker processes (at most ``num_envs``); one per core is the useful maximum.
+    **kwargs
+        The environment's kwargs (:class:`~amb_env.envs.config.EnvConfig`).
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
+
+    def __init__(self, num_envs: int, num_workers: int, **kwargs: Any) -> None:
+        if not (isinstance(num_workers, int) and 1 <= num_workers <= num_envs):
+            raise ValueError(f"num_workers = {num_workers!r}: must be an int in 1..num_envs ({num_envs})")
+        kwargs.pop("render_mode", None)
+        self.num_envs = int(num_envs)
+        self.sizes = shard_sizes(self.num_envs, num_workers)
+        self.offsets = np.cumsum([0, *self.sizes])
+        # fork where there is one (as Gymnasium's AsyncVectorEnv): spawn would re-import the
+        # user's main module, which breaks scripts without a ``__main__`` guard
+        ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+        self._conns, self._procs = [], []
+        for size in self.sizes:
+            parent, child = ctx.Pipe()
+            proc = ctx.Process(target=_worker, args=(child, size, kwargs), daemon=True)
+            proc.start()
+            child.close()
+            self._conns.append(parent)
+            self._procs.append(proc)
+        self._closed = False
+        spaces = self._gather()
+        self.single_observation_space, self.single_action_space = spaces[0]
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+
+    def _gather(self) -> list:
+        """Receive one answer per worker; re-raise the first worker error here."""
+        answers = [conn.recv() for conn in self._conns]
+        for status, value in answers:
+            if status == "error":
+                exc, tb = value
+                self.close(terminate=True)
+                exc.add_note(f"raised in a worker of ShardedVectorEnv:\n{tb}")
+                raise exc
+        return [value for _, value in answers]
+
+    def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
+        if isinstance(seed, list | tuple):
+            if len(seed) != self.num_envs:
+                raise ValueError(f"reset: {len(seed)} seeds for num_envs = {self.num_envs}")
+            seeds = list(seed)
+        else:
+            seeds = [None if seed is None else seed + i for i in range(self.num_envs)]
+        for w, conn in enumerate(self._conns):
+            conn.send(("reset", dict(seed=seeds[self.offsets[w] : self.offsets[w + 1]], options=options)))
+        parts = self._gather()
+        return _concat_obs([p[0] for p in parts]), _concat_infos([p[1] for p in parts], self.sizes)
+
+    def step(self, actions):
+        a = np.asarray(actions).reshape(self.num_envs)
+        for w, conn in enumerate(self._conns):
+            conn.send(("step", a[self.offsets[w] : self.offsets[w + 1]]))
+        parts = self._gather()
+        obs = _concat_obs([p[0] for p in parts])
+        reward, terminated, truncated = (np.concatenate([p[k] for p in parts]) for k in (1, 2, 3))
+        return obs, reward, terminated, truncated, _concat_infos([p[4] for p in parts], self.sizes)
+
+    def close(self, terminate: bool = False, **kwargs: Any) -> None:
+        """Stop the workers (politely, unless ``terminate``)."""
+        if getattr(self, "_closed", True):
+            return
+        self._closed = True
+        for conn, proc in zip(self._conns, self._procs, strict=True):
+            if not terminate and proc.is_alive():
+                try:
+                    conn.send(("close", None))
+                    conn.recv()
+                except (BrokenPipeError, EOFError, OSError):
+                    pass
+            conn.close()
+            proc.join(timeout=5)
+            if proc.is_alive():
+                proc.terminate()
+
+    def __del__(self) -> None:
+        self.close(terminate=True)
+
+
+def _concat_obs(parts: list):
+    if isinstance(parts[0], dict):
+        return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    return np.concatenate(parts)
+
+
+def _concat_infos(parts: list[dict], sizes: list[int]) -> dict:
+    """Merge per-shard vector infos; a key missing in a shard is masked off there."""
+    keys = list(dict.fromkeys(k for p in parts for k in p))
+    out = {}
+    for k in keys:
+        like = next(p[k] for p in parts if k in p)
+        out[k] = np.concatenate([p[k] if k in p else _blank(like, n) for p, n in zip(parts, sizes, strict=True)])
+    return out
+
+
+def _blank(like: np.ndarray, n: int) -> np.ndarray:
+    if like.dtype == bool:
+        return np.zeros(n, bool)
+    if like.dtype == object:
+        return np.empty(n, object)
+    return np.zeros(n, like.dtype)
