@@ -51,7 +51,8 @@ class BlockSimulator:
     model_index : int or array_like of int, shape (n_runs,)
         Initial variant of every run.
     chunk_runs : int
-        Unused (kept for compatibility of the signature).
+        Runs advanced together through the projections and the scan; small chunks keep
+        the work buffer (``chunk_runs`` x N x (2 n_modes + n_in) floats) in cache.
     outputs : array_like of int, optional
         Indices of the model outputs to compute (all by default); e.g. only the
         displacements when the currents are not used, which saves part of the output
@@ -285,7 +286,8 @@ class BlockSimulator:
         return self._advance_runs(u, None)
 
     def _advance_runs(self, u: np.ndarray, runs: np.ndarray | None) -> np.ndarray:
-        """Advance ``runs`` (all if ``None``) through ``u``: stacked products, one scan.
+        """Advance ``runs`` (all if ``None``) through ``u``: stacked products and the scan,
+        ``chunk_runs`` runs at a time so that the work buffer stays in cache.
 
         ``np.matmul`` on the stacked per-run projection matrices runs one BLAS product per
         run with the same shapes whatever the batch, so a run's result does not depend on
@@ -298,18 +300,19 @@ class BlockSimulator:
             self._stack_key = key
             self._Bs_stack = self._Bs[models]
             self._Cs_stack = self._Cs[models]
-        uniform = bool(np.all(models == models[0]))
-        w = (u.reshape(-1, u.shape[2]) @ self._Bs[models[0]]).reshape(u.shape[0], u.shape[1], -1) if uniform \
-            else np.matmul(u, self._Bs_stack)
         x_re, x_im = self._x_re[sel], self._x_im[sel]
         if runs is not None:
             x_re, x_im = np.ascontiguousarray(x_re), np.ascontiguousarray(x_im)
-        modal_scan_inplace(w, self._lam_re[sel], self._lam_im[sel], self._n_act[sel], x_re, x_im)
+        lam_re, lam_im, n_act = self._lam_re[sel], self._lam_im[sel], self._n_act[sel]
+        y = np.empty((u.shape[0], u.shape[1], self.n_out))
+        for a in range(0, u.shape[0], self.chunk_runs):
+            c = slice(a, a + self.chunk_runs)
+            w = np.matmul(u[c], self._Bs_stack[c])
+            modal_scan_inplace(w, lam_re[c], lam_im[c], n_act[c], x_re[c], x_im[c])
+            np.matmul(w, self._Cs_stack[c], out=y[c])
         if runs is not None:
             self._x_re[runs], self._x_im[runs] = x_re, x_im
-        if uniform:  # one large product when all runs share a variant
-            return (w.reshape(-1, w.shape[2]) @ self._Cs[models[0]]).reshape(w.shape[0], w.shape[1], -1)
-        return np.matmul(w, self._Cs_stack)
+        return y
 
 
 def simulate_reference(

@@ -173,7 +173,7 @@ class PumpBatch:
             due = (ep.switch_samples >= max(k0, 1)) & (ep.switch_samples < k0 + BLOCK)
             for m in np.flatnonzero(due):
                 self.sim.set_model(int(r), int(ep.switch_models[m]), offset=int(ep.switch_samples[m] - k0))
-        u[:, :, 4:] = self._disturbances(sel)
+        self._disturbances(sel, u[:, :, 4:])
         y = self.sim.step(u, None if runs is None else sel)
         self.position[sel] += BLOCK
         truth = self._truth(sel, (self.position[sel] - 1) / FS)
@@ -182,8 +182,8 @@ class PumpBatch:
             signals["i"] = y[:, :, IDX_CURR]
         return dict(**signals, **truth)
 
-    def _disturbances(self, sel: np.ndarray) -> np.ndarray:
-        """Next block of disturbances of runs ``sel``, (runs, 500, 6).
+    def _disturbances(self, sel: np.ndarray, out: np.ndarray) -> None:
+        """Write the next block of disturbances of runs ``sel`` into ``out`` (runs, 500, 6).
 
         Generated ``DIST_CHUNK`` blocks at a time, vectorised over the runs that are at
         the same sample, and served block by block (the streams are sequential, so the
@@ -199,11 +199,9 @@ class PumpBatch:
                 for g, r in enumerate(group):
                     self._dist_buf[r] = chunk[g]
                     self._dist_end[r] = int(k0) + DIST_CHUNK * BLOCK
-        out = np.empty((sel.size, BLOCK, 6))
         for j, r in enumerate(sel):
             off = int(pos[j] - (self._dist_end[r] - DIST_CHUNK * BLOCK))
             out[j] = self._dist_buf[r][off : off + BLOCK]
-        return out
 
     def _truth(self, sel: np.ndarray, t_end: np.ndarray) -> dict[str, np.ndarray]:
         """Ground truth at ``t_end`` [s] of runs ``sel`` (single-event scenarios).
