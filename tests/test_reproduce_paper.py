@@ -20,9 +20,12 @@ def test_reproduce_paper_json():
     assert d["goertzel_first_estimate_samples"] == 500
     for k in ("lms_settling_samples", "lms_to_goertzel_std_ratio", "balancing_separation_gain",
               "multimodel_block_accuracy", "goertzel_block_accuracy", "sysid_pole_error",
-              "multimodel_block_accuracy_s025", "goertzel_block_accuracy_s025"):
+              "multimodel_block_accuracy_s025", "goertzel_block_accuracy_s025",
+              "multimodel_window_blocks", "multimodel_block_accuracy_logstd"):
         assert k in d
     assert d["lms_settling_samples"] < 20_000  # a real settling time, not the record length
     assert d["lms_settling_samples"] > d["goertzel_first_estimate_samples"]
     assert d["goertzel_block_accuracy"] >= 0.99
+    assert d["multimodel_window_blocks"] == 4  # the environment's default average
+    assert d["multimodel_block_accuracy"] >= 0.99
     assert d["balancing_separation_gain"] > 1 and d["sysid_pole_error"] <= 0.02
