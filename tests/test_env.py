@@ -152,6 +152,8 @@ def test_sharded_vector_env_equals_in_process_and_flat_equals_single():
         two.close()
     with pytest.raises(ValueError, match="num_workers"):
         gym.make_vec(ENV_ID, num_envs=2, num_workers=3, **kw)
+    with pytest.raises(ValueError, match="rig = 'C'"):  # a worker's error reaches the caller
+        gym.make_vec(ENV_ID, num_envs=2, num_workers=2, **{**kw, "rig": "C"})
 
 
 @pytest.mark.parametrize("kwargs, match", [

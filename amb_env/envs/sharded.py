@@ -35,7 +35,10 @@ def _worker(conn, num_envs: int, kwargs: dict) -> None:
         conn.close()
         return
     while True:
-        name, payload = conn.recv()
+        try:
+            name, payload = conn.recv()
+        except (EOFError, OSError):  # the parent went away: stop quietly
+            break
         try:
             if name == "step":
                 conn.send(("ok", env.step(payload)))
