@@ -150,39 +150,47 @@ def _sosfilt_batch(sos: np.ndarray, x: np.ndarray, zi: np.ndarray) -> None:
 
 
 @numba.njit(cache=True, nogil=True)
-def _fill_standard_normal(rng: np.random.Generator, out: np.ndarray) -> None:
-    """``out[:] = rng.standard_normal(out.size)``: numba's port of numpy's ziggurat on the
-    same bit generator (same values, same stream position), about 2x faster here."""
-    for i in range(out.size):
-        out[i] = rng.standard_normal()
-
-
-@numba.njit(cache=True, nogil=True)
-def _add_periodic(out: np.ndarray, start: int, omega_dt: np.ndarray, rot: np.ndarray,
+def _generate_run(rng: np.random.Generator, out: np.ndarray, sos: np.ndarray, zi: np.ndarray,
+                  gain: np.ndarray, start: int, omega_dt: float, rot: np.ndarray,
                   coef: np.ndarray) -> None:
-    """Add the 1x and 2x terms to ``out`` (runs, n, 6) in place.
+    """One run's disturbances for samples ``start ..``, into ``out`` (n, 6), in one pass.
 
-    ``e^{j phi_k}``, ``phi_k = omega_dt[r] k``, is ``e^{j phi_a} rot[r, k - a]`` with the
-    anchor ``a = k - k % ANCHOR``; ``coef[r]`` (4, 6) maps ``(cos, sin)`` of 1x and 2x to
-    the six inputs. Each value depends on the absolute index ``start + k`` only.
+    Per sample: six standard normals from ``rng`` (numba's port of numpy's ziggurat on the
+    same bit generator: the values of ``rng.standard_normal((n, 6))``), the first two
+    through the SOS low-pass (state ``zi`` (sections, 2, 2) carried, transposed direct
+    form II as :func:`scipy.signal.sosfilt`), times ``gain``, plus the 1x and 2x terms
+    ``coef`` (4, 6) @ (cos, sin of 1x, 2x). ``e^{j phi_k}``, ``phi_k = omega_dt k``, is
+    ``e^{j phi_a} rot[k - a]`` with the anchor ``a = k - k % ANCHOR``, so every value
+    depends on the absolute index alone.
     """
-    n_anchor = rot.shape[1]
-    for r in range(out.shape[0]):
-        ac, as_ = 1.0, 0.0
-        for k in range(out.shape[1]):
-            kk = start + k
-            j = kk % n_anchor
-            if k == 0 or j == 0:
-                phi = omega_dt[r] * (kk - j)
-                ac, as_ = np.cos(phi), np.sin(phi)
-            rc, rs = rot[r, j].real, rot[r, j].imag
-            c = ac * rc - as_ * rs
-            s = as_ * rc + ac * rs
-            c2 = c * c - s * s
-            s2 = 2.0 * c * s
-            for ch in range(out.shape[2]):
-                out[r, k, ch] += coef[r, 0, ch] * c + coef[r, 1, ch] * s + coef[r, 2, ch] * c2 \
-                    + coef[r, 3, ch] * s2
+    n_anchor = rot.shape[0]
+    rc, rs = rot.real.copy(), rot.imag.copy()
+    j = start % n_anchor
+    phi = omega_dt * (start - j)
+    ac, as_ = np.cos(phi), np.sin(phi)
+    for k in range(out.shape[0]):
+        for ch in range(N_DISTURBANCES):
+            out[k, ch] = rng.standard_normal()
+        for ch in range(2):
+            v = out[k, ch]
+            for sec in range(sos.shape[0]):
+                y = sos[sec, 0] * v + zi[sec, ch, 0]
+                zi[sec, ch, 0] = sos[sec, 1] * v - sos[sec, 4] * y + zi[sec, ch, 1]
+                zi[sec, ch, 1] = sos[sec, 2] * v - sos[sec, 5] * y
+                v = y
+            out[k, ch] = v
+        if j == n_anchor:
+            j = 0
+            phi = omega_dt * (start + k)
+            ac, as_ = np.cos(phi), np.sin(phi)
+        c = ac * rc[j] - as_ * rs[j]
+        s = as_ * rc[j] + ac * rs[j]
+        c2 = c * c - s * s
+        s2 = 2.0 * c * s
+        for ch in range(N_DISTURBANCES):
+            out[k, ch] = out[k, ch] * gain[ch] + (coef[0, ch] * c + coef[1, ch] * s + coef[2, ch] * c2
+                                                  + coef[3, ch] * s2)
+        j += 1
 
 
 class DisturbanceGenerator:
@@ -277,29 +285,27 @@ class DisturbanceGenerator:
 
 
 def generate_batch(gens: list[DisturbanceGenerator], n_samples: int,
-                   start_sample: int | None = None) -> np.ndarray:
+                   start_sample: int | None = None, out: np.ndarray | None = None) -> np.ndarray:
     """Disturbances of several runs at once, shape (runs, n_samples, 6).
 
-    Run ``r`` equals ``gens[r].generate(n_samples, start_sample)``; the random draws stay
-    per run (own stream), filtering and the periodic parts are vectorised over runs.
+    Run ``r`` equals ``gens[r].generate(n_samples, start_sample)``: each run is one pass of
+    a numba kernel over its own stream (draws, hydraulic low-pass, gains, periodic parts).
+    ``out`` (C-contiguous float64 of that shape) is filled and returned instead of a new
+    array (saves the allocation of large chunks).
     """
     runs = len(gens)
     starts = {g.position if start_sample is None else int(start_sample) for g in gens}
-    if len(starts) != 1 or len({g.fs for g in gens}) != 1:
-        raise ValueError("generate_batch: need >= 1 generator, all at the same sample and fs")
-    if any(not np.array_equal(g.sos, gens[0].sos) for g in gens):
-        raise ValueError("generate_batch: generators need the same hydraulic band")
+    if len(starts) != 1:
+        raise ValueError("generate_batch: need >= 1 generator, all at the same sample")
     start = starts.pop()
-    out = np.empty((runs, n_samples, N_DISTURBANCES))
+    shape = (runs, n_samples, N_DISTURBANCES)
+    if out is None:
+        out = np.empty(shape)
+    elif out.shape != shape or out.dtype != np.float64 or not out.flags.c_contiguous:
+        raise ValueError(f"generate_batch: out must be C-contiguous float64 of shape {shape}")
     for r, g in enumerate(gens):
         g.seek(start)
-        _fill_standard_normal(g.rng, out[r].reshape(-1))
+        _generate_run(g.rng, out[r], g.sos, g.zi[0], g.gain, start, g.omega / g.fs, g.rotation,
+                      g.periodic_coefficients)
         g.position += n_samples
-    zi = np.stack([g.zi[0] for g in gens])
-    _sosfilt_batch(gens[0].sos, out[:, :, :2], zi)
-    for r, g in enumerate(gens):
-        g.zi[0] = zi[r]
-    out *= np.stack([g.gain for g in gens])[:, None, :]
-    _add_periodic(out, start, np.array([g.omega / g.fs for g in gens]),
-                  np.stack([g.rotation for g in gens]), np.stack([g.periodic_coefficients for g in gens]))
     return out

@@ -85,8 +85,10 @@ class PumpBatch:
         self._steady: dict[tuple[int, int], np.ndarray] = {}
         self._events = np.zeros((self.n_runs, 4))  # state index, severity, onset [s], ramp [s]
         self._speed = np.zeros(self.n_runs)
-        self._dist_buf: list[np.ndarray | None] = [None] * self.n_runs
-        self._dist_end = np.zeros(self.n_runs, dtype=np.int64)
+        # disturbance chunks of every run (one array, reused), valid up to sample _dist_end
+        self._dist_buf = np.zeros((self.n_runs, DIST_CHUNK * BLOCK, 6))
+        self._dist_end = np.full(self.n_runs, -1, dtype=np.int64)
+        self._dist_scratch = np.empty_like(self._dist_buf)  # leading rows: one chunk's runs
         self.episodes: list[EpisodeState | None] = [None] * self.n_runs
         self.position = np.zeros(self.n_runs, dtype=np.int64)
         self._last_switch = np.full(self.n_runs, -1, dtype=np.int64)  # last switch sample per run
@@ -137,7 +139,7 @@ class PumpBatch:
             models = np.array([self.index[sc.speed_rpm, key] for _, key in sched], np.int64)
             seed = int(rng.integers(2**63))
             gen = DisturbanceGenerator(self.params, op, self.dist_cfg, seed, FS)
-            self._dist_buf[r] = None
+            self._dist_end[r] = -1
             self.episodes[r] = EpisodeState(sc, op, gen, np.array([k for k, _ in sched], np.int64), models)
             e = sc.events[0] if sc.events else None
             self._events[r] = (0, 0, 0, 0) if e is None else (FAULT_STATES.index(e.state), e.severity,
@@ -190,18 +192,17 @@ class PumpBatch:
         values are the same as block-wise generation).
         """
         pos = self.position[sel]
-        need = [j for j, r in enumerate(sel) if self._dist_buf[r] is None or pos[j] >= self._dist_end[r]]
-        if need:
-            starts = pos[need]
-            for k0 in np.unique(starts):
-                group = [sel[need[i]] for i in np.flatnonzero(starts == k0)]
-                chunk = generate_batch([self.episodes[r].disturbances for r in group], DIST_CHUNK * BLOCK, int(k0))
-                for g, r in enumerate(group):
-                    self._dist_buf[r] = chunk[g]
-                    self._dist_end[r] = int(k0) + DIST_CHUNK * BLOCK
-        for j, r in enumerate(sel):
-            off = int(pos[j] - (self._dist_end[r] - DIST_CHUNK * BLOCK))
-            out[j] = self._dist_buf[r][off : off + BLOCK]
+        need = np.flatnonzero(pos >= self._dist_end[sel])
+        n_chunk = DIST_CHUNK * BLOCK
+        for k0 in np.unique(pos[need]):
+            group = sel[need[pos[need] == k0]]
+            chunk = generate_batch([self.episodes[r].disturbances for r in group], n_chunk, int(k0),
+                                   out=self._dist_scratch[: group.size])
+            self._dist_buf[group] = chunk
+            self._dist_end[group] = int(k0) + n_chunk
+        off = pos - (self._dist_end[sel] - n_chunk)  # (runs,) start of the block in the chunk
+        for j, r in enumerate(sel):  # slices: cheaper than one fancy-index gather here
+            out[j] = self._dist_buf[r, off[j] : off[j] + BLOCK]
 
     def _truth(self, sel: np.ndarray, t_end: np.ndarray) -> dict[str, np.ndarray]:
         """Ground truth at ``t_end`` [s] of runs ``sel`` (single-event scenarios).
