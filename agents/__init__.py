@@ -15,12 +15,14 @@ import numpy as np
 
 from agents.base import Agent, IncompatibleSpaceError, read_saved, space_signature
 from agents.baselines import AlwaysReference, ConfidenceInterval, MinimumResidual, NearestMean, stationary_mask
-from agents.supervised import SupervisedMLP
+from agents.supervised import SupervisedClassifier, SupervisedMLP, episode_ids
 
 KINDS: dict[str, type[Agent]] = {c.kind: c for c in (AlwaysReference, MinimumResidual, NearestMean,
-                                                      ConfidenceInterval, SupervisedMLP)}
+                                                      ConfidenceInterval, SupervisedClassifier, SupervisedMLP)}
 BASELINES = ("always_reference", "minimum_residual", "nearest_mean", "ci_multi_model",
-             "ci_transfer_factor", "supervised_mlp")
+             "ci_transfer_factor", "supervised")
+#: Also fitted by :func:`fit_baselines` on request, not part of the benchmark.
+EXTRA_BASELINES = ("supervised_mlp",)
 
 
 def load_agent(path: str | Path, observation_space=None) -> Agent:
@@ -64,7 +66,8 @@ def fit_baselines(observation_space, obs: dict[str, np.ndarray], truth: dict[str
     """Fit the baselines on training blocks (flat (n, ...) observations and truth).
 
     The confidence-interval and nearest-mean baselines are fitted on stationary blocks
-    (:func:`~agents.baselines.stationary_mask`), the MLP on every block.
+    (:func:`~agents.baselines.stationary_mask`), the supervised classifiers on every block
+    (``supervised`` chooses its model family on held-out whole training episodes).
     """
     stat = stationary_mask(truth)
     so = {k: v[stat] for k, v in obs.items()}
@@ -83,12 +86,16 @@ def fit_baselines(observation_space, obs: dict[str, np.ndarray], truth: dict[str
             out[name] = NearestMean(name, observation_space).fit(so, sl)
         elif name.startswith("ci_"):
             out[name] = ConfidenceInterval(name, observation_space, key=name[3:]).fit(so, sl)
+        elif name == "supervised":
+            out[name] = SupervisedClassifier(name, observation_space, seed=seed).fit(
+                obs, truth["state"], groups=episode_ids(truth["time_s"]))
         elif name == "supervised_mlp":
             out[name] = SupervisedMLP(name, observation_space, seed=seed).fit(obs, truth["state"])
         else:
-            raise ValueError(f"unknown baseline {name!r}; allowed values are {BASELINES}")
+            raise ValueError(f"unknown baseline {name!r}; allowed values are {BASELINES + EXTRA_BASELINES}")
     return out
 
 
-__all__ = ["Agent", "AlwaysReference", "BASELINES", "ConfidenceInterval", "IncompatibleSpaceError", "KINDS",
-           "MinimumResidual", "NearestMean", "SupervisedMLP", "fit_baselines", "load_agent", "space_signature"]
+__all__ = ["Agent", "AlwaysReference", "BASELINES", "ConfidenceInterval", "EXTRA_BASELINES", "IncompatibleSpaceError",
+           "KINDS", "MinimumResidual", "NearestMean", "SupervisedClassifier", "SupervisedMLP", "fit_baselines",
+           "load_agent", "space_signature"]

@@ -52,13 +52,38 @@ def records(env_kw: dict, n: int, seed: int, train: bool, sweep: dict[str, Any])
     return stack_records(run_episodes(specs, desc="train episodes" if train else "eval episodes", **sweep))
 
 
+#: Default training episodes of the supervised classifier, per training episode of the others.
+SUPERVISED_TRAIN_FACTOR = 3
+SUPERVISED = ("supervised", "supervised_mlp")
+
+
+def supervised_episodes(train_episodes: int, supervised_train_episodes: int | None = None) -> int:
+    """Training episodes of the supervised classifiers (default ``SUPERVISED_TRAIN_FACTOR`` x)."""
+    return (SUPERVISED_TRAIN_FACTOR * int(train_episodes) if supervised_train_episodes is None
+            else int(supervised_train_episodes))
+
+
 def fitted_baselines(env_kw: dict, train_episodes: int, seed: int, sweep: dict[str, Any],
-                     names: tuple[str, ...] = BASELINES) -> dict[str, Agent]:
-    """Baselines fitted on the training episodes of ``seed``."""
-    train = records(env_kw, train_episodes, seed, True, sweep)
-    obs, truth = flat_blocks(train)
+                     names: tuple[str, ...] = BASELINES,
+                     supervised_train_episodes: int | None = None) -> dict[str, Agent]:
+    """Baselines fitted on the training episodes of ``seed``.
+
+    The supervised classifiers get the first ``supervised_train_episodes`` training
+    episodes (default ``SUPERVISED_TRAIN_FACTOR * train_episodes``; they keep improving
+    with data where the fitted paper classifiers saturate), the others the first
+    ``train_episodes``; both are prefixes of one training set (training seeds).
+    """
+    n_sup = supervised_episodes(train_episodes, supervised_train_episodes)
+    sup = tuple(n for n in names if n in SUPERVISED)
+    rest = tuple(n for n in names if n not in SUPERVISED)
+    train = records(env_kw, max(int(train_episodes), n_sup) if sup else int(train_episodes), seed, True, sweep)
     space = get_env(env_kw).observation_space
-    return fit_baselines(space, obs, truth, seed=seed, names=names)
+    out: dict[str, Agent] = {}
+    for group, n in ((rest, int(train_episodes)), (sup, n_sup)):
+        if group:
+            obs, truth = flat_blocks({k: v[:n] for k, v in train.items()})
+            out.update(fit_baselines(space, obs, truth, seed=seed, names=group))
+    return {n: out[n] for n in names}
 
 
 def score(agents: dict[str, Agent], batch, space) -> dict[str, dict[str, Any]]:
@@ -78,13 +103,19 @@ def run_benchmark(rig: str = "A", episodes: int = 40, seed: int = 0, train_episo
                   agents: list[str] | None = None, out_dir: str | Path | None = None,
                   executor: str = "local", workers: int = 2, address: str | None = None,
                   episode_blocks: int | None = None, progress: bool = True,
-                  env_overrides: dict[str, Any] | None = None) -> dict[str, Any]:
-    """Run the benchmark; returns ``{"detectors": {name: metrics}, ...}`` (see the script)."""
+                  env_overrides: dict[str, Any] | None = None,
+                  supervised_train_episodes: int | None = None) -> dict[str, Any]:
+    """Run the benchmark; returns ``{"detectors": {name: metrics}, ...}`` (see the script).
+
+    ``supervised_train_episodes``: see :func:`fitted_baselines`.
+    """
     t0 = time.perf_counter()
     env_kw = env_kwargs_for(rig, episode_blocks, env_overrides)
     sweep = {"out_dir": out_dir, "executor": executor, "workers": workers, "address": address,
              "progress": progress}
-    dets: dict[str, Agent] = fitted_baselines(env_kw, train_episodes, seed, sweep)
+    n_sup = supervised_episodes(train_episodes, supervised_train_episodes)
+    dets: dict[str, Agent] = fitted_baselines(env_kw, train_episodes, seed, sweep,
+                                              supervised_train_episodes=n_sup)
     for p in agent_paths(agents or []):
         a = load_agent(p)
         if a.name not in dets:  # e.g. the fitted baselines saved in an earlier out dir
@@ -97,7 +128,8 @@ def run_benchmark(rig: str = "A", episodes: int = 40, seed: int = 0, train_episo
             dets[name].save(Path(out_dir) / "agents" / f"{name}{AGENT_SUFFIX}")
     return {
         "rig": rig, "episodes": int(episodes), "seed": int(seed), "train_episodes": int(train_episodes),
-        "episode_blocks": int(env_kw["episode_blocks"]), "env_kwargs": {k: v for k, v in env_kw.items()},
+        "supervised_train_episodes": n_sup, "episode_blocks": int(env_kw["episode_blocks"]),
+        "env_kwargs": {k: v for k, v in env_kw.items()},
         "executor": executor, "workers": int(workers), "wall_time_s": time.perf_counter() - t0,
         "detectors": results,
     }

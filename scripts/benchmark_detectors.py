@@ -4,11 +4,12 @@ Usage::
 
     python scripts/benchmark_detectors.py --rig A --episodes 40 --seed 0 [--json]
         [--agents DIR_OR_FILE ...] [--executor local|dask] [--address tcp://HOST:PORT]
-        [--workers K] [--out DIR] [--train-episodes M] [--episode-blocks T]
+        [--workers K] [--out DIR] [--train-episodes M] [--supervised-train-episodes M2]
+        [--episode-blocks T]
 
 Baselines (always_reference, minimum_residual, nearest_mean, ci_multi_model,
-ci_transfer_factor, supervised_mlp) are fitted on ``M`` training episodes (training
-seeds), then every detector is scored on the ``N`` evaluation episodes of ``S`` (seeds
+ci_transfer_factor on ``M`` training episodes; supervised on ``M2``, default ``3 M``;
+training seeds), then every detector is scored on the ``N`` evaluation episodes of ``S`` (seeds
 disjoint from training, see :mod:`agents.episodes`). Prints a results table (or, with
 ``--json``, one JSON object with ``detectors``: name -> metrics) on stdout; progress on
 stderr. ``--out`` (default ``results/benchmark_rig<R>``) receives results.json/.csv,
@@ -35,6 +36,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--episodes", type=int, default=40, help="evaluation episodes")
     ap.add_argument("--seed", type=int, default=0, help="episode-set seed (evaluation and training sets)")
     ap.add_argument("--train-episodes", type=int, default=60, help="training episodes for the baselines")
+    ap.add_argument("--supervised-train-episodes", type=int, default=None,
+                    help="training episodes of the supervised classifier (default 3 x --train-episodes)")
     ap.add_argument("--episode-blocks", type=int, default=None, help="blocks per episode (default 40)")
     ap.add_argument("--agents", nargs="*", default=[], help="saved agents (*.agent files or directories)")
     ap.add_argument("--executor", default="local", choices=("local", "dask"))
@@ -54,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     res = run_benchmark(rig=a.rig, episodes=a.episodes, seed=a.seed, train_episodes=a.train_episodes,
                         agents=a.agents, out_dir=out, executor=a.executor, workers=a.workers,
                         address=a.address, episode_blocks=a.episode_blocks, progress=not a.no_progress,
-                        env_overrides=a.env_kwargs)
+                        env_overrides=a.env_kwargs, supervised_train_episodes=a.supervised_train_episodes)
     write_tables(res, out)
     write_plots(res, out)
     if a.json:

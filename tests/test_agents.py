@@ -6,10 +6,11 @@ import numpy as np
 import pytest
 from gymnasium import spaces
 
-from agents import BASELINES, IncompatibleSpaceError, fit_baselines, load_agent
+from agents import BASELINES, IncompatibleSpaceError, SupervisedClassifier, SupervisedMLP, fit_baselines, load_agent
 from agents.benchmark import env_kwargs_for, records
 from agents.episodes import eval_seed, flat_blocks, get_env, train_seed
 from agents.evaluation import metrics, predict_episodes
+from agents.supervised import FAMILIES, episode_ids, validation_mask
 
 SMALL = env_kwargs_for("A", 24, {"speed_range_rpm": (2500.0, 2500.0), "onset_range_s": (0.1, 0.15),
                                  "p_incipient": 0.0})
@@ -17,8 +18,12 @@ INLINE = {"out_dir": None, "executor": "local", "workers": 0, "progress": False}
 
 
 @pytest.fixture(scope="module")
-def data():
-    train = records(SMALL, 16, 0, True, INLINE)
+def train():
+    return records(SMALL, 16, 0, True, INLINE)
+
+
+@pytest.fixture(scope="module")
+def data(train):
     ev = records(SMALL, 8, 0, False, INLINE)
     space = get_env(SMALL).observation_space
     obs, truth = flat_blocks(train)
@@ -36,8 +41,47 @@ def test_seed_sets_are_disjoint():
 def test_baselines_beat_always_reference(data):
     _, agents, ev = data
     acc = {n: metrics(predict_episodes(a, ev), ev)["accuracy"] for n, a in agents.items()}
-    for name in ("nearest_mean", "ci_transfer_factor", "supervised_mlp"):
+    for name in ("nearest_mean", "ci_transfer_factor", "supervised"):
         assert acc[name] > acc["always_reference"] + 0.1, acc
+
+
+def test_supervised_beats_floor_clearly(data):
+    _, agents, ev = data
+    m = {n: metrics(predict_episodes(agents[n], ev), ev) for n in ("always_reference", "supervised")}
+    sup, floor = m["supervised"], m["always_reference"]
+    assert sup["accuracy"] > floor["accuracy"] + 0.4, m  # 0.82 vs 0.31 when written
+    assert sup["macro_f1"] > 0.7, m
+    assert agents["supervised"].family in FAMILIES and set(agents["supervised"].validation) == set(FAMILIES)
+
+
+def test_supervised_validation_holds_out_whole_balanced_episodes(train):
+    _, truth = flat_blocks(train)
+    E, T = train["state"].shape
+    groups = episode_ids(truth["time_s"])
+    assert np.array_equal(groups, np.repeat(np.arange(E), T))
+    held = validation_mask(groups)
+    per_episode = held.reshape(E, T)
+    assert (per_episode.all(axis=1) | ~per_episode.any(axis=1)).all()  # whole episodes
+    held_eps = np.flatnonzero(per_episode[:, 0])
+    assert held_eps.size == E // 4
+    assert sorted(train["episode_fault"][held_eps, 0].tolist()) == [0, 1, 2, 3]
+
+
+def test_supervised_deterministic_legacy_mlp_and_small_sets(train, data, tmp_path):
+    space, agents, ev = data
+    obs, truth = flat_blocks(train)
+    again = fit_baselines(space, obs, truth, names=("supervised",))["supervised"]
+    assert again.validation == agents["supervised"].validation
+    assert np.array_equal(predict_episodes(again, ev), predict_episodes(agents["supervised"], ev))
+    mlp = SupervisedMLP("supervised_mlp", space).fit(obs, truth["state"])
+    back = load_agent(mlp.save(tmp_path / "mlp.agent"), space)
+    assert back.kind == "supervised_mlp" and back.family == "mlp"
+    assert np.array_equal(predict_episodes(back, ev), predict_episodes(mlp, ev))
+    few = {k: v[: 8 * SMALL["episode_blocks"]] for k, v in obs.items()}
+    with pytest.warns(UserWarning, match="no validation split"):
+        small = SupervisedClassifier("s", space).fit(few, truth["state"][: len(few["multi_model"])],
+                                                     groups=episode_ids(truth["time_s"][: len(few["multi_model"])]))
+    assert small.family == FAMILIES[0] and small.validation == {}
 
 
 def test_predict_single_and_batched(data):
