@@ -6,7 +6,8 @@ median over many repeats of one 500-sample block at fs = 10 kHz on a synthetic
 12-state, 4-axis system (:mod:`detectors.synthetic`), and on the rig-A pipeline
 (:func:`detectors.pipeline.build_default_extractor`): Goertzel at the two significant
 frequencies, and one :class:`detectors.synchronous.SynchronousBank` step with the four
-identified models (the environment's feature path).
+identified models (the environment's feature path), for one run and for 64 runs (with
+and without the least-squares removal of the speed harmonics).
 """
 
 from __future__ import annotations
@@ -94,6 +95,18 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     sb = SynchronousBank(list(ex.models.values()), ex.balancing, ex.u_period, ex.freqs,
                          n_runs=1, n_avg=ex.config.n_avg)
     out["pipeline_bank_us_per_block"] = _median_us(lambda: sb.step(yb), r)
+    # the environment's call: 64 runs per step, grid speeds 2000-3000 rpm; with the
+    # harmonic least squares (default) and without (plain average, guard band)
+    y64 = rng.standard_normal((64, N, 4)) * 1e-6
+    sp64 = np.resize([2000.0, 2250.0, 2500.0, 2750.0, 3000.0], 64)
+    for key, ls in (("pipeline_bank_64runs_us_per_step", True),
+                    ("pipeline_bank_64runs_plain_us_per_step", False)):
+        b64 = SynchronousBank(list(ex.models.values()), ex.balancing, ex.u_period, ex.freqs,
+                              n_runs=64, n_avg=ex.config.n_avg, remove_harmonics=ls)
+        b64.set_speed(np.arange(64), sp64)
+        out[key] = _median_us(lambda b=b64: b.step(y64), max(r // 10, 50))
+    out["ratio_bank_64runs_ls_to_plain"] = (out["pipeline_bank_64runs_us_per_step"]
+                                            / out["pipeline_bank_64runs_plain_us_per_step"])
     out["ratio_python_to_goertzel"] = (
         out["python_goertzel_us_per_block"] / out["goertzel_us_per_block"]
     )
