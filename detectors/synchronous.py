@@ -162,6 +162,9 @@ def _plan(speed_rpm: float, n: int, fs: float, bins: np.ndarray, n_avg: int,
     C = (w[bins, None] * Dx.conj()).T / n
     Dg = goertzel.spectrum(S)
     R = _rotations(fh, n, fs, n_avg)
+    Eb = np.exp(-2j * np.pi * np.outer(bins, t) / n)                 # (n_bins, N) DFT rows
+    CE = np.real(C @ Eb)                                             # (2H, N): q = CE @ ybar
+    EC, SCE, CEC = Eb @ CE.T, S.T @ CE.T, CE @ CE.T
     m = 2 * fh.size
     Ginv = np.zeros((n_avg, m, m))
     Rbar = np.zeros((n_avg, m, m))
@@ -173,17 +176,19 @@ def _plan(speed_rpm: float, n: int, fs: float, bins: np.ndarray, n_avg: int,
         if np.linalg.cond(G) > 1e8:
             continue
         Ginv[k - 1] = np.linalg.inv(G)
-        # white-noise variance of X_ls at each bin relative to the plain average:
-        # X_ls = sum_l rows_l @ y_l, rows_l = E/k - Dx Rb Ginv (R_l^T S^T - Rb^T CE)
+        # white-noise variance of X_ls at each bin relative to the plain average (N/k):
+        # X_ls = sum_l rows_l @ y_l, rows_l = E/k - A M_l, M_l = R_l^T S^T - Rb^T CE
         A = Dx @ Rb @ Ginv[k - 1]                                    # (n_bins, 2H) complex
-        Eb = np.exp(-2j * np.pi * np.outer(bins, t) / n)             # (n_bins, N) DFT rows
-        CE = np.real(C @ Eb)                                         # (2H, N): q = CE @ ybar
         var_ls = np.zeros(bins.size)
         for lag in range(k):
-            Mrow = R[lag].T @ S.T - Rb.T @ CE                        # (2H, N)
-            rows = Eb / k - A @ Mrow
-            var_ls += np.sum(rows.real**2 + rows.imag**2, axis=1)
-        var_plain = np.sum(np.abs(Eb) ** 2, axis=1) / k
+            Rl = R[lag]
+            MM = (Rl.T @ StS @ Rl - Rl.T @ SCE @ Rb - Rb.T @ SCE.T @ Rl
+                  + Rb.T @ CEC @ Rb)                                 # M_l M_l^T
+            MEh = Rl.T @ Dx.conj().T - Rb.T @ EC.conj().T            # M_l E^H
+            quad = np.einsum("bj,jk,bk->b", A, MM, A.conj()).real
+            cross = np.einsum("bj,jb->b", A, MEh).real
+            var_ls += n / k**2 - 2 / k * cross + quad
+        var_plain = n / k
         infl[k - 1] = var_ls / var_plain
     use = np.isfinite(infl).all(axis=1)
     use &= np.array([np.max(infl[k - 1]) < 1e3 if u else False for k, u in enumerate(use, 1)])
@@ -202,6 +207,10 @@ def _plan(speed_rpm: float, n: int, fs: float, bins: np.ndarray, n_avg: int,
     F, Fg = Dx @ Rbar, Dg @ Rbar
     return _LSPlan(np.ascontiguousarray(S.T), R, Ginv, Rbar, C, Dx, Dg, A, B, F, Fg, use, keep,
                    infl[-1])
+
+
+#: plans shared by banks with the same block, test signal bins, speed and settings
+_PLAN_CACHE: dict[tuple, _LSPlan | None] = {}
 
 
 def harmonic_ls(blocks: FloatArray, u_period: FloatArray, speed_rpm: float, fs: float = 10_000.0,
@@ -386,8 +395,14 @@ class SynchronousBank:
             return None
         key = float(speed_rpm)
         if key not in self._plans:
-            self._plans[key] = _plan(key, self.n, self.fs, self.bins, self.n_avg, self.goertzel,
-                                     self.harmonics, self.max_inflation)
+            shared = (key, self.n, self.fs, self.bins.tobytes(), self.n_avg, self.freqs,
+                      self.harmonics, self.max_inflation)
+            if shared not in _PLAN_CACHE:
+                if len(_PLAN_CACHE) >= 256:
+                    _PLAN_CACHE.clear()
+                _PLAN_CACHE[shared] = _plan(key, self.n, self.fs, self.bins, self.n_avg,
+                                            self.goertzel, self.harmonics, self.max_inflation)
+            self._plans[key] = _PLAN_CACHE[shared]
         return self._plans[key]
 
     def ls_plan(self, run: int) -> _LSPlan | None:
@@ -417,14 +432,15 @@ class SynchronousBank:
                     for h in (1, 2, 3):
                         keep &= np.abs(fb - h * n / 60.0) > self.guard_hz
             self._weights[r] = np.where(keep, self._parseval[self.bins], 0.0)
-        self._stack()
+        self._stack(np.atleast_1d(runs))
 
-    def _stack(self) -> None:
-        """Per-run operators of the plans, zero-padded to ``2 len(harmonics)`` (runs
-        without a plan: zeros, i.e. no correction)."""
+    def _stack(self, runs: np.ndarray) -> None:
+        """Per-run operators of the plans of ``runs``, zero-padded to
+        ``2 len(harmonics)`` (runs without a plan: zeros, i.e. no correction)."""
         m, K = 2 * len(self.harmonics), self.n_avg
         nb, nf = self.bins.size, len(self.freqs)
-        if not hasattr(self, "_ST") or self._ST.shape[0] != self.n_runs:
+        fg = getattr(self, "_Fg", None)
+        if fg is None or fg.shape != (self.n_runs, K, nf, m) or self._F.shape[2] != nb:
             self._ST = np.zeros((self.n_runs, m, self.n))
             self._A = np.zeros((self.n_runs, K, K, m, m))
             self._Bre = np.zeros((self.n_runs, K, m, nb))
@@ -432,7 +448,8 @@ class SynchronousBank:
             self._F = np.zeros((self.n_runs, K, nb, m), complex)
             self._Fg = np.zeros((self.n_runs, K, nf, m), complex)
         self._ls_run = np.array([p is not None for p in self._plan_of])
-        for r, p in enumerate(self._plan_of):
+        for r in np.unique(runs):
+            p = self._plan_of[int(r)]
             if p is None:
                 for arr in (self._ST, self._A, self._Bre, self._Bim, self._F, self._Fg):
                     arr[r] = 0.0

@@ -235,3 +235,21 @@ def test_remove_speed_harmonics_keeps_the_periodic_part(u_period):
 def test_pipeline_cache_key_bumped():
     src = importlib.import_module("detectors.pipeline")
     assert "|v5" in inspect.getsource(src.build_default_extractor)
+
+
+def test_new_test_signal_keeps_the_speeds(u_period):
+    rng = np.random.default_rng(10)
+    bank = _bank(u_period, n_runs=3)
+    bank.set_speed(np.arange(3), np.array([2500.0, 0.0, 3000.0]))
+    y = rng.standard_normal((3, N, 4))
+    for _ in range(5):
+        bank.step(y)
+    U = np.fft.rfft(u_period, axis=0)
+    U[::2] = 0.0  # every other tone
+    bank.set_test_signal(np.fft.irfft(U, n=N, axis=0), (540.0,))
+    assert bank.bins.size == 25
+    assert [bank.ls_plan(r) is not None for r in range(3)] == [True, False, True]
+    for _ in range(5):
+        std, tf = bank.step(y)
+    assert std.shape == (3, 2, 4) and tf.shape == (3, 1, 4)
+    assert np.isfinite(std).all() and np.isfinite(tf).all()
