@@ -8,7 +8,8 @@
   normalised residual std).
 * :class:`NearestMean`: nearest class mean of the standardised features.
 * :class:`ConfidenceInterval`: the paper's confidence-region classifier
-  (:func:`detectors.classify.fit_classifier`) on one feature entry. A block inside no
+  (:func:`detectors.classify.fit_classifier`) on one feature entry (multi-model: the
+  balanced residual power per model). A block inside no
   region (``unknown``) keeps the previous diagnosis of the episode (``reference`` at the
   episode start); overlaps are resolved by the smallest Mahalanobis distance
   (``resolve_ambiguous=True``), or kept like unknown when disabled. Counts of unknown and
@@ -29,8 +30,10 @@ from gymnasium import spaces
 
 from agents.base import Agent
 from detectors.classify import AMBIGUOUS, UNKNOWN, ClassifierConfig, fit_classifier
+from detectors.multimodel import residual_power
 
 N_MODELS = 4
+N_AXES = 4
 SETTLE_S = 0.6
 
 
@@ -124,32 +127,48 @@ class ConfidenceInterval(Agent):
         ``"multi_model"`` or ``"transfer_factor"``.
     config : ClassifierConfig, optional
         Defaults to ``level=0.99, resolve_ambiguous=True``.
+    mm_features : {"power", "log"}
+        For ``key="multi_model"``: classify on the balanced residual power per model,
+        summed over the axes (4 features, :func:`detectors.multimodel.residual_power`;
+        the common noise term cancels in the ellipsoids, as in
+        ``scripts/reproduce_paper.py``), or on the 16 ``log`` std entries as observed.
     """
 
     kind = "confidence_interval"
 
     def __init__(self, name: str, observation_space: spaces.Space | dict, key: str = "multi_model",
-                 config: ClassifierConfig | None = None) -> None:
+                 config: ClassifierConfig | None = None, mm_features: str = "power") -> None:
         super().__init__(name, observation_space)
+        if mm_features not in ("power", "log"):
+            raise ValueError(f"mm_features = {mm_features!r}: allowed values are ('power', 'log')")
         self.key = key
         self.needs = (key,)
         self.config = config or ClassifierConfig(level=0.99, resolve_ambiguous=True)
+        self.mm_features = mm_features
         self.clf = None
         self._init_defaults()
+
+    def _inputs(self, obs) -> np.ndarray:
+        """Classifier input of a batch of observations."""
+        X = _features(obs, (self.key,))
+        if self.key == "multi_model" and self.mm_features == "power":
+            # entries are log(std / 0.3 um): power in (0.3 um)^2, one feature per model
+            return residual_power(X, X.shape[1] // N_AXES, scale_m=1.0)
+        return X
 
     def _init_defaults(self) -> None:
         self.stats = {"blocks": 0, "unknown": 0, "ambiguous": 0}
 
     def fit(self, obs: dict[str, np.ndarray], labels: np.ndarray) -> ConfidenceInterval:
         """Fit one confidence region per state from labelled stationary blocks."""
-        X = _features(obs, (self.key,))
+        X = self._inputs(obs)
         from amb_env.channels import FAULT_STATES
 
         self.clf = fit_classifier({FAULT_STATES[c]: X[labels == c] for c in range(N_MODELS)}, self.config)
         return self
 
     def _act(self, obs, state):
-        X = _features(obs, (self.key,))
+        X = self._inputs(obs)
         raw = self.clf.predict_index(X)
         ins = self.clf.inside(X).sum(axis=1)
         self.stats["blocks"] += len(raw)
@@ -170,9 +189,10 @@ class ConfidenceInterval(Agent):
         return {"unknown_rate": self.stats["unknown"] / n, "ambiguous_rate": self.stats["ambiguous"] / n}
 
     def _state_dict(self) -> dict[str, Any]:
-        return {"key": self.key, "config": asdict(self.config), "clf": self.clf}
+        return {"key": self.key, "config": asdict(self.config), "clf": self.clf, "mm_features": self.mm_features}
 
     def _load_state(self, s):
         self.key, self.clf = s["key"], s["clf"]
+        self.mm_features = s.get("mm_features", "log")  # files of earlier versions: log std
         self.config = ClassifierConfig(**s["config"])
         self.needs = (self.key,)

@@ -6,7 +6,7 @@ Usage::
         [--json] [--executor local|dask] [--address ...] [--workers K] [--out DIR]
 
 ``NAME`` is a baseline (``always_reference``, ``minimum_residual``, ``nearest_mean``,
-``ci_multi_model``, ``ci_transfer_factor``, ``supervised_mlp``; fitted on
+``ci_multi_model``, ``ci_transfer_factor``, ``supervised``; fitted on
 ``--train-episodes`` training episodes) and ``PATH`` a saved ``*.agent`` file (SB3 agents
 from ``train_agent.py`` included); a saved agent is refused with a clear message if its
 observation space does not match the environment's. Prints the metrics (JSON with
