@@ -384,7 +384,7 @@ def build_default_extractor(rig: object, config: PipelineConfig | None = None,
 
     params = get_rig(rig) if isinstance(rig, str) else rig
     cfg = PipelineConfig() if config is None else config
-    tag = f"{params!r}|{cfg.key()}|{n_blocks}|{tuple(seeds)}|v5"  # v5: harmonic LS
+    tag = f"{params!r}|{cfg.key()}|{n_blocks}|{tuple(seeds)}|v7"  # v7: harmonic LS + guard band
     path = cache_dir() / f"extractor_{hashlib.sha256(tag.encode()).hexdigest()[:24]}.npz"
     if use_cache and path.exists():
         try:

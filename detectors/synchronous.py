@@ -31,10 +31,11 @@ here: the multisine excites every bin 20-1000 Hz, and over 50 ms a 41.67 Hz sinu
 almost a combination of the 20/40/60/80 Hz tones (variance inflation ~1e13 at every
 bin). Over 4 blocks the fit is well conditioned (rig A test signal: inflation of the
 bin variance <= 1.006 except one bin next to a harmonic, 3.3 at 40 Hz / 2500 rpm).
-Bins whose inflation exceeds ``max_inflation`` are left out (in place of the
-``guard_hz`` band); harmonics on the block grid (periodic in the block, e.g. 2x at 3000
-rpm = 100 Hz) cannot be told from the test response: they are not fitted and the
-excited bin they fall on is left out.
+Bins whose inflation exceeds ``max_inflation`` are left out, and so, by default, are
+the bins within ``guard_hz`` of a harmonic, as without the fit (measured: including
+them lowers the multi-model accuracy, docs/paper_reproduction.md); harmonics on the
+block grid (periodic in the block, e.g. 2x at 3000 rpm = 100 Hz) cannot be told from
+the test response: they are not fitted and the excited bin they fall on is left out.
 
 Fallback (the previous behaviour): speed not set (0), not finite or <= 0, ``n_avg = 1``,
 ``remove_harmonics=False``, or partial windows whose fit is ill conditioned (one block):
@@ -270,8 +271,8 @@ def remove_speed_harmonics(y: FloatArray, n: int, speed_rpm: float, fs: float = 
     """Record minus its off-grid speed harmonics, fitted over the whole record.
 
     Least squares of the record on ``h f_1`` sinusoids (continuous phase) jointly with
-    an arbitrary block-periodic part (period ``n``). Used to estimate the residual noise
-    of the LS spectra (the noise balancing filter).
+    an arbitrary block-periodic part (period ``n``): the residual noise that the bank's
+    LS spectra see, from which the pipeline designs the noise balancing filter.
 
     Parameters
     ----------
@@ -330,8 +331,10 @@ class SynchronousBank:
     fs : float
         Sample rate [Hz].
     guard_hz : float
-        Half width of the excluded band around each speed harmonic [Hz] (fallback
-        without the harmonic least squares only).
+        Half width of the excluded band around each speed harmonic 1x, 2x, 3x [Hz].
+        Kept with the least squares too (default ``ls_guard_hz``): measured, the bins
+        next to the harmonics hurt the multi-model classifiers even without leakage
+        (docs/paper_reproduction.md).
     remove_harmonics : bool
         Fit and remove the speed harmonics (module docstring); ``False``: the plain
         average with the ``guard_hz`` band.
@@ -340,20 +343,20 @@ class SynchronousBank:
     max_inflation : float
         Excited bins whose LS variance exceeds ``max_inflation`` times the plain
         average's (white noise, full window) are left out [-].
-    ls_guard_hz : float
-        Half width of a band around 1x, 2x, 3x left out also with the least squares
-        [Hz] (0: only the ``max_inflation`` criterion).
+    ls_guard_hz : float or None
+        Half width of the band around 1x, 2x, 3x left out with the least squares [Hz]
+        (``None``: ``guard_hz``; 0: only the ``max_inflation`` criterion).
     """
 
     def __init__(self, models: Sequence, balancing, u_period: FloatArray, freqs: Sequence[float],
                  n_runs: int = 1, n_avg: int = 4, fs: float = 10_000.0, guard_hz: float = 25.0,
                  remove_harmonics: bool = True, harmonics: Sequence[int] = HARMONICS,
-                 max_inflation: float = 1.5, ls_guard_hz: float = 0.0) -> None:
+                 max_inflation: float = 1.5, ls_guard_hz: float | None = None) -> None:
         self.n, self.fs, self.guard_hz, self.n_avg = len(u_period), float(fs), float(guard_hz), int(n_avg)
         self.remove_harmonics = bool(remove_harmonics)
         self.harmonics = tuple(int(h) for h in harmonics)
         self.max_inflation = float(max_inflation)
-        self.ls_guard_hz = float(ls_guard_hz)
+        self.ls_guard_hz = self.guard_hz if ls_guard_hz is None else float(ls_guard_hz)
         self.f = np.fft.rfftfreq(self.n, 1 / self.fs)
         self.W = np.ones((self.f.size, 4)) if balancing is None else balancing.response(self.f)[:, :4]
         self.models = list(models)
@@ -465,6 +468,13 @@ class SynchronousBank:
             self._Bim[r][:, cols] = p.B.imag
             self._F[r][:, :, cols] = p.F
             self._Fg[r][:, :, cols] = p.Fg
+        # real forms: q = Bc @ [Re X; Im X], [Re; Im] correction = Fc @ theta
+        self._Bc = np.concatenate([self._Bre, -self._Bim], axis=3)
+        self._Fc = np.concatenate([self._F.real, self._F.imag], axis=2)
+        self._Fgc = np.concatenate([self._Fg.real, self._Fg.imag], axis=2)
+        self._BcK = np.ascontiguousarray(self._Bc[:, K - 1])   # full window (steady state)
+        self._FcK = np.ascontiguousarray(self._Fc[:, K - 1])
+        self._FgcK = np.ascontiguousarray(self._Fgc[:, K - 1])
 
     def reset(self, runs: np.ndarray) -> None:
         """Restart the average of ``runs``."""
@@ -512,10 +522,19 @@ class SynchronousBank:
         A = self._A[runs[:, None], (k - 1)[:, None], lags]                   # (R, K, 2H, 2H)
         Z = self._hist_Z[sel]                                                # (R, K, 2H, 4)
         theta = np.swapaxes(A, 1, 2).reshape(n, m, K * m) @ Z.reshape(n, K * m, 4)
-        kk = k - 1
-        theta += (self._Bre[runs, kk] @ X_avg.real - self._Bim[runs, kk] @ X_avg.imag)
-        X_avg -= self._F[runs, kk] @ theta
-        G_avg -= self._Fg[runs, kk] @ theta
+        if full and np.all(k == K):
+            Bc, Fc, Fgc = self._BcK, self._FcK, self._FgcK
+        else:
+            kk = k - 1
+            Bc, Fc, Fgc = self._Bc[runs, kk], self._Fc[runs, kk], self._Fgc[runs, kk]
+        theta += Bc @ np.concatenate([X_avg.real, X_avg.imag], axis=1)
+        nb, nf = X_avg.shape[1], G_avg.shape[1]
+        c = Fc @ theta
+        X_avg.real -= c[:, :nb]
+        X_avg.imag -= c[:, nb:]
+        c = Fgc @ theta
+        G_avg.real -= c[:, :nf]
+        G_avg.imag -= c[:, nf:]
 
     def residual_std(self, X_avg: np.ndarray, runs: np.ndarray) -> FloatArray:
         """Balanced residual std per model and axis [m], shape (runs, n_models, 4)."""

@@ -142,6 +142,10 @@ def test_well_conditioned_at_four_blocks_not_at_one(u_period):
         assert not p.use[0] and p.use[1:].all()
         assert p.keep.sum() >= bank.bins.size - 2
         assert p.inflation[p.keep].max() <= 1.5
+        # bins used: the inflation criterion and the guard band (default guard_hz)
+        fb = bank.f[bank.bins]
+        guard = np.all([np.abs(fb - h * speed / 60) > bank.guard_hz for h in (1, 2, 3)], axis=0)
+        np.testing.assert_array_equal(bank._weights[0] > 0, p.keep & guard)
 
 
 @pytest.mark.parametrize("speed", [0.0, -1.0, float("nan")])
@@ -216,7 +220,7 @@ def test_ls_lowers_the_residual_of_the_true_model(u_period):
     stds = {}
     for ls in (False, True):
         bank = SynchronousBank([_Flat(0.0)], None, u_period, (540.0,), n_avg=4,
-                               remove_harmonics=ls)
+                               remove_harmonics=ls, ls_guard_hz=0.0)
         bank.set_speed(np.array([0]), np.array([speed]))
         out = [bank.step(b[None])[0].max() for b in y.reshape(12, N, 4)]
         stds[ls] = max(out[3:])  # full windows (one block alone: plain average)
@@ -234,7 +238,7 @@ def test_remove_speed_harmonics_keeps_the_periodic_part(u_period):
 
 def test_pipeline_cache_key_bumped():
     src = importlib.import_module("detectors.pipeline")
-    assert "|v5" in inspect.getsource(src.build_default_extractor)
+    assert "|v7" in inspect.getsource(src.build_default_extractor)
 
 
 def test_new_test_signal_keeps_the_speeds(u_period):
