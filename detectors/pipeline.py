@@ -15,9 +15,7 @@ Fitting (:meth:`FeatureExtractor.fit`) uses what a rig records:
    independent broadband noise on all four axes, identified by SIPCA with validated
    order and ``B``, ``D`` by least squares on the full-rate record.
 2. **Balancing filter** (:func:`detectors.balancing.design_noise_balancing_filter`)
-   from the block-to-block noise of the monitoring records after removing the speed
-   harmonics (:func:`detectors.synchronous.remove_speed_harmonics`; the bank removes
-   them by least squares too): the residual noise is
+   from the block-to-block noise of the monitoring records: the residual noise is
    equally strong in every band (the identification's output-error weighting stays the
    model-based :func:`detectors.balancing.design_balancing_filter`).
 3. **Significant frequencies** (:func:`detectors.significant.select_frequencies`) from
@@ -55,7 +53,6 @@ from detectors.identification import identify_experiment
 from detectors.multimodel import residual_power
 from detectors.significant import select_frequencies
 from detectors.statespace import DiscreteStateSpace
-from detectors.synchronous import remove_speed_harmonics
 from detectors.training import (
     STATES,
     candidate_tones,
@@ -258,10 +255,11 @@ class FeatureExtractor:
         models = dict(models)
         u_period = next(iter(monitoring.values()))[0][0][: c.block]
         if c.balancing == "noise":  # the identification keeps its model-based weighting
-            # the bank removes the speed harmonics by least squares: whiten what is left
-            recs = [remove_speed_harmonics(y, c.block, c.speed_rpm, c.fs)
-                    for rs in monitoring.values() for _, y in rs]
-            W = design_noise_balancing_filter(recs, u_period, c.speed_rpm, c.fs, c.band)
+            # on the raw records (leakage included): measured better for the environment's
+            # detectors than on records with the harmonics removed
+            # (detectors.synchronous.remove_speed_harmonics; docs/paper_reproduction.md)
+            W = design_noise_balancing_filter([y for rs in monitoring.values() for _, y in rs],
+                                              u_period, c.speed_rpm, c.fs, c.band)
         elif c.balancing != "model":
             raise ValueError(f"PipelineConfig.balancing must be 'noise' or 'model', "
                              f"got {c.balancing!r}")
@@ -384,7 +382,7 @@ def build_default_extractor(rig: object, config: PipelineConfig | None = None,
 
     params = get_rig(rig) if isinstance(rig, str) else rig
     cfg = PipelineConfig() if config is None else config
-    tag = f"{params!r}|{cfg.key()}|{n_blocks}|{tuple(seeds)}|v7"  # v7: harmonic LS + guard band
+    tag = f"{params!r}|{cfg.key()}|{n_blocks}|{tuple(seeds)}|v8"  # v8: harmonic LS + guard band
     path = cache_dir() / f"extractor_{hashlib.sha256(tag.encode()).hexdigest()[:24]}.npz"
     if use_cache and path.exists():
         try:

@@ -272,7 +272,8 @@ def remove_speed_harmonics(y: FloatArray, n: int, speed_rpm: float, fs: float = 
 
     Least squares of the record on ``h f_1`` sinusoids (continuous phase) jointly with
     an arbitrary block-periodic part (period ``n``): the residual noise that the bank's
-    LS spectra see, from which the pipeline designs the noise balancing filter.
+    LS spectra see. (The pipeline designs the noise balancing filter on the raw records:
+    on these it did worse, docs/paper_reproduction.md.)
 
     Parameters
     ----------

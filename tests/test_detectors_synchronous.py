@@ -238,7 +238,7 @@ def test_remove_speed_harmonics_keeps_the_periodic_part(u_period):
 
 def test_pipeline_cache_key_bumped():
     src = importlib.import_module("detectors.pipeline")
-    assert "|v7" in inspect.getsource(src.build_default_extractor)
+    assert "|v8" in inspect.getsource(src.build_default_extractor)
 
 
 def test_new_test_signal_keeps_the_speeds(u_period):
