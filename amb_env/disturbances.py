@@ -269,6 +269,16 @@ class DisturbanceGenerator:
         """
         return generate_batch([self], n_samples, start_sample)[0]
 
+    def generate_into(self, out: np.ndarray, start_sample: int | None = None) -> np.ndarray:
+        """:meth:`generate` into ``out`` (n_samples, 6) float64, any strides (e.g. the
+        disturbance columns of a simulator input block); returns ``out``."""
+        start = self.position if start_sample is None else int(start_sample)
+        self.seek(start)
+        _generate_run(self.rng, out, self.sos, self.zi[0], self.gain, start, self.omega / self.fs,
+                      self.rotation, self.periodic_coefficients)
+        self.position += out.shape[0]
+        return out
+
     def seek(self, start_sample: int) -> None:
         """Move the random stream to ``start_sample`` (rewind, or draw and discard)."""
         if start_sample < self.position:
@@ -290,8 +300,8 @@ def generate_batch(gens: list[DisturbanceGenerator], n_samples: int,
 
     Run ``r`` equals ``gens[r].generate(n_samples, start_sample)``: each run is one pass of
     a numba kernel over its own stream (draws, hydraulic low-pass, gains, periodic parts).
-    ``out`` (C-contiguous float64 of that shape) is filled and returned instead of a new
-    array (saves the allocation of large chunks).
+    ``out`` (float64 of that shape, any strides) is filled and returned instead of a new
+    array.
     """
     runs = len(gens)
     starts = {g.position if start_sample is None else int(start_sample) for g in gens}
@@ -301,11 +311,8 @@ def generate_batch(gens: list[DisturbanceGenerator], n_samples: int,
     shape = (runs, n_samples, N_DISTURBANCES)
     if out is None:
         out = np.empty(shape)
-    elif out.shape != shape or out.dtype != np.float64 or not out.flags.c_contiguous:
-        raise ValueError(f"generate_batch: out must be C-contiguous float64 of shape {shape}")
+    elif out.shape != shape or out.dtype != np.float64:
+        raise ValueError(f"generate_batch: out must be float64 of shape {shape}")
     for r, g in enumerate(gens):
-        g.seek(start)
-        _generate_run(g.rng, out[r], g.sos, g.zi[0], g.gain, start, g.omega / g.fs, g.rotation,
-                      g.periodic_coefficients)
-        g.position += n_samples
+        g.generate_into(out[r], start)
     return out

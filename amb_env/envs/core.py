@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from amb_env.channels import FAULT_STATES, IDX_CURR, IDX_DISP, INPUTS
-from amb_env.disturbances import DisturbanceConfig, DisturbanceGenerator, generate_batch
+from amb_env.disturbances import DisturbanceConfig, DisturbanceGenerator
 from amb_env.envs.config import EnvConfig
 from amb_env.modal import DiscreteModalModel
 from amb_env.rig_simulator import plant_schedule
@@ -30,7 +30,6 @@ from amb_env.variants import REFERENCE, build_variants, grid_keys
 
 BLOCK = 500
 FS = 10_000.0
-DIST_CHUNK = 8  # blocks of disturbances generated at once
 
 
 @dataclass
@@ -85,10 +84,6 @@ class PumpBatch:
         self._steady: dict[tuple[int, int], np.ndarray] = {}
         self._events = np.zeros((self.n_runs, 4))  # state index, severity, onset [s], ramp [s]
         self._speed = np.zeros(self.n_runs)
-        # disturbance chunks of every run (one array, reused), valid up to sample _dist_end
-        self._dist_buf = np.zeros((self.n_runs, DIST_CHUNK * BLOCK, 6))
-        self._dist_end = np.full(self.n_runs, -1, dtype=np.int64)
-        self._dist_scratch = np.empty_like(self._dist_buf)  # leading rows: one chunk's runs
         self.episodes: list[EpisodeState | None] = [None] * self.n_runs
         self.position = np.zeros(self.n_runs, dtype=np.int64)
         self._last_switch = np.full(self.n_runs, -1, dtype=np.int64)  # last switch sample per run
@@ -139,7 +134,6 @@ class PumpBatch:
             models = np.array([self.index[sc.speed_rpm, key] for _, key in sched], np.int64)
             seed = int(rng.integers(2**63))
             gen = DisturbanceGenerator(self.params, op, self.dist_cfg, seed, FS)
-            self._dist_end[r] = -1
             self.episodes[r] = EpisodeState(sc, op, gen, np.array([k for k, _ in sched], np.int64), models)
             e = sc.events[0] if sc.events else None
             self._events[r] = (0, 0, 0, 0) if e is None else (FAULT_STATES.index(e.state), e.severity,
@@ -185,24 +179,11 @@ class PumpBatch:
         return dict(**signals, **truth)
 
     def _disturbances(self, sel: np.ndarray, out: np.ndarray) -> None:
-        """Write the next block of disturbances of runs ``sel`` into ``out`` (runs, 500, 6).
-
-        Generated ``DIST_CHUNK`` blocks at a time, vectorised over the runs that are at
-        the same sample, and served block by block (the streams are sequential, so the
-        values are the same as block-wise generation).
+        """Write the next block of disturbances of runs ``sel`` into ``out`` (runs, 500, 6),
+        straight from each run's generator (one numba pass per run, no intermediate buffer).
         """
-        pos = self.position[sel]
-        need = np.flatnonzero(pos >= self._dist_end[sel])
-        n_chunk = DIST_CHUNK * BLOCK
-        for k0 in np.unique(pos[need]):
-            group = sel[need[pos[need] == k0]]
-            chunk = generate_batch([self.episodes[r].disturbances for r in group], n_chunk, int(k0),
-                                   out=self._dist_scratch[: group.size])
-            self._dist_buf[group] = chunk
-            self._dist_end[group] = int(k0) + n_chunk
-        off = pos - (self._dist_end[sel] - n_chunk)  # (runs,) start of the block in the chunk
-        for j, r in enumerate(sel):  # slices: cheaper than one fancy-index gather here
-            out[j] = self._dist_buf[r, off[j] : off[j] + BLOCK]
+        for j, r in enumerate(sel):
+            self.episodes[r].disturbances.generate_into(out[j], int(self.position[r]))
 
     def _truth(self, sel: np.ndarray, t_end: np.ndarray) -> dict[str, np.ndarray]:
         """Ground truth at ``t_end`` [s] of runs ``sel`` (single-event scenarios).
