@@ -15,7 +15,8 @@ Fitting (:meth:`FeatureExtractor.fit`) uses what a rig records:
    independent broadband noise on all four axes, identified by SIPCA with validated
    order and ``B``, ``D`` by least squares on the full-rate record.
 2. **Balancing filter** (:func:`detectors.balancing.design_noise_balancing_filter`)
-   from the block-to-block noise of the monitoring records: the residual noise is
+   from the block-to-block noise of the monitoring records, after removing the speed
+   harmonics as the bank does (``PipelineConfig.noise_records``): the residual noise is
    equally strong in every band (the identification's output-error weighting stays the
    model-based :func:`detectors.balancing.design_balancing_filter`).
 3. **Significant frequencies** (:func:`detectors.significant.select_frequencies`) from
@@ -53,6 +54,7 @@ from detectors.identification import identify_experiment
 from detectors.multimodel import residual_power
 from detectors.significant import select_frequencies
 from detectors.statespace import DiscreteStateSpace
+from detectors.synchronous import remove_speed_harmonics
 from detectors.training import (
     STATES,
     candidate_tones,
@@ -105,6 +107,14 @@ class PipelineConfig:
         flattens the identified reference model's response
         (:func:`detectors.balancing.design_balancing_filter`, the identification's
         weighting filter).
+    noise_records : {"harmonic_free", "raw"}
+        Records the ``"noise"`` design whitens: ``"harmonic_free"`` (default) the
+        monitoring records minus their speed harmonics
+        (:func:`detectors.synchronous.remove_speed_harmonics`), i.e. the residual noise
+        the bank sees after its own harmonic least squares (the consistent design; rig A
+        ``multimodel_block_accuracy`` 0.997 at 4 blocks), or ``"raw"`` (leakage
+        included; measured better for the environment's ``ci_multi_model`` baseline on
+        rig A, 0.851 vs 0.795, but 0.990 in ``reproduce_paper``).
     """
 
     fs: float = 10_000.0
@@ -119,6 +129,7 @@ class PipelineConfig:
     speed_rpm: float = 2500.0
     mm_features: str = "power"
     balancing: str = "noise"
+    noise_records: str = "harmonic_free"
 
     def key(self) -> str:
         """Stable JSON of the settings."""
@@ -255,11 +266,13 @@ class FeatureExtractor:
         models = dict(models)
         u_period = next(iter(monitoring.values()))[0][0][: c.block]
         if c.balancing == "noise":  # the identification keeps its model-based weighting
-            # on the raw records (leakage included): measured better for the environment's
-            # detectors than on records with the harmonics removed
-            # (detectors.synchronous.remove_speed_harmonics; docs/paper_reproduction.md)
-            W = design_noise_balancing_filter([y for rs in monitoring.values() for _, y in rs],
-                                              u_period, c.speed_rpm, c.fs, c.band)
+            recs = [y for rs in monitoring.values() for _, y in rs]
+            if c.noise_records == "harmonic_free":  # what the bank's residual keeps
+                recs = [remove_speed_harmonics(y, c.block, c.speed_rpm, c.fs) for y in recs]
+            elif c.noise_records != "raw":
+                raise ValueError(f"PipelineConfig.noise_records must be 'harmonic_free' or 'raw', "
+                                 f"got {c.noise_records!r}")
+            W = design_noise_balancing_filter(recs, u_period, c.speed_rpm, c.fs, c.band)
         elif c.balancing != "model":
             raise ValueError(f"PipelineConfig.balancing must be 'noise' or 'model', "
                              f"got {c.balancing!r}")
@@ -309,7 +322,7 @@ class FeatureExtractor:
         with np.load(path) as z:
             meta = json.loads(str(z["meta"]))
             # files from before these fields: log features, model-based filter
-            c = {"mm_features": "log", "balancing": "model", **meta["config"]}
+            c = {"mm_features": "log", "balancing": "model", "noise_records": "raw", **meta["config"]}
             cfg = PipelineConfig(**{**c, "band": tuple(c["band"]), "orders": tuple(c["orders"])})
             models = {s: DiscreteStateSpace(*(z[f"m{i}_{k}"] for k in "ABCD"), 1 / cfg.fs)
                       for i, s in enumerate(meta["states"])}
@@ -382,7 +395,7 @@ def build_default_extractor(rig: object, config: PipelineConfig | None = None,
 
     params = get_rig(rig) if isinstance(rig, str) else rig
     cfg = PipelineConfig() if config is None else config
-    tag = f"{params!r}|{cfg.key()}|{n_blocks}|{tuple(seeds)}|v8"  # v8: harmonic LS + guard band
+    tag = f"{params!r}|{cfg.key()}|{n_blocks}|{tuple(seeds)}|v9"  # v9: noise_records
     path = cache_dir() / f"extractor_{hashlib.sha256(tag.encode()).hexdigest()[:24]}.npz"
     if use_cache and path.exists():
         try:
