@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import importlib
-import inspect
 
 import numpy as np
 import pytest
@@ -236,9 +235,12 @@ def test_remove_speed_harmonics_keeps_the_periodic_part(u_period):
     np.testing.assert_array_equal(remove_speed_harmonics(p, N, float("nan"), FS), p)
 
 
-def test_pipeline_cache_key_bumped():
-    src = importlib.import_module("detectors.pipeline")
-    assert "|v8" in inspect.getsource(src.build_default_extractor)
+def test_pipeline_cache_key_separates_filter_designs():
+    """Extractors fitted with different balancing-noise records never share a cache file."""
+    pipeline = importlib.import_module("detectors.pipeline")
+    keys = {pipeline.PipelineConfig(noise_records=r).key() for r in ("harmonic_free", "raw")}
+    assert len(keys) == 2
+    assert pipeline.PipelineConfig().noise_records == "harmonic_free"
 
 
 def test_new_test_signal_keeps_the_speeds(u_period):
