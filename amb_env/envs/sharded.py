@@ -1,14 +1,13 @@
-"""Native vector environment sharded over worker processes (``num_workers`` > 1).
+"""Native vector environment sharded over processes (``num_workers`` > 1).
 
 ``gym.make_vec("amb_env/AMBPump-v0", num_envs=N, vectorization_mode="vector_entry_point",
-num_workers=W)`` splits the ``N`` sub-environments into ``W`` contiguous shards. Every
-shard is an :class:`~amb_env.envs.vector.AMBPumpVectorEnv` in its own process (one
-batched simulation per shard and step), so the shards step in parallel on ``W`` cores.
-Sub-environment ``i`` still gets seed ``s + i`` and gives exactly the trajectory of a
-single ``AMBPump-v0`` reset with ``s + i``; the result does not depend on ``W``.
-
-Per step only actions go out and observations, rewards and infos come back (a few kB),
-so the cost of the pipes is small next to the simulation of a shard.
+num_workers=W)`` splits the ``N`` sub-environments into ``W`` contiguous shards, each an
+:class:`~amb_env.envs.vector.AMBPumpVectorEnv` (one batched simulation per shard and
+step). Shard 0 runs in the calling process, shards 1 .. W-1 in worker processes, so the
+shards step in parallel on ``W`` cores and the caller's own shard hides the pipes'
+wake-up latency (measured on this VM: about 1.6 ms per round trip, a third of a 32-env
+step). Sub-environment ``i`` still gets seed ``s + i`` and gives exactly the trajectory of
+a single ``AMBPump-v0`` reset with ``s + i``; the result does not depend on ``W``.
 """
 
 from __future__ import annotations
@@ -67,7 +66,8 @@ class ShardedVectorEnv(gym.vector.VectorEnv):
     num_envs : int
         Total number of sub-environments.
     num_workers : int
-        Worker processes (at most ``num_envs``); one per core is the useful maximum.
+        Shards (at most ``num_envs``): this process plus ``num_workers - 1`` worker
+        processes; one per core is the useful maximum.
     **kwargs
         The environment's kwargs (:class:`~amb_env.envs.config.EnvConfig`).
     """
@@ -85,7 +85,7 @@ class ShardedVectorEnv(gym.vector.VectorEnv):
         # user's main module, which breaks scripts without a ``__main__`` guard
         ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
         self._conns, self._procs = [], []
-        for size in self.sizes:
+        for size in self.sizes[1:]:
             parent, child = ctx.Pipe()
             proc = ctx.Process(target=_worker, args=(child, size, kwargs), daemon=True)
             proc.start()
@@ -93,8 +93,16 @@ class ShardedVectorEnv(gym.vector.VectorEnv):
             self._conns.append(parent)
             self._procs.append(proc)
         self._closed = False
-        spaces = self._gather()
-        self.single_observation_space, self.single_action_space = spaces[0]
+        from amb_env.envs.vector import AMBPumpVectorEnv
+
+        try:  # shard 0, here, built while the workers build theirs
+            self._local = AMBPumpVectorEnv(num_envs=self.sizes[0], **kwargs)
+        except Exception:
+            self.close(terminate=True)
+            raise
+        self._gather()
+        self.single_observation_space = self._local.single_observation_space
+        self.single_action_space = self._local.single_action_space
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
 
@@ -116,16 +124,16 @@ class ShardedVectorEnv(gym.vector.VectorEnv):
             seeds = list(seed)
         else:
             seeds = [None if seed is None else seed + i for i in range(self.num_envs)]
-        for w, conn in enumerate(self._conns):
+        for w, conn in enumerate(self._conns, start=1):
             conn.send(("reset", dict(seed=seeds[self.offsets[w] : self.offsets[w + 1]], options=options)))
-        parts = self._gather()
+        parts = [self._local.reset(seed=seeds[: self.offsets[1]], options=options), *self._gather()]
         return _concat_obs([p[0] for p in parts]), _concat_infos([p[1] for p in parts], self.sizes)
 
     def step(self, actions):
         a = np.asarray(actions).reshape(self.num_envs)
-        for w, conn in enumerate(self._conns):
+        for w, conn in enumerate(self._conns, start=1):
             conn.send(("step", a[self.offsets[w] : self.offsets[w + 1]]))
-        parts = self._gather()
+        parts = [self._local.step(a[: self.offsets[1]]), *self._gather()]
         obs = _concat_obs([p[0] for p in parts])
         reward, terminated, truncated = (np.concatenate([p[k] for p in parts]) for k in (1, 2, 3))
         return obs, reward, terminated, truncated, _concat_infos([p[4] for p in parts], self.sizes)
@@ -135,6 +143,8 @@ class ShardedVectorEnv(gym.vector.VectorEnv):
         if getattr(self, "_closed", True):
             return
         self._closed = True
+        if getattr(self, "_local", None) is not None:
+            self._local.close()
         for conn, proc in zip(self._conns, self._procs, strict=True):
             if not terminate and proc.is_alive():
                 try:
