@@ -30,6 +30,7 @@ from amb_env.variants import REFERENCE, build_variants, grid_keys
 
 BLOCK = 500
 FS = 10_000.0
+DIST_CHUNK = 8  # blocks of disturbances generated per call
 
 
 @dataclass
@@ -86,6 +87,8 @@ class PumpBatch:
         self._speed = np.zeros(self.n_runs)
         self.episodes: list[EpisodeState | None] = [None] * self.n_runs
         self.position = np.zeros(self.n_runs, dtype=np.int64)
+        self._dist_buf = np.zeros((self.n_runs, DIST_CHUNK * BLOCK, 6))  # per-run chunk
+        self._dist_end = np.full(self.n_runs, -1, dtype=np.int64)  # chunk valid below this sample
         self._last_switch = np.full(self.n_runs, -1, dtype=np.int64)  # last switch sample per run
 
     def set_test_block(self, test_block: np.ndarray) -> None:
@@ -142,6 +145,7 @@ class PumpBatch:
             m0 = int(models[0])
             self.sim.reset(runs=[r], state=self._steady_state(m0)[None, :], model_index=m0)
             self.position[r] = 0
+            self._dist_end[r] = -1
             self._last_switch[r] = int(sched[-1][0]) if len(sched) > 1 else -1
 
     def _steady_state(self, m: int) -> np.ndarray:
@@ -179,11 +183,21 @@ class PumpBatch:
         return dict(**signals, **truth)
 
     def _disturbances(self, sel: np.ndarray, out: np.ndarray) -> None:
-        """Write the next block of disturbances of runs ``sel`` into ``out`` (runs, 500, 6),
-        straight from each run's generator (one numba pass per run, no intermediate buffer).
+        """Write the next block of disturbances of runs ``sel`` into ``out`` (runs, 500, 6).
+
+        Each run's generator fills ``DIST_CHUNK`` blocks at once (one numba call per run
+        and chunk: the call overhead, ~20 us, is larger than a block's work), served block
+        by block. The values depend on the absolute sample index only, so chunking does
+        not change them.
         """
+        pos = self.position[sel]
+        n_chunk = DIST_CHUNK * BLOCK
         for j, r in enumerate(sel):
-            self.episodes[r].disturbances.generate_into(out[j], int(self.position[r]))
+            if pos[j] >= self._dist_end[r]:
+                self.episodes[r].disturbances.generate_into(self._dist_buf[r], int(pos[j]))
+                self._dist_end[r] = pos[j] + n_chunk
+            off = int(pos[j] - (self._dist_end[r] - n_chunk))
+            out[j] = self._dist_buf[r, off : off + BLOCK]
 
     def _truth(self, sel: np.ndarray, t_end: np.ndarray) -> dict[str, np.ndarray]:
         """Ground truth at ``t_end`` [s] of runs ``sel`` (single-event scenarios).
