@@ -9,6 +9,8 @@ Usage: ``python scripts/bench_env.py [--json] [--steps N] [--num-envs 64] [--rig
   num_workers=W)`` with ``num_envs`` sub-environments in ``W`` worker processes (default one
   per core, at most 2), total env-steps/s; median of 5 repeats.
   ``vector_env_steps_per_s_in_process`` is the same with ``num_workers=1``.
+* ``vector_env_step_ms``: percentiles and mean of the per-step wall time [ms] over 300
+  steps after 30 warm-up steps (same env as above).
 * ``sync_vector_env_steps_per_s``: the same through Gymnasium's ``SyncVectorEnv`` (the named
   peer: what a user gets without the native vector env), and the same-run ratio.
 * ``construct_s``: time of the first ``gym.make`` in a fresh process, with an empty model
@@ -76,6 +78,28 @@ def vector_rate(rig: str, num_envs: int, steps: int, mode: str, repeats: int = 5
     return float(np.median(rates))
 
 
+def vector_step_ms(rig: str, num_envs: int, num_workers: int, steps: int = 300, warmup: int = 30) -> dict:
+    """Per-step wall time of the native vector env [ms]: percentiles over ``steps`` steps
+    after ``warmup`` (shows the steady step apart from the periodic chunked noise
+    generation and the synchronous autoresets, which the mean includes)."""
+    import gymnasium as gym
+
+    venv = gym.make_vec("amb_env/AMBPump-v0", num_envs=num_envs, vectorization_mode="vector_entry_point",
+                        rig=rig, num_workers=num_workers)
+    venv.reset(seed=0)
+    a = np.zeros(num_envs, dtype=np.int64)
+    for _ in range(warmup):
+        venv.step(a)
+    t = np.empty(steps)
+    for k in range(steps):
+        t0 = time.perf_counter()
+        venv.step(a)
+        t[k] = time.perf_counter() - t0
+    venv.close()
+    return {"p10": float(np.percentile(t, 10) * 1e3), "median": float(np.median(t) * 1e3),
+            "p90": float(np.percentile(t, 90) * 1e3), "mean": float(t.mean() * 1e3)}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--json", action="store_true")
@@ -97,6 +121,8 @@ def main(argv: list[str] | None = None) -> int:
     print("timing native vector env, in-process ...", file=sys.stderr)
     native_1 = (native if args.num_workers == 1 else
                 vector_rate(args.rig, args.num_envs, vec_steps, "vector_entry_point", num_workers=1))
+    print("per-step times of the native vector env ...", file=sys.stderr)
+    step_ms = vector_step_ms(args.rig, args.num_envs, args.num_workers)
     print("timing SyncVectorEnv ...", file=sys.stderr)
     sync = vector_rate(args.rig, args.num_envs, max(3, vec_steps // 4), "sync", repeats=3)
     out = {
@@ -104,6 +130,7 @@ def main(argv: list[str] | None = None) -> int:
         "vector_env_steps_per_s": native,
         "vector_env_steps_per_s_in_process": native_1,
         "num_workers": args.num_workers,
+        "vector_env_step_ms": step_ms,
         "sync_vector_env_steps_per_s": sync,
         "ratio_native_vs_sync": native / sync,
         "num_envs": args.num_envs,
