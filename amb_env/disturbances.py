@@ -29,8 +29,9 @@ absolute sample index, so ``generate(1000)`` equals ``generate(500)`` followed b
 
 The periodic parts are evaluated as ``e^{j Omega t_k} = e^{j Omega t_a} e^{j Omega (t_k -
 t_a)}`` with an anchor ``t_a`` every :data:`ANCHOR` samples (``cos``/``sin`` once per
-anchor, a per-run table for the rotation within): a function of ``k`` alone, about 10x
-cheaper than ``cos``/``sin`` per sample, and within 1e-15 of them.
+anchor, a per-run table for the rotation within): a function of ``k`` alone, with
+``cos``/``sin`` evaluated once per anchor instead of per sample; it agrees with direct
+evaluation to the rounding of the phase argument (1.1e-13 relative over 20 000 samples).
 """
 
 from __future__ import annotations

@@ -147,16 +147,21 @@ def test_well_conditioned_at_four_blocks_not_at_one(u_period):
         np.testing.assert_array_equal(bank._weights[0] > 0, p.keep & guard)
 
 
-@pytest.mark.parametrize("speed", [0.0, -1.0, float("nan")])
-def test_unknown_speed_falls_back_to_plain_average(u_period, speed):
-    rng = np.random.default_rng(4)
-    bank = _bank(u_period)
+def _assert_plain_average(bank, speed: float, rng) -> None:
+    """At ``speed`` the bank has no LS plan and returns the plain 4-block spectrum average."""
     bank.set_speed(np.array([0]), np.array([speed]))
     assert bank.ls_plan(0) is None
     y = rng.standard_normal((6 * N, 4))
     X, _ = _run(bank, y)
     blocks = np.fft.rfft(y.reshape(6, N, 4), axis=1)[:, bank.bins]
     np.testing.assert_allclose(X[-1], blocks[2:].mean(axis=0), rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("speed", [0.0, -1.0, float("nan")])
+def test_unknown_speed_falls_back_to_plain_average(u_period, speed):
+    rng = np.random.default_rng(4)
+    bank = _bank(u_period)
+    _assert_plain_average(bank, speed, rng)
     fb = bank.f[bank.bins]
     expect = np.ones(fb.size, bool)
     if np.isfinite(speed):
@@ -168,12 +173,7 @@ def test_unknown_speed_falls_back_to_plain_average(u_period, speed):
 def test_disabled_matches_previous_behaviour(u_period):
     rng = np.random.default_rng(5)
     bank = _bank(u_period, remove_harmonics=False)
-    bank.set_speed(np.array([0]), np.array([2500.0]))
-    assert bank.ls_plan(0) is None
-    y = rng.standard_normal((6 * N, 4))
-    X, _ = _run(bank, y)
-    blocks = np.fft.rfft(y.reshape(6, N, 4), axis=1)[:, bank.bins]
-    np.testing.assert_allclose(X[-1], blocks[2:].mean(axis=0), rtol=1e-12, atol=1e-12)
+    _assert_plain_average(bank, 2500.0, rng)
     fb = bank.f[bank.bins]
     assert np.all((bank._weights[0] > 0) == np.all(
         [np.abs(fb - h * 2500 / 60) > 25.0 for h in (1, 2, 3)], axis=0))

@@ -152,6 +152,22 @@ def test_each_disturbance_switches_off(off):
     assert np.all(only[off][:, 2:] == 0) if cols == slice(0, 2) else np.all(only[off][:, :2] == 0)
 
 
+def test_periodic_disturbances_match_scipy_and_direct_trig():
+    """The one-pass kernel (anchored phasor, numba draws, SOS in the loop) against an
+    independent build: numpy's own draws, scipy.signal.sosfilt and cos/sin per sample."""
+    import scipy.signal
+
+    p, op = rig("A"), OperatingPoint(2500.0, 18.0)
+    x = DisturbanceGenerator(p, op, DisturbanceConfig(), 3).generate(20000, 0)
+    g = DisturbanceGenerator(p, op, DisturbanceConfig(), 3)
+    w = g.rng.standard_normal((20000, 6))
+    w[:, :2] = scipy.signal.sosfilt(g.sos, w[:, :2], axis=0)
+    th = g.omega * np.arange(20000) / g.fs
+    c, s = np.cos(th), np.sin(th)
+    ref = w * g.gain + np.stack([c, s, c * c - s * s, 2 * c * s], axis=1) @ g.periodic_coefficients
+    assert np.all(np.abs(x - ref).max(axis=0) <= 2e-13 * np.abs(ref).max(axis=0))  # per channel
+
+
 def test_disturbance_levels_and_block_continuity():
     p, op = rig("A"), OperatingPoint(2500.0, 18.0)
     gen = DisturbanceGenerator(p, op, DisturbanceConfig(unbalance=False, runout=False), 1)

@@ -5,9 +5,9 @@ num_workers=W)`` splits the ``N`` sub-environments into ``W`` contiguous shards,
 :class:`~amb_env.envs.vector.AMBPumpVectorEnv` (one batched simulation per shard and
 step). Shard 0 runs in the calling process, shards 1 .. W-1 in worker processes, so the
 shards step in parallel on ``W`` cores and the caller's own shard hides the pipes'
-wake-up latency (measured on this VM: about 1.6 ms per round trip, a third of a 32-env
-step). Sub-environment ``i`` still gets seed ``s + i`` and gives exactly the trajectory of
-a single ``AMBPump-v0`` reset with ``s + i``; the result does not depend on ``W``.
+wake-up latency. Sub-environment ``i`` still gets seed ``s + i`` and gives exactly the
+trajectory of a single ``AMBPump-v0`` reset with ``s + i``; the result does not depend
+on ``W``.
 """
 
 from __future__ import annotations
