@@ -281,10 +281,6 @@ class BlockSimulator:
                 start = cut
         return y
 
-    def _advance(self, u: np.ndarray) -> np.ndarray:
-        """Advance all runs through the contiguous input ``u`` without switching."""
-        return self._advance_runs(u, None)
-
     def _advance_runs(self, u: np.ndarray, runs: np.ndarray | None) -> np.ndarray:
         """Advance ``runs`` (all if ``None``) through ``u``: stacked products and the scan,
         ``chunk_runs`` runs at a time so that the work buffer stays in cache.
