@@ -3,11 +3,19 @@
 ``gym.make_vec("amb_env/AMBPump-v0", num_envs=N, vectorization_mode="vector_entry_point",
 num_workers=W)`` splits the ``N`` sub-environments into ``W`` contiguous shards, each an
 :class:`~amb_env.envs.vector.AMBPumpVectorEnv` (one batched simulation per shard and
-step). Shard 0 runs in the calling process, shards 1 .. W-1 in worker processes, so the
-shards step in parallel on ``W`` cores and the caller's own shard hides the pipes'
-wake-up latency. Sub-environment ``i`` still gets seed ``s + i`` and gives exactly the
-trajectory of a single ``AMBPump-v0`` reset with ``s + i``; the result does not depend
-on ``W``.
+step). Shard 0 runs in the calling process, shards 1 .. W-1 in worker processes.
+Sub-environment ``i`` still gets seed ``s + i`` and gives exactly the trajectory of a
+single ``AMBPump-v0`` reset with ``s + i``; the result does not depend on ``W``.
+
+Workers run ahead. The diagnosis (the action) only sets the reward: it never acts on
+the plant. So a worker does not wait for the actions: after a reset it simulates up to
+``depth`` blocks ahead of the caller (:meth:`AMBPumpVectorEnv.advance`), and each
+``step`` of the caller grants it one block more (a ``"credit"``). The caller computes the
+workers' rewards from the actions and the ground truth of their previous blocks. The
+shards thus step in parallel without waiting on each other every block, and the worker
+keeps simulating while the caller's policy chooses the next actions. Every answer
+carries the reset count (``epoch``), so that blocks computed ahead before a ``reset``
+are dropped.
 """
 
 from __future__ import annotations
@@ -22,33 +30,50 @@ from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
 
-def _worker(conn, num_envs: int, kwargs: dict) -> None:
-    """Serve one shard: commands ``(name, payload)`` in, ``("ok"|"error", value)`` out."""
+def _worker(conn, num_envs: int, kwargs: dict, depth: int) -> None:
+    """Serve one shard (protocol in the module docstring).
+
+    Commands in: ``("reset", payload)``, ``("credit", None)``, ``("close", None)``.
+    Answers out: ``(status, epoch, value)`` with status ``"ok"`` or ``"error"``.
+    """
     try:
         from amb_env.envs.vector import AMBPumpVectorEnv
 
         env = AMBPumpVectorEnv(num_envs=num_envs, **kwargs)
-        conn.send(("ok", (env.single_observation_space, env.single_action_space)))
+        conn.send(("ok", 0, (env.single_observation_space, env.single_action_space)))
     except Exception as exc:  # construction errors (bad kwargs) go to the parent as they are
-        conn.send(("error", (exc, traceback.format_exc())))
+        conn.send(("error", 0, (exc, traceback.format_exc())))
         conn.close()
         return
+    epoch, budget = 0, 0  # budget: blocks the parent has room for
     while True:
+        if budget > 0 and not conn.poll():
+            try:
+                conn.send(("ok", epoch, env.advance()))
+            except Exception as exc:
+                conn.send(("error", epoch, (exc, traceback.format_exc())))
+                budget = 0
+                continue
+            budget -= 1
+            continue
         try:
             name, payload = conn.recv()
         except (EOFError, OSError):  # the parent went away: stop quietly
             break
-        try:
-            if name == "step":
-                conn.send(("ok", env.step(payload)))
-            elif name == "reset":
-                conn.send(("ok", env.reset(**payload)))
-            elif name == "close":
-                env.close()
-                conn.send(("ok", None))
-                break
-        except Exception as exc:
-            conn.send(("error", (exc, traceback.format_exc())))
+        if name == "credit":
+            budget += 1
+        elif name == "reset":
+            epoch = payload.pop("epoch")
+            try:
+                conn.send(("ok", epoch, env.reset(**payload)))
+                budget = depth
+            except Exception as exc:
+                conn.send(("error", epoch, (exc, traceback.format_exc())))
+                budget = 0
+        elif name == "close":
+            env.close()
+            conn.send(("ok", epoch, None))
+            break
     conn.close()
 
 
@@ -68,17 +93,21 @@ class ShardedVectorEnv(gym.vector.VectorEnv):
     num_workers : int
         Shards (at most ``num_envs``): this process plus ``num_workers - 1`` worker
         processes; one per core is the useful maximum.
+    depth : int
+        Blocks a worker may compute ahead of the caller (>= 1).
     **kwargs
         The environment's kwargs (:class:`~amb_env.envs.config.EnvConfig`).
     """
 
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
 
-    def __init__(self, num_envs: int, num_workers: int, **kwargs: Any) -> None:
+    def __init__(self, num_envs: int, num_workers: int, depth: int = 2, **kwargs: Any) -> None:
         if not (isinstance(num_workers, int) and 1 <= num_workers <= num_envs):
             raise ValueError(f"num_workers = {num_workers!r}: must be an int in 1..num_envs ({num_envs})")
+        if not (isinstance(depth, int) and depth >= 1):
+            raise ValueError(f"depth = {depth!r}: must be an int >= 1")
         kwargs.pop("render_mode", None)
-        self.num_envs = int(num_envs)
+        self.num_envs, self.depth = int(num_envs), depth
         self.sizes = shard_sizes(self.num_envs, num_workers)
         self.offsets = np.cumsum([0, *self.sizes])
         # fork where there is one (as Gymnasium's AsyncVectorEnv): spawn would re-import the
@@ -87,12 +116,13 @@ class ShardedVectorEnv(gym.vector.VectorEnv):
         self._conns, self._procs = [], []
         for size in self.sizes[1:]:
             parent, child = ctx.Pipe()
-            proc = ctx.Process(target=_worker, args=(child, size, kwargs), daemon=True)
+            proc = ctx.Process(target=_worker, args=(child, size, kwargs, depth), daemon=True)
             proc.start()
             child.close()
             self._conns.append(parent)
             self._procs.append(proc)
-        self._closed = False
+        self._closed, self._epoch = False, 0
+        self._truth: list[dict | None] = [None] * len(self._conns)  # workers' last ground truth
         from amb_env.envs.vector import AMBPumpVectorEnv
 
         try:  # shard 0, here, built while the workers build theirs
@@ -107,8 +137,14 @@ class ShardedVectorEnv(gym.vector.VectorEnv):
         self.action_space = batch_space(self.single_action_space, self.num_envs)
 
     def _gather(self) -> list:
-        """Receive one answer per worker; re-raise the first worker error here."""
-        answers = [conn.recv() for conn in self._conns]
+        """Receive one answer of the current epoch per worker (older ones, computed ahead
+        before a reset, are dropped); re-raise the first worker error here."""
+        answers = []
+        for conn in self._conns:
+            status, epoch, value = conn.recv()
+            while epoch != self._epoch:
+                status, epoch, value = conn.recv()
+            answers.append((status, value))
         for status, value in answers:
             if status == "error":
                 exc, tb = value
@@ -124,16 +160,29 @@ class ShardedVectorEnv(gym.vector.VectorEnv):
             seeds = list(seed)
         else:
             seeds = [None if seed is None else seed + i for i in range(self.num_envs)]
+        self._epoch += 1
         for w, conn in enumerate(self._conns, start=1):
-            conn.send(("reset", dict(seed=seeds[self.offsets[w] : self.offsets[w + 1]], options=options)))
+            conn.send(("reset", dict(seed=seeds[self.offsets[w] : self.offsets[w + 1]], options=options,
+                                     epoch=self._epoch)))
         parts = [self._local.reset(seed=seeds[: self.offsets[1]], options=options), *self._gather()]
+        self._truth = [info for _, info in parts[1:]]
         return _concat_obs([p[0] for p in parts]), _concat_infos([p[1] for p in parts], self.sizes)
 
     def step(self, actions):
-        a = np.asarray(actions).reshape(self.num_envs)
-        for w, conn in enumerate(self._conns, start=1):
-            conn.send(("step", a[self.offsets[w] : self.offsets[w + 1]]))
-        parts = [self._local.step(a[: self.offsets[1]]), *self._gather()]
+        from amb_env.envs.vector import add_diagnosis, check_actions, diagnosis_reward
+
+        if any(t is None for t in self._truth):
+            raise RuntimeError("ShardedVectorEnv.step before reset: call reset() first")
+        a = check_actions(actions, self.num_envs)
+        for conn in self._conns:  # room for one more block ahead
+            conn.send(("credit", None))
+        parts = [self._local.step(a[: self.offsets[1]])]
+        for w, (obs, truncated, info) in enumerate(self._gather(), start=1):
+            aw = a[self.offsets[w] : self.offsets[w + 1]]
+            reward = diagnosis_reward(self._local.cfg, self._truth[w - 1], aw)
+            self._truth[w - 1] = info
+            add_diagnosis(info, aw)
+            parts.append((obs, reward, np.zeros(aw.size, bool), truncated, info))
         obs = _concat_obs([p[0] for p in parts])
         reward, terminated, truncated = (np.concatenate([p[k] for p in parts]) for k in (1, 2, 3))
         return obs, reward, terminated, truncated, _concat_infos([p[4] for p in parts], self.sizes)
@@ -145,11 +194,13 @@ class ShardedVectorEnv(gym.vector.VectorEnv):
         self._closed = True
         if getattr(self, "_local", None) is not None:
             self._local.close()
+        self._epoch = getattr(self, "_epoch", 0) + 1
         for conn, proc in zip(self._conns, self._procs, strict=True):
             if not terminate and proc.is_alive():
                 try:
                     conn.send(("close", None))
-                    conn.recv()
+                    while conn.recv()[2] is not None:  # drop blocks computed ahead
+                        pass
                 except (BrokenPipeError, EOFError, OSError):
                     pass
             conn.close()

@@ -64,21 +64,26 @@ class AMBPumpVectorEnv(gym.vector.VectorEnv):
         return self._observe(out)
 
     def step(self, actions):
-        a = np.asarray(actions, dtype=np.int64).reshape(self.num_envs)
-        if np.any((a < 0) | (a >= len(FAULT_STATES))):
-            raise ValueError(f"actions = {actions!r}: each must be in 0..{len(FAULT_STATES) - 1}")
-        prev = self._out
-        cost = self.cfg.costs.cost(prev["state"], a, prev["time_since_onset_s"])
+        a = check_actions(actions, self.num_envs)
+        reward = diagnosis_reward(self.cfg, self._out, a)
+        obs, truncated, infos = self.advance()
+        add_diagnosis(infos, a)
+        return obs, reward, np.zeros(self.num_envs, dtype=bool), truncated, infos
+
+    def advance(self):
+        """Advance every sub-environment one block, autoresetting finished episodes.
+
+        The diagnosis never acts on the plant, so this is :meth:`step` without the action:
+        ``(obs, truncated, infos)`` (no ``"diagnosis"`` info). A sharded vector env runs
+        its workers ahead with it.
+        """
         out = self._batch.step()
         self._blocks += 1
         done = self._blocks >= self.cfg.episode_blocks
         obs, infos = self._observe(out)
-        infos["diagnosis"] = a.copy()
-        infos["_diagnosis"] = np.ones(self.num_envs, bool)
         if np.any(done):
             obs, infos = self._autoreset(np.flatnonzero(done), obs, infos)
-        terminated = np.zeros(self.num_envs, dtype=bool)
-        return obs, -cost, terminated, done.copy(), infos
+        return obs, done.copy(), infos
 
     def _autoreset(self, runs: np.ndarray, obs, infos):
         final_obs = np.empty(self.num_envs, dtype=object)
@@ -118,6 +123,27 @@ class AMBPumpVectorEnv(gym.vector.VectorEnv):
         for k in list(infos):
             infos[f"_{k}"] = np.ones(sel.size, bool)
         return obs, infos
+
+
+def check_actions(actions, num_envs: int) -> np.ndarray:
+    """The diagnoses as an int64 array of shape (num_envs,), each in 0..3."""
+    a = np.asarray(actions, dtype=np.int64).reshape(num_envs)
+    if np.any((a < 0) | (a >= len(FAULT_STATES))):
+        raise ValueError(f"actions = {actions!r}: each must be in 0..{len(FAULT_STATES) - 1}")
+    return a
+
+
+def diagnosis_reward(cfg: EnvConfig, truth: dict[str, np.ndarray], actions: np.ndarray) -> np.ndarray:
+    """Reward of the diagnoses ``actions`` of the blocks whose ground truth is ``truth``
+    (``state`` or ``state_index``, and ``time_since_onset_s``): minus the cost."""
+    state = truth["state_index"] if "state_index" in truth else truth["state"]
+    return -cfg.costs.cost(state, actions, truth["time_since_onset_s"])
+
+
+def add_diagnosis(infos: dict, actions: np.ndarray) -> None:
+    """The ``"diagnosis"`` info (and its mask) of a vector step."""
+    infos["diagnosis"] = actions.copy()
+    infos["_diagnosis"] = np.ones(actions.size, bool)
 
 
 def make_vector_env(num_envs: int = 1, num_workers: int = 1, **kwargs: Any) -> gym.vector.VectorEnv:
