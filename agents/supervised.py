@@ -1,28 +1,53 @@
-"""Supervised block classifier on the generated features, model family chosen on held-out episodes.
+"""Supervised block classifier on the generated features, with an episode filter.
 
 Candidates (``FAMILIES``), each on standardised ``multi_model`` + ``transfer_factor``:
 
 * ``"qda"``: one Gaussian per state (``QuadraticDiscriminantAnalysis``, covariance
   shrinkage ``reg_param``). Data-efficient: on rig A it needs ~100 training episodes to
   saturate, where the MLP still improves at 1000.
-* ``"mlp"``: ``MLPClassifier`` (Adam, early stopping on a random 10 % of the blocks).
+* ``"mlp"``: ``MLPClassifier`` (Adam, early stopping on a random 10 % of the blocks),
+  the mean posterior of ``N_MLP`` networks of consecutive seeds (one network's
+  posteriors vary noticeably with the seed; the filter below profits from the average).
   Better where the classes are not Gaussian (rig B) and on low-severity faults.
 * ``"qda+mlp"``: the mean of the two posteriors.
 
-:meth:`SupervisedClassifier.fit` fits every candidate on the training episodes except a
-held-out quarter (whole episodes, :func:`validation_mask`), scores each on the held-out
-blocks (block accuracy), and refits the best on all episodes. Every block of an episode is
-used, labelled with the block's true state (transitional blocks included, so the model
-also learns the feature build-up after onset).
+Episode filter
+--------------
+The block posteriors can be combined over an episode by a hidden-Markov forward filter
+(:func:`transition_matrix`, :func:`filter_step`): the state of a pump changes from
+reference to a fault at most once and the fault type never changes, so the filter carries
+the belief of the previous block through a transition prior (reference → each fault with
+probability ``onset / 3`` per block; fault → reference with probability ``reset``, which
+lets the filter leave a false alarm; no fault → fault change) and multiplies it by the
+block's scaled likelihood ``(p(state | x) / prior(state)) ** gamma``. ``gamma`` tempers the
+evidence: the 4-block averaging windows of consecutive blocks overlap, so their
+likelihoods are not independent, and the network's posteriors are not calibrated. The
+errors the filter removes are the isolated wear ↔ dry-run confusions of stationary blocks
+and of the blocks long after onset, and isolated false alarms; the price is a block of
+delay after some onsets.
 
-A short history of observations (frame stacks, first differences, stacked per-block
-posteriors) was tried and did not help on rig A: the errors left are the first blocks
-after onset and incipient (ramped) faults, where the 4-block average holds too little
-of the fault, not noise a longer history would average out.
+Fitting
+-------
+:meth:`SupervisedClassifier.fit` fits every candidate on the training episodes except a
+held-out quarter (whole episodes, :func:`validation_mask`), scores each family, unfiltered
+and with every filter setting of :data:`FILTER_GRID`, on the held-out blocks (block
+accuracy), and refits the best family on all episodes; the filter is kept only where it
+beats the unfiltered block decision. Every block of an episode is used, labelled with the
+block's true state (transitional blocks included, so the model also learns the feature
+build-up after onset).
+
+Measured on rig A (cross-validated over four folds of 600 training episodes; block
+accuracy / accuracy on the fault episodes of severity >= 0.5; the filter at the grid's
+best setting): one MLP 0.920 / 0.937, with the filter 0.926 / 0.946; three MLPs
+0.924 / 0.940, with the filter 0.927 / 0.950. A short history of observations as model
+input (frame stacks, first differences, stacked per-block posteriors), larger networks
+and gradient boosting did not help: the errors left are the first blocks after onset and
+incipient (ramped) faults, where the 4-block average holds too little of the fault.
 """
 
 from __future__ import annotations
 
+import itertools
 import warnings
 from typing import Any
 
@@ -34,7 +59,14 @@ from agents.baselines import _features
 
 FAMILIES = ("qda", "mlp", "qda+mlp")
 QDA_REG = 0.03
+#: Networks averaged in the ``"mlp"`` family of :class:`SupervisedClassifier`.
+N_MLP = 3
 DEFAULT_KEYS = ("multi_model", "transfer_factor")
+#: Episode-filter settings ``(onset, reset, gamma)`` tried by :meth:`SupervisedClassifier.fit`.
+FILTER_GRID: tuple[tuple[float, float, float], ...] = tuple(
+    itertools.product((0.01, 0.03, 0.1, 0.3), (0.01, 0.05, 0.2), (0.5, 1.0, 1.5, 2.0, 3.0)))
+#: Floor of the block posteriors in the filter's likelihoods.
+PROBA_FLOOR = 1e-12
 
 
 def episode_ids(time_s: np.ndarray) -> np.ndarray:
@@ -70,6 +102,112 @@ def validation_mask(groups: np.ndarray, fraction: float = 0.25) -> np.ndarray:
     return (np.asarray(groups) // 4) % every == every - 1
 
 
+def transition_matrix(classes: np.ndarray, onset: float, reset: float) -> np.ndarray:
+    """Transition prior of the episode filter between consecutive blocks.
+
+    Parameters
+    ----------
+    classes : ndarray of int, shape (k,)
+        Class labels in the classifier's order; label 0 is ``reference``, the others faults.
+    onset : float
+        Probability per block that a reference pump develops a fault (split equally over
+        the fault classes).
+    reset : float
+        Probability per block that a fault belief returns to reference (the plant never
+        heals; this lets the filter leave a false alarm).
+
+    Returns
+    -------
+    ndarray, shape (k, k)
+        ``A[i, j]`` = P(state j at block t | state i at block t - 1); rows sum to 1.
+    """
+    classes = np.asarray(classes)
+    ref = classes == 0
+    n_fault = int(np.count_nonzero(~ref))
+    if ref.sum() != 1 or n_fault == 0:
+        raise ValueError(f"the filter needs the reference class 0 and at least one fault class, got {classes}")
+    A = np.zeros((classes.size, classes.size))
+    A[np.ix_(ref, ~ref)] = onset / n_fault
+    A[np.ix_(ref, ref)] = 1.0 - onset
+    A[np.ix_(~ref, ref)] = reset
+    fault = np.flatnonzero(~ref)
+    A[fault, fault] = 1.0 - reset  # the fault type is kept
+    return A
+
+
+def initial_belief(classes: np.ndarray) -> np.ndarray:
+    """Belief before an episode's first block: reference (the monitored pump starts healthy).
+
+    Parameters
+    ----------
+    classes : ndarray of int, shape (k,)
+        Class labels in the classifier's order.
+
+    Returns
+    -------
+    ndarray, shape (k,)
+    """
+    return (np.asarray(classes) == 0).astype(float)
+
+
+def filter_step(belief: np.ndarray, proba: np.ndarray, prior: np.ndarray, A: np.ndarray,
+                gamma: float) -> np.ndarray:
+    """One forward-filter step: the belief after the next block of every episode.
+
+    Parameters
+    ----------
+    belief : ndarray, shape (n, k)
+        Filtered posterior after the previous block (:func:`initial_belief` at a start).
+    proba : ndarray, shape (n, k)
+        Classifier posterior of the new block.
+    prior : ndarray, shape (k,)
+        Class frequencies of the classifier's training blocks (posterior / prior is the
+        scaled likelihood).
+    A : ndarray, shape (k, k)
+        :func:`transition_matrix`.
+    gamma : float
+        Exponent of the scaled likelihood.
+
+    Returns
+    -------
+    ndarray, shape (n, k)
+        Filtered posterior of the new block (rows sum to 1).
+    """
+    lik = (np.maximum(proba, PROBA_FLOOR) / prior) ** gamma
+    post = (belief @ A) * lik
+    return post / post.sum(axis=1, keepdims=True)
+
+
+def filter_episodes(proba: np.ndarray, groups: np.ndarray, classes: np.ndarray, prior: np.ndarray,
+                    onset: float, reset: float, gamma: float) -> np.ndarray:
+    """Filtered posteriors of concatenated episodes (blocks of each episode in time order).
+
+    Parameters
+    ----------
+    proba : ndarray, shape (n, k)
+        Classifier posteriors of the blocks.
+    groups : ndarray of int, shape (n,)
+        Episode index of each block (:func:`episode_ids`); an episode's blocks are contiguous.
+    classes, prior, onset, reset, gamma
+        See :func:`transition_matrix` and :func:`filter_step`.
+
+    Returns
+    -------
+    ndarray, shape (n, k)
+    """
+    g = np.asarray(groups)
+    n = g.size
+    start = np.r_[True, g[1:] != g[:-1]] if n else np.zeros(0, bool)
+    pos = np.arange(n) - np.maximum.accumulate(np.where(start, np.arange(n), 0))
+    A = transition_matrix(classes, onset, reset)
+    out = np.empty((n, len(classes)))
+    for t in range(int(pos.max()) + 1 if n else 0):
+        idx = np.flatnonzero(pos == t)
+        belief = np.broadcast_to(initial_belief(classes), (idx.size, len(classes))) if t == 0 else out[idx - 1]
+        out[idx] = filter_step(belief, proba[idx], prior, A, gamma)
+    return out
+
+
 class MeanProba:
     """Classifier averaging the posteriors of several scikit-learn classifiers (same classes).
 
@@ -98,7 +236,8 @@ class MeanProba:
         return self.classes_[np.argmax(self.predict_proba(X), axis=1)]
 
 
-def make_model(family: str, seed: int, hidden: tuple[int, ...] = (64, 64), reg_param: float = QDA_REG):
+def make_model(family: str, seed: int, hidden: tuple[int, ...] = (64, 64), reg_param: float = QDA_REG,
+               n_mlp: int = 1):
     """An unfitted classifier (standardisation + scikit-learn model) of one family.
 
     Parameters
@@ -110,6 +249,10 @@ def make_model(family: str, seed: int, hidden: tuple[int, ...] = (64, 64), reg_p
         MLP hidden layer sizes.
     reg_param : float
         QDA covariance shrinkage (on the standardised features).
+    n_mlp : int
+        With more than one, ``"mlp"`` is the mean posterior (:class:`MeanProba`) of
+        ``n_mlp`` networks of seeds ``seed, seed + 1, ...`` (different initialisations and
+        early-stopping splits: a single network's posteriors vary noticeably with the seed).
     """
     from sklearn.discriminant_analysis import QuadraticDiscriminantAnalysis
     from sklearn.neural_network import MLPClassifier
@@ -117,7 +260,10 @@ def make_model(family: str, seed: int, hidden: tuple[int, ...] = (64, 64), reg_p
     from sklearn.preprocessing import StandardScaler
 
     if family == "qda+mlp":
-        return MeanProba([make_model("qda", seed, hidden, reg_param), make_model("mlp", seed, hidden, reg_param)])
+        return MeanProba([make_model("qda", seed, hidden, reg_param),
+                          make_model("mlp", seed, hidden, reg_param, n_mlp)])
+    if family == "mlp" and n_mlp > 1:
+        return MeanProba([make_model("mlp", seed + i, hidden, reg_param) for i in range(int(n_mlp))])
     if family == "qda":
         clf: Any = QuadraticDiscriminantAnalysis(reg_param=reg_param)
     elif family == "mlp":
@@ -129,7 +275,8 @@ def make_model(family: str, seed: int, hidden: tuple[int, ...] = (64, 64), reg_p
 
 
 class SupervisedClassifier(Agent):
-    """Standardised features → the best of :data:`FAMILIES` on held-out training episodes.
+    """Standardised features → the best of :data:`FAMILIES` on held-out training episodes,
+    optionally filtered over the episode (see the module docstring).
 
     Parameters
     ----------
@@ -137,85 +284,163 @@ class SupervisedClassifier(Agent):
     keys : tuple of str
         Observation entries used (concatenated).
     families : tuple of str
-        Candidate model families; with one, no validation split is made.
+        Candidate model families.
     hidden : tuple of int
         MLP hidden layer sizes.
     seed : int
         MLP seed (the fit is deterministic for a given seed and training set).
+    n_mlp : int
+        Networks averaged in the ``"mlp"`` family (:func:`make_model`).
+    filters : tuple of (onset, reset, gamma)
+        Candidate episode-filter settings (:func:`transition_matrix`, :func:`filter_step`);
+        empty: block-by-block decisions only. With one family and no filters, no
+        validation split is made.
+
+    Attributes
+    ----------
+    family : str
+        The chosen family.
+    validation : dict of str to float
+        Held-out block accuracy of each family without the filter.
+    filter_validation : dict of str to float
+        Held-out block accuracy of each family with its best filter setting.
+    filter : dict or None
+        The chosen filter (``onset``, ``reset``, ``gamma``), None for block decisions.
+    class_prior : ndarray, shape (k,)
+        Class frequencies of the training blocks (the filter's likelihood scale).
+
+    Notes
+    -----
+    With a filter, :meth:`predict` is stateful: the returned state is the belief after
+    the block, to be passed back with the next block of the same episodes, and
+    ``episode_start`` resets it (as SB3's recurrent policies).
     """
 
     kind = "supervised"
 
     def __init__(self, name: str, observation_space: spaces.Space | dict,
                  keys: tuple[str, ...] = DEFAULT_KEYS, families: tuple[str, ...] = FAMILIES,
-                 hidden: tuple[int, ...] = (64, 64), seed: int = 0) -> None:
+                 hidden: tuple[int, ...] = (64, 64), seed: int = 0, n_mlp: int = N_MLP,
+                 filters: tuple[tuple[float, float, float], ...] = FILTER_GRID) -> None:
         super().__init__(name, observation_space)
         self.keys, self.families = tuple(keys), tuple(families)
-        self.hidden, self.seed = tuple(hidden), int(seed)
+        self.hidden, self.seed, self.n_mlp = tuple(hidden), int(seed), int(n_mlp)
+        self.filters = tuple(tuple(float(v) for v in f) for f in filters)
         self.needs = self.keys
         self.model = None
         self.family: str | None = None
         self.validation: dict[str, float] = {}
+        self.filter_validation: dict[str, float] = {}
+        self.filter: dict[str, float] | None = None
+        self.class_prior: np.ndarray | None = None
 
     def fit(self, obs: dict[str, np.ndarray], labels: np.ndarray, groups: np.ndarray | None = None
             ) -> SupervisedClassifier:
-        """Choose the family on held-out episodes, then refit it on every block.
+        """Choose the family and the filter on held-out episodes, then refit on every block.
 
         Parameters
         ----------
         obs : dict of ndarray, each (n, ...)
         labels : ndarray of int, shape (n,)
         groups : ndarray of int, shape (n,), optional
-            Episode index of each block (:func:`episode_ids`); needed with several
-            families (blocks of one episode are strongly correlated, so the split is by
-            episode). With fewer than 16 episodes the first family is used (a warning).
+            Episode index of each block (:func:`episode_ids`), an episode's blocks
+            contiguous and in time order; needed with several families or any filter
+            (blocks of one episode are strongly correlated, so the split is by episode,
+            and the filter runs along episodes). With fewer than 16 episodes the first
+            family is used without a filter (a warning).
         """
         X, y = _features(obs, self.keys), np.asarray(labels, np.int64)
-        self.validation = {}
+        self.validation, self.filter_validation, self.filter = {}, {}, None
         self.family = self.families[0]
-        if len(self.families) > 1:
+        if len(self.families) > 1 or self.filters:
             if groups is None:
-                raise ValueError("several model families need the episode index of each block (groups)")
+                raise ValueError("several model families or a filter need the episode index of each block (groups)")
+            groups = np.asarray(groups)
             held = validation_mask(groups)
             if held.all() or not held.any() or np.unique(y[~held]).size < np.unique(y).size:
                 warnings.warn(f"{self.name}: fewer than 16 training episodes, no validation split; "
-                              f"using {self.family!r}", stacklevel=2)
+                              f"using {self.family!r} without a filter", stacklevel=2)
             else:
-                self.validation = self._validate(X, y, held)
-                self.family = max(self.families, key=lambda f: self.validation[f])  # first wins a tie
-        self.model = make_model(self.family, self.seed, self.hidden).fit(X, y)
+                self._validate(X, y, groups, held)
+        self.model = make_model(self.family, self.seed, self.hidden, n_mlp=self.n_mlp).fit(X, y)
+        self.class_prior = self._prior(y)
         return self
 
-    def _validate(self, X: np.ndarray, y: np.ndarray, held: np.ndarray) -> dict[str, float]:
-        """Held-out block accuracy of every family fitted on the other episodes (each base
-        model fitted once; a ``"+"`` family averages their posteriors)."""
+    def _prior(self, y: np.ndarray) -> np.ndarray:
+        """Class frequencies of labels ``y`` in the order of ``model.classes_``."""
+        return np.array([np.mean(y == c) for c in self.model.classes_])
+
+    def _validate(self, X: np.ndarray, y: np.ndarray, groups: np.ndarray, held: np.ndarray) -> None:
+        """Held-out block accuracy of every family, unfiltered and with every filter setting
+        (each base model fitted once on the other episodes; a ``"+"`` family averages their
+        posteriors); sets ``validation``, ``filter_validation``, ``family`` and ``filter``."""
         base = {f for fam in self.families for f in fam.split("+")}
         proba = {}
         for f in sorted(base):
-            m = make_model(f, self.seed, self.hidden).fit(X[~held], y[~held])
+            m = make_model(f, self.seed, self.hidden, n_mlp=self.n_mlp).fit(X[~held], y[~held])
             proba[f], classes = m.predict_proba(X[held]), m.classes_
-        out = {}
+        prior = np.array([np.mean(y[~held] == c) for c in classes])
+        can_filter = bool(self.filters) and np.count_nonzero(classes == 0) == 1 and classes.size > 1
+        best = (-1.0, None, None)
         for fam in self.families:  # "a+b": the mean posterior, as MeanProba
             p = np.mean([proba[f] for f in fam.split("+")], axis=0)
-            out[fam] = float(np.mean(classes[np.argmax(p, axis=1)] == y[held]))
-        return out
+            acc = float(np.mean(classes[np.argmax(p, axis=1)] == y[held]))
+            self.validation[fam] = acc
+            if acc > best[0]:  # the first wins a tie; the unfiltered decision before any filter
+                best = (acc, fam, None)
+            for setting in self.filters if can_filter else ():
+                post = filter_episodes(p, groups[held], classes, prior, *setting)
+                acc_f = float(np.mean(classes[np.argmax(post, axis=1)] == y[held]))
+                self.filter_validation[fam] = max(self.filter_validation.get(fam, -1.0), acc_f)
+                if acc_f > best[0]:
+                    best = (acc_f, fam, setting)
+        _, self.family, setting = best
+        self.filter = None if setting is None else dict(zip(("onset", "reset", "gamma"), setting, strict=True))
 
     def _act(self, obs, state):
-        return self.model.predict(_features(obs, self.keys)), state
+        X = _features(obs, self.keys)
+        classes = self.model.classes_
+        if self.filter is None:
+            return self.model.predict(X), state
+        proba = self.model.predict_proba(X)
+        if state is None:
+            state = np.tile(initial_belief(classes), (len(X), 1))
+        elif np.shape(state) != proba.shape:
+            raise ValueError(f"{self.name}: state of shape {np.shape(state)} for a batch of {len(X)} "
+                             f"observations; pass the state returned for the same batch of episodes")
+        A = transition_matrix(classes, self.filter["onset"], self.filter["reset"])
+        belief = filter_step(np.asarray(state, float), proba, self.class_prior, A, self.filter["gamma"])
+        return classes[np.argmax(belief, axis=1)], belief
+
+    def _clear_state(self, state, starts):
+        if self.filter is None or state is None or not np.any(starts):
+            return state
+        state = np.array(state, float)
+        state[np.asarray(starts, bool)] = initial_belief(self.model.classes_)
+        return state
 
     def _state_dict(self):
         return {"keys": self.keys, "families": self.families, "hidden": self.hidden, "seed": self.seed,
-                "family": self.family, "validation": self.validation, "model": self.model}
+                "n_mlp": self.n_mlp, "family": self.family, "validation": self.validation, "model": self.model,
+                "filters": self.filters, "filter_validation": self.filter_validation, "filter": self.filter,
+                "class_prior": self.class_prior}
 
     def _load_state(self, s):
         self.keys, self.hidden, self.seed, self.model = tuple(s["keys"]), tuple(s["hidden"]), s["seed"], s["model"]
         self.families = tuple(s.get("families", ("mlp",)))
         self.family, self.validation = s.get("family", "mlp"), dict(s.get("validation", {}))
+        # files of earlier versions: one network, block-by-block decisions, no filter
+        self.n_mlp = int(s.get("n_mlp", 1))
+        self.filters = tuple(tuple(f) for f in s.get("filters", ()))
+        self.filter_validation = dict(s.get("filter_validation", {}))
+        self.filter = s.get("filter")
+        self.class_prior = s.get("class_prior")
         self.needs = self.keys
 
 
 class SupervisedMLP(SupervisedClassifier):
-    """The MLP family alone (kind ``supervised_mlp``; also reads files of earlier versions).
+    """One MLP alone, block by block (kind ``supervised_mlp``, as in earlier versions; also
+    reads their files).
 
     Parameters
     ----------
@@ -227,4 +452,5 @@ class SupervisedMLP(SupervisedClassifier):
     def __init__(self, name: str, observation_space: spaces.Space | dict,
                  keys: tuple[str, ...] = DEFAULT_KEYS, hidden: tuple[int, ...] = (64, 64),
                  seed: int = 0) -> None:
-        super().__init__(name, observation_space, keys=keys, families=("mlp",), hidden=hidden, seed=seed)
+        super().__init__(name, observation_space, keys=keys, families=("mlp",), hidden=hidden, seed=seed,
+                         n_mlp=1, filters=())

@@ -81,7 +81,7 @@ def test_supervised_deterministic_legacy_mlp_and_small_sets(train, data, tmp_pat
     with pytest.warns(UserWarning, match="no validation split"):
         small = SupervisedClassifier("s", space).fit(few, truth["state"][: len(few["multi_model"])],
                                                      groups=episode_ids(truth["time_s"][: len(few["multi_model"])]))
-    assert small.family == FAMILIES[0] and small.validation == {}
+    assert small.family == FAMILIES[0] and small.validation == {} and small.filter is None
 
 
 def test_predict_single_and_batched(data):
