@@ -37,7 +37,7 @@ evaluation to the rounding of the phase argument (1.1e-13 relative over 20 000 s
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cache
+from functools import cache, lru_cache
 
 import numba
 import numpy as np
@@ -99,8 +99,9 @@ class DisturbanceConfig:
         return cls(unbalance=False, hydraulic=False, sensor_noise=False, runout=False)
 
 
+@cache
 def rotor_mass(params: RigParams) -> float:
-    """Total rotor mass: shaft elements plus rigid disks [kg]."""
+    """Total rotor mass: shaft elements plus rigid disks [kg] (cached per rig)."""
     return float(sum(e.mass for e in params.elements) + sum(d.mass for d in params.disks))
 
 
@@ -118,6 +119,14 @@ def hydraulic_rms(params: RigParams, op: OperatingPoint, rms_nominal_n: float) -
     nr = op.speed_rpm / params.nominal.speed_rpm
     qr = op.flow_m3h / params.nominal.flow_m3h
     return rms_nominal_n * nr**2 * (1.0 + 2.0 * (qr - 1.0) ** 2)
+
+
+@lru_cache(maxsize=64)
+def _rotation(omega_dt: float) -> np.ndarray:
+    """``e^{j omega_dt n}`` for ``n = 0 .. ANCHOR - 1`` (read-only, shared by the runs of one speed)."""
+    rot = np.exp(1j * omega_dt * np.arange(ANCHOR))
+    rot.flags.writeable = False
+    return rot
 
 
 @cache
@@ -243,7 +252,7 @@ class DisturbanceGenerator:
             P[2 * h, 0::2], P[2 * h + 1, 0::2] = coef.real, -coef.imag
             P[2 * h, 1::2], P[2 * h + 1, 1::2] = coef.imag, coef.real
         self.periodic_coefficients = P
-        self.rotation = np.exp(1j * self.omega / self.fs * np.arange(ANCHOR))  # e^{j Omega n dt}
+        self.rotation = _rotation(self.omega / self.fs)  # e^{j Omega n dt}, n < ANCHOR
         self.rewind()
 
     def rewind(self) -> None:

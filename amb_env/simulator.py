@@ -107,7 +107,7 @@ class BlockSimulator:
         self._x_re = np.zeros((self.n_runs, n))
         self._x_im = np.zeros((self.n_runs, n))
         self._model = np.zeros(self.n_runs, dtype=np.int64)
-        self._pending: list[tuple[int, int, int]] = []  # (offset, run, model)
+        self._pending: list[tuple] = []  # (offset, run, model, shift)
         self._stack_key = b""  # models of the runs behind the cached stacked matrices
         self._assign(np.arange(self.n_runs), model_index)
 
@@ -162,16 +162,30 @@ class BlockSimulator:
         self._x_im[runs] = value.imag
         self._clean(runs)
 
+    def shift_state(self, runs: Sequence[int] | np.ndarray, delta: np.ndarray) -> None:
+        """Add ``delta`` (complex, shape (n_modes of each run's variant,) or broadcastable)
+        to the modal state of ``runs``, e.g. when the steady state a deviation refers to
+        changes (:mod:`amb_env.periodic`)."""
+        runs = np.atleast_1d(np.asarray(runs, dtype=np.int64))
+        delta = np.asarray(delta, dtype=complex)
+        k = delta.shape[-1]
+        self._x_re[runs, :k] += delta.real
+        self._x_im[runs, :k] += delta.imag
+        self._clean(runs)
+
     def set_model(
         self,
         run_indices: int | Sequence[int] | np.ndarray,
         model_index: int,
         offset: int = 0,
+        shift: np.ndarray | None = None,
     ) -> None:
         """Switch runs to another variant, mapping their state through physical space.
 
-        ``xi_new = Wm_new @ Re(Vm_old @ xi_old)``: the physical state (displacements) stays
-        continuous wherever the kept subspaces of the two variants agree.
+        ``xi_new = Wm_new @ Re(Vm_old @ xi_old) + shift``: the physical state
+        (displacements) stays continuous wherever the kept subspaces of the two variants
+        agree. ``shift`` makes the switch affine, for a simulator of deviations from a
+        steady state that changes with the variant (:mod:`amb_env.periodic`).
 
         Parameters
         ----------
@@ -183,32 +197,36 @@ class BlockSimulator:
             Sample offset [samples] into the next :meth:`step` call at which the switch
             happens: 0 switches now, ``0 < offset < N`` splits the next block, larger
             offsets are carried over to later blocks.
+        shift : ndarray, shape (n_modes of the new variant,), complex, optional
+            Added to the mapped state of every switched run.
         """
         runs = np.atleast_1d(np.asarray(run_indices, dtype=np.int64))
         if offset < 0:
             raise ValueError("offset must be >= 0")
         if offset == 0:
-            self._switch(runs, int(model_index))
+            self._switch(runs, int(model_index), shift)
         else:
-            self._pending += [(int(offset), int(r), int(model_index)) for r in runs]
+            self._pending += [(int(offset), int(r), int(model_index), shift) for r in runs]
 
-    def _transition(self, new: int, old: int) -> np.ndarray:
+    def transition(self, new: int, old: int) -> np.ndarray:
         """Cached map ``[Re xi_old ; Im xi_old] -> xi_new``, shape (n_new, 2 n_old)."""
         if (new, old) not in self._maps:
             v_old, w_new = self.models[old].Vm, self.models[new].Wm
             self._maps[new, old] = w_new @ np.hstack([v_old.real, -v_old.imag])
         return self._maps[new, old]
 
-    def _switch(self, runs: np.ndarray, new: int) -> None:
-        """Map the state of ``runs`` into variant ``new`` and assign it."""
+    def _switch(self, runs: np.ndarray, new: int, shift: np.ndarray | None = None) -> None:
+        """Map the state of ``runs`` into variant ``new`` (plus ``shift``) and assign it."""
         n_new = self._n[new]
         for old in np.unique(self._model[runs]):
             sel = runs[self._model[runs] == old]
             n_old = self._n[old]
             split = np.hstack([self._x_re[sel, :n_old], self._x_im[sel, :n_old]])
-            xi_new = split @ self._transition(new, int(old)).T
+            xi_new = split @ self.transition(new, int(old)).T
             self._x_re[sel] = 0.0
             self._x_im[sel] = 0.0
+            if shift is not None:
+                xi_new = xi_new + shift
             self._x_re[sel, :n_new] = xi_new.real
             self._x_im[sel, :n_new] = xi_new.imag
         self._assign(runs, new)
@@ -253,15 +271,18 @@ class BlockSimulator:
         if u.ndim != 3 or u.shape[0] != sel.size or u.shape[2] != self.n_in:
             raise ValueError(f"u must have shape ({sel.size}, N, {self.n_in})")
         n_samp = u.shape[1]
+        if not self._pending:
+            return self._advance_runs(u, None if runs is None else sel)
         mine = set(sel.tolist())
-        due = sorted(p for p in self._pending if p[0] < n_samp and p[1] in mine)
-        self._pending = [(o - n_samp, r, g) if r in mine else (o, r, g) for o, r, g in self._pending
-                         if not (r in mine and o < n_samp)]
+        # switches of this block, by sample and run (stable: scheduling order within a sample)
+        due = sorted((p for p in self._pending if p[0] < n_samp and p[1] in mine), key=lambda p: p[:2])
+        self._pending = [(p[0] - n_samp, *p[1:]) if p[1] in mine else p for p in self._pending
+                         if not (p[1] in mine and p[0] < n_samp)]
         if not due:
             return self._advance_runs(u, None if runs is None else sel)
         # runs without a switch in this block advance in one piece; each switching run
         # is split at its own switch samples
-        switching = sorted({r for _, r, _ in due})
+        switching = sorted({p[1] for p in due})
         pos = {int(r): j for j, r in enumerate(sel)}
         y = np.empty((sel.size, n_samp, self.n_out))
         calm = np.array([j for j, r in enumerate(sel) if int(r) not in switching], dtype=np.int64)
@@ -269,15 +290,15 @@ class BlockSimulator:
             y[calm] = self._advance_runs(np.ascontiguousarray(u[calm]), sel[calm])
         for r in switching:
             j = pos[r]
-            mine_due = [(o, g) for o, rr, g in due if rr == r]
+            mine_due = [(o, g, shift) for o, rr, g, shift in due if rr == r]
             start = 0
-            for cut in sorted({o for o, _ in mine_due} | {n_samp}):
+            for cut in sorted({o for o, _, _ in mine_due} | {n_samp}):
                 if cut > start:
                     y[j, start:cut] = self._advance_runs(np.ascontiguousarray(u[j : j + 1, start:cut]),
                                                          np.array([r]))[0]
-                for o, g in mine_due:
+                for o, g, shift in mine_due:
                     if o == cut:
-                        self._switch(np.array([r]), g)
+                        self._switch(np.array([r]), g, shift)
                 start = cut
         return y
 

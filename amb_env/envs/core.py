@@ -9,7 +9,10 @@ depend on the other runs in the batch, so episode ``i`` of a vector environment 
 single environment with the same seed, bit for bit.
 
 Episodes start in the periodic steady state of the test signal (computed in closed form
-per mode), so there is no start-up transient in the first blocks.
+per mode), so there is no start-up transient in the first blocks. By superposition
+(:mod:`amb_env.periodic`) the simulator carries only the deviation from that steady
+state, driven by the six disturbance inputs; the steady-state output of the current
+variant, the same in every block, is added to it.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from amb_env.channels import FAULT_STATES, IDX_CURR, IDX_DISP, INPUTS
 from amb_env.disturbances import DisturbanceConfig, DisturbanceGenerator
 from amb_env.envs.config import EnvConfig
 from amb_env.modal import DiscreteModalModel
+from amb_env.periodic import PeriodicInput, PeriodicResponse, restrict_inputs
 from amb_env.rig_simulator import plant_schedule
 from amb_env.rigs import OperatingPoint, RigParams
 from amb_env.scenario import FaultEvent, Scenario
@@ -31,6 +35,8 @@ from amb_env.variants import REFERENCE, build_variants, grid_keys
 BLOCK = 500
 FS = 10_000.0
 DIST_CHUNK = 8  # blocks of disturbances generated per call
+TEST_INPUTS = np.arange(4)  # u_test_* [A]
+DIST_INPUTS = np.arange(4, len(INPUTS))  # hydraulic forces [N], sensor noise and runout [m]
 
 
 @dataclass
@@ -44,22 +50,12 @@ class EpisodeState:
     switch_models: np.ndarray
 
 
-def steady_state(model: DiscreteModalModel, u_block: np.ndarray) -> np.ndarray:
-    """Modal state at the start of a period of the periodic input ``u_block`` (N, 10)."""
-    n = u_block.shape[0]
-    b = u_block @ model.Bm.T  # (N, n_modes)
-    lam = model.lam
-    powers = np.cumprod(np.broadcast_to(lam, (n, lam.size)), axis=0)  # lam^1 .. lam^N
-    # x[0] = sum_k lam^(N-1-k) b[k] / (1 - lam^N): row k needs lam^(N-1-k)
-    weights = np.vstack([powers[n - 2 :: -1], np.ones((1, lam.size))])
-    return np.sum(weights * b, axis=0) / (1.0 - powers[-1])
-
-
 class PumpBatch:
     """``n_runs`` episodes of the pump, stepped together one 500-sample block at a time."""
 
     def __init__(self, cfg: EnvConfig, params: RigParams, n_runs: int, test_block: np.ndarray) -> None:
         self.cfg, self.params, self.n_runs = cfg, params, int(n_runs)
+        self._periodic: dict[tuple[int, int], PeriodicResponse] = {}
         self.set_test_block(test_block)
         states = ("reference", *cfg.fault_menu)
         # every grid level up to the largest drawable severity: ramps step through them
@@ -73,8 +69,10 @@ class PumpBatch:
                 self.models.append(m)
         # the currents feed only the raw feature: without it, simulate the displacements only
         self.with_currents = "raw" in cfg.features
-        outputs = None if self.with_currents else np.arange(IDX_DISP.start, IDX_DISP.stop)
-        self.sim = BlockSimulator(self.models, self.n_runs, outputs=outputs)
+        self.outputs = (np.arange(self.models[0].Cm.shape[0]) if self.with_currents
+                        else np.arange(IDX_DISP.start, IDX_DISP.stop))
+        self.sim = BlockSimulator([restrict_inputs(m, DIST_INPUTS) for m in self.models], self.n_runs,
+                                  outputs=self.outputs)
         scale = cfg.noise_scale
         base = DisturbanceConfig()
         self.dist_cfg = DisturbanceConfig(
@@ -82,19 +80,33 @@ class PumpBatch:
             hydraulic_rms_n=base.hydraulic_rms_n * scale,
             noise_rms_m=params.sensor.noise_rms * scale, runout_m=params.sensor.runout * scale,
         )
-        self._steady: dict[tuple[int, int], np.ndarray] = {}
         self._events = np.zeros((self.n_runs, 4))  # state index, severity, onset [s], ramp [s]
         self._speed = np.zeros(self.n_runs)
         self.episodes: list[EpisodeState | None] = [None] * self.n_runs
         self.position = np.zeros(self.n_runs, dtype=np.int64)
         self._dist_buf = np.zeros((self.n_runs, DIST_CHUNK * BLOCK, 6))  # per-run chunk
-        self._dist_end = np.full(self.n_runs, -1, dtype=np.int64)  # chunk valid below this sample
+        self._dist_start = np.zeros(self.n_runs, dtype=np.int64)  # chunk of run r: samples
+        self._dist_end = np.full(self.n_runs, -1, dtype=np.int64)  # start .. end - 1
         self._last_switch = np.full(self.n_runs, -1, dtype=np.int64)  # last switch sample per run
 
     def set_test_block(self, test_block: np.ndarray) -> None:
-        """Use another periodic test signal, one period (500, 4) [A], from the next block."""
+        """Use another periodic test signal, one period (500, 4) [A], from the next block.
+
+        Running episodes keep their physical state: their deviation takes up the change
+        of the steady state.
+        """
+        old = getattr(self, "_test_key", None)
         self.test_block = np.array(test_block, dtype=float)
-        self._steady_key = hash(self.test_block.tobytes())
+        self._test_key = hash(self.test_block.tobytes())
+        u = np.zeros((BLOCK, len(INPUTS)))
+        u[:, TEST_INPUTS] = self.test_block
+        self._u_periods = {**getattr(self, "_u_periods", {}), self._test_key: PeriodicInput(u)}
+        if old is None or old == self._test_key:
+            return
+        models = self.sim.model_index
+        for r in (r for r, ep in enumerate(self.episodes) if ep is not None):
+            m = int(models[r])
+            self.sim.shift_state([r], self._response(m, old).x0 - self._response(m).x0)
 
     # -- scenarios -------------------------------------------------------------------------
     def draw_scenario(self, rng: np.random.Generator, options: dict | None) -> Scenario:
@@ -129,8 +141,14 @@ class PumpBatch:
 
     # -- episodes --------------------------------------------------------------------------
     def reset_runs(self, runs: np.ndarray, rngs: list[np.random.Generator], options: dict | None) -> None:
-        """Start new episodes for ``runs``, each drawn from its own generator."""
-        for r, rng in zip(runs, rngs, strict=True):
+        """Start new episodes for ``runs``, each drawn from its own generator.
+
+        Every episode starts in the periodic steady state of its first variant: zero
+        deviation (module docstring).
+        """
+        runs = np.asarray(runs, dtype=np.int64)
+        first = np.empty(runs.size, np.int64)
+        for j, (r, rng) in enumerate(zip(runs, rngs, strict=True)):
             sc = self.draw_scenario(rng, options)
             op = OperatingPoint(sc.speed_rpm, self.params.nominal.flow_m3h)
             sched = plant_schedule(sc, FS)
@@ -142,22 +160,25 @@ class PumpBatch:
             self._events[r] = (0, 0, 0, 0) if e is None else (FAULT_STATES.index(e.state), e.severity,
                                                               e.onset_s, e.ramp_s)
             self._speed[r] = sc.speed_rpm
-            m0 = int(models[0])
-            self.sim.reset(runs=[r], state=self._steady_state(m0)[None, :], model_index=m0)
-            self.position[r] = 0
-            self._dist_end[r] = -1
+            first[j] = models[0]
             self._last_switch[r] = int(sched[-1][0]) if len(sched) > 1 else -1
+        self.sim.reset(runs=runs, model_index=first)
+        self.position[runs] = 0
+        self._dist_end[runs] = -1
 
-    def _steady_state(self, m: int) -> np.ndarray:
-        key = (m, self._steady_key)
-        if key not in self._steady:
-            u = np.zeros((BLOCK, len(INPUTS)))
-            u[:, :4] = self.test_block
-            x = steady_state(self.models[m], u)
-            pad = np.zeros(self.sim.n_modes, complex)
-            pad[: x.size] = x
-            self._steady[key] = pad
-        return self._steady[key]
+    def _response(self, m: int, key: int | None = None) -> PeriodicResponse:
+        """Periodic steady state of variant ``m`` under the test signal ``key`` (default:
+        the current one), cached."""
+        key = self._test_key if key is None else key
+        if (m, key) not in self._periodic:
+            self._periodic[m, key] = PeriodicResponse.of(self.models[m], self._u_periods[key], self.outputs)
+        return self._periodic[m, key]
+
+    def _switch_shift(self, old: int, new: int, k: int) -> np.ndarray:
+        """Change of the deviation at a switch ``old -> new`` at sample ``k`` of a block:
+        ``T xi_ss,old[k] - xi_ss,new[k]`` (:mod:`amb_env.periodic`)."""
+        xa, xb = self._response(old).state(k), self._response(new).state(k)
+        return self.sim.transition(new, old) @ np.concatenate([xa.real, xa.imag]) - xb
 
     def step(self, runs: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """Advance every episode (or only ``runs``) one block; signals and truth at its end.
@@ -165,19 +186,29 @@ class PumpBatch:
         Returns arrays with one row per advanced run, in the order of ``runs``.
         """
         sel = np.arange(self.n_runs) if runs is None else np.asarray(runs, dtype=np.int64)
-        u = np.empty((sel.size, BLOCK, len(INPUTS)))
-        u[:, :, :4] = self.test_block
-        for r in sel[self._last_switch[sel] >= self.position[sel]]:  # runs with switches ahead
-            ep = self.episodes[r]
-            k0 = int(self.position[r])
+        start = self.sim.model_index[sel]
+        # switches of this block: (row, sample, variant before, variant after)
+        switches: list[tuple[int, int, int, int]] = []
+        for j in np.flatnonzero(self._last_switch[sel] >= self.position[sel]):  # switches ahead
+            r = int(sel[j])
+            ep, k0, cur = self.episodes[r], int(self.position[r]), int(start[j])
             due = (ep.switch_samples >= max(k0, 1)) & (ep.switch_samples < k0 + BLOCK)
             for m in np.flatnonzero(due):
-                self.sim.set_model(int(r), int(ep.switch_models[m]), offset=int(ep.switch_samples[m] - k0))
-        self._disturbances(sel, u[:, :, 4:])
-        y = self.sim.step(u, None if runs is None else sel)
+                k, new = int(ep.switch_samples[m] - k0), int(ep.switch_models[m])
+                self.sim.set_model(r, new, offset=k, shift=self._switch_shift(cur, new, k))
+                switches.append((int(j), k, cur, new))
+                cur = new
+        d = np.empty((sel.size, BLOCK, len(DIST_INPUTS)))
+        self._disturbances(sel, d)
+        y = self.sim.step(d, None if runs is None else sel)
+        for m in np.unique(start):
+            y[start == m] += self._response(int(m)).y
+        for j, k, old, new in switches:  # in sample order per run: from k on, the new variant's
+            y[j, k:] += self._response(new).y[k:] - self._response(old).y[k:]
         self.position[sel] += BLOCK
         truth = self._truth(sel, (self.position[sel] - 1) / FS)
-        signals = dict(u_test=u[:, :, :4], x=y[:, :, IDX_DISP])
+        signals = dict(u_test=np.broadcast_to(self.test_block, (sel.size, BLOCK, len(TEST_INPUTS))),
+                       x=y[:, :, IDX_DISP])
         if self.with_currents:
             signals["i"] = y[:, :, IDX_CURR]
         return dict(**signals, **truth)
@@ -185,18 +216,19 @@ class PumpBatch:
     def _disturbances(self, sel: np.ndarray, out: np.ndarray) -> None:
         """Write the next block of disturbances of runs ``sel`` into ``out`` (runs, 500, 6).
 
-        Each run's generator fills ``DIST_CHUNK`` blocks at once (one numba call per run
-        and chunk: the call overhead, ~20 us, is larger than a block's work), served block
-        by block. The values depend on the absolute sample index only, so chunking does
-        not change them.
+        Each run's generator fills up to ``DIST_CHUNK`` blocks at once (one numba call per
+        run and chunk: the call overhead, ~20 us, is larger than a block's work), served
+        block by block. The first chunk of run ``r`` is ``r % DIST_CHUNK + 1`` blocks
+        long, so that the runs of a batch refill on different steps. The values depend
+        on the absolute sample index only, so chunking does not change them.
         """
         pos = self.position[sel]
-        n_chunk = DIST_CHUNK * BLOCK
         for j, r in enumerate(sel):
             if pos[j] >= self._dist_end[r]:
-                self.episodes[r].disturbances.generate_into(self._dist_buf[r], int(pos[j]))
-                self._dist_end[r] = pos[j] + n_chunk
-            off = int(pos[j] - (self._dist_end[r] - n_chunk))
+                n = BLOCK * (DIST_CHUNK if pos[j] > 0 else r % DIST_CHUNK + 1)
+                self.episodes[r].disturbances.generate_into(self._dist_buf[r, :n], int(pos[j]))
+                self._dist_start[r], self._dist_end[r] = pos[j], pos[j] + n
+            off = int(pos[j] - self._dist_start[r])
             out[j] = self._dist_buf[r, off : off + BLOCK]
 
     def _truth(self, sel: np.ndarray, t_end: np.ndarray) -> dict[str, np.ndarray]:

@@ -27,6 +27,8 @@ from amb_env.envs.core import PumpBatch
 from amb_env.envs.features import FeatureMap
 from amb_env.envs.resources import load_resources
 
+SIGNALS = ("u_test", "x", "i")  # the block's signals in a batch step (the rest is ground truth)
+
 
 class AMBPumpVectorEnv(gym.vector.VectorEnv):
     """``num_envs`` pump episodes simulated as one batch (see module docstring)."""
@@ -107,11 +109,12 @@ class AMBPumpVectorEnv(gym.vector.VectorEnv):
         """Observations and infos of the advanced runs (all, or ``runs`` in that order)."""
         feats = self._features.compute(out["u_test"], out["x"], out.get("i"), runs)
         sel = np.arange(self.num_envs) if runs is None else runs
+        truth = {k: v for k, v in out.items() if k not in SIGNALS}  # the last blocks' ground truth
         if runs is None:
-            self._out = out
+            self._out = truth
         else:
             for k in self._out:
-                self._out[k][runs] = out[k]
+                self._out[k][runs] = truth[k]
         obs = feats
         if self.cfg.flatten:
             # spaces.flatten of a Dict of Boxes, for the whole batch at once
