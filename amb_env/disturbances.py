@@ -99,10 +99,17 @@ class DisturbanceConfig:
         return cls(unbalance=False, hydraulic=False, sensor_noise=False, runout=False)
 
 
-@cache
+_MASS: dict[int, tuple[RigParams, float]] = {}
+
+
 def rotor_mass(params: RigParams) -> float:
-    """Total rotor mass: shaft elements plus rigid disks [kg] (cached per rig)."""
-    return float(sum(e.mass for e in params.elements) + sum(d.mass for d in params.disks))
+    """Total rotor mass: shaft elements plus rigid disks [kg] (remembered per params object;
+    hashing the nested frozen parameters would cost more than the sum)."""
+    hit = _MASS.get(id(params))
+    if hit is None or hit[0] is not params:
+        hit = _MASS[id(params)] = (params, float(sum(e.mass for e in params.elements)
+                                                 + sum(d.mass for d in params.disks)))
+    return hit[1]
 
 
 def unbalance_force(params: RigParams, speed_rpm: float, grade_mm_s: float = 2.5) -> float:

@@ -452,23 +452,12 @@ class SynchronousBank:
             self._F = np.zeros((self.n_runs, K, nb, m), complex)
             self._Fg = np.zeros((self.n_runs, K, nf, m), complex)
         self._ls_run = np.array([p is not None for p in self._plan_of])
-        for r in np.unique(runs):
-            p = self._plan_of[int(r)]
-            if p is None:
-                for arr in (self._ST, self._A, self._Bre, self._Bim, self._F, self._Fg):
-                    arr[r] = 0.0
-                continue
-            j = p.ST.shape[0]
-            h = j // 2
-            cols = np.r_[np.arange(h), m // 2 + np.arange(h)]   # cos block, then sin block
-            for arr in (self._ST, self._A, self._Bre, self._Bim, self._F, self._Fg):
-                arr[r] = 0.0
-            self._ST[r, cols] = p.ST
-            self._A[r][np.ix_(range(K), range(K), cols, cols)] = p.A
-            self._Bre[r][:, cols] = p.B.real
-            self._Bim[r][:, cols] = p.B.imag
-            self._F[r][:, :, cols] = p.F
-            self._Fg[r][:, :, cols] = p.Fg
+        runs = np.unique(runs)
+        arrays = (self._ST, self._A, self._Bre, self._Bim, self._F, self._Fg)
+        for p in {id(self._plan_of[int(r)]): self._plan_of[int(r)] for r in runs}.values():
+            rr = runs[[self._plan_of[int(r)] is p for r in runs]]
+            for arr, padded in zip(arrays, self._padded(p), strict=True):
+                arr[rr] = padded
         # real forms: q = Bc @ [Re X; Im X], [Re; Im] correction = Fc @ theta
         self._Bc = np.concatenate([self._Bre, -self._Bim], axis=3)
         self._Fc = np.concatenate([self._F.real, self._F.imag], axis=2)
@@ -476,6 +465,28 @@ class SynchronousBank:
         self._BcK = np.ascontiguousarray(self._Bc[:, K - 1])   # full window (steady state)
         self._FcK = np.ascontiguousarray(self._Fc[:, K - 1])
         self._FgcK = np.ascontiguousarray(self._Fgc[:, K - 1])
+
+    def _padded(self, plan: _LSPlan | None) -> tuple[np.ndarray, ...]:
+        """One run's ``(ST, A, Re B, Im B, F, Fg)`` of ``plan``, zero-padded to
+        ``2 len(harmonics)`` columns (all zeros without a plan: no correction); cached."""
+        arrays = (self._ST, self._A, self._Bre, self._Bim, self._F, self._Fg)
+        key = (id(plan), tuple(a.shape for a in arrays))
+        cache = self.__dict__.setdefault("_padded_cache", {})
+        if key in cache and cache[key][0] is plan:
+            return cache[key][1]
+        m, K = 2 * len(self.harmonics), self.n_avg
+        out = tuple(np.zeros(a.shape[1:], a.dtype) for a in arrays)
+        if plan is not None:
+            ST, A, Bre, Bim, F, Fg = out
+            h = plan.ST.shape[0] // 2
+            cols = np.r_[np.arange(h), m // 2 + np.arange(h)]   # cos block, then sin block
+            ST[cols] = plan.ST
+            A[np.ix_(range(K), range(K), cols, cols)] = plan.A
+            Bre[:, cols], Bim[:, cols] = plan.B.real, plan.B.imag
+            F[:, :, cols] = plan.F
+            Fg[:, :, cols] = plan.Fg
+        cache[key] = (plan, out)
+        return out
 
     def reset(self, runs: np.ndarray) -> None:
         """Restart the average of ``runs``."""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -107,12 +108,12 @@ class EnvConfig:
     def severity_levels_for(rng: tuple[float, float]) -> tuple[float, ...]:
         return tuple(g for g in SEVERITY_GRID if rng[0] - 1e-9 <= g <= rng[1] + 1e-9)
 
-    @property
+    @cached_property
     def severity_levels(self) -> tuple[float, ...]:
         """Grid severities an episode can draw (faults are simulated on this grid)."""
         return self.severity_levels_for(self.severity_range)
 
-    @property
+    @cached_property
     def speeds_rpm(self) -> tuple[float, ...]:
         """Grid speeds an episode can draw."""
         lo, hi = self.speed_range_rpm
