@@ -285,7 +285,7 @@ class BlockSimulator:
         switching = sorted({p[1] for p in due})
         pos = {int(r): j for j, r in enumerate(sel)}
         y = np.empty((sel.size, n_samp, self.n_out))
-        calm = np.array([j for j, r in enumerate(sel) if int(r) not in switching], dtype=np.int64)
+        calm = np.flatnonzero(~np.isin(sel, switching))
         if calm.size:
             y[calm] = self._advance_runs(np.ascontiguousarray(u[calm]), sel[calm])
         for r in switching:

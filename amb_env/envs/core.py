@@ -223,13 +223,13 @@ class PumpBatch:
         on the absolute sample index only, so chunking does not change them.
         """
         pos = self.position[sel]
-        for j, r in enumerate(sel):
-            if pos[j] >= self._dist_end[r]:
-                n = BLOCK * (DIST_CHUNK if pos[j] > 0 else r % DIST_CHUNK + 1)
-                self.episodes[r].disturbances.generate_into(self._dist_buf[r, :n], int(pos[j]))
-                self._dist_start[r], self._dist_end[r] = pos[j], pos[j] + n
-            off = int(pos[j] - self._dist_start[r])
-            out[j] = self._dist_buf[r, off : off + BLOCK]
+        for j in np.flatnonzero(pos >= self._dist_end[sel]):  # chunk used up: the next one
+            r = int(sel[j])
+            n = BLOCK * (DIST_CHUNK if pos[j] > 0 else r % DIST_CHUNK + 1)
+            self.episodes[r].disturbances.generate_into(self._dist_buf[r, :n], int(pos[j]))
+            self._dist_start[r], self._dist_end[r] = pos[j], pos[j] + n
+        off = (pos - self._dist_start[sel])[:, None] + np.arange(BLOCK)
+        out[:] = self._dist_buf[sel[:, None], off]
 
     def _truth(self, sel: np.ndarray, t_end: np.ndarray) -> dict[str, np.ndarray]:
         """Ground truth at ``t_end`` [s] of runs ``sel`` (single-event scenarios).
