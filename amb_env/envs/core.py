@@ -228,8 +228,8 @@ class PumpBatch:
             n = BLOCK * (DIST_CHUNK if pos[j] > 0 else r % DIST_CHUNK + 1)
             self.episodes[r].disturbances.generate_into(self._dist_buf[r, :n], int(pos[j]))
             self._dist_start[r], self._dist_end[r] = pos[j], pos[j] + n
-        off = (pos - self._dist_start[sel])[:, None] + np.arange(BLOCK)
-        out[:] = self._dist_buf[sel[:, None], off]
+        for j, (r, off) in enumerate(zip(sel.tolist(), (pos - self._dist_start[sel]).tolist(), strict=True)):
+            out[j] = self._dist_buf[r, off : off + BLOCK]  # slices: faster than one fancy-index gather
 
     def _truth(self, sel: np.ndarray, t_end: np.ndarray) -> dict[str, np.ndarray]:
         """Ground truth at ``t_end`` [s] of runs ``sel`` (single-event scenarios).
