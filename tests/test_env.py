@@ -148,6 +148,13 @@ def test_sharded_vector_env_equals_in_process_and_flat_equals_single():
                 elif key == "state":
                     assert list(ra[4][key]) == list(rb[4][key])
         assert resets == 1
+        # a second reset drops the blocks the worker simulated ahead of the caller
+        a, b = one.reset(seed=seed + 7), two.reset(seed=seed + 7)
+        assert np.array_equal(a[0], b[0])
+        for k in range(3):
+            act = np.full(n, (k + 1) % 4)
+            for x, y in zip(one.step(act)[:4], two.step(act)[:4], strict=True):
+                assert np.array_equal(x, y)
     finally:
         two.close()
     with pytest.raises(ValueError, match="num_workers"):
