@@ -130,6 +130,10 @@ class BlockSimulator:
         """Current variant of every run, shape (n_runs,) (copy)."""
         return self._model.copy()
 
+    def models_of(self, runs: np.ndarray) -> np.ndarray:
+        """Current variant of ``runs`` (a new array)."""
+        return self._model[runs]
+
     def physical_state(self) -> np.ndarray:
         """Full-order physical state ``Re(Vm xi)`` of every run, shape (n_runs, n_phys)."""
         xi, ms = self.state, [self.models[g] for g in self._model]

@@ -186,10 +186,10 @@ class PumpBatch:
         Returns arrays with one row per advanced run, in the order of ``runs``.
         """
         sel = np.arange(self.n_runs) if runs is None else np.asarray(runs, dtype=np.int64)
-        start = self.sim.model_index[sel]
+        start = self.sim.models_of(sel)
         # switches of this block: (row, sample, variant before, variant after)
         switches: list[tuple[int, int, int, int]] = []
-        for j in np.flatnonzero(self._last_switch[sel] >= self.position[sel]):  # switches ahead
+        for j in (self._last_switch[sel] >= self.position[sel]).nonzero()[0]:  # switches ahead
             r = int(sel[j])
             ep, k0, cur = self.episodes[r], int(self.position[r]), int(start[j])
             due = (ep.switch_samples >= max(k0, 1)) & (ep.switch_samples < k0 + BLOCK)
@@ -201,17 +201,23 @@ class PumpBatch:
         d = np.empty((sel.size, BLOCK, len(DIST_INPUTS)))
         self._disturbances(sel, d)
         y = self.sim.step(d, None if runs is None else sel)
-        for m in np.unique(start):
-            y[start == m] += self._response(int(m)).y
+        for j, m in enumerate(start.tolist()):
+            y[j] += self._response(m).y
         for j, k, old, new in switches:  # in sample order per run: from k on, the new variant's
             y[j, k:] += self._response(new).y[k:] - self._response(old).y[k:]
         self.position[sel] += BLOCK
         truth = self._truth(sel, (self.position[sel] - 1) / FS)
-        signals = dict(u_test=np.broadcast_to(self.test_block, (sel.size, BLOCK, len(TEST_INPUTS))),
-                       x=y[:, :, IDX_DISP])
+        signals = dict(u_test=self._u_test(sel.size), x=y[:, :, IDX_DISP])
         if self.with_currents:
             signals["i"] = y[:, :, IDX_CURR]
         return dict(**signals, **truth)
+
+    def _u_test(self, n: int) -> np.ndarray:
+        """The test signal of ``n`` runs' blocks (a read-only broadcast view, cached)."""
+        views = self.__dict__.setdefault("_u_test_views", {})
+        if (n, self._test_key) not in views:
+            views[n, self._test_key] = np.broadcast_to(self.test_block, (n, BLOCK, len(TEST_INPUTS)))
+        return views[n, self._test_key]
 
     def _disturbances(self, sel: np.ndarray, out: np.ndarray) -> None:
         """Write the next block of disturbances of runs ``sel`` into ``out`` (runs, 500, 6).
@@ -223,7 +229,7 @@ class PumpBatch:
         on the absolute sample index only, so chunking does not change them.
         """
         pos = self.position[sel]
-        for j in np.flatnonzero(pos >= self._dist_end[sel]):  # chunk used up: the next one
+        for j in (pos >= self._dist_end[sel]).nonzero()[0]:  # chunk used up: the next one
             r = int(sel[j])
             n = BLOCK * (DIST_CHUNK if pos[j] > 0 else r % DIST_CHUNK + 1)
             self.episodes[r].disturbances.generate_into(self._dist_buf[r, :n], int(pos[j]))
