@@ -116,6 +116,7 @@ class SynchronousBank:
         self.n_runs = int(n_runs)
         self._count = np.zeros(n_runs, dtype=np.int64)
         self._speed = np.zeros(n_runs)
+        self._padded_cache: dict[tuple, tuple] = {}  # (plan id, shapes) -> (plan, padded operators)
         self.set_test_signal(u_period, freqs)
 
     def set_test_signal(self, u_period: FloatArray, freqs: Sequence[float]) -> None:
@@ -219,7 +220,7 @@ class SynchronousBank:
         ``2 len(harmonics)`` columns (all zeros without a plan: no correction); cached."""
         arrays = (self._ST, self._A, self._Bre, self._Bim, self._F, self._Fg)
         key = (id(plan), tuple(a.shape for a in arrays))
-        cache = self.__dict__.setdefault("_padded_cache", {})
+        cache = self._padded_cache
         if key in cache and cache[key][0] is plan:
             return cache[key][1]
         m, K = 2 * len(self.harmonics), self.n_avg

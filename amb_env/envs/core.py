@@ -8,8 +8,8 @@ speed of the configuration), built once and cached on disk. A run's result does 
 depend on the other runs in the batch, so episode ``i`` of a vector environment equals a
 single environment with the same seed, bit for bit.
 
-Episodes start in the periodic steady state of the test signal (computed in closed form
-per mode), so there is no start-up transient in the first blocks. By superposition
+Episodes start in the periodic steady state of the test signal (computed per variant
+from the signal's DFT), so there is no start-up transient in the first blocks. By superposition
 (:mod:`amb_env.periodic`) the simulator carries only the deviation from that steady
 state, driven by the six disturbance inputs; the steady-state output of the current
 variant, the same in every block, is added to it.
@@ -55,7 +55,9 @@ class PumpBatch:
 
     def __init__(self, cfg: EnvConfig, params: RigParams, n_runs: int, test_block: np.ndarray) -> None:
         self.cfg, self.params, self.n_runs = cfg, params, int(n_runs)
-        self._periodic: dict[tuple[int, int], PeriodicResponse] = {}
+        self._periodic: dict[tuple[int, int], PeriodicResponse] = {}  # (variant, test key)
+        self._u_periods: dict[int, PeriodicInput] = {}  # test key -> full-input period
+        self._u_test_views: dict[tuple[int, int], np.ndarray] = {}  # (runs, test key) -> view
         self.set_test_block(test_block)
         states = ("reference", *cfg.fault_menu)
         # every grid level up to the largest drawable severity: ramps step through them
@@ -84,7 +86,7 @@ class PumpBatch:
         self._speed = np.zeros(self.n_runs)
         self.episodes: list[EpisodeState | None] = [None] * self.n_runs
         self.position = np.zeros(self.n_runs, dtype=np.int64)
-        self._dist_buf = np.zeros((self.n_runs, DIST_CHUNK * BLOCK, 6))  # per-run chunk
+        self._dist_buf = np.zeros((self.n_runs, DIST_CHUNK * BLOCK, len(DIST_INPUTS)))  # per-run chunk
         self._dist_start = np.zeros(self.n_runs, dtype=np.int64)  # chunk of run r: samples
         self._dist_end = np.full(self.n_runs, -1, dtype=np.int64)  # start .. end - 1
         self._last_switch = np.full(self.n_runs, -1, dtype=np.int64)  # last switch sample per run
@@ -98,9 +100,10 @@ class PumpBatch:
         old = getattr(self, "_test_key", None)
         self.test_block = np.array(test_block, dtype=float)
         self._test_key = hash(self.test_block.tobytes())
-        u = np.zeros((BLOCK, len(INPUTS)))
-        u[:, TEST_INPUTS] = self.test_block
-        self._u_periods = {**getattr(self, "_u_periods", {}), self._test_key: PeriodicInput(u)}
+        if self._test_key not in self._u_periods:  # the active env switches among a few
+            u = np.zeros((BLOCK, len(INPUTS)))
+            u[:, TEST_INPUTS] = self.test_block
+            self._u_periods[self._test_key] = PeriodicInput(u)
         if old is None or old == self._test_key:
             return
         models = self.sim.model_index
@@ -214,7 +217,7 @@ class PumpBatch:
 
     def _u_test(self, n: int) -> np.ndarray:
         """The test signal of ``n`` runs' blocks (a read-only broadcast view, cached)."""
-        views = self.__dict__.setdefault("_u_test_views", {})
+        views = self._u_test_views
         if (n, self._test_key) not in views:
             views[n, self._test_key] = np.broadcast_to(self.test_block, (n, BLOCK, len(TEST_INPUTS)))
         return views[n, self._test_key]

@@ -194,7 +194,6 @@ class ShardedVectorEnv(gym.vector.VectorEnv):
         self._closed = True
         if getattr(self, "_local", None) is not None:
             self._local.close()
-        self._epoch = getattr(self, "_epoch", 0) + 1
         for conn, proc in zip(self._conns, self._procs, strict=True):
             if not terminate and proc.is_alive():
                 try:
