@@ -109,6 +109,7 @@ class BlockSimulator:
         self._model = np.zeros(self.n_runs, dtype=np.int64)
         self._pending: list[tuple] = []  # (offset, run, model, shift)
         self._stack_key = b""  # models of the runs behind the cached stacked matrices
+        self._work = np.empty(0)  # chunk work buffer, see _work_buffer
         self._assign(np.arange(self.n_runs), model_index)
 
     @property
@@ -306,6 +307,15 @@ class BlockSimulator:
                 start = cut
         return y
 
+    def _work_buffer(self, shape: tuple[int, int]) -> np.ndarray:
+        """The work buffer of one chunk, shape (runs, N, 2 n_modes + n_in): a view of one
+        array kept between calls (a fresh block-sized array per chunk costs page faults
+        that are slow on a virtual machine, slower still with both cores busy)."""
+        size = shape[0] * shape[1] * self._Bs.shape[2]
+        if self._work.size < size:
+            self._work = np.empty(size)
+        return self._work[:size].reshape(*shape, self._Bs.shape[2])
+
     def _advance_runs(self, u: np.ndarray, runs: np.ndarray | None) -> np.ndarray:
         """Advance ``runs`` (all if ``None``) through ``u``: stacked products and the scan,
         ``chunk_runs`` runs at a time so that the work buffer stays in cache.
@@ -328,7 +338,8 @@ class BlockSimulator:
         y = np.empty((u.shape[0], u.shape[1], self.n_out))
         for a in range(0, u.shape[0], self.chunk_runs):
             c = slice(a, a + self.chunk_runs)
-            w = np.matmul(u[c], self._Bs_stack[c])
+            w = self._work_buffer(u[c].shape[:2])
+            np.matmul(u[c], self._Bs_stack[c], out=w)
             modal_scan_inplace(w, lam_re[c], lam_im[c], n_act[c], x_re[c], x_im[c])
             np.matmul(w, self._Cs_stack[c], out=y[c])
         if runs is not None:

@@ -10,7 +10,9 @@ Usage: ``python scripts/bench_env.py [--json] [--steps N] [--num-envs 64] [--rig
   per core, at most 2), total env-steps/s; median of 5 repeats.
   ``vector_env_steps_per_s_in_process`` is the same with ``num_workers=1``.
 * ``vector_env_step_ms``: percentiles and mean of the per-step wall time [ms] over 300
-  steps after 30 warm-up steps (same env as above).
+  steps after 30 warm-up steps (same env as above); ``minor_faults_per_step``: page
+  faults of the calling process (shard 0) per step over the same steps
+  (:func:`amb_env.envs.process.keep_heap`).
 * ``sync_vector_env_steps_per_s``: the same through Gymnasium's ``SyncVectorEnv`` (the named
   peer: what a user gets without the native vector env), and the same-run ratio.
 * ``construct_s``: time of the first ``gym.make`` in a fresh process, with an empty model
@@ -22,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -91,13 +94,16 @@ def vector_step_ms(rig: str, num_envs: int, num_workers: int, steps: int = 300, 
     for _ in range(warmup):
         venv.step(a)
     t = np.empty(steps)
+    faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
     for k in range(steps):
         t0 = time.perf_counter()
         venv.step(a)
         t[k] = time.perf_counter() - t0
+    faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults
     venv.close()
     return {"p10": float(np.percentile(t, 10) * 1e3), "median": float(np.median(t) * 1e3),
-            "p90": float(np.percentile(t, 90) * 1e3), "mean": float(t.mean() * 1e3)}
+            "p90": float(np.percentile(t, 90) * 1e3), "mean": float(t.mean() * 1e3),
+            "minor_faults_per_step": faults / steps}
 
 
 def main(argv: list[str] | None = None) -> int:

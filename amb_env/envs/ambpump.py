@@ -12,6 +12,7 @@ from amb_env.channels import FAULT_STATES
 from amb_env.envs.config import EnvConfig
 from amb_env.envs.core import BLOCK, FS, PumpBatch
 from amb_env.envs.features import FeatureMap
+from amb_env.envs.process import tune_process
 from amb_env.envs.render import Renderer
 from amb_env.envs.resources import load_resources
 
@@ -83,7 +84,9 @@ class AMBPumpEnv(gym.Env):
     ``tf_format``, ``raw_decimation``, ``average_blocks`` (blocks in the synchronous
     average of the features, default 4), ``costs`` (dict), ``model`` (path of an augmented
     model from ``scripts/discrepancy.py``), ``blas_threads`` (cap on BLAS threads,
-    process-wide, default 1; ``None`` leaves it), ``render_mode`` ("rgb_array" | "ansi").
+    process-wide, default 1; ``None`` leaves it), ``malloc_tuning`` (default True: glibc
+    keeps freed heap memory, process-wide, :func:`amb_env.envs.process.keep_heap`),
+    ``render_mode`` ("rgb_array" | "ansi").
     ``gym.make_vec(..., vectorization_mode="vector_entry_point")`` also takes
     ``num_workers`` (default 1): the batch is split over that many worker processes, one
     per core, with the same trajectories (:mod:`amb_env.envs.sharded`).
@@ -104,7 +107,7 @@ class AMBPumpEnv(gym.Env):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode = {render_mode!r}: allowed values are {self.metadata['render_modes']}")
         self.cfg = EnvConfig(**_tuple_kwargs(kwargs))
-        limit_blas_threads(self.cfg.blas_threads)
+        tune_process(self.cfg.blas_threads, self.cfg.malloc_tuning)
         self.render_mode = render_mode
         res = load_resources(self.cfg)
         self._batch = PumpBatch(self.cfg, res.params, 1, test_block=res.test_block)
@@ -173,20 +176,6 @@ class AMBPumpEnv(gym.Env):
             self._renderer.close()
 
 
-def limit_blas_threads(n: int | None) -> None:
-    """Cap BLAS threads process-wide (``None``: leave as is).
-
-    The simulator and the detectors issue many small matrix products per step; with
-    OpenBLAS's thread pool they run slower than on one thread, and under load
-    dramatically so (measured: a 29 x 82 by 82 x 58 product takes 0.7 ms on one thread,
-    30 ms on two on a busy 2-core machine).
-    """
-    if n is not None:
-        import threadpoolctl
-
-        threadpoolctl.threadpool_limits(n, user_api="blas")
-
-
 def start_episodes(batch: PumpBatch, features: FeatureMap, runs: np.ndarray, rngs: list, options) -> None:
     """Draw and start new episodes for ``runs`` (plant, disturbances and feature average)."""
     batch.reset_runs(runs, rngs, options)
@@ -228,4 +217,4 @@ def _tuple_kwargs(kwargs: dict) -> dict:
     return {k: tuple(v) if isinstance(v, list) else v for k, v in kwargs.items()}
 
 
-__all__ = ["AMBPumpEnv", "BLOCK", "FS", "limit_blas_threads", "start_episodes", "truth_info", "truth_infos"]
+__all__ = ["AMBPumpEnv", "BLOCK", "FS", "start_episodes", "truth_info", "truth_infos"]

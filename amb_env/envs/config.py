@@ -57,6 +57,7 @@ class EnvConfig:
     costs: CostConfig = field(default_factory=CostConfig)
     model: str | None = None
     blas_threads: int | None = 1
+    malloc_tuning: bool = True
 
     def __post_init__(self) -> None:
         self._check_scenario()
@@ -101,6 +102,8 @@ class EnvConfig:
             raise _bad("tf_format", self.tf_format, "allowed values are ('re_im', 'mag_phase')")
         if not (isinstance(self.average_blocks, int | np.integer) and 1 <= self.average_blocks <= 100):
             raise _bad("average_blocks", self.average_blocks, "must be an integer in [1, 100]")
+        if not isinstance(self.malloc_tuning, bool | np.bool_):
+            raise _bad("malloc_tuning", self.malloc_tuning, "must be True or False")
         if self.raw_decimation not in (1, 2, 5, 10, 25, 50):
             raise _bad("raw_decimation", self.raw_decimation, "allowed values are (1, 2, 5, 10, 25, 50)")
 

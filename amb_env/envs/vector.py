@@ -21,10 +21,11 @@ from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
 from amb_env.channels import FAULT_STATES
-from amb_env.envs.ambpump import _tuple_kwargs, limit_blas_threads, start_episodes, truth_infos
+from amb_env.envs.ambpump import _tuple_kwargs, start_episodes, truth_infos
 from amb_env.envs.config import EnvConfig
 from amb_env.envs.core import PumpBatch
 from amb_env.envs.features import FeatureMap
+from amb_env.envs.process import tune_process
 from amb_env.envs.resources import load_resources
 
 SIGNALS = ("u_test", "x", "i")  # the block's signals in a batch step (the rest is ground truth)
@@ -38,7 +39,7 @@ class AMBPumpVectorEnv(gym.vector.VectorEnv):
     def __init__(self, num_envs: int = 1, **kwargs: Any) -> None:
         kwargs.pop("render_mode", None)
         self.cfg = EnvConfig(**_tuple_kwargs(kwargs))
-        limit_blas_threads(self.cfg.blas_threads)
+        tune_process(self.cfg.blas_threads, self.cfg.malloc_tuning)
         self.num_envs = int(num_envs)
         res = load_resources(self.cfg)
         self._batch = PumpBatch(self.cfg, res.params, self.num_envs, test_block=res.test_block)
