@@ -72,6 +72,10 @@ class FaultEvent:
 
     def severity_at(self, t: np.ndarray | float) -> np.ndarray:
         """Severity of this event at times ``t`` [s] (0 before onset) [-]."""
+        if isinstance(t, float):  # scalar path: the same IEEE operations without numpy
+            if self.ramp_s == 0:
+                return np.float64(self.severity if t >= self.onset_s else 0.0)
+            return np.float64(self.severity * min(max((t - self.onset_s) / self.ramp_s, 0.0), 1.0))
         t = np.asarray(t, dtype=float)
         if self.ramp_s == 0:
             return np.where(t >= self.onset_s, self.severity, 0.0)

@@ -285,18 +285,18 @@ class BlockSimulator:
                          if not (p[1] in mine and p[0] < n_samp)]
         if not due:
             return self._advance_runs(u, None if runs is None else sel)
-        # runs without a switch in this block advance in one piece; each switching run
-        # is split at its own switch samples
+        # every run advances in one batched piece with the variant it starts with; each
+        # switching run's state at its first switch is taken from the piece's state
+        # trajectory, and the run is re-simulated from there, split at its switches
         switching = sorted({p[1] for p in due})
+        first = {r: min(p[0] for p in due if p[1] == r) for r in switching}
         pos = {int(r): j for j, r in enumerate(sel)}
-        y = np.empty((sel.size, n_samp, self.n_out))
-        calm = np.flatnonzero(~np.isin(sel, switching))
-        if calm.size:
-            y[calm] = self._advance_runs(np.ascontiguousarray(u[calm]), sel[calm])
-        for r in switching:
-            j = pos[r]
+        capture = (np.array([pos[r] for r in switching]), np.array([first[r] for r in switching]))
+        y, (cap_re, cap_im) = self._advance_runs(u, None if runs is None else sel, capture)
+        for i, r in enumerate(switching):
+            j, start = pos[r], first[r]
+            self._x_re[r], self._x_im[r] = cap_re[i], cap_im[i]
             mine_due = [(o, g, shift) for o, rr, g, shift in due if rr == r]
-            start = 0
             for cut in sorted({o for o, _, _ in mine_due} | {n_samp}):
                 if cut > start:
                     y[j, start:cut] = self._advance_runs(np.ascontiguousarray(u[j : j + 1, start:cut]),
@@ -316,9 +316,13 @@ class BlockSimulator:
             self._work = np.empty(size)
         return self._work[:size].reshape(*shape, self._Bs.shape[2])
 
-    def _advance_runs(self, u: np.ndarray, runs: np.ndarray | None) -> np.ndarray:
+    def _advance_runs(self, u: np.ndarray, runs: np.ndarray | None, capture: tuple | None = None):
         """Advance ``runs`` (all if ``None``) through ``u``: stacked products and the scan,
         ``chunk_runs`` runs at a time so that the work buffer stays in cache.
+
+        Returns ``y``; with ``capture = (rows, samples)`` (rows of ``u``, sample indices)
+        also ``(re, im)``, shape (len(rows), n_modes): the state of each such row at the
+        start of its sample.
 
         ``np.matmul`` on the stacked per-run projection matrices runs one BLAS product per
         run with the same shapes whatever the batch, so a run's result does not depend on
@@ -336,15 +340,24 @@ class BlockSimulator:
             x_re, x_im = np.ascontiguousarray(x_re), np.ascontiguousarray(x_im)
         lam_re, lam_im, n_act = self._lam_re[sel], self._lam_im[sel], self._n_act[sel]
         y = np.empty((u.shape[0], u.shape[1], self.n_out))
+        n = self.n_modes
+        todo: dict[int, list[int]] = {}  # chunk start -> captures in that chunk
+        if capture is not None:
+            rows, samples = capture
+            cap_re, cap_im = np.zeros((rows.size, n)), np.zeros((rows.size, n))
+            for i, row in enumerate(rows.tolist()):
+                todo.setdefault(row - row % self.chunk_runs, []).append(i)
         for a in range(0, u.shape[0], self.chunk_runs):
             c = slice(a, a + self.chunk_runs)
             w = self._work_buffer(u[c].shape[:2])
             np.matmul(u[c], self._Bs_stack[c], out=w)
             modal_scan_inplace(w, lam_re[c], lam_im[c], n_act[c], x_re[c], x_im[c])
+            for i in todo.get(a, ()):
+                cap_re[i], cap_im[i] = w[rows[i] - a, samples[i], :n], w[rows[i] - a, samples[i], n : 2 * n]
             np.matmul(w, self._Cs_stack[c], out=y[c])
         if runs is not None:
             self._x_re[runs], self._x_im[runs] = x_re, x_im
-        return y
+        return y if capture is None else (y, (cap_re, cap_im))
 
 
 def simulate_reference(

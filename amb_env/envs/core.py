@@ -39,6 +39,12 @@ TEST_INPUTS = np.arange(4)  # u_test_* [A]
 DIST_INPUTS = np.arange(4, len(INPUTS))  # hydraulic forces [N], sensor noise and runout [m]
 
 
+def _pick(rng: np.random.Generator, seq: tuple):
+    """``rng.choice(seq)`` (the same draw: ``rng.integers(len(seq))``) without turning the
+    tuple into an array first."""
+    return seq[int(rng.integers(len(seq)))]
+
+
 @dataclass
 class EpisodeState:
     """Book-keeping of one episode (mutable, owned by :class:`PumpBatch`)."""
@@ -115,10 +121,10 @@ class PumpBatch:
     def draw_scenario(self, rng: np.random.Generator, options: dict | None) -> Scenario:
         """Draw (or force, through ``options``) one episode's scenario on the model grid."""
         cfg, opt = self.cfg, dict(options or {})
-        speed = float(rng.choice(cfg.speeds_rpm))
+        speed = float(_pick(rng, cfg.speeds_rpm))
         faulty = rng.random() >= cfg.p_no_fault
-        state = str(rng.choice(cfg.fault_menu))
-        sev = float(rng.choice(cfg.severity_levels))
+        state = str(_pick(rng, cfg.fault_menu))
+        sev = float(_pick(rng, cfg.severity_levels))
         onset = float(rng.uniform(*cfg.onset_range_s))
         ramp = float(rng.uniform(*cfg.ramp_range_s)) if rng.random() < cfg.p_incipient else 0.0
         speed = float(opt.pop("speed_rpm", speed))
@@ -228,13 +234,15 @@ class PumpBatch:
         Each run's generator fills up to ``DIST_CHUNK`` blocks at once (one numba call per
         run and chunk: the call overhead, ~20 us, is larger than a block's work), served
         block by block. The first chunk of run ``r`` is ``r % DIST_CHUNK + 1`` blocks
-        long, so that the runs of a batch refill on different steps. The values depend
-        on the absolute sample index only, so chunking does not change them.
+        long, so that the runs of a batch refill on different steps; no chunk reaches past
+        the episode's last block. The values depend on the absolute sample index only, so
+        chunking does not change them.
         """
         pos = self.position[sel]
         for j in (pos >= self._dist_end[sel]).nonzero()[0]:  # chunk used up: the next one
             r = int(sel[j])
-            n = BLOCK * (DIST_CHUNK if pos[j] > 0 else r % DIST_CHUNK + 1)
+            left = self.cfg.episode_blocks - int(pos[j]) // BLOCK  # none beyond the episode's end
+            n = BLOCK * max(1, min(DIST_CHUNK if pos[j] > 0 else r % DIST_CHUNK + 1, left))
             self.episodes[r].disturbances.generate_into(self._dist_buf[r, :n], int(pos[j]))
             self._dist_start[r], self._dist_end[r] = pos[j], pos[j] + n
         for j, (r, off) in enumerate(zip(sel.tolist(), (pos - self._dist_start[sel]).tolist(), strict=True)):
