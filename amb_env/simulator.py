@@ -107,6 +107,9 @@ class BlockSimulator:
         self._x_re = np.zeros((self.n_runs, n))
         self._x_im = np.zeros((self.n_runs, n))
         self._model = np.zeros(self.n_runs, dtype=np.int64)
+        self._lam_re = np.zeros((self.n_runs, n))  # per-run eigenvalues and active modes,
+        self._lam_im = np.zeros((self.n_runs, n))  # rows kept in step with _model by _assign
+        self._n_act = np.zeros(self.n_runs, dtype=np.int64)
         self._pending: list[tuple] = []  # (offset, run, model, shift)
         self._stack_key = b""  # models of the runs behind the cached stacked matrices
         self._work = np.empty(0)  # chunk work buffer, see _work_buffer
@@ -243,10 +246,9 @@ class BlockSimulator:
         if np.any((idx < 0) | (idx >= len(self.models))):
             raise IndexError("model_index out of range")
         self._model[runs] = idx
-        lam = self._lam[self._model]
-        self._lam_re = np.ascontiguousarray(lam.real)
-        self._lam_im = np.ascontiguousarray(lam.imag)
-        self._n_act = self._n[self._model]
+        self._lam_re[runs] = self._lam[idx].real
+        self._lam_im[runs] = self._lam[idx].imag
+        self._n_act[runs] = self._n[idx]
 
     def _clean(self, runs: np.ndarray) -> None:
         """Zero the padding and the imaginary part of real modes for ``runs``."""
