@@ -199,3 +199,27 @@ def test_bad_input_shape(model: DiscreteModalModel) -> None:
         sim.step(np.zeros((1, 500, N_IN)))
     with pytest.raises(IndexError):
         sim.set_model([0], 5)
+
+
+def test_two_switches_in_one_block_of_a_subset_equal_split_blocks(variants: list[DiscreteModalModel]) -> None:
+    """A run that switches twice inside one block, advanced as part of ``runs``: its
+    state at the first switch comes from the batched block's state trajectory."""
+    u = _u(np.random.default_rng(12), 3, 500)
+    a = BlockSimulator(variants, n_runs=4)
+    a.set_model([2], 1, offset=100)
+    a.set_model([2], 3, offset=300)
+    a.set_model([0], 2, offset=250)
+    y_a = a.step(u, runs=[0, 2, 3])
+    b = BlockSimulator(variants, n_runs=4)
+    y_b = np.empty_like(y_a)
+    y_b[:, :100] = b.step(u[:, :100], runs=[0, 2, 3])
+    b.set_model([2], 1)
+    y_b[:, 100:250] = b.step(u[:, 100:250], runs=[0, 2, 3])
+    b.set_model([0], 2)
+    y_b[:, 250:300] = b.step(u[:, 250:300], runs=[0, 2, 3])
+    b.set_model([2], 3)
+    y_b[:, 300:] = b.step(u[:, 300:], runs=[0, 2, 3])
+    np.testing.assert_allclose(y_a, y_b, rtol=0, atol=1e-12 * np.abs(y_b).max())
+    assert a.model_index.tolist() == [2, 0, 3, 0]
+    np.testing.assert_allclose(a.state, b.state, rtol=0, atol=1e-12 * np.abs(b.state).max())
+    assert np.all(a.state[1] == 0)  # run 1 was not advanced
