@@ -107,6 +107,7 @@ class BlockSimulator:
         self._x_re = np.zeros((self.n_runs, n))
         self._x_im = np.zeros((self.n_runs, n))
         self._model = np.zeros(self.n_runs, dtype=np.int64)
+        self._lam_re_of, self._lam_im_of = self._lam.real.copy(), self._lam.imag.copy()  # per variant
         self._lam_re = np.zeros((self.n_runs, n))  # per-run eigenvalues and active modes,
         self._lam_im = np.zeros((self.n_runs, n))  # rows kept in step with _model by _assign
         self._n_act = np.zeros(self.n_runs, dtype=np.int64)
@@ -224,30 +225,33 @@ class BlockSimulator:
         return self._maps[new, old]
 
     def _switch(self, runs: np.ndarray, new: int, shift: np.ndarray | None = None) -> None:
-        """Map the state of ``runs`` into variant ``new`` (plus ``shift``) and assign it."""
+        """Map the state of ``runs`` into variant ``new`` (plus ``shift``) and assign it.
+
+        Run by run: switches come one or a few at a time (an onset, a ramp step).
+        """
         n_new = self._n[new]
-        for old in np.unique(self._model[runs]):
-            sel = runs[self._model[runs] == old]
+        for r in runs.tolist():
+            old = int(self._model[r])
             n_old = self._n[old]
-            split = np.hstack([self._x_re[sel, :n_old], self._x_im[sel, :n_old]])
-            xi_new = split @ self.transition(new, int(old)).T
-            self._x_re[sel] = 0.0
-            self._x_im[sel] = 0.0
+            split = np.concatenate((self._x_re[r, :n_old], self._x_im[r, :n_old]))[None]
+            xi_new = (split @ self.transition(new, old).T)[0]
             if shift is not None:
                 xi_new = xi_new + shift
-            self._x_re[sel, :n_new] = xi_new.real
-            self._x_im[sel, :n_new] = xi_new.imag
+            self._x_re[r] = 0.0
+            self._x_im[r] = 0.0
+            self._x_re[r, :n_new] = xi_new.real
+            self._x_im[r, :n_new] = xi_new.imag
         self._assign(runs, new)
         self._clean(runs)
 
     def _assign(self, runs: np.ndarray, model_index: int | Sequence[int] | np.ndarray) -> None:
         """Set the variant of ``runs`` without touching their state."""
         idx = np.broadcast_to(np.asarray(model_index, dtype=np.int64), runs.shape)
-        if np.any((idx < 0) | (idx >= len(self.models))):
+        if idx.size and (idx.min() < 0 or idx.max() >= len(self.models)):
             raise IndexError("model_index out of range")
         self._model[runs] = idx
-        self._lam_re[runs] = self._lam[idx].real
-        self._lam_im[runs] = self._lam[idx].imag
+        self._lam_re[runs] = self._lam_re_of[idx]
+        self._lam_im[runs] = self._lam_im_of[idx]
         self._n_act[runs] = self._n[idx]
 
     def _clean(self, runs: np.ndarray) -> None:

@@ -37,6 +37,7 @@ FS = 10_000.0
 DIST_CHUNK = 8  # blocks of disturbances generated per call
 TEST_INPUTS = np.arange(4)  # u_test_* [A]
 DIST_INPUTS = np.arange(4, len(INPUTS))  # hydraulic forces [N], sensor noise and runout [m]
+NO_SWITCH = np.iinfo(np.int64).max  # next-switch sample of a run without switches ahead
 
 
 def _pick(rng: np.random.Generator, seq: tuple):
@@ -52,8 +53,9 @@ class EpisodeState:
     scenario: Scenario
     op: OperatingPoint
     disturbances: DisturbanceGenerator
-    switch_samples: np.ndarray
-    switch_models: np.ndarray
+    switch_samples: list[int]  # plant schedule: sample of each switch (0 first), sorted
+    switch_models: list[int]  # variant from that sample on
+    next_switch: int = 1  # index of the first switch not applied yet
 
 
 class PumpBatch:
@@ -95,7 +97,7 @@ class PumpBatch:
         self._dist_buf = np.zeros((self.n_runs, DIST_CHUNK * BLOCK, len(DIST_INPUTS)))  # per-run chunk
         self._dist_start = np.zeros(self.n_runs, dtype=np.int64)  # chunk of run r: samples
         self._dist_end = np.full(self.n_runs, -1, dtype=np.int64)  # start .. end - 1
-        self._last_switch = np.full(self.n_runs, -1, dtype=np.int64)  # last switch sample per run
+        self._next_switch = np.full(self.n_runs, NO_SWITCH, dtype=np.int64)  # sample of each run's next switch
 
     def set_test_block(self, test_block: np.ndarray) -> None:
         """Use another periodic test signal, one period (500, 4) [A], from the next block.
@@ -164,13 +166,13 @@ class PumpBatch:
             models = np.array([self.index[sc.speed_rpm, key] for _, key in sched], np.int64)
             seed = int(rng.integers(2**63))
             gen = DisturbanceGenerator(self.params, op, self.dist_cfg, seed, FS)
-            self.episodes[r] = EpisodeState(sc, op, gen, np.array([k for k, _ in sched], np.int64), models)
+            self.episodes[r] = EpisodeState(sc, op, gen, [int(k) for k, _ in sched], models.tolist())
             e = sc.events[0] if sc.events else None
             self._events[r] = (0, 0, 0, 0) if e is None else (FAULT_STATES.index(e.state), e.severity,
                                                               e.onset_s, e.ramp_s)
             self._speed[r] = sc.speed_rpm
             first[j] = models[0]
-            self._last_switch[r] = int(sched[-1][0]) if len(sched) > 1 else -1
+            self._next_switch[r] = int(sched[1][0]) if len(sched) > 1 else NO_SWITCH
         self.sim.reset(runs=runs, model_index=first)
         self.position[runs] = 0
         self._dist_end[runs] = -1
@@ -198,15 +200,17 @@ class PumpBatch:
         start = self.sim.models_of(sel)
         # switches of this block: (row, sample, variant before, variant after)
         switches: list[tuple[int, int, int, int]] = []
-        for j in (self._last_switch[sel] >= self.position[sel]).nonzero()[0]:  # switches ahead
+        for j in (self._next_switch[sel] < self.position[sel] + BLOCK).nonzero()[0]:
             r = int(sel[j])
             ep, k0, cur = self.episodes[r], int(self.position[r]), int(start[j])
-            due = (ep.switch_samples >= max(k0, 1)) & (ep.switch_samples < k0 + BLOCK)
-            for m in np.flatnonzero(due):
-                k, new = int(ep.switch_samples[m] - k0), int(ep.switch_models[m])
+            i, samples = ep.next_switch, ep.switch_samples
+            while i < len(samples) and samples[i] < k0 + BLOCK:
+                k, new = samples[i] - k0, ep.switch_models[i]
                 self.sim.set_model(r, new, offset=k, shift=self._switch_shift(cur, new, k))
                 switches.append((int(j), k, cur, new))
-                cur = new
+                cur, i = new, i + 1
+            ep.next_switch = i
+            self._next_switch[r] = samples[i] if i < len(samples) else NO_SWITCH
         d = np.empty((sel.size, BLOCK, len(DIST_INPUTS)))
         self._disturbances(sel, d)
         y = self.sim.step(d, None if runs is None else sel)
