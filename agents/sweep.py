@@ -75,7 +75,9 @@ def _iter_local(pending: list[EpisodeSpec], workers: int) -> Iterable:
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     _single_thread_env()
-    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+    from amb_env.envs.process import exit_with_parent
+
+    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=exit_with_parent) as pool:
         futs = {pool.submit(rollout_1t, s): s.index for s in pending}
         for f in as_completed(futs):
             yield futs[f], f.result()

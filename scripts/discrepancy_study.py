@@ -46,6 +46,9 @@ def _load(path: Path) -> list[dict]:
 
 
 def _init_worker() -> None:
+    from amb_env.envs.process import exit_with_parent
+
+    exit_with_parent()  # a killed study leaves no worker behind
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     try:
         from threadpoolctl import threadpool_limits

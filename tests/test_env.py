@@ -200,3 +200,39 @@ def test_registration_is_idempotent():
 
     importlib.reload(amb_env)
     assert ENV_ID in gym.registry
+
+
+KILLED_PARENT = """
+import time, numpy as np, gymnasium as gym, amb_env
+v = gym.make_vec("amb_env/AMBPump-v0", num_envs=4, vectorization_mode="vector_entry_point",
+                 num_workers=2, rig="A", episode_blocks=6)
+v.reset(seed=0)
+v.step(np.zeros(4, dtype=np.int64))
+print("ready", flush=True)
+time.sleep(300)
+"""
+
+
+def test_sharded_worker_ends_with_a_killed_parent():
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-c", KILLED_PARENT], stdout=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        assert proc.stdout.readline().strip() == "ready"
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    t0 = time.time()
+    while time.time() - t0 < 30:
+        try:
+            os.killpg(proc.pid, 0)
+        except ProcessLookupError:
+            return
+        time.sleep(0.2)
+    os.killpg(proc.pid, signal.SIGKILL)
+    raise AssertionError("the worker process outlived its killed parent")

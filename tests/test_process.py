@@ -9,13 +9,13 @@ import sys
 import gymnasium as gym
 import pytest
 
-from amb_env.envs.process import keep_heap
+from amb_env.envs.process import exit_with_parent, keep_heap
 
 # three touched 1 MiB arrays, then freed: glibc's default trims the heap top (> 2x its
 # adaptive 1 MiB threshold) and the next round page-faults it in again
 ROUNDS = """
 import resource, sys, numpy as np
-from amb_env.envs.process import keep_heap
+from amb_env.envs.process import exit_with_parent, keep_heap
 tuned = keep_heap() if sys.argv[1] == "1" else False
 def once():
     xs = [np.ones(1 << 17) for _ in range(3)]
@@ -50,3 +50,7 @@ def test_keep_heap_stops_the_page_faults_of_freed_blocks():
 def test_malloc_tuning_kwarg_is_checked():
     with pytest.raises(ValueError, match="malloc_tuning"):
         gym.make("amb_env/AMBPump-v0", malloc_tuning="yes")
+
+
+def test_exit_with_parent_needs_a_parent():
+    assert exit_with_parent() is False  # the test process has no multiprocessing parent

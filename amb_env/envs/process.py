@@ -1,4 +1,5 @@
-"""Process-wide tuning that the environments apply at construction.
+"""Process-wide tuning that the environments apply at construction, and a guard for
+pool workers (:func:`exit_with_parent`).
 
 Both settings act on the whole process, so they are kwargs of the environment
 (:class:`~amb_env.envs.config.EnvConfig`) with a value that leaves the process alone:
@@ -76,10 +77,40 @@ def keep_heap(enabled: bool = True) -> bool:
     return bool(fn(M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES)) and bool(fn(M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES))
 
 
+def exit_with_parent() -> bool:
+    """In a ``multiprocessing`` child: end this process as soon as its parent is gone.
+
+    A pool worker waits on its task queue, and it holds both ends of that queue's pipe,
+    so it never sees the parent die. After a ``kill -9`` of a sweep (or the OOM killer)
+    the workers would stay, each holding an environment (about 300 MB), for good. This
+    starts a daemon thread that waits on the parent's sentinel and then calls
+    ``os._exit(1)``. Use it as, or in, a pool's ``initializer``.
+
+    Returns
+    -------
+    bool
+        Whether there is a parent to watch (``False`` in the main process).
+    """
+    import multiprocessing
+    import os
+    import threading
+
+    parent = multiprocessing.parent_process()
+    if parent is None:
+        return False
+
+    def watch() -> None:
+        parent.join()  # returns when the parent's end of the sentinel pipe closes
+        os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+    return True
+
+
 def tune_process(blas_threads: int | None, malloc_tuning: bool) -> None:
     """Apply both settings (the environments call this in their constructor)."""
     limit_blas_threads(blas_threads)
     keep_heap(malloc_tuning)
 
 
-__all__ = ["keep_heap", "limit_blas_threads", "tune_process"]
+__all__ = ["exit_with_parent", "keep_heap", "limit_blas_threads", "tune_process"]

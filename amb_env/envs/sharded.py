@@ -37,8 +37,10 @@ def _worker(conn, num_envs: int, kwargs: dict, depth: int) -> None:
     Answers out: ``(status, epoch, value)`` with status ``"ok"`` or ``"error"``.
     """
     try:
+        from amb_env.envs.process import exit_with_parent
         from amb_env.envs.vector import AMBPumpVectorEnv
 
+        exit_with_parent()  # a forked worker holds both pipe ends: it would outlive a kill -9
         env = AMBPumpVectorEnv(num_envs=num_envs, **kwargs)
         conn.send(("ok", 0, (env.single_observation_space, env.single_action_space)))
     except Exception as exc:  # construction errors (bad kwargs) go to the parent as they are
