@@ -47,9 +47,14 @@ def test_keep_heap_stops_the_page_faults_of_freed_blocks():
     assert flag == "True" and tuned < 5
 
 
-def test_malloc_tuning_kwarg_is_checked():
-    with pytest.raises(ValueError, match="malloc_tuning"):
-        gym.make("amb_env/AMBPump-v0", malloc_tuning="yes")
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(malloc_tuning="yes"), "malloc_tuning = 'yes'"),
+    (dict(blas_threads="x"), "blas_threads = 'x'"),
+    (dict(blas_threads=0), "blas_threads = 0"),
+])
+def test_process_kwargs_are_checked(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        gym.make("amb_env/AMBPump-v0", **kwargs)
 
 
 def test_exit_with_parent_needs_a_parent():

@@ -102,6 +102,9 @@ class EnvConfig:
             raise _bad("tf_format", self.tf_format, "allowed values are ('re_im', 'mag_phase')")
         if not (isinstance(self.average_blocks, int | np.integer) and 1 <= self.average_blocks <= 100):
             raise _bad("average_blocks", self.average_blocks, "must be an integer in [1, 100]")
+        bt = self.blas_threads
+        if bt is not None and not (isinstance(bt, int | np.integer) and not isinstance(bt, bool) and bt >= 1):
+            raise _bad("blas_threads", bt, "must be an integer >= 1, or None to leave BLAS as it is")
         if not isinstance(self.malloc_tuning, bool | np.bool_):
             raise _bad("malloc_tuning", self.malloc_tuning, "must be True or False")
         if self.raw_decimation not in (1, 2, 5, 10, 25, 50):
