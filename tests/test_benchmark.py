@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -48,20 +47,7 @@ def _cmd(out: Path) -> list[str]:
             "--workers", "1", "--out", str(out), "--json", "--no-progress"]
 
 
-def _group_gone(pgid: int, timeout_s: float = 30.0) -> bool:
-    """Whether every process of group ``pgid`` has exited within ``timeout_s``."""
-    t0 = time.time()
-    while time.time() - t0 < timeout_s:
-        try:
-            os.killpg(pgid, 0)
-        except ProcessLookupError:
-            return True
-        time.sleep(0.2)
-    os.killpg(pgid, signal.SIGKILL)  # do not leave them behind either way
-    return False
-
-
-def test_killed_sweep_resumes_to_identical_results(tmp_path):
+def test_killed_sweep_resumes_to_identical_results(tmp_path, group_gone):
     out = tmp_path / "killed"
     proc = subprocess.Popen(_cmd(out), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
                             start_new_session=True)  # its own process group: find its workers after the kill
@@ -73,7 +59,7 @@ def test_killed_sweep_resumes_to_identical_results(tmp_path):
     assert proc.poll() is None, "sweep finished before it could be interrupted"
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    assert _group_gone(proc.pid), "a pool worker outlived the killed sweep"
+    assert group_gone(proc.pid), "a pool worker outlived the killed sweep"
     files = sorted(out.glob("episodes/*/*.npz"), key=lambda p: p.stat().st_mtime)
     assert len(files) >= 18
     if len(files) == 22:  # a fast machine finished before the kill: drop the last two,

@@ -213,12 +213,10 @@ time.sleep(300)
 """
 
 
-def test_sharded_worker_ends_with_a_killed_parent():
-    import os
+def test_sharded_worker_ends_with_a_killed_parent(group_gone):
     import signal
     import subprocess
     import sys
-    import time
 
     proc = subprocess.Popen([sys.executable, "-c", KILLED_PARENT], stdout=subprocess.PIPE, text=True,
                             start_new_session=True)
@@ -227,12 +225,4 @@ def test_sharded_worker_ends_with_a_killed_parent():
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait()
-    t0 = time.time()
-    while time.time() - t0 < 30:
-        try:
-            os.killpg(proc.pid, 0)
-        except ProcessLookupError:
-            return
-        time.sleep(0.2)
-    os.killpg(proc.pid, signal.SIGKILL)
-    raise AssertionError("the worker process outlived its killed parent")
+    assert group_gone(proc.pid), "the worker process outlived its killed parent"
