@@ -43,6 +43,7 @@ import numba
 import numpy as np
 import scipy.signal
 
+from amb_env._pcg64 import fill_standard_normal, get_state, set_state, standard_normal
 from amb_env.rigs import OperatingPoint, RigParams
 
 __all__ = ["DisturbanceConfig", "DisturbanceGenerator", "generate_batch", "hydraulic_rms",
@@ -167,13 +168,13 @@ def _sosfilt_batch(sos: np.ndarray, x: np.ndarray, zi: np.ndarray) -> None:
 
 
 @numba.njit(cache=True, nogil=True)
-def _generate_run(rng: np.random.Generator, out: np.ndarray, sos: np.ndarray, zi: np.ndarray,
+def _generate_run(state: np.ndarray, out: np.ndarray, sos: np.ndarray, zi: np.ndarray,
                   gain: np.ndarray, start: int, omega_dt: float, rot: np.ndarray,
                   coef: np.ndarray) -> None:
     """One run's disturbances for samples ``start ..``, into ``out`` (n, 6), in one pass.
 
-    Per sample: six standard normals from ``rng`` (numba's port of numpy's ziggurat on the
-    same bit generator: the values of ``rng.standard_normal((n, 6))``), the first two
+    Per sample: six standard normals from the PCG64 ``state`` (uint64[4], advanced in
+    place; :mod:`amb_env._pcg64`: the values of ``rng.standard_normal((n, 6))``), the first two
     through the SOS low-pass (state ``zi`` (sections, 2, 2) carried, transposed direct
     form II as :func:`scipy.signal.sosfilt`), times ``gain``, plus the 1x and 2x terms
     ``coef`` (4, 6) @ (cos, sin of 1x, 2x). ``e^{j phi_k}``, ``phi_k = omega_dt k``, is
@@ -185,9 +186,10 @@ def _generate_run(rng: np.random.Generator, out: np.ndarray, sos: np.ndarray, zi
     j = start % n_anchor
     phi = omega_dt * (start - j)
     ac, as_ = np.cos(phi), np.sin(phi)
+    hi, lo, inc_hi, inc_lo = state[0], state[1], state[2], state[3]
     for k in range(out.shape[0]):
         for ch in range(N_DISTURBANCES):
-            out[k, ch] = rng.standard_normal()
+            hi, lo, out[k, ch] = standard_normal(hi, lo, inc_hi, inc_lo)
         for ch in range(2):
             v = out[k, ch]
             for sec in range(sos.shape[0]):
@@ -208,6 +210,7 @@ def _generate_run(rng: np.random.Generator, out: np.ndarray, sos: np.ndarray, zi
             out[k, ch] = out[k, ch] * gain[ch] + (coef[0, ch] * c + coef[1, ch] * s + coef[2, ch] * c2
                                                   + coef[3, ch] * s2)
         j += 1
+    state[0], state[1] = hi, lo
 
 
 class DisturbanceGenerator:
@@ -262,9 +265,17 @@ class DisturbanceGenerator:
         self.rotation = _rotation(self.omega / self.fs)  # e^{j Omega n dt}, n < ANCHOR
         self.rewind()
 
+    @property
+    def rng(self) -> np.random.Generator:
+        """A generator at the noise stream's current position (a new object; drawing from
+        it does not advance this generator's stream)."""
+        rng = np.random.default_rng(self._noise_seq)
+        set_state(rng, self._pcg)
+        return rng
+
     def rewind(self) -> None:
         """Go back to sample 0 (fresh noise stream and filter state)."""
-        self.rng = np.random.default_rng(self._noise_seq)
+        self._pcg = get_state(np.random.default_rng(self._noise_seq))  # PCG64, uint64[4]
         self.zi = np.zeros((1, self.sos.shape[0], 2, 2))
         self.position = 0
 
@@ -291,7 +302,7 @@ class DisturbanceGenerator:
         disturbance columns of a simulator input block); returns ``out``."""
         start = self.position if start_sample is None else int(start_sample)
         self.seek(start)
-        _generate_run(self.rng, out, self.sos, self.zi[0], self.gain, start, self.omega / self.fs,
+        _generate_run(self._pcg, out, self.sos, self.zi[0], self.gain, start, self.omega / self.fs,
                       self.rotation, self.periodic_coefficients)
         self.position += out.shape[0]
         return out
@@ -305,7 +316,8 @@ class DisturbanceGenerator:
 
     def white(self, n: int) -> np.ndarray:
         """Next ``n`` samples of the random parts, scaled, shape (n, 6)."""
-        w = self.rng.standard_normal((1, n, N_DISTURBANCES))
+        w = np.empty((1, n, N_DISTURBANCES))
+        fill_standard_normal(self._pcg, w)
         _sosfilt_batch(self.sos, w[:, :, :2], self.zi)
         self.position += n
         return w[0] * self.gain

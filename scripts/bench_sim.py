@@ -138,6 +138,36 @@ def _interleaved_rates(sim: BlockSimulator, model: DiscreteModalModel, u: np.nda
     return {k: u.shape[1] / float(np.median(v)) for k, v in times.items()}
 
 
+def _normal_rates(n: int = 400_000, repeats: int = REPEATS) -> dict[str, float]:
+    """ns per standard normal: the inlined PCG64 ziggurat of the disturbance kernel
+    (:mod:`amb_env._pcg64`) against numba's ``Generator.standard_normal()`` in a loop and
+    numpy's bulk ``standard_normal``, interleaved; the three streams are the same."""
+    import numba  # noqa: PLC0415
+
+    from amb_env._pcg64 import fill_standard_normal, get_state  # noqa: PLC0415
+
+    @numba.njit
+    def numba_loop(rng, out):
+        for k in range(out.size):
+            out[k] = rng.standard_normal()
+
+    out, g = np.empty(n), np.random.default_rng(5)
+    state = get_state(g)
+    fill_standard_normal(state, out)
+    numba_loop(g, out)  # compile
+    times: dict[str, list[float]] = {"inlined_pcg64": [], "numba_generator": [], "numpy_bulk": []}
+    for _ in range(repeats):
+        for name, fn in (("inlined_pcg64", lambda: fill_standard_normal(state, out)),
+                         ("numba_generator", lambda: numba_loop(g, out)),
+                         ("numpy_bulk", lambda: g.standard_normal(out=out))):
+            t0 = time.perf_counter()
+            fn()
+            times[name].append(time.perf_counter() - t0)
+    ns = {k: float(np.median(v)) / n * 1e9 for k, v in times.items()}
+    return {**ns, "ratio_vs_numba_generator": ns["numba_generator"] / ns["inlined_pcg64"],
+            "ratio_vs_numpy_bulk": ns["numpy_bulk"] / ns["inlined_pcg64"]}
+
+
 def run(model_name: str) -> dict[str, object]:
     """Run all measurements and return the result dictionary."""
     model = _load_model(model_name)
@@ -177,6 +207,7 @@ def run(model_name: str) -> dict[str, object]:
         "blas": (blas := _blas_info()),
         "ceiling_samples_per_s_1thread": blas.get("gflops_1thread", np.nan) * 1e9 / fps,
         "stage_us_per_block": _stage_times(sim, u),
+        "standard_normal_ns": _normal_rates(),
     }
 
 
