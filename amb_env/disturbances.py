@@ -171,18 +171,26 @@ def _sosfilt_batch(sos: np.ndarray, x: np.ndarray, zi: np.ndarray) -> None:
 def _generate_run(state: np.ndarray, out: np.ndarray, sos: np.ndarray, zi: np.ndarray,
                   gain: np.ndarray, start: int, omega_dt: float, rot: np.ndarray,
                   coef: np.ndarray) -> None:
-    """One run's disturbances for samples ``start ..``, into ``out`` (n, 6), in one pass.
+    """One run's disturbances for samples ``start ..``, into ``out`` (n, 6): :func:`run_into`
+    with the rotation table ``rot`` (complex)."""
+    run_into(state, out, sos, zi, gain, start, omega_dt, rot.real.copy(), rot.imag.copy(), coef)
+
+
+@numba.njit(inline="always")
+def run_into(state: np.ndarray, out: np.ndarray, sos: np.ndarray, zi: np.ndarray, gain: np.ndarray,
+             start: int, omega_dt: float, rc: np.ndarray, rs: np.ndarray, coef: np.ndarray) -> None:
+    """One run's disturbances for samples ``start ..``, into ``out`` (n, 6), in one pass
+    (the body of the numba kernels, inlined into each).
 
     Per sample: six standard normals from the PCG64 ``state`` (uint64[4], advanced in
     place; :mod:`amb_env._pcg64`: the values of ``rng.standard_normal((n, 6))``), the first two
     through the SOS low-pass (state ``zi`` (sections, 2, 2) carried, transposed direct
     form II as :func:`scipy.signal.sosfilt`), times ``gain``, plus the 1x and 2x terms
     ``coef`` (4, 6) @ (cos, sin of 1x, 2x). ``e^{j phi_k}``, ``phi_k = omega_dt k``, is
-    ``e^{j phi_a} rot[k - a]`` with the anchor ``a = k - k % ANCHOR``, so every value
-    depends on the absolute index alone.
+    ``e^{j phi_a} (rc + j rs)[k - a]`` with the anchor ``a = k - k % ANCHOR``, so every
+    value depends on the absolute index alone.
     """
-    n_anchor = rot.shape[0]
-    rc, rs = rot.real.copy(), rot.imag.copy()
+    n_anchor = rc.shape[0]
     j = start % n_anchor
     phi = omega_dt * (start - j)
     ac, as_ = np.cos(phi), np.sin(phi)
@@ -272,6 +280,12 @@ class DisturbanceGenerator:
         rng = np.random.default_rng(self._noise_seq)
         set_state(rng, self._pcg)
         return rng
+
+    @property
+    def pcg_state(self) -> np.ndarray:
+        """PCG64 state of the noise stream at the current position, uint64[4] (a copy;
+        :mod:`amb_env._pcg64`)."""
+        return self._pcg.copy()
 
     def rewind(self) -> None:
         """Go back to sample 0 (fresh noise stream and filter state)."""

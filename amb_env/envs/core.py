@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from amb_env.channels import FAULT_STATES, IDX_CURR, IDX_DISP, INPUTS
+from amb_env.disturbance_batch import DisturbanceBatch
 from amb_env.disturbances import DisturbanceConfig, DisturbanceGenerator
 from amb_env.envs.config import EnvConfig
 from amb_env.modal import DiscreteModalModel
@@ -34,7 +35,6 @@ from amb_env.variants import REFERENCE, build_variants, grid_keys
 
 BLOCK = 500
 FS = 10_000.0
-DIST_CHUNK = 8  # blocks of disturbances generated per call
 TEST_INPUTS = np.arange(4)  # u_test_* [A]
 DIST_INPUTS = np.arange(4, len(INPUTS))  # hydraulic forces [N], sensor noise and runout [m]
 NO_SWITCH = np.iinfo(np.int64).max  # next-switch sample of a run without switches ahead
@@ -48,11 +48,11 @@ def _pick(rng: np.random.Generator, seq: tuple):
 
 @dataclass
 class EpisodeState:
-    """Book-keeping of one episode (mutable, owned by :class:`PumpBatch`)."""
+    """Book-keeping of one episode (mutable, owned by :class:`PumpBatch`; its disturbance
+    stream is a row of the batch's :class:`~amb_env.disturbance_batch.DisturbanceBatch`)."""
 
     scenario: Scenario
     op: OperatingPoint
-    disturbances: DisturbanceGenerator
     switch_samples: list[int]  # plant schedule: sample of each switch (0 first), sorted
     switch_models: list[int]  # variant from that sample on
     next_switch: int = 1  # index of the first switch not applied yet
@@ -94,9 +94,7 @@ class PumpBatch:
         self._speed = np.zeros(self.n_runs)
         self.episodes: list[EpisodeState | None] = [None] * self.n_runs
         self.position = np.zeros(self.n_runs, dtype=np.int64)
-        self._dist_buf = np.zeros((self.n_runs, DIST_CHUNK * BLOCK, len(DIST_INPUTS)))  # per-run chunk
-        self._dist_start = np.zeros(self.n_runs, dtype=np.int64)  # chunk of run r: samples
-        self._dist_end = np.full(self.n_runs, -1, dtype=np.int64)  # start .. end - 1
+        self._dist = DisturbanceBatch(self.n_runs)  # row r: the disturbance stream of run r
         self._next_switch = np.full(self.n_runs, NO_SWITCH, dtype=np.int64)  # sample of each run's next switch
 
     def set_test_block(self, test_block: np.ndarray) -> None:
@@ -165,8 +163,8 @@ class PumpBatch:
             sched = plant_schedule(sc, FS)
             models = np.array([self.index[sc.speed_rpm, key] for _, key in sched], np.int64)
             seed = int(rng.integers(2**63))
-            gen = DisturbanceGenerator(self.params, op, self.dist_cfg, seed, FS)
-            self.episodes[r] = EpisodeState(sc, op, gen, [int(k) for k, _ in sched], models.tolist())
+            self._dist.load(r, DisturbanceGenerator(self.params, op, self.dist_cfg, seed, FS))
+            self.episodes[r] = EpisodeState(sc, op, [int(k) for k, _ in sched], models.tolist())
             e = sc.events[0] if sc.events else None
             self._events[r] = (0, 0, 0, 0) if e is None else (FAULT_STATES.index(e.state), e.severity,
                                                               e.onset_s, e.ramp_s)
@@ -175,7 +173,6 @@ class PumpBatch:
             self._next_switch[r] = int(sched[1][0]) if len(sched) > 1 else NO_SWITCH
         self.sim.reset(runs=runs, model_index=first)
         self.position[runs] = 0
-        self._dist_end[runs] = -1
 
     def _response(self, m: int, key: int | None = None) -> PeriodicResponse:
         """Periodic steady state of variant ``m`` under the test signal ``key`` (default:
@@ -211,8 +208,7 @@ class PumpBatch:
                 cur, i = new, i + 1
             ep.next_switch = i
             self._next_switch[r] = samples[i] if i < len(samples) else NO_SWITCH
-        d = np.empty((sel.size, BLOCK, len(DIST_INPUTS)))
-        self._disturbances(sel, d)
+        d = self._dist.generate_into(np.empty((sel.size, BLOCK, len(DIST_INPUTS))), sel)
         y = self.sim.step(d, None if runs is None else sel)
         for j, m in enumerate(start.tolist()):
             y[j] += self._response(m).y
@@ -231,26 +227,6 @@ class PumpBatch:
         if (n, self._test_key) not in views:
             views[n, self._test_key] = np.broadcast_to(self.test_block, (n, BLOCK, len(TEST_INPUTS)))
         return views[n, self._test_key]
-
-    def _disturbances(self, sel: np.ndarray, out: np.ndarray) -> None:
-        """Write the next block of disturbances of runs ``sel`` into ``out`` (runs, 500, 6).
-
-        Each run's generator fills up to ``DIST_CHUNK`` blocks at once (one numba call per
-        run and chunk: the call overhead, ~20 us, is larger than a block's work), served
-        block by block. The first chunk of run ``r`` is ``r % DIST_CHUNK + 1`` blocks
-        long, so that the runs of a batch refill on different steps; no chunk reaches past
-        the episode's last block. The values depend on the absolute sample index only, so
-        chunking does not change them.
-        """
-        pos = self.position[sel]
-        for j in (pos >= self._dist_end[sel]).nonzero()[0]:  # chunk used up: the next one
-            r = int(sel[j])
-            left = self.cfg.episode_blocks - int(pos[j]) // BLOCK  # none beyond the episode's end
-            n = BLOCK * max(1, min(DIST_CHUNK if pos[j] > 0 else r % DIST_CHUNK + 1, left))
-            self.episodes[r].disturbances.generate_into(self._dist_buf[r, :n], int(pos[j]))
-            self._dist_start[r], self._dist_end[r] = pos[j], pos[j] + n
-        for j, (r, off) in enumerate(zip(sel.tolist(), (pos - self._dist_start[sel]).tolist(), strict=True)):
-            out[j] = self._dist_buf[r, off : off + BLOCK]  # slices: faster than one fancy-index gather
 
     def _truth(self, sel: np.ndarray, t_end: np.ndarray) -> dict[str, np.ndarray]:
         """Ground truth at ``t_end`` [s] of runs ``sel`` (single-event scenarios).

@@ -1,0 +1,39 @@
+"""DisturbanceBatch: rows equal their own generators, at their own positions."""
+
+import numpy as np
+import pytest
+
+from amb_env.disturbance_batch import DisturbanceBatch
+from amb_env.disturbances import DisturbanceConfig, DisturbanceGenerator
+from amb_env.rigs import OperatingPoint, rig
+
+
+def _gen(speed, seed, cfg=None):
+    return DisturbanceGenerator(rig("A"), OperatingPoint(speed, 18.0), cfg or DisturbanceConfig(), seed)
+
+
+def test_rows_equal_their_generators_at_their_own_positions():
+    gens = [_gen(2000.0, 1), _gen(2500.0, 2), _gen(3000.0, 3)]
+    gens[1].generate(700)  # row 1 starts mid-anchor, not at 0
+    batch = DisturbanceBatch(4)
+    for r, g in enumerate(gens):
+        batch.load(r, g)
+    refs = [_gen(2000.0, 1), _gen(2500.0, 2), _gen(3000.0, 3)]
+    refs[1].generate(700)
+    for n, rows in ((500, [0, 1, 2]), (500, [2, 0]), (300, [1]), (500, [0, 1, 2])):
+        out = batch.generate_into(np.empty((len(rows), n, 6)), np.array(rows))
+        for j, r in enumerate(rows):
+            assert np.array_equal(out[j], refs[r].generate(n))
+    assert list(batch.position[:3]) == [g.position for g in refs]
+    assert [g.position for g in gens] == [0, 700, 0]  # the loaded generators did not move
+
+
+def test_load_and_generate_errors():
+    batch = DisturbanceBatch(2)
+    with pytest.raises(RuntimeError, match="before any load"):
+        batch.generate_into(np.empty((1, 10, 6)), np.array([0]))
+    batch.load(0, _gen(2500.0, 1))
+    with pytest.raises(ValueError, match="low-pass differs"):
+        batch.load(1, _gen(2500.0, 1, DisturbanceConfig(hydraulic_band_hz=300.0)))
+    with pytest.raises(ValueError, match="shape"):
+        batch.generate_into(np.empty((2, 10, 6)), np.array([0]))
