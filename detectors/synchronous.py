@@ -39,6 +39,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
+from detectors._bank_kernel import bank_step
 from detectors.goertzel import GoertzelBank
 from detectors.harmonics import (
     _PLAN_CACHE,
@@ -305,7 +306,24 @@ class SynchronousBank:
 
     def step(self, y_block: FloatArray, runs: np.ndarray | None = None) -> tuple[FloatArray, np.ndarray]:
         """Push one block per run; return ``(residual_std (runs, models, 4) [m],
-        transfer_factors (runs, n_freq, 4) [m/A])``."""
-        runs = np.arange(self.n_runs) if runs is None else np.asarray(runs)
-        X_avg, G_avg = self.push(np.asarray(y_block, float), runs)
-        return self.residual_std(X_avg, runs), G_avg / self.U_sig
+        transfer_factors (runs, n_freq, 4) [m/A])``.
+
+        :meth:`push` and :meth:`residual_std` in one numba kernel after the transforms
+        (:mod:`detectors._bank_kernel`); equal to them to rounding.
+        """
+        runs = np.arange(self.n_runs, dtype=np.int64) if runs is None else np.asarray(runs, dtype=np.int64)
+        y_block = np.asarray(y_block, float)
+        X = np.fft.rfft(y_block, axis=1)[:, self.bins]
+        G = self.goertzel.spectrum(y_block)
+        m = self._ST.shape[1]
+        if self._ls_run.any():
+            full = runs.size == self.n_runs and np.array_equal(runs, np.arange(self.n_runs))
+            Z = self._ST[slice(None) if full else runs] @ y_block
+        else:
+            Z = np.zeros((runs.size, m, 4))
+        std = np.empty((runs.size, len(self.models), 4))
+        tf = np.empty((runs.size, len(self.freqs), 4), complex)
+        bank_step(runs, X, G, Z, self._count, self._sum_X, self._sum_G, self._hist_X, self._hist_G,
+                  self._hist_Z, self._ls_run, self._A, self._Bc, self._Fc, self._Fgc, self.W_bins,
+                  self.WYhat, self._weights, self.U_sig, std, tf)
+        return std, tf

@@ -259,3 +259,27 @@ def test_new_test_signal_keeps_the_speeds(u_period):
         std, tf = bank.step(y)
     assert std.shape == (3, 2, 4) and tf.shape == (3, 1, 4)
     assert np.isfinite(std).all() and np.isfinite(tf).all()
+
+
+def test_step_kernel_equals_the_numpy_path(u_period):
+    """``step`` (numba kernel after the transforms) against ``push`` + ``residual_std``
+    (numpy): partial and full windows, runs with and without a harmonic plan, subsets of
+    runs in any order, resets and speed changes."""
+    rng = np.random.default_rng(11)
+    fast, ref = _bank(u_period, n_runs=5), _bank(u_period, n_runs=5)
+    speeds = np.array([3000.0, 0.0, 2250.0, 2750.0, 3000.0])  # run 1: no plan (plain average)
+    for b in (fast, ref):
+        b.set_speed(np.arange(5), speeds)
+    assert fast._ls_run.tolist() == [True, False, True, True, True]
+    for step in range(14):
+        runs = np.arange(5) if step % 3 else rng.permutation(5)[:3]
+        if step == 7:
+            for b in (fast, ref):
+                b.reset(np.array([2]))
+                b.set_speed(np.array([2]), np.array([0.0]))
+        y = 1e-6 * rng.standard_normal((runs.size, N, 4)) + 1e-6 * _harmonics(rng, 2500.0, 1)[None]
+        std, tf = fast.step(y, runs)
+        X_avg, G_avg = ref.push(y, runs)
+        np.testing.assert_allclose(std, ref.residual_std(X_avg, runs), rtol=1e-12, atol=0)
+        np.testing.assert_allclose(tf, G_avg / ref.U_sig, rtol=1e-12, atol=1e-12 * np.abs(tf).max())
+        assert np.array_equal(fast._count, ref._count)
