@@ -37,6 +37,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+import scipy.fft
 from numpy.typing import NDArray
 
 from detectors._bank_kernel import bank_step
@@ -313,7 +314,7 @@ class SynchronousBank:
         """
         runs = np.arange(self.n_runs, dtype=np.int64) if runs is None else np.asarray(runs, dtype=np.int64)
         y_block = np.asarray(y_block, float)
-        X = np.fft.rfft(y_block, axis=1)[:, self.bins]
+        X = scipy.fft.rfft(y_block, axis=1)[:, self.bins]  # numpy's values; ~15 % faster on (runs, 500, 4)
         G = self.goertzel.spectrum(y_block)
         m = self._ST.shape[1]
         if self._ls_run.any():
