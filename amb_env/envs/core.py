@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from amb_env.channels import FAULT_STATES, IDX_CURR, IDX_DISP, INPUTS
@@ -234,18 +235,29 @@ class PumpBatch:
         ``onset_s`` is -1 without a fault, ``time_since_onset_s`` -1 before the onset (no
         NaN, so that infos compare equal between same-seed rollouts).
         """
-        ev = self._events[sel]  # (runs, 4): state index (0 = none), severity, onset, ramp
-        has = ev[:, 0] > 0
-        after = has & (t_end >= ev[:, 2])
-        ramped = ev[:, 3] > 0
-        frac = np.where(ramped, np.clip((t_end - ev[:, 2]) / np.where(ramped, ev[:, 3], 1.0), 0.0, 1.0), 1.0)
-        return dict(
-            state=np.where(after, ev[:, 0], 0).astype(np.int64),
-            severity=np.where(after, ev[:, 1] * frac, 0.0),
-            fault_severity=np.where(has, ev[:, 1], 0.0),
-            onset_s=np.where(has, ev[:, 2], -1.0),
-            time_since_onset_s=np.where(after, t_end - ev[:, 2], -1.0),
-            speed_rpm=self._speed[sel].copy(),
-            episode_fault=ev[:, 0].astype(np.int64),
-            time_s=t_end.copy(),
-        )
+        state, episode_fault = np.empty(sel.size, np.int64), np.empty(sel.size, np.int64)
+        real = np.empty((5, sel.size))  # severity, fault_severity, onset_s, time_since_onset_s, speed_rpm
+        _truth_kernel(self._events, self._speed, sel, t_end, state, episode_fault, real)
+        return dict(state=state, severity=real[0], fault_severity=real[1], onset_s=real[2],
+                    time_since_onset_s=real[3], speed_rpm=real[4], episode_fault=episode_fault,
+                    time_s=t_end.copy())
+
+
+@numba.njit(cache=True, nogil=True)
+def _truth_kernel(events, speed, sel, t_end, state, episode_fault, real) -> None:
+    """:meth:`PumpBatch._truth` run by run (about 25 numpy calls on a few-element array
+    cost more than the environment's whole reward); ``events`` rows: state index (0 =
+    none), severity, onset [s], ramp [s]."""
+    for j in range(sel.size):
+        r, t = sel[j], t_end[j]
+        kind, sev, onset, ramp = events[r, 0], events[r, 1], events[r, 2], events[r, 3]
+        has = kind > 0
+        after = has and t >= onset
+        frac = min(max((t - onset) / ramp, 0.0), 1.0) if ramp > 0 else 1.0
+        state[j] = np.int64(kind) if after else 0
+        episode_fault[j] = np.int64(kind)
+        real[0, j] = sev * frac if after else 0.0
+        real[1, j] = sev if has else 0.0
+        real[2, j] = onset if has else -1.0
+        real[3, j] = t - onset if after else -1.0
+        real[4, j] = speed[r]
