@@ -257,8 +257,7 @@ class SynchronousBank:
         G_avg : ndarray, shape (runs, n_freq, 4), complex
             Goertzel spectrum [m].
         """
-        X = np.fft.rfft(y_block, axis=1)[:, self.bins]
-        G = self.goertzel.spectrum(y_block)
+        X, G = self._transforms(y_block)
         slot = self._count[runs] % self.n_avg
         self._sum_X[runs] += X - self._hist_X[runs, slot]
         self._sum_G[runs] += G - self._hist_G[runs, slot]
@@ -272,14 +271,22 @@ class SynchronousBank:
             self._correct(y_block, runs, slot, k, X_avg, G_avg)
         return X_avg, G_avg
 
+    def _transforms(self, y_block: FloatArray) -> tuple[np.ndarray, np.ndarray]:
+        """One block per run: spectrum on the excited bins (scipy's rfft: numpy's values,
+        ~15 % faster on (runs, 500, 4)) and the Goertzel spectrum."""
+        return scipy.fft.rfft(y_block, axis=1)[:, self.bins], self.goertzel.spectrum(y_block)
+
+    def _rows(self, runs: np.ndarray) -> tuple[bool, slice | np.ndarray]:
+        """``(all runs in order?, index of their rows)``: a slice avoids a gather."""
+        full = runs.size == self.n_runs and np.array_equal(runs, np.arange(self.n_runs))
+        return full, slice(None) if full else runs
+
     def _correct(self, y_block: FloatArray, runs: np.ndarray, slot: np.ndarray, k: np.ndarray,
                  X_avg: np.ndarray, G_avg: np.ndarray) -> None:
         """Harmonic LS correction of ``X_avg``, ``G_avg`` in place (module docstring)."""
-        full = runs.size == self.n_runs and np.array_equal(runs, np.arange(self.n_runs))
-        sel = slice(None) if full else runs
-        ST = self._ST[sel]
-        self._hist_Z[runs, slot] = ST @ y_block                             # (R, 2H, 4)
-        n, K, m = runs.size, self.n_avg, ST.shape[1]
+        full, sel = self._rows(runs)
+        self._hist_Z[runs, slot] = self._ST[sel] @ y_block                  # (R, 2H, 4)
+        n, K, m = runs.size, self.n_avg, self._ST.shape[1]
         # lag of each history slot (newest: 0), operators of the window fill k
         lags = (self._count[runs][:, None] - 1 - np.arange(K)[None]) % K     # (R, K)
         A = self._A[runs[:, None], (k - 1)[:, None], lags]                   # (R, K, 2H, 2H)
@@ -314,14 +321,11 @@ class SynchronousBank:
         """
         runs = np.arange(self.n_runs, dtype=np.int64) if runs is None else np.asarray(runs, dtype=np.int64)
         y_block = np.asarray(y_block, float)
-        X = scipy.fft.rfft(y_block, axis=1)[:, self.bins]  # numpy's values; ~15 % faster on (runs, 500, 4)
-        G = self.goertzel.spectrum(y_block)
-        m = self._ST.shape[1]
+        X, G = self._transforms(y_block)
         if self._ls_run.any():
-            full = runs.size == self.n_runs and np.array_equal(runs, np.arange(self.n_runs))
-            Z = self._ST[slice(None) if full else runs] @ y_block
+            Z = self._ST[self._rows(runs)[1]] @ y_block
         else:
-            Z = np.zeros((runs.size, m, 4))
+            Z = np.zeros((runs.size, self._ST.shape[1], 4))
         std = np.empty((runs.size, len(self.models), 4))
         tf = np.empty((runs.size, len(self.freqs), 4), complex)
         bank_step(runs, X, G, Z, self._count, self._sum_X, self._sum_G, self._hist_X, self._hist_G,
