@@ -18,7 +18,7 @@ def _register() -> None:
 
     if ENV_ID not in gym.registry:
         gym.register(id=ENV_ID, entry_point="amb_env.envs.ambpump:AMBPumpEnv",
-                     vector_entry_point="amb_env.envs.vector:make_vector_env", disable_env_checker=False)
+                     vector_entry_point="amb_env.envs.entry:make_vector_env", disable_env_checker=False)
     if ACTIVE_ENV_ID not in gym.registry:
         gym.register(id=ACTIVE_ENV_ID, entry_point="amb_env.envs.active:AMBPumpActiveEnv")
 

@@ -1,4 +1,4 @@
-"""Atomic file writes: write a temporary file in the target directory, then rename."""
+"""Atomic file writes (temporary file in the target directory, fsync, rename) and cache keys."""
 
 from __future__ import annotations
 
@@ -51,3 +51,26 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
             fh.write(data)
 
     return atomic_write(path, _w)
+
+
+def cache_dir() -> Path:
+    """Root of the on-disk caches: ``$AMB_ENV_CACHE`` or ``~/.cache/amb_fault_gym``."""
+    return Path(os.environ.get("AMB_ENV_CACHE", Path.home() / ".cache" / "amb_fault_gym"))
+
+
+def cache_key(kind: str, *parts: object, length: int = 24) -> str:
+    """Hex digest identifying one cache entry of ``kind``.
+
+    The digest covers the kind, its schema version from
+    :data:`amb_env.constants.CACHE_VERSIONS` and the ``repr`` of every part (frozen
+    dataclasses of parameters, settings, seeds), so a changed input or a bumped version
+    never reads an old entry.
+    """
+    import hashlib
+
+    from amb_env.constants import CACHE_VERSIONS
+
+    if kind not in CACHE_VERSIONS:
+        raise KeyError(f"cache kind {kind!r} has no entry in amb_env.constants.CACHE_VERSIONS")
+    text = repr((kind, CACHE_VERSIONS[kind], *parts))
+    return hashlib.sha256(text.encode()).hexdigest()[:length]

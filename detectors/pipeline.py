@@ -27,14 +27,13 @@ Fitting (:meth:`FeatureExtractor.fit`) uses what a rig records:
    multi-model one on the residual power per model
    (:meth:`FeatureExtractor.mm_classifier_features`).
 
-Only :func:`build_default_extractor` and the simulation helpers of
-:mod:`detectors.training` use the plant model (:mod:`amb_env`).
+Generic code on records: the simulated training records of the environment come from
+:mod:`amb_env.envs.extractor` (:func:`~amb_env.envs.extractor.build_default_extractor`).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import os
 from collections.abc import Mapping, Sequence
@@ -59,8 +58,6 @@ from detectors.training import (
     STATES,
     candidate_tones,
     features_by_state,
-    simulate_identification,
-    simulate_monitoring,
     synchronous_features,
     tf_features,
 )
@@ -337,27 +334,6 @@ class FeatureExtractor:
             return cls(cfg, models, W, z["u_period"], z["freqs"], clf.get("mm"), clf.get("tf"))
 
 
-def cache_dir() -> Path:
-    """``$AMB_ENV_CACHE`` or ``~/.cache/amb_fault_gym``."""
-    return Path(os.environ.get("AMB_ENV_CACHE", Path.home() / ".cache" / "amb_fault_gym"))
-
-
-def simulate_states(rig: object, states: Sequence[str] = STATES, severity: float = 1.0,
-                    n_blocks: int = 60, seed: int = 0, speed_rpm: float | None = None
-                    ) -> dict[str, tuple[FloatArray, FloatArray]]:
-    """One multisine monitoring record per state (:func:`detectors.training.simulate_monitoring`).
-
-    Returns
-    -------
-    dict state → (u (n_blocks·500, 4) [A], x (same) [m])
-    """
-    from amb_env.rigs import rig as get_rig
-
-    params = get_rig(rig) if isinstance(rig, str) else rig
-    rec = simulate_monitoring(params, states, severity, n_blocks, (seed,), speed_rpm)
-    return {s: r[0] for s, r in rec.items()}
-
-
 def relevant_modes(modes: Sequence[Mapping[str, float]], band: tuple[float, float] = (20.0, 1000.0),
                    max_damping: float = 0.3) -> list[float]:
     """Natural frequencies [Hz] of the lightly damped modes inside ``band``."""
@@ -365,51 +341,4 @@ def relevant_modes(modes: Sequence[Mapping[str, float]], band: tuple[float, floa
     return [m["f_hz"] for m in modes if lo <= m["f_hz"] <= hi and m["damping"] < max_damping]
 
 
-def known_modes(rig: object, states: Sequence[str] = STATES) -> dict[str, list[float]]:
-    """Relevant modes [Hz] of the known model per state (:func:`relevant_modes`)."""
-    from amb_env.analysis import modes
-    from amb_env.model import full_loop
-
-    return {s: relevant_modes(modes(full_loop(rig, s, 1.0), 1000.0)) for s in states}
-
-
-def build_default_extractor(rig: object, config: PipelineConfig | None = None,
-                            n_blocks: int = 20, seeds: Sequence[int] = tuple(range(24)),
-                            use_cache: bool = True) -> FeatureExtractor:
-    """Fit an extractor on simulated rig experiments (seeded), cached on disk.
-
-    Identification: :func:`~detectors.training.simulate_identification` (3 s per state,
-    seed 100). Monitoring (balancing filter, frequencies, classifiers): ``n_blocks``
-    blocks per state for each of ``seeds``. The cache key hashes the rig parameters, the
-    config and these settings; files live in :func:`cache_dir`.
-
-    Parameters
-    ----------
-    rig : str or RigParams
-    config : PipelineConfig, optional
-    n_blocks : int
-    seeds : sequence of int
-    use_cache : bool
-    """
-    from amb_env.rigs import rig as get_rig
-
-    params = get_rig(rig) if isinstance(rig, str) else rig
-    cfg = PipelineConfig() if config is None else config
-    tag = f"{params!r}|{cfg.key()}|{n_blocks}|{tuple(seeds)}|v9"  # v9: noise_records
-    path = cache_dir() / f"extractor_{hashlib.sha256(tag.encode()).hexdigest()[:24]}.npz"
-    if use_cache and path.exists():
-        try:
-            return FeatureExtractor.load(path)
-        except (OSError, ValueError, KeyError):
-            pass
-    ident = simulate_identification(params, speed_rpm=cfg.speed_rpm)
-    mon = simulate_monitoring(params, n_blocks=n_blocks, seeds=tuple(seeds),
-                              speed_rpm=cfg.speed_rpm)
-    ex = FeatureExtractor.fit(ident, mon, cfg)
-    if use_cache:
-        ex.save(path)
-    return ex
-
-
-__all__ = ["STATES", "FeatureExtractor", "PipelineConfig", "build_default_extractor",
-           "cache_dir", "known_modes", "relevant_modes", "simulate_states"]
+__all__ = ["STATES", "FeatureExtractor", "PipelineConfig", "relevant_modes"]

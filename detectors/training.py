@@ -1,10 +1,10 @@
-"""Simulated rig experiments and the SynchronousBank feature path used for training.
+"""The SynchronousBank feature path used for training, on block-aligned records.
 
 Everything the detectors learn from comes from records a rig would take:
 
 * :func:`simulate_identification`: per state, a few seconds of independent broadband
   noise on all four axes (:class:`detectors.identification.BroadbandNoise`) under the
-  rig's default disturbances (:mod:`amb_env.disturbances`: unbalance, hydraulic force,
+  rig's default disturbances (:mod:`amb_env.sim.disturbances`: unbalance, hydraulic force,
   sensor noise, runout);
 * :func:`simulate_monitoring`: per state and seed, block-periodic multisine monitoring
   records (the environment's test signal), each seed with its own disturbance
@@ -15,7 +15,7 @@ the environment does (:class:`detectors.synchronous.SynchronousBank`): per block
 ``log`` of the balanced residual std per model and axis, and the Goertzel transfer
 factors, both on the synchronous average of the last ``n_avg`` blocks.
 
-Only the ``simulate_*`` functions use the plant model (:mod:`amb_env`).
+Generic code: works on any record, no dependency on the plant model.
 """
 
 from __future__ import annotations
@@ -30,88 +30,6 @@ from detectors.synchronous import SynchronousBank
 FloatArray = NDArray[np.float64]
 STATES = ("reference", "dry_run", "wear", "loose_nut")
 N_BLOCK = 500
-
-
-def _scenario(state: str, severity: float, speed_rpm: float):
-    from amb_env.scenario import FaultEvent, Scenario
-
-    if state == "reference":
-        return Scenario(speed_rpm=speed_rpm)
-    return Scenario(events=(FaultEvent(state, severity, 0.0),), speed_rpm=speed_rpm)
-
-
-def _run(params, test_signal, scenarios: list, seeds: list[int], n: int,
-         disturbances=None) -> tuple[FloatArray, FloatArray]:
-    from amb_env.rig_simulator import DEFAULT_DISTURBANCES, RigSimulator
-
-    dist = DEFAULT_DISTURBANCES if disturbances is None else disturbances
-    sim = RigSimulator(params, len(scenarios), test_signal, dist, seeds=seeds)
-    sim.reset(scenarios, seeds)
-    us, xs = [], []
-    for _ in range(0, n, N_BLOCK):
-        rec = sim.step()
-        us.append(rec.u_test)
-        xs.append(rec.x)
-    return np.concatenate(us, axis=1)[:, :n], np.concatenate(xs, axis=1)[:, :n]
-
-
-def simulate_identification(
-    params, states: Sequence[str] = STATES, duration_s: float = 3.0, seed: int = 100,
-    rms_a: float = 0.25, speed_rpm: float | None = None, disturbances=None,
-) -> dict[str, tuple[FloatArray, FloatArray]]:
-    """Identification experiment per state (broadband noise on all axes).
-
-    Parameters
-    ----------
-    params : RigParams
-    states : sequence of str
-    duration_s : float
-        Record length per state [s].
-    seed : int
-        Disturbance seed of the first state (``seed + i`` for state ``i``); the noise
-        phases use ``seed`` too.
-    rms_a : float
-        Excitation RMS per axis [A].
-    speed_rpm : float, optional
-        Default: the rig's nominal speed.
-    disturbances : DisturbanceConfig, optional
-
-    Returns
-    -------
-    dict state → (u (N, 4) [A], x (N, 4) [m])
-    """
-    from detectors.identification import BroadbandNoise
-
-    speed = params.nominal.speed_rpm if speed_rpm is None else speed_rpm
-    n = int(round(duration_s * 1e4))
-    ts = BroadbandNoise(n=max(65_536, n), rms_a=rms_a, seed=seed)
-    sc = [_scenario(s, 1.0, speed) for s in states]
-    u, x = _run(params, ts, sc, [seed + i for i in range(len(states))], n, disturbances)
-    return {s: (u[i], x[i]) for i, s in enumerate(states)}
-
-
-def simulate_monitoring(
-    params, states: Sequence[str] = STATES, severity: float = 1.0, n_blocks: int = 60,
-    seeds: Sequence[int] = (0,), speed_rpm: float | None = None, amplitude_a: float = 0.25,
-    disturbances=None,
-) -> dict[str, list[tuple[FloatArray, FloatArray]]]:
-    """Multisine monitoring records per state and seed (the environment's test signal).
-
-    Returns
-    -------
-    dict state → list over seeds of (u (n_blocks·500, 4) [A], x (same) [m])
-    """
-    from amb_env.signals import make_test_signal
-
-    speed = params.nominal.speed_rpm if speed_rpm is None else speed_rpm
-    ts = make_test_signal("multisine", amplitude_a=amplitude_a, seed=0)
-    sc = [_scenario(s, severity, speed) for s in states for _ in seeds]
-    sd = [1000 * int(k) + i for i, _ in enumerate(states) for k in seeds]
-    u, x = _run(params, ts, sc, sd, n_blocks * N_BLOCK, disturbances)
-    out: dict[str, list] = {s: [] for s in states}
-    for j, s in enumerate(s for s in states for _ in seeds):
-        out[s].append((u[j], x[j]))
-    return out
 
 
 def synchronous_features(
@@ -187,5 +105,4 @@ def tf_features(T: NDArray[np.complex128], scale: FloatArray | None = None) -> F
     return np.hstack([flat.real, flat.imag])
 
 
-__all__ = ["STATES", "candidate_tones", "features_by_state", "simulate_identification",
-           "simulate_monitoring", "synchronous_features", "tf_features"]
+__all__ = ["STATES", "candidate_tones", "features_by_state", "synchronous_features", "tf_features"]

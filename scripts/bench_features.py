@@ -4,7 +4,7 @@ Usage: ``python scripts/bench_features.py [--json] [--repeats R]``. Prints a JSO
 object on stdout (only that with ``--json``); progress goes to stderr. Times are the
 median over many repeats of one 500-sample block at fs = 10 kHz on a synthetic
 12-state, 4-axis system (:mod:`detectors.synthetic`), and on the rig-A pipeline
-(:func:`detectors.pipeline.build_default_extractor`): Goertzel at the two significant
+(:func:`amb_env.envs.extractor.build_default_extractor`): Goertzel at the two significant
 frequencies, and one :class:`detectors.synchronous.SynchronousBank` step with the four
 identified models (the environment's feature path), for one run and for 64 runs (with
 and without the least-squares removal of the speed harmonics).
@@ -83,8 +83,8 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     out["bank_balanced_us_per_block"] = _median_us(lambda: bank_block(bank_w), r)
     out["bank_periodic_balanced_us_per_block"] = _median_us(lambda: fast.features(y), r)
     print("timing real-rig pipeline (rig A) ...", file=sys.stderr)
-    from amb_env.rigs import rig
-    from detectors.pipeline import build_default_extractor
+    from amb_env.envs.extractor import build_default_extractor
+    from amb_env.model.rigs import rig
     from detectors.synchronous import SynchronousBank
 
     ex = build_default_extractor(rig("A"))

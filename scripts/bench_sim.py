@@ -1,4 +1,4 @@
-"""Benchmark :class:`amb_env.simulator.BlockSimulator` against dlsim and forced_response.
+"""Benchmark :class:`amb_env.sim.simulator.BlockSimulator` against dlsim and forced_response.
 
 Usage::
 
@@ -19,8 +19,9 @@ from collections.abc import Callable
 import numpy as np
 import scipy.signal
 
-from amb_env.modal import DiscreteModalModel
-from amb_env.simulator import BlockSimulator, random_modal_model, simulate_dlsim
+from amb_env.model.modal import DiscreteModalModel
+from amb_env.sim.simulator import BlockSimulator
+from amb_env.testing import random_modal_model, simulate_dlsim
 
 BLOCK = 500
 N_SAMPLES = 50_000
@@ -40,9 +41,9 @@ def _load_model(name: str) -> DiscreteModalModel:
     if name == "random":
         _log("model: random_modal_model(seed 0, 22 pairs, 10 in, 8 out)")
         return random_modal_model(np.random.default_rng(0), n_pairs=22, n_real=0)
-    from amb_env.model import build_model  # noqa: PLC0415
+    from amb_env.model.build import build_model  # noqa: PLC0415
 
-    _log(f"model: rig {name}, reference state, nominal point, via amb_env.model.build_model")
+    _log(f"model: rig {name}, reference state, nominal point, via amb_env.model.build.build_model")
     return build_model(name)
 
 
@@ -97,7 +98,7 @@ def _flops_per_sample(model: DiscreteModalModel) -> int:
 
 def _stage_times(sim: BlockSimulator, u: np.ndarray) -> dict[str, float]:
     """Median time per single-run block of each hot-path stage [us]."""
-    from amb_env._kernels import modal_scan_inplace  # noqa: PLC0415
+    from amb_env.sim._kernels import modal_scan_inplace  # noqa: PLC0415
 
     u2 = np.ascontiguousarray(u[0, :BLOCK])
     Bs, Cs = sim._Bs[0], sim._Cs[0]
@@ -140,11 +141,11 @@ def _interleaved_rates(sim: BlockSimulator, model: DiscreteModalModel, u: np.nda
 
 def _normal_rates(n: int = 400_000, repeats: int = REPEATS) -> dict[str, float]:
     """ns per standard normal: the inlined PCG64 ziggurat of the disturbance kernel
-    (:mod:`amb_env._pcg64`) against numba's ``Generator.standard_normal()`` in a loop and
+    (:mod:`amb_env.sim._pcg64`) against numba's ``Generator.standard_normal()`` in a loop and
     numpy's bulk ``standard_normal``, interleaved; the three streams are the same."""
     import numba  # noqa: PLC0415
 
-    from amb_env._pcg64 import fill_standard_normal, get_state  # noqa: PLC0415
+    from amb_env.sim._pcg64 import fill_standard_normal, get_state  # noqa: PLC0415
 
     @numba.njit
     def numba_loop(rng, out):

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import argparse
 
-from amb_env.calibration import geometry_path, write_geometry
+from amb_env.model.calibration import geometry_path, write_geometry
 
 
 def main() -> None:

@@ -16,8 +16,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from amb_env.discrepancy.frf import ExcitationError  # noqa: E402
 from amb_env.discrepancy.report import public  # noqa: E402
 from amb_env.discrepancy.workflow import run_workflow  # noqa: E402
-from amb_env.effects import get_effect  # noqa: E402
-from amb_env.measurement import RecordError, read_record  # noqa: E402
+from amb_env.model.effects import get_effect  # noqa: E402
+from amb_env.records import RecordError, read_record  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:

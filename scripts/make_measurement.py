@@ -7,7 +7,7 @@ Usage::
 
 ``--fault NAME:SEVERITY[@ONSET_S[+RAMP_S]]`` is repeatable (faults in sequence, each
 replacing the previous one). ``--effect NAME[:k=v,...]`` (repeatable) adds hidden effects
-to the truth plant through :func:`amb_env.effects.apply_effects`; they are recorded only
+to the truth plant through :func:`amb_env.model.effects.apply_effects`; they are recorded only
 in the truth sidecar (``extra["effects"]``). The record's metadata names neither faults
 nor effects. Progress and a summary go to stderr.
 """
@@ -20,12 +20,12 @@ from pathlib import Path
 
 import numpy as np
 
-from amb_env.disturbances import DisturbanceConfig
-from amb_env.measurement import truth_path_for, write_record, write_truth
-from amb_env.rig_simulator import simulate_record
-from amb_env.rigs import RIGS, RigParams, rig
-from amb_env.scenario import Scenario, parse_fault
-from amb_env.signals import DEFAULT_AMPLITUDE_A, make_test_signal
+from amb_env.model.rigs import RIGS, RigParams, rig
+from amb_env.records import truth_path_for, write_record, write_truth
+from amb_env.sim.disturbances import DisturbanceConfig
+from amb_env.sim.rig_simulator import simulate_record
+from amb_env.sim.scenario import Scenario, parse_fault
+from amb_env.sim.signals import DEFAULT_AMPLITUDE_A, make_test_signal
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -54,7 +54,7 @@ def _truth_plant(args: argparse.Namespace) -> tuple[RigParams, list[dict]]:
     params = rig(args.rig)
     if not args.effect:
         return params, []
-    from amb_env.effects import apply_effects  # noqa: PLC0415 (optional module)
+    from amb_env.model.effects import apply_effects  # noqa: PLC0415 (optional module)
 
     rng = np.random.default_rng(np.random.SeedSequence([args.seed, 0xEFF]))
     return apply_effects(params, list(args.effect), rng)

@@ -19,7 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from amb_env.analysis import (
+from amb_env.channels import AXES, FAULT_STATES
+from amb_env.model.analysis import (
     ISO_14839_ZONES,
     campbell,
     iso_zone,
@@ -28,11 +29,10 @@ from amb_env.analysis import (
     sensitivity,
     stable_on_grid,
 )
-from amb_env.channels import AXES, FAULT_STATES
-from amb_env.model import build_model, full_loop
-from amb_env.reduction import hinf_rel_error
-from amb_env.rigs import rig
-from amb_env.rotor import free_free_bending_hz
+from amb_env.model.build import build_model, full_loop
+from amb_env.model.reduction import hinf_rel_error
+from amb_env.model.rigs import rig
+from amb_env.model.rotor import free_free_bending_hz
 
 F_BAND = np.geomspace(1.0, 1000.0, 200)
 F_PLOT = np.geomspace(10.0, 3000.0, 500)

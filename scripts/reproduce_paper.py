@@ -5,7 +5,7 @@ JSON object on stdout (only that with ``--json``); progress goes to stderr. Seed
 deterministic.
 
 Models: one broadband identification experiment per state (seed 100 + i,
-:func:`detectors.training.simulate_identification`). Classifiers: monitoring records of
+:func:`amb_env.envs.extractor.simulate_identification`). Classifiers: monitoring records of
 seeds 0..23 (20 blocks, 40 at n_avg = 12); evaluation on held-out seeds 100..102 (own
 unbalance phase and noise). All
 multi-model and Goertzel features go through :class:`detectors.synchronous.SynchronousBank`
@@ -28,11 +28,17 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
 
-from amb_env.disturbances import DisturbanceConfig  # noqa: E402
-from amb_env.model import build_model  # noqa: E402
-from amb_env.rigs import rig as get_rig  # noqa: E402
-from amb_env.scenario import FaultEvent, Scenario  # noqa: E402
-from amb_env.signals import make_test_signal  # noqa: E402
+from amb_env.envs.extractor import (  # noqa: E402
+    known_modes,
+    simulate_identification,
+    simulate_monitoring,
+    simulate_runs,
+)
+from amb_env.model.build import build_model  # noqa: E402
+from amb_env.model.rigs import rig as get_rig  # noqa: E402
+from amb_env.sim.disturbances import DisturbanceConfig  # noqa: E402
+from amb_env.sim.scenario import FaultEvent, Scenario  # noqa: E402
+from amb_env.sim.signals import make_test_signal  # noqa: E402
 from detectors import (  # noqa: E402
     LmsConfig,
     goertzel_hold_trace,
@@ -41,12 +47,7 @@ from detectors import (  # noqa: E402
     settling_samples,
 )
 from detectors.identification import n4sid_identify  # noqa: E402
-from detectors.pipeline import STATES, FeatureExtractor, PipelineConfig, known_modes  # noqa: E402
-from detectors.training import (  # noqa: E402
-    _run,
-    simulate_identification,
-    simulate_monitoring,
-)
+from detectors.pipeline import STATES, FeatureExtractor, PipelineConfig  # noqa: E402
 
 N = 500
 TRAIN_SEEDS, TEST_SEEDS = tuple(range(24)), (100, 101, 102)
@@ -59,7 +60,7 @@ def _log(msg: str) -> None:
 def switching_run(rig, schedule, seed: int, disturbances=None, spec: str = "multisine"):
     """One run through ``schedule`` [(state, n_blocks), ...]; returns u, x, state per block.
 
-    ``spec`` is the test signal (:func:`amb_env.signals.make_test_signal`, 0.25 A).
+    ``spec`` is the test signal (:func:`amb_env.sim.signals.make_test_signal`, 0.25 A).
     """
     events, t = [], 0.0
     for state, nb in schedule:
@@ -68,7 +69,7 @@ def switching_run(rig, schedule, seed: int, disturbances=None, spec: str = "mult
         t += nb * N / 1e4
     ts = make_test_signal(spec, amplitude_a=0.25, seed=0)
     n = N * sum(b for _, b in schedule)
-    u, x = _run(rig, ts, [Scenario(events=tuple(events))], [seed], n, disturbances)
+    u, x = simulate_runs(rig, ts, [Scenario(events=tuple(events))], [seed], n, disturbances)
     labels = [s for s, nb in schedule for _ in range(nb)]
     return u[0], x[0], labels
 
@@ -159,7 +160,7 @@ def lms_vs_goertzel(rig, state: str, f: float, ax: int, n_seeds: int = 16,
     ts = make_test_signal(f"sine:{f:g}", amplitude_a=0.25, seed=0)
     seeds = list(range(200, 200 + n_seeds))
     n = N * sum(b for _, b in sched)
-    u, y = _run(rig, ts, [Scenario(events=events)] * n_seeds, seeds, n)
+    u, y = simulate_runs(rig, ts, [Scenario(events=events)] * n_seeds, seeds, n)
     g = np.stack([goertzel_hold_trace(u[i], y[i], f)[:, ax] for i in range(n_seeds)])
     lms = np.stack([lms_transfer_trace(u[i], y[i], LmsConfig(f, mu=mu))[:, ax]
                     for i in range(n_seeds)])

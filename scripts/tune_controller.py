@@ -14,10 +14,10 @@ from dataclasses import replace
 import numpy as np
 from scipy.optimize import minimize
 
-from amb_env.analysis import sensitivity
-from amb_env.closed_loop import UnstableLoopError
-from amb_env.model import full_loop
-from amb_env.rigs import rig
+from amb_env.model.analysis import sensitivity
+from amb_env.model.build import full_loop
+from amb_env.model.closed_loop import UnstableLoopError
+from amb_env.model.rigs import rig
 
 
 def main() -> None:

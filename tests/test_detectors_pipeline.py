@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from amb_env.measurement import MeasurementRecord, read_record, write_record
-from amb_env.model import build_model
-from amb_env.rigs import rig
+from amb_env.envs.extractor import known_modes, simulate_identification, simulate_monitoring, simulate_states
+from amb_env.model.build import build_model
+from amb_env.model.rigs import rig
+from amb_env.records import MeasurementRecord, read_record, write_record
 from detectors.identification import (
     BroadbandNoise,
     identify_experiment,
@@ -16,8 +17,7 @@ from detectors.identification import (
     remove_harmonics,
     weighted_modal_regressors,
 )
-from detectors.pipeline import FeatureExtractor, PipelineConfig, known_modes, simulate_states
-from detectors.training import simulate_identification, simulate_monitoring
+from detectors.pipeline import FeatureExtractor, PipelineConfig
 
 TONES = np.arange(20.0, 1001.0, 20.0)
 
@@ -100,7 +100,7 @@ def test_sipca_cross_checked_against_n4sid(fitted):
 
 
 def test_identification_noise_free_is_accurate():
-    from amb_env.disturbances import DisturbanceConfig
+    from amb_env.sim.disturbances import DisturbanceConfig
 
     r = rig("A")
     u, y = simulate_identification(r, states=("reference",), duration_s=2.0,

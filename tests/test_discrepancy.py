@@ -15,10 +15,10 @@ from amb_env.discrepancy.fit import Evaluator, fit_effect, joint_refit, widened
 from amb_env.discrepancy.frf import ExcitationError, estimate
 from amb_env.discrepancy.study import STUDY_OFF, nominal
 from amb_env.discrepancy.synth import synth_record
-from amb_env.effects import EFFECTS
-from amb_env.measurement import MeasurementRecord, read_record, write_record
-from amb_env.model import build_model
-from amb_env.rigs import rig
+from amb_env.model.build import build_model
+from amb_env.model.effects import EFFECTS
+from amb_env.model.rigs import rig
+from amb_env.records import MeasurementRecord, read_record, write_record
 
 ROOT = Path(__file__).resolve().parents[1]
 

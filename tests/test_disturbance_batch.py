@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from amb_env.disturbance_batch import DisturbanceBatch
-from amb_env.disturbances import DisturbanceConfig, DisturbanceGenerator
-from amb_env.rigs import OperatingPoint, rig
+from amb_env.model.rigs import OperatingPoint, rig
+from amb_env.sim.disturbance_batch import DisturbanceBatch
+from amb_env.sim.disturbances import DisturbanceConfig, DisturbanceGenerator
 
 
 def _gen(speed, seed, cfg=None):

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from amb_env.effects import (
+from amb_env.model.effects import (
     EFFECTS,
     Effect,
     EffectParameter,
@@ -12,7 +12,7 @@ from amb_env.effects import (
     register_effect,
     without_effects,
 )
-from amb_env.rigs import rig
+from amb_env.model.rigs import rig
 
 
 def test_catalog_names():

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from amb_env.measurement import read_record, read_truth
+from amb_env.records import read_record, read_truth
 
 ROOT = Path(__file__).resolve().parents[1]
 _spec = importlib.util.spec_from_file_location("make_measurement", ROOT / "scripts" / "make_measurement.py")
@@ -75,7 +75,7 @@ def test_bad_options_fail_cleanly(tmp_path, bad, capsys):
 
 
 def test_effects_go_only_into_truth(tmp_path):
-    pytest.importorskip("amb_env.effects")
+    pytest.importorskip("amb_env.model.effects")
     out = tmp_path / "e.npz"
     assert mm.main(["--duration", "0.1", "--effect", "computation_delay", "--out", str(out)]) == 0
     plain = tmp_path / "p.npz"

@@ -1,4 +1,4 @@
-"""Tests of the measurement record schema and its file formats (amb_env.measurement)."""
+"""Tests of the measurement record schema and its file formats (amb_env.records)."""
 
 from __future__ import annotations
 
@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 import scipy.io
 
-from amb_env import measurement as m
-from amb_env.measurement import (
+from amb_env.records import (
     GROUPS,
+    SCHEMA,
+    UNITS,
     MeasurementRecord,
     RecordError,
     RecordTruth,
@@ -22,6 +23,7 @@ from amb_env.measurement import (
     write_record,
     write_truth,
 )
+from amb_env.records import formats as m
 
 N = 64
 EXTS = [".npz", ".mat", ".csv"]
@@ -61,7 +63,7 @@ def test_record_defaults_and_properties():
     z = np.zeros((3, 4))
     rec = MeasurementRecord(fs=1000.0, test_signal=z, displacement=z, current=z, speed_rpm=0)
     assert rec.channels["displacement"] == ("x1", "y1", "x2", "y2")
-    assert rec.units == m.UNITS and rec.metadata == {} and rec.n_samples == 3
+    assert rec.units == UNITS and rec.metadata == {} and rec.n_samples == 3
     np.testing.assert_array_equal(rec.time_s, [0.0, 1e-3, 2e-3])
     with pytest.raises(RecordError, match="displacement"):
         MeasurementRecord(fs=1000.0, test_signal=z, displacement=z * np.nan, current=z,
@@ -72,14 +74,14 @@ def test_mat_is_matlab_friendly(tmp_path):
     path = write_record(tmp_path / "run.mat", _record())
     raw = scipy.io.loadmat(path)
     assert raw["displacement"].shape == (N, 4) and raw["displacement"].dtype == np.float64
-    assert raw["schema"][0] == m.SCHEMA and isinstance(raw["metadata_json"][0], str)
+    assert raw["schema"][0] == SCHEMA and isinstance(raw["metadata_json"][0], str)
     assert json.loads(raw["metadata_json"][0])["rig"] == "A"
 
 
 def test_csv_layout(tmp_path):
     text = write_record(tmp_path / "run.csv", _record()).read_text()
     lines = text.splitlines()
-    assert lines[0] == f"# schema: {m.SCHEMA}"
+    assert lines[0] == f"# schema: {SCHEMA}"
     assert any(ln.startswith("# fs: ") for ln in lines)
     header = next(ln for ln in lines if not ln.startswith("#"))
     assert header.startswith("t_s,u_x1,u_y1,u_x2,u_y2,x_x1,") and header.endswith("i_y2")
@@ -88,7 +90,7 @@ def test_csv_layout(tmp_path):
 def test_convert_units_flag(tmp_path):
     rec = _record()
     payload = m._npz_payload(rec)
-    units = dict(m.UNITS, displacement="um", speed="Hz")
+    units = dict(UNITS, displacement="um", speed="Hz")
     payload["units"] = np.array(json.dumps(units))
     payload["displacement"] = rec.displacement * 1e6
     payload["speed_rpm"] = np.array(50.0)
@@ -97,7 +99,7 @@ def test_convert_units_flag(tmp_path):
         read_record(tmp_path / "um.npz")
     got = read_record(tmp_path / "um.npz", convert_units=True)
     np.testing.assert_allclose(got.displacement, rec.displacement, rtol=1e-15)
-    assert got.speed_rpm == 3000.0 and got.units == m.UNITS
+    assert got.speed_rpm == 3000.0 and got.units == UNITS
 
 
 # --- atomicity ------------------------------------------------------------------------
@@ -188,7 +190,7 @@ def _with_nan(a):
     return a
 
 
-UNITS_MM = json.dumps(dict(m.UNITS, displacement="mm"))
+UNITS_MM = json.dumps(dict(UNITS, displacement="mm"))
 BAD_CHANNELS = json.dumps({g: ["x1", "y1", "x2"] if g == "displacement" else ["x1", "y1", "x2",
                            "y2"] for g in GROUPS})
 
@@ -204,7 +206,7 @@ MALFORMED = [
     ("csv-units-um", ".csv", _csv(lambda t: t.replace('"displacement": "m"',
                                                       '"displacement": "um"')),
      "units.displacement"),
-    ("mat-current-mA", ".mat", _mat(units=dict(m.UNITS, current="mA")), "units.current"),
+    ("mat-current-mA", ".mat", _mat(units=dict(UNITS, current="mA")), "units.current"),
     ("npz-truncated", ".npz", _truncated(".npz"), "file"),
     ("mat-truncated", ".mat", _truncated(".mat"), "file"),
     ("csv-truncated-mid-row", ".csv", _truncated(".csv", 0.77), "line"),

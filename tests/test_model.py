@@ -12,17 +12,17 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.signal import cont2discrete
 
-from amb_env import seal as seal_mod
-from amb_env.analysis import freq_response, iso_zone
-from amb_env.calibration import TARGET_HZ, calibrate, load_geometry
-from amb_env.closed_loop import UnstableLoopError, discrete_plant
-from amb_env.components import BearingParams, ControllerParams, PIDParams
-from amb_env.faults import apply_fault
-from amb_env.model import build_model, full_loop
-from amb_env.plant import plant
-from amb_env.reduction import hinf_rel_error
-from amb_env.rigs import rig
-from amb_env.rotor import Disk, ShaftElement, assemble, free_free_bending_hz
+from amb_env.model import seal as seal_mod
+from amb_env.model.analysis import freq_response, iso_zone
+from amb_env.model.build import build_model, full_loop
+from amb_env.model.calibration import TARGET_HZ, calibrate, load_geometry
+from amb_env.model.closed_loop import UnstableLoopError, discrete_plant
+from amb_env.model.components import BearingParams, ControllerParams, PIDParams
+from amb_env.model.faults import apply_fault
+from amb_env.model.plant import plant
+from amb_env.model.reduction import hinf_rel_error
+from amb_env.model.rigs import rig
+from amb_env.model.rotor import Disk, ShaftElement, assemble, free_free_bending_hz
 
 # Free-free Euler-Bernoulli eigenvalues beta*L (Blevins, Formulas for Natural Frequency
 # and Mode Shape, table 8-1).
@@ -203,7 +203,7 @@ def test_iso_zones():
 
 
 def test_eddy_current_lag_approximates_half_order_lag():
-    from amb_env.plant import eddy_lag_tf
+    from amb_env.model.plant import eddy_lag_tf
 
     G = eddy_lag_tf(800.0)
     f = np.geomspace(10, 3000, 30)

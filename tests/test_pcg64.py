@@ -4,9 +4,9 @@ import numba
 import numpy as np
 import pytest
 
-from amb_env._pcg64 import fill_standard_normal, get_state, next_uint64, set_state
-from amb_env.disturbances import DisturbanceConfig, DisturbanceGenerator
-from amb_env.rigs import OperatingPoint, rig
+from amb_env.model.rigs import OperatingPoint, rig
+from amb_env.sim._pcg64 import fill_standard_normal, get_state, next_uint64, set_state
+from amb_env.sim.disturbances import DisturbanceConfig, DisturbanceGenerator
 
 
 @numba.njit

@@ -1,7 +1,7 @@
-"""Tests for :mod:`amb_env.periodic`: the periodic steady state and the superposition.
+"""Tests for :mod:`amb_env.sim.periodic`: the periodic steady state and the superposition.
 
 Oracles: ``scipy.signal.dlsim`` on the real block form (through
-:func:`amb_env.simulator.simulate_dlsim`), and the full-input :class:`BlockSimulator`
+:func:`amb_env.testing.simulate_dlsim`), and the full-input :class:`BlockSimulator`
 with an ordinary (linear) switch, which the deviation simulator must reproduce.
 """
 
@@ -10,9 +10,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from amb_env.modal import DiscreteModalModel
-from amb_env.periodic import PeriodicInput, PeriodicResponse, restrict_inputs
-from amb_env.simulator import BlockSimulator, modal_from_physical, random_modal_model, simulate_dlsim
+from amb_env.model.modal import DiscreteModalModel
+from amb_env.sim.periodic import PeriodicInput, PeriodicResponse, restrict_inputs
+from amb_env.sim.simulator import BlockSimulator
+from amb_env.testing import modal_from_physical, random_modal_model, simulate_dlsim
 
 N, N_IN, N_OUT = 500, 10, 8
 PERIODIC, APERIODIC = np.arange(4), np.arange(4, N_IN)

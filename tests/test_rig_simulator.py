@@ -8,15 +8,15 @@ import time
 import numpy as np
 import pytest
 
-from amb_env.analysis import freq_response
 from amb_env.channels import FAULT_STATES
-from amb_env.disturbances import DisturbanceConfig, DisturbanceGenerator, generate_batch
-from amb_env.model import full_loop
-from amb_env.rig_simulator import RigSimulator, plant_schedule, simulate_record
-from amb_env.rigs import OperatingPoint, rig
-from amb_env.scenario import FaultEvent, Scenario, draw_scenario, parse_fault
-from amb_env.signals import make_test_signal
-from amb_env.variants import SEVERITY_GRID, snap_operating_point
+from amb_env.model.analysis import freq_response
+from amb_env.model.build import full_loop
+from amb_env.model.rigs import OperatingPoint, rig
+from amb_env.model.variants import SEVERITY_GRID, snap_operating_point
+from amb_env.sim.disturbances import DisturbanceConfig, DisturbanceGenerator, generate_batch
+from amb_env.sim.rig_simulator import RigSimulator, plant_schedule, simulate_record
+from amb_env.sim.scenario import FaultEvent, Scenario, draw_scenario, parse_fault
+from amb_env.sim.signals import make_test_signal
 
 FS = 1e4
 QUIET = DisturbanceConfig.none()

@@ -1,4 +1,4 @@
-"""Tests of the AMB excitation signals (amb_env.signals)."""
+"""Tests of the AMB excitation signals (amb_env.sim.signals)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.signal import hilbert
 
-from amb_env.signals import (
+from amb_env.sim.signals import (
     Chirp,
     ExcitationSignal,
     Multisine,

@@ -1,4 +1,4 @@
-"""Tests for :mod:`amb_env.simulator` on random stable modal models.
+"""Tests for :mod:`amb_env.sim.simulator` on random stable modal models.
 
 Oracles: the per-sample numpy loop :func:`simulate_reference` and ``scipy.signal.dlsim``
 on the real block form ``to_real_ss()`` (an independent implementation).
@@ -9,14 +9,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from amb_env.modal import DiscreteModalModel
-from amb_env.simulator import (
-    BlockSimulator,
-    modal_from_physical,
-    random_modal_model,
-    simulate_dlsim,
-    simulate_reference,
-)
+from amb_env.model.modal import DiscreteModalModel
+from amb_env.sim.simulator import BlockSimulator
+from amb_env.testing import modal_from_physical, random_modal_model, simulate_dlsim, simulate_reference
 
 N_IN, N_OUT = 10, 8
 

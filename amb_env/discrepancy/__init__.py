@@ -6,7 +6,7 @@ closed-loop model responses), :mod:`.locate` (z-scores, FDR bands, normalised ch
 :mod:`.workflow` (end to end, augmented model files), :mod:`.study` (blind study),
 :mod:`.synth` (synthetic records for tests).
 
-``load_augmented(path)`` returns the :class:`~amb_env.rigs.RigParams` of a saved
+``load_augmented(path)`` returns the :class:`~amb_env.model.rigs.RigParams` of a saved
 augmented model (used by ``gym.make(..., model=FILE)``).
 """
 

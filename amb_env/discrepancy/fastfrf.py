@@ -1,6 +1,6 @@
 """Fast closed-loop responses on a few bins, without building the reduced model.
 
-The discrete loop of :mod:`amb_env.closed_loop` is closed in the frequency domain, bin by
+The discrete loop of :mod:`amb_env.model.closed_loop` is closed in the frequency domain, bin by
 bin: with the ZOH-sampled plant ``Pd(z)`` (inputs ``i_ref``, ``f_imp``; outputs sensor
 ``s`` and current ``i``), the controller ``C(z)`` (``u_c = C x``, sign included) and the
 delay ``D(z)``, the test signal enters as ``i_ref = D C x + u``, so::
@@ -8,9 +8,9 @@ delay ``D(z)``, the test signal enters as ``i_ref = D C x + u``, so::
     x = (I - Ps D C)^-1 Ps u,     i = Pi (D C x + u).
 
 The controller and delay responses are cached per controller; the mechanical Ritz basis
-is the nominal's (as in :func:`amb_env.model.full_loop`, up to the basis choice), so one
+is the nominal's (as in :func:`amb_env.model.build.full_loop`, up to the basis choice), so one
 evaluation costs one plant assembly and one matrix exponential (~0.1 s instead of ~0.6 s
-for :func:`amb_env.model.build_model`).
+for :func:`amb_env.model.build.build_model`).
 """
 
 from __future__ import annotations
@@ -21,10 +21,10 @@ from functools import lru_cache
 import numpy as np
 from scipy.linalg import expm
 
-from amb_env.components import ControllerParams, PIDParams
-from amb_env.controller import delay_tf, pid_discrete
-from amb_env.plant import plant, ritz_basis
-from amb_env.rigs import RigParams
+from amb_env.model.components import ControllerParams, PIDParams
+from amb_env.model.controller import delay_tf, pid_discrete
+from amb_env.model.plant import plant, ritz_basis
+from amb_env.model.rigs import RigParams
 
 
 def _tf_at(tf, z: np.ndarray) -> np.ndarray:
@@ -75,7 +75,7 @@ def _plant_frf(p: RigParams, speed_rpm: float, f: np.ndarray, basis: np.ndarray)
 
 def _plant_frf_uncached(p: RigParams, speed_rpm: float, f: np.ndarray,
                         basis: np.ndarray) -> np.ndarray:
-    from amb_env.model import operating_point
+    from amb_env.model.build import operating_point
 
     P = plant(p, operating_point(p, speed_rpm, None), basis)
     A, B, C, D = (np.asarray(m) for m in (P.A, P.B, P.C, P.D))

@@ -29,9 +29,9 @@ from scipy.optimize import least_squares
 from amb_env.channels import IDX_TEST
 from amb_env.discrepancy.fastfrf import closed_loop_frf
 from amb_env.discrepancy.frf import Observation
-from amb_env.effects import Effect, EffectParameter
-from amb_env.model import build_model
-from amb_env.rigs import RigParams
+from amb_env.model.build import build_model
+from amb_env.model.effects import Effect, EffectParameter
+from amb_env.model.rigs import RigParams
 
 DELTA_BIC_MIN = 10.0
 

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from amb_env.channels import AXES, OUTPUTS
-from amb_env.measurement import MeasurementRecord
+from amb_env.records import MeasurementRecord
 
 
 class ExcitationError(ValueError):

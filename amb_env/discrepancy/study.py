@@ -4,7 +4,7 @@ The study's nominal model is rig A with every removable catalog effect switched 
 (:data:`STUDY_OFF`; the sensors stay at their as-built, non-collocated planes, since
 collocated sensors destabilise the loop). A truth plant is the nominal plus hidden
 effects drawn from their documented ranges. Records are simulated exactly as
-``scripts/make_measurement.py`` does (:func:`amb_env.rig_simulator.simulate_record`,
+``scripts/make_measurement.py`` does (:func:`amb_env.sim.rig_simulator.simulate_record`,
 default disturbances: unbalance, hydraulic force, sensor noise, runout; multisine test
 signal). The workflow is told only the nominal, never the hidden effects, and searches
 the built-in catalog (:data:`CATALOG`).
@@ -21,9 +21,9 @@ from dataclasses import replace
 
 import numpy as np
 
-from amb_env.effects import BUILTIN, EFFECTS, Effect, apply_effects, register_effect
-from amb_env.effects import without_effects as _without
-from amb_env.rigs import RigParams, rig
+from amb_env.model.effects import BUILTIN, EFFECTS, Effect, apply_effects, register_effect
+from amb_env.model.effects import without_effects as _without
+from amb_env.model.rigs import RigParams, rig
 
 CATALOG: tuple[str, ...] = tuple(e.name for e in BUILTIN)
 STUDY_OFF: tuple[str, ...] = tuple(n for n in CATALOG if n != "sensor_noncollocation")
@@ -88,10 +88,10 @@ def run_case(case: dict, duration_s: float = 20.0) -> dict:
     import time
 
     from amb_env.discrepancy.workflow import run_workflow
-    from amb_env.disturbances import DisturbanceConfig
-    from amb_env.rig_simulator import simulate_record
-    from amb_env.scenario import Scenario
-    from amb_env.signals import make_test_signal
+    from amb_env.sim.disturbances import DisturbanceConfig
+    from amb_env.sim.rig_simulator import simulate_record
+    from amb_env.sim.scenario import Scenario
+    from amb_env.sim.signals import make_test_signal
 
     if case["kind"] == "outside":
         outside_effect()

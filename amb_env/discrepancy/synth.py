@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 
 from amb_env.channels import IDX_NOISE, IDX_TEST
-from amb_env.measurement import MeasurementRecord
-from amb_env.model import build_model
-from amb_env.rigs import RigParams
-from amb_env.signals import make_test_signal
-from amb_env.simulator import BlockSimulator
+from amb_env.model.build import build_model
+from amb_env.model.rigs import RigParams
+from amb_env.records import MeasurementRecord
+from amb_env.sim.signals import make_test_signal
+from amb_env.sim.simulator import BlockSimulator
 
 
 def synth_record(params: RigParams, seconds: float = 20.0, seed: int = 0,

@@ -18,10 +18,10 @@ from amb_env.discrepancy.fit import (
     refine_effect,
     screen_effect,
 )
-from amb_env.discrepancy.frf import Observation, estimate
-from amb_env.effects import EFFECTS, get_effect, without_effects
-from amb_env.measurement import MeasurementRecord
-from amb_env.rigs import RigParams, rig
+from amb_env.discrepancy.frf import estimate
+from amb_env.model.effects import EFFECTS, get_effect, without_effects
+from amb_env.model.rigs import RigParams, rig
+from amb_env.records import MeasurementRecord
 
 FORMAT = "amb-fault-gym/augmented-model"
 N_REFINE = 3  # effects refined by least squares after the coarse screen
@@ -144,7 +144,3 @@ def load_augmented(path: str | Path) -> RigParams:
         params = effect.apply_fn(params, effect.complete(params, e["parameters"]))
     return params
 
-
-def observation_of(result: dict) -> Observation:
-    """The :class:`Observation` behind a workflow result."""
-    return result["_arrays"]["obs"]

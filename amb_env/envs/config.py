@@ -9,8 +9,8 @@ import numpy as np
 
 from amb_env.channels import FAULT_STATES
 from amb_env.envs.costs import CostConfig
-from amb_env.rigs import RIGS
-from amb_env.variants import SEVERITY_GRID, SPEED_GRID_RPM
+from amb_env.model.rigs import RIGS
+from amb_env.model.variants import SEVERITY_GRID, SPEED_GRID_RPM
 
 FAULTS = FAULT_STATES[1:]
 FEATURES = ("multi_model", "transfer_factor", "raw")

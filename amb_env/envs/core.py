@@ -2,7 +2,7 @@
 
 One :class:`PumpBatch` holds ``n`` independent episodes. Every episode has its own
 random generator (the environment's ``np_random``), scenario, disturbance generator and
-fault schedule; the plant of all episodes is one :class:`~amb_env.simulator.BlockSimulator`
+fault schedule; the plant of all episodes is one :class:`~amb_env.sim.simulator.BlockSimulator`
 over a fixed set of variants (every fault state at every grid severity, at every grid
 speed of the configuration), built once and cached on disk. A run's result does not
 depend on the other runs in the batch, so episode ``i`` of a vector environment equals a
@@ -10,7 +10,7 @@ single environment with the same seed, bit for bit.
 
 Episodes start in the periodic steady state of the test signal (computed per variant
 from the signal's DFT), so there is no start-up transient in the first blocks. By superposition
-(:mod:`amb_env.periodic`) the simulator carries only the deviation from that steady
+(:mod:`amb_env.sim.periodic`) the simulator carries only the deviation from that steady
 state, driven by the six disturbance inputs; the steady-state output of the current
 variant, the same in every block, is added to it.
 """
@@ -23,16 +23,16 @@ import numba
 import numpy as np
 
 from amb_env.channels import FAULT_STATES, IDX_CURR, IDX_DISP, INPUTS
-from amb_env.disturbance_batch import DisturbanceBatch
-from amb_env.disturbances import DisturbanceConfig, DisturbanceGenerator
 from amb_env.envs.config import EnvConfig
-from amb_env.modal import DiscreteModalModel
-from amb_env.periodic import PeriodicInput, PeriodicResponse, restrict_inputs
-from amb_env.rig_simulator import plant_schedule
-from amb_env.rigs import OperatingPoint, RigParams
-from amb_env.scenario import FaultEvent, Scenario
-from amb_env.simulator import BlockSimulator
-from amb_env.variants import REFERENCE, build_variants, grid_keys
+from amb_env.model.modal import DiscreteModalModel
+from amb_env.model.rigs import OperatingPoint, RigParams
+from amb_env.model.variants import REFERENCE, build_variants, grid_keys
+from amb_env.sim.disturbance_batch import DisturbanceBatch
+from amb_env.sim.disturbances import DisturbanceConfig, DisturbanceGenerator
+from amb_env.sim.periodic import PeriodicInput, PeriodicResponse, restrict_inputs
+from amb_env.sim.rig_simulator import plant_schedule
+from amb_env.sim.scenario import FaultEvent, Scenario
+from amb_env.sim.simulator import BlockSimulator
 
 BLOCK = 500
 FS = 10_000.0
@@ -50,7 +50,7 @@ def _pick(rng: np.random.Generator, seq: tuple):
 @dataclass
 class EpisodeState:
     """Book-keeping of one episode (mutable, owned by :class:`PumpBatch`; its disturbance
-    stream is a row of the batch's :class:`~amb_env.disturbance_batch.DisturbanceBatch`)."""
+    stream is a row of the batch's :class:`~amb_env.sim.disturbance_batch.DisturbanceBatch`)."""
 
     scenario: Scenario
     op: OperatingPoint
@@ -185,7 +185,7 @@ class PumpBatch:
 
     def _switch_shift(self, old: int, new: int, k: int) -> np.ndarray:
         """Change of the deviation at a switch ``old -> new`` at sample ``k`` of a block:
-        ``T xi_ss,old[k] - xi_ss,new[k]`` (:mod:`amb_env.periodic`)."""
+        ``T xi_ss,old[k] - xi_ss,new[k]`` (:mod:`amb_env.sim.periodic`)."""
         xa, xb = self._response(old).state(k), self._response(new).state(k)
         return self.sim.transition(new, old) @ np.concatenate([xa.real, xa.imag]) - xb
 

@@ -1,7 +1,7 @@
 """Observation features of the environment, from the paper's fitted detectors.
 
 The detectors see only what a rig records (test signal and displacements). They are
-fitted once per rig by :func:`detectors.pipeline.build_default_extractor` on simulated
+fitted once per rig by :func:`amb_env.envs.extractor.build_default_extractor` on simulated
 training data (identified model bank, balancing filter ``W``, significant frequencies)
 and cached on disk. The environment evaluates them per block, without state carried
 between blocks, so that every episode (and every sub-environment of a vector env) is

@@ -1,8 +1,8 @@
 """What an environment needs once per configuration: plant parameters and detectors.
 
-Both are cached: the plant variants on disk by :mod:`amb_env.model`, the fitted
+Both are cached: the plant variants on disk by :mod:`amb_env.model.build`, the fitted
 feature extractor (identified bank, balancing filter, significant frequencies,
-classifiers) on disk by :func:`detectors.pipeline.build_default_extractor`, and both in
+classifiers) on disk by :func:`amb_env.envs.extractor.build_default_extractor`, and both in
 memory per process, so a vector of environments or a second ``gym.make`` is quick.
 """
 
@@ -14,7 +14,7 @@ from functools import lru_cache
 import numpy as np
 
 from amb_env.envs.config import EnvConfig
-from amb_env.rigs import RigParams, rig
+from amb_env.model.rigs import RigParams, rig
 
 
 @dataclass(frozen=True, eq=False)
@@ -43,7 +43,7 @@ TRAINING_AMPLITUDE_A = 0.25
 
 @lru_cache(maxsize=8)
 def _extractor(params: RigParams):
-    from detectors.pipeline import build_default_extractor
+    from amb_env.envs.extractor import build_default_extractor
 
     return build_default_extractor(params)
 

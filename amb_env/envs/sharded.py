@@ -29,6 +29,10 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
+from amb_env.envs.process import exit_with_parent
+from amb_env.envs.scoring import add_diagnosis, check_actions, diagnosis_reward
+from amb_env.envs.vector import AMBPumpVectorEnv
+
 
 def _worker(conn, num_envs: int, kwargs: dict, depth: int) -> None:
     """Serve one shard (protocol in the module docstring).
@@ -37,9 +41,6 @@ def _worker(conn, num_envs: int, kwargs: dict, depth: int) -> None:
     Answers out: ``(status, epoch, value)`` with status ``"ok"`` or ``"error"``.
     """
     try:
-        from amb_env.envs.process import exit_with_parent
-        from amb_env.envs.vector import AMBPumpVectorEnv
-
         exit_with_parent()  # a forked worker holds both pipe ends: it would outlive a kill -9
         env = AMBPumpVectorEnv(num_envs=num_envs, **kwargs)
         conn.send(("ok", 0, (env.single_observation_space, env.single_action_space)))
@@ -125,8 +126,6 @@ class ShardedVectorEnv(gym.vector.VectorEnv):
             self._procs.append(proc)
         self._closed, self._epoch = False, 0
         self._truth: list[dict | None] = [None] * len(self._conns)  # workers' last ground truth
-        from amb_env.envs.vector import AMBPumpVectorEnv
-
         try:  # shard 0, here, built while the workers build theirs
             self._local = AMBPumpVectorEnv(num_envs=self.sizes[0], **kwargs)
         except Exception:
@@ -171,8 +170,6 @@ class ShardedVectorEnv(gym.vector.VectorEnv):
         return _concat_obs([p[0] for p in parts]), _concat_infos([p[1] for p in parts], self.sizes)
 
     def step(self, actions):
-        from amb_env.envs.vector import add_diagnosis, check_actions, diagnosis_reward
-
         if any(t is None for t in self._truth):
             raise RuntimeError("ShardedVectorEnv.step before reset: call reset() first")
         a = check_actions(actions, self.num_envs)

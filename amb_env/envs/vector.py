@@ -27,6 +27,7 @@ from amb_env.envs.core import PumpBatch
 from amb_env.envs.features import FeatureMap
 from amb_env.envs.process import tune_process
 from amb_env.envs.resources import load_resources
+from amb_env.envs.scoring import add_diagnosis, check_actions, diagnosis_reward
 
 SIGNALS = ("u_test", "x", "i")  # the block's signals in a batch step (the rest is ground truth)
 
@@ -127,50 +128,6 @@ class AMBPumpVectorEnv(gym.vector.VectorEnv):
         for k in list(infos):
             infos[f"_{k}"] = np.ones(sel.size, bool)
         return obs, infos
-
-
-def check_actions(actions, num_envs: int) -> np.ndarray:
-    """The diagnoses as an int64 array of shape (num_envs,), each in 0..3."""
-    a = np.asarray(actions, dtype=np.int64).reshape(num_envs)
-    if np.any((a < 0) | (a >= len(FAULT_STATES))):
-        raise ValueError(f"actions = {actions!r}: each must be in 0..{len(FAULT_STATES) - 1}")
-    return a
-
-
-def diagnosis_reward(cfg: EnvConfig, truth: dict[str, np.ndarray], actions: np.ndarray) -> np.ndarray:
-    """Reward of the diagnoses ``actions`` of the blocks whose ground truth is ``truth``
-    (``state`` or ``state_index``, and ``time_since_onset_s``): minus the cost."""
-    state = truth["state_index"] if "state_index" in truth else truth["state"]
-    return -cfg.costs.cost(state, actions, truth["time_since_onset_s"])
-
-
-def add_diagnosis(infos: dict, actions: np.ndarray) -> None:
-    """The ``"diagnosis"`` info (and its mask) of a vector step."""
-    infos["diagnosis"] = actions.copy()
-    infos["_diagnosis"] = np.ones(actions.size, bool)
-
-
-def make_vector_env(num_envs: int = 1, num_workers: int = 1, **kwargs: Any) -> gym.vector.VectorEnv:
-    """The ``vector_entry_point``: one in-process batch, or ``num_workers`` process shards.
-
-    Parameters
-    ----------
-    num_envs : int
-        Number of sub-environments.
-    num_workers : int
-        1 (default): one :class:`AMBPumpVectorEnv` in this process. ``W > 1``: a
-        :class:`~amb_env.envs.sharded.ShardedVectorEnv` of ``W`` worker processes, each
-        stepping its share of the batch on its own core (same trajectories).
-    **kwargs
-        The environment's kwargs.
-    """
-    if not (isinstance(num_workers, int) and 1 <= num_workers <= max(1, int(num_envs))):
-        raise ValueError(f"num_workers = {num_workers!r}: must be an int in 1..num_envs ({num_envs})")
-    if num_workers == 1:
-        return AMBPumpVectorEnv(num_envs=num_envs, **kwargs)
-    from amb_env.envs.sharded import ShardedVectorEnv
-
-    return ShardedVectorEnv(num_envs=int(num_envs), num_workers=num_workers, **kwargs)
 
 
 def _index(obs, r: int):

@@ -18,9 +18,9 @@ import control as ct
 import numpy as np
 
 from amb_env.channels import AXES, INPUTS, OUTPUTS
-from amb_env.controller import controller_block, delay_block
-from amb_env.plant import plant
-from amb_env.rigs import OperatingPoint, RigParams
+from amb_env.model.controller import controller_block, delay_block
+from amb_env.model.plant import plant
+from amb_env.model.rigs import OperatingPoint, RigParams
 
 
 class UnstableLoopError(ValueError):

@@ -1,7 +1,7 @@
 """Build (and cache) the reduced discrete closed-loop model of a rig variant.
 
 ``build_model("A", "wear", 0.5, speed_rpm=2000)`` returns a
-:class:`~amb_env.modal.DiscreteModalModel`. Models are cached twice: in memory, keyed
+:class:`~amb_env.model.modal.DiscreteModalModel`. Models are cached twice: in memory, keyed
 on the frozen parameters, and on disk (``$AMB_ENV_CACHE``, default
 ``~/.cache/amb_fault_gym``) as ``.npz`` files, keyed on a hash of the parameters and
 of the package version, so a second process or a second run starts warm.
@@ -9,36 +9,27 @@ of the package version, so a second process or a second run starts warm.
 
 from __future__ import annotations
 
-import hashlib
-import os
-from dataclasses import replace
 from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
 
-from amb_env._io import atomic_write
-from amb_env.closed_loop import closed_loop
-from amb_env.faults import apply_fault, check_fault
-from amb_env.modal import DiscreteModalModel
-from amb_env.plant import ritz_basis
-from amb_env.reduction import reduce_to_tolerance
-from amb_env.rigs import OperatingPoint, RigParams, rig
+from amb_env._io import atomic_write, cache_dir, cache_key
+from amb_env.model.closed_loop import closed_loop
+from amb_env.model.faults import apply_fault, check_fault
+from amb_env.model.modal import DiscreteModalModel
+from amb_env.model.plant import ritz_basis
+from amb_env.model.reduction import reduce_to_tolerance
+from amb_env.model.rigs import OperatingPoint, RigParams, rig
 
 #: Fewest modal states kept. 52 is the smallest count that keeps every channel of the
 #: as-built reduced model (not only test signal -> displacement) within 1 % of the full
-#: loop; effects that add dynamics get more (see :func:`~amb_env.reduction.reduce_to_tolerance`).
+#: loop; effects that add dynamics get more (see :func:`~amb_env.model.reduction.reduce_to_tolerance`).
 N_STATES = 52
-MODEL_VERSION = "3"
-
-
-def cache_dir() -> Path:
-    return Path(os.environ.get("AMB_ENV_CACHE", Path.home() / ".cache" / "amb_fault_gym"))
 
 
 def _key(params: RigParams, op: OperatingPoint, n_states: int) -> str:
-    text = repr((MODEL_VERSION, params, op, n_states))
-    return hashlib.sha256(text.encode()).hexdigest()[:24]
+    return cache_key("model", params, op, n_states)
 
 
 def resolve(rig_or_params: str | RigParams) -> RigParams:
@@ -129,7 +120,3 @@ def _load(path: Path, meta: dict) -> DiscreteModalModel:
         return DiscreteModalModel(lam=z["lam"], Bm=z["Bm"], Cm=z["Cm"], D=z["D"], Vm=z["Vm"], Wm=z["Wm"],
                                   dt=float(z["dt"]), meta=meta)
 
-
-def with_effects(params: RigParams, **changes: object) -> RigParams:
-    """Shorthand for :func:`dataclasses.replace` on a rig parameter set."""
-    return replace(params, **changes)

@@ -18,7 +18,7 @@ periodic input, cheap for a multisine (few excited bins). Where the
 plant switches (a fault onset, a ramp step) at sample ``k`` of a block, the physical
 state stays continuous. The deviation of the new model is then the mapped full state
 minus the new steady state at the same phase, ``T (\\delta + \\xi_{ss,a}[k]) -
-\\xi_{ss,b}[k]``: an affine switch (:meth:`amb_env.simulator.BlockSimulator.set_model`
+\\xi_{ss,b}[k]``: an affine switch (:meth:`amb_env.sim.simulator.BlockSimulator.set_model`
 with ``shift``).
 """
 
@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from amb_env.modal import DiscreteModalModel
+from amb_env.model.modal import DiscreteModalModel
 
 
 def restrict_inputs(model: DiscreteModalModel, inputs: np.ndarray) -> DiscreteModalModel:

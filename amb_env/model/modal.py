@@ -1,7 +1,7 @@
 """Discrete-time closed-loop model in diagonal (modal) form.
 
-This is the hand-over format between the model builder (:mod:`amb_env.closed_loop`,
-:mod:`amb_env.reduction`) and the simulator. Complex-conjugate mode pairs are folded:
+This is the hand-over format between the model builder (:mod:`amb_env.model.closed_loop`,
+:mod:`amb_env.model.reduction`) and the simulator. Complex-conjugate mode pairs are folded:
 only the member with positive imaginary part is stored, and its output and basis
 columns carry the factor 2, so that every quantity below is exact for real inputs:
 

@@ -10,9 +10,9 @@ from __future__ import annotations
 import numpy as np
 
 from amb_env.channels import FAULT_STATES, IDX_DISP, IDX_NOISE, IDX_TEST
-from amb_env.closed_loop import UnstableLoopError
-from amb_env.model import full_loop, resolve
-from amb_env.rigs import RigParams
+from amb_env.model.build import full_loop, resolve
+from amb_env.model.closed_loop import UnstableLoopError
+from amb_env.model.rigs import RigParams
 
 ISO_14839_ZONES = (("A", 3.0), ("B", 4.0), ("C", 5.0))
 

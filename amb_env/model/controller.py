@@ -15,7 +15,7 @@ import control as ct
 import numpy as np
 
 from amb_env.channels import AXES
-from amb_env.components import ControllerParams, PIDParams
+from amb_env.model.components import ControllerParams, PIDParams
 
 
 def pid_tf(c: PIDParams) -> ct.TransferFunction:

@@ -43,8 +43,8 @@ import numba
 import numpy as np
 import scipy.signal
 
-from amb_env._pcg64 import fill_standard_normal, get_state, set_state, standard_normal
-from amb_env.rigs import OperatingPoint, RigParams
+from amb_env.model.rigs import OperatingPoint, RigParams
+from amb_env.sim._pcg64 import fill_standard_normal, get_state, set_state, standard_normal
 
 __all__ = ["DisturbanceConfig", "DisturbanceGenerator", "generate_batch", "hydraulic_rms",
            "unbalance_force"]
@@ -183,7 +183,7 @@ def run_into(state: np.ndarray, out: np.ndarray, sos: np.ndarray, zi: np.ndarray
     (the body of the numba kernels, inlined into each).
 
     Per sample: six standard normals from the PCG64 ``state`` (uint64[4], advanced in
-    place; :mod:`amb_env._pcg64`: the values of ``rng.standard_normal((n, 6))``), the first two
+    place; :mod:`amb_env.sim._pcg64`: the values of ``rng.standard_normal((n, 6))``), the first two
     through the SOS low-pass (state ``zi`` (sections, 2, 2) carried, transposed direct
     form II as :func:`scipy.signal.sosfilt`), times ``gain``, plus the 1x and 2x terms
     ``coef`` (4, 6) @ (cos, sin of 1x, 2x). ``e^{j phi_k}``, ``phi_k = omega_dt k``, is
@@ -284,7 +284,7 @@ class DisturbanceGenerator:
     @property
     def pcg_state(self) -> np.ndarray:
         """PCG64 state of the noise stream at the current position, uint64[4] (a copy;
-        :mod:`amb_env._pcg64`)."""
+        :mod:`amb_env.sim._pcg64`)."""
         return self._pcg.copy()
 
     def rewind(self) -> None:

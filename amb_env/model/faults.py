@@ -22,7 +22,7 @@ from __future__ import annotations
 from dataclasses import replace
 
 from amb_env.channels import FAULT_STATES
-from amb_env.rigs import RigParams
+from amb_env.model.rigs import RigParams
 
 WEAR_CLEARANCE_GAIN = 1.5
 NUT_STIFFNESS_LOSS = 0.6

@@ -8,7 +8,7 @@ quantities (``ki``, ``ks``, seal coefficients ...) as properties, so a change ma
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 MU0 = 4e-7 * math.pi  # vacuum permeability [H/m]
 
@@ -167,12 +167,3 @@ class ControllerParams:
     @property
     def dt(self) -> float:
         return 1.0 / self.fs
-
-
-def describe(obj: object) -> dict:
-    """Fields and derived properties of a component as a JSON-friendly dict."""
-    out = {f.name: getattr(obj, f.name) for f in fields(obj)}  # type: ignore[arg-type]
-    for name in ("ki", "ks", "peak_force", "k_mag"):
-        if hasattr(type(obj), name):
-            out[name] = getattr(obj, name)
-    return out

@@ -19,8 +19,8 @@ import control as ct
 import numpy as np
 
 from amb_env.channels import AXES
-from amb_env.rigs import OperatingPoint, RigParams
-from amb_env.rotor import assemble, free_free_bending_hz, plane_indices
+from amb_env.model.rigs import OperatingPoint, RigParams
+from amb_env.model.rotor import assemble, free_free_bending_hz, plane_indices
 
 
 def mechanical_matrices(p: RigParams, op: OperatingPoint) -> dict[str, np.ndarray]:

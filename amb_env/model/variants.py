@@ -1,8 +1,8 @@
 """Plant variants of the rig simulator: which models exist, and building them once.
 
 **Cached on a grid, not interpolated.** Every variant is an exact reduced closed loop
-from :func:`amb_env.model.build_model` (memory and disk cached, ~0.3 s cold). Between
-two variants the simulator *switches* (:meth:`amb_env.simulator.BlockSimulator.set_model`
+from :func:`amb_env.model.build.build_model` (memory and disk cached, ~0.3 s cold). Between
+two variants the simulator *switches* (:meth:`amb_env.sim.simulator.BlockSimulator.set_model`
 maps the state through the common physical coordinates, so displacements stay
 continuous) instead of interpolating matrices: an interpolated modal model is not a
 closed loop of any physical parameter set, its eigenvectors would have to be
@@ -31,9 +31,9 @@ import numpy as np
 from tqdm import tqdm
 
 from amb_env.channels import FAULT_STATES
-from amb_env.modal import DiscreteModalModel
-from amb_env.model import build_model
-from amb_env.rigs import OperatingPoint, RigParams
+from amb_env.model.build import build_model
+from amb_env.model.modal import DiscreteModalModel
+from amb_env.model.rigs import OperatingPoint, RigParams
 
 __all__ = ["FLOW_GRID_REL", "SEVERITY_GRID", "SPEED_GRID_RPM", "VariantKey", "build_variants",
            "grid_keys", "plant_levels", "snap_operating_point"]

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import least_squares
 
-from amb_env.rotor import Disk, ShaftElement, free_free_bending_hz
+from amb_env.model.rotor import Disk, ShaftElement, free_free_bending_hz
 
 DATA_DIR = Path(__file__).parent / "data"
 

@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from amb_env.components import _check_positive
+from amb_env.model.components import _check_positive
 
 N0_BLASIUS, M0_BLASIUS = 0.079, -0.25
 

@@ -8,14 +8,14 @@ currents, forces and displacements count alike, and measured as the error that
 residualising the mode would leave. The heaviest modes are kept until
 ``n_states`` real states are reached (a conjugate pair counts twice); the rest are
 residualised with their DC gain ``c b / (1 - lambda)``, which keeps the static behaviour
-exact. See :class:`amb_env.modal.DiscreteModalModel` for the folded storage.
+exact. See :class:`amb_env.model.modal.DiscreteModalModel` for the folded storage.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from amb_env.modal import DiscreteModalModel
+from amb_env.model.modal import DiscreteModalModel
 
 BAND_HZ = (1.0, 1000.0)
 

@@ -1,4 +1,4 @@
-"""numba kernels for the modal simulator (:mod:`amb_env.simulator`).
+"""numba kernels for the modal simulator (:mod:`amb_env.sim.simulator`).
 
 The kernels work on a split real layout: a complex modal quantity of ``n`` modes is
 stored as ``n`` real parts followed by ``n`` imaginary parts, so that the input

@@ -2,16 +2,16 @@
 
 Every value is either from the paper (Table 1, the bending frequencies) or an estimate
 marked as such in the README's model section. Shaft and disk tables come from the
-calibrated geometry files (see :mod:`amb_env.calibration`).
+calibrated geometry files (see :mod:`amb_env.model.calibration`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from functools import cache
 
-from amb_env.calibration import load_geometry
-from amb_env.components import (
+from amb_env.model.calibration import load_geometry
+from amb_env.model.components import (
     AmplifierParams,
     BearingParams,
     ControllerParams,
@@ -19,8 +19,8 @@ from amb_env.components import (
     PIDParams,
     SensorParams,
 )
-from amb_env.rotor import Disk, ShaftElement
-from amb_env.seal import SealParams
+from amb_env.model.rotor import Disk, ShaftElement
+from amb_env.model.seal import SealParams
 
 RIGS = ("A", "B")
 
@@ -156,8 +156,3 @@ def rig(name: str) -> RigParams:
         controller=ctrl, fluid_added_mass=1.2, nominal=OperatingPoint(2500.0, 105.0),
         head_nominal_m=59.0, radial_force_n=1000.0, hub_element=hub,
     )
-
-
-def with_controller(params: RigParams, **changes: object) -> RigParams:
-    """Copy of ``params`` with fields of its :class:`ControllerParams` replaced."""
-    return replace(params, controller=replace(params.controller, **changes))

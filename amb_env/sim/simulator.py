@@ -1,12 +1,12 @@
 """Block simulator for batches of discrete closed-loop modal models.
 
-Every run follows :class:`~amb_env.modal.DiscreteModalModel`:
+Every run follows :class:`~amb_env.model.modal.DiscreteModalModel`:
 ``xi[k+1] = lam * xi[k] + Bm u[k]``, ``y[k] = Re(Cm xi[k]) + D u[k]``. One call of
 :meth:`BlockSimulator.step` advances all runs by one block (one environment step, usually
 500 samples at ``dt = 1e-4`` s). The hot path per block is
 
 1. input projection, one real BLAS call ``u @ [Re(Bm).T | Im(Bm).T]`` (split layout);
-2. the diagonal recursion, sequential in time, in :func:`amb_env._kernels.modal_scan_inplace`;
+2. the diagonal recursion, sequential in time, in :func:`amb_env.sim._kernels.modal_scan_inplace`;
 3. output projection ``[xi, u] @ [Re(Cm).T ; -Im(Cm).T ; D.T]``, one real BLAS call
    (the input projection copies ``u`` into the work buffer through an identity block).
 
@@ -20,14 +20,11 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-import scipy.linalg
-import scipy.signal
 
-from amb_env._kernels import modal_scan_inplace
-from amb_env.modal import DiscreteModalModel
+from amb_env.model.modal import DiscreteModalModel
+from amb_env.sim._kernels import modal_scan_inplace
 
-__all__ = ["BlockSimulator", "modal_from_physical", "random_modal_model"]
-__all__ += ["simulate_dlsim", "simulate_reference"]
+__all__ = ["BlockSimulator"]
 
 
 def _check_variants(models: Sequence[DiscreteModalModel]) -> None:
@@ -174,7 +171,7 @@ class BlockSimulator:
     def shift_state(self, runs: Sequence[int] | np.ndarray, delta: np.ndarray) -> None:
         """Add ``delta`` (complex, shape (n_modes of each run's variant,) or broadcastable)
         to the modal state of ``runs``, e.g. when the steady state a deviation refers to
-        changes (:mod:`amb_env.periodic`)."""
+        changes (:mod:`amb_env.sim.periodic`)."""
         runs = np.atleast_1d(np.asarray(runs, dtype=np.int64))
         delta = np.asarray(delta, dtype=complex)
         k = delta.shape[-1]
@@ -194,7 +191,7 @@ class BlockSimulator:
         ``xi_new = Wm_new @ Re(Vm_old @ xi_old) + shift``: the physical state
         (displacements) stays continuous wherever the kept subspaces of the two variants
         agree. ``shift`` makes the switch affine, for a simulator of deviations from a
-        steady state that changes with the variant (:mod:`amb_env.periodic`).
+        steady state that changes with the variant (:mod:`amb_env.sim.periodic`).
 
         Parameters
         ----------
@@ -364,119 +361,3 @@ class BlockSimulator:
         if runs is not None:
             self._x_re[runs], self._x_im[runs] = x_re, x_im
         return y if capture is None else (y, (cap_re, cap_im))
-
-
-def simulate_reference(
-    model: DiscreteModalModel, u: np.ndarray, xi0: np.ndarray | None = None
-) -> tuple[np.ndarray, np.ndarray]:
-    """Plain numpy per-sample simulation of one run (the test oracle).
-
-    Parameters
-    ----------
-    model : DiscreteModalModel
-        Plant.
-    u : ndarray, shape (N, n_in), float
-        Inputs.
-    xi0 : ndarray, shape (n,), complex, optional
-        Initial modal state; zero by default.
-
-    Returns
-    -------
-    y : ndarray, shape (N, n_out), float64
-        Outputs.
-    xi : ndarray, shape (n,), complex128
-        Modal state after the last sample.
-    """
-    u = np.asarray(u, dtype=float)
-    xi = np.zeros(model.lam.size, complex) if xi0 is None else np.array(xi0, dtype=complex)
-    y = np.empty((u.shape[0], model.Cm.shape[0]))
-    for k in range(u.shape[0]):
-        y[k] = (model.Cm @ xi).real + model.D @ u[k]
-        xi = model.lam * xi + model.Bm @ u[k]
-    return y, xi
-
-
-def simulate_dlsim(
-    model: DiscreteModalModel, u: np.ndarray, xi0: np.ndarray | None = None
-) -> np.ndarray:
-    """Cross-check: :func:`simulate_reference` through ``to_real_ss()`` and ``dlsim``.
-
-    Same parameters as :func:`simulate_reference`; returns only ``y``, shape (N, n_out).
-    """
-    A, B, C, D = model.to_real_ss()
-    x0 = None  # real state of to_real_ss: [Re, Im] per pair, [Re] per real mode
-    if xi0 is not None:
-        xi0 = np.asarray(xi0, dtype=complex)
-        x0 = np.column_stack([xi0.real, xi0.imag])[
-            np.column_stack([np.ones_like(model.is_pair), model.is_pair])
-        ]
-    _, y, _ = scipy.signal.dlsim((A, B, C, D, model.dt), np.asarray(u, dtype=float), x0=x0)
-    return np.asarray(y).reshape(len(u), -1)
-
-
-def modal_from_physical(
-    A: np.ndarray,
-    B: np.ndarray,
-    C: np.ndarray,
-    D: np.ndarray,
-    dt: float,
-    n_keep: int | None = None,
-) -> DiscreteModalModel:
-    """Fold a real discrete system into :class:`DiscreteModalModel` form.
-
-    Keeps the ``n_keep`` slowest (largest ``|lam|``) stored modes, one per real mode or
-    conjugate pair; ``D`` is taken as is (no residual correction of truncated modes).
-
-    Parameters
-    ----------
-    A, B, C, D : ndarray
-        Real discrete system, ``A`` shape (n_phys, n_phys), ``x_phys`` as state.
-    dt : float
-        Sample time [s].
-    n_keep : int, optional
-        Number of stored modes to keep; all by default.
-    """
-    lam, V = np.linalg.eig(A)
-    W = np.linalg.inv(V)
-    tol = 1e-12 * max(1.0, float(np.max(np.abs(lam))))
-    stored = np.flatnonzero(lam.imag >= -tol)
-    stored = stored[np.argsort(-np.abs(lam[stored]), kind="stable")][:n_keep]
-    pair = lam[stored].imag > tol
-    lam_m = np.where(pair, lam[stored], lam[stored].real + 0j)
-    Vm = V[:, stored] * np.where(pair, 2.0, 1.0)
-    Vm[:, ~pair] = Vm[:, ~pair].real
-    Wm = W[stored]
-    Wm[~pair] = Wm[~pair].real
-    meta = {"source": "modal_from_physical", "A_phys": A, "B_phys": B, "C_phys": C}
-    return DiscreteModalModel(lam_m, Wm @ B, C @ Vm, np.asarray(D, float), Vm, Wm, dt, meta=meta)
-
-
-def random_modal_model(
-    rng: np.random.Generator,
-    n_pairs: int = 22,
-    n_real: int = 0,
-    n_in: int = 10,
-    n_out: int = 8,
-    n_extra: int = 0,
-    dt: float = 1e-4,
-) -> DiscreteModalModel:
-    """Random stable :class:`DiscreteModalModel` for tests and benchmarks.
-
-    ``n_pairs`` lightly damped pairs (``|lam|`` in 0.95..0.9999, 1 Hz..4 kHz at
-    ``dt = 1e-4`` s), ``n_real`` real modes in 0.5..0.99 and ``n_extra`` fast real modes
-    (``|lam| < 0.3``), mixed by a random well-conditioned real basis of
-    ``2 n_pairs + n_real + n_extra`` physical states. The fast modes are truncated; the
-    physical ``A, B, C`` are kept in ``meta`` (``A_phys``, ...) for building variants.
-    """
-    rad = rng.uniform(0.95, 0.9999, n_pairs)
-    ang = 2 * np.pi * dt * np.exp(rng.uniform(0.0, np.log(4000.0), n_pairs))
-    cs, sn = rad * np.cos(ang), rad * np.sin(ang)
-    blocks = [np.array([[c, -s], [s, c]]) for c, s in zip(cs, sn, strict=True)]
-    diag = np.concatenate([rng.uniform(0.5, 0.99, n_real), rng.uniform(-0.3, 0.3, n_extra)])
-    n_phys = 2 * n_pairs + diag.size
-    S = np.eye(n_phys) + rng.standard_normal((n_phys, n_phys)) / (2.0 * np.sqrt(n_phys))
-    A = S @ scipy.linalg.block_diag(*blocks, np.diag(diag)) @ np.linalg.inv(S)
-    B = rng.standard_normal((n_phys, n_in))
-    C = rng.standard_normal((n_out, n_phys))
-    D = 0.1 * rng.standard_normal((n_out, n_in))
-    return modal_from_physical(A, B, C, D, dt, n_keep=n_pairs + n_real)

@@ -1,7 +1,7 @@
 """Effect catalog: physical effects that can be switched on (or off) a rig model.
 
-Each :class:`Effect` only transforms a :class:`~amb_env.rigs.RigParams`, so every model
-builder (:func:`amb_env.model.build_model`, :func:`amb_env.model.full_loop`) and the
+Each :class:`Effect` only transforms a :class:`~amb_env.model.rigs.RigParams`, so every model
+builder (:func:`amb_env.model.build.build_model`, :func:`amb_env.model.build.full_loop`) and the
 simulator accept effects without further hooks; users extend the catalog with
 :func:`register_effect`. A *nominal model* is a parameter set with some effects removed
 (:func:`without_effects`); a *truth plant* is one with effects the nominal lacks
@@ -42,7 +42,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from amb_env.rigs import RigParams
+from amb_env.model.rigs import RigParams
 
 Values = dict[str, float]
 

@@ -1,12 +1,12 @@
 """The disturbance generators of a batch of runs, advanced by one kernel call per block.
 
 :class:`DisturbanceBatch` holds, row by row, everything the disturbance kernel of
-:mod:`amb_env.disturbances` carries for one run (PCG64 state, low-pass state, gains,
+:mod:`amb_env.sim.disturbances` carries for one run (PCG64 state, low-pass state, gains,
 rotation table, periodic coefficients, position), loaded from a
-:class:`~amb_env.disturbances.DisturbanceGenerator` when an episode starts. One call of
+:class:`~amb_env.sim.disturbances.DisturbanceGenerator` when an episode starts. One call of
 :meth:`DisturbanceBatch.generate_into` then writes the next block of any set of rows,
 each at its own position, into the caller's array. Row ``r`` gives exactly what its
-generator's :meth:`~amb_env.disturbances.DisturbanceGenerator.generate_into` would (the
+generator's :meth:`~amb_env.sim.disturbances.DisturbanceGenerator.generate_into` would (the
 same kernel body per row), without a Python call and a numba dispatch per run and block,
 and without a chunk buffer to copy from.
 """
@@ -16,7 +16,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from amb_env.disturbances import ANCHOR, N_DISTURBANCES, DisturbanceGenerator, run_into
+from amb_env.sim.disturbances import ANCHOR, N_DISTURBANCES, DisturbanceGenerator, run_into
 
 __all__ = ["DisturbanceBatch"]
 

@@ -1,16 +1,16 @@
 """Batched rig simulation: scenarios, fault switching, disturbances and test signal.
 
-:class:`RigSimulator` drives :class:`amb_env.simulator.BlockSimulator` with the inputs of
+:class:`RigSimulator` drives :class:`amb_env.sim.simulator.BlockSimulator` with the inputs of
 :data:`amb_env.channels.INPUTS`: the test signal (same for every run), and per run the
-disturbances of :mod:`amb_env.disturbances`. Each run follows its own
-:class:`~amb_env.scenario.Scenario`; the plant switches at the exact sample of each
-fault onset (and of each staircase level of a ramp, see :mod:`amb_env.variants`) with
+disturbances of :mod:`amb_env.sim.disturbances`. Each run follows its own
+:class:`~amb_env.sim.scenario.Scenario`; the plant switches at the exact sample of each
+fault onset (and of each staircase level of a ramp, see :mod:`amb_env.model.variants`) with
 ``BlockSimulator.set_model(..., offset=sample)``, which keeps the physical state, and so
 the displacement, continuous. Runs start at rest (zero state) in their initial plant.
 
 Sample ``k`` is at time ``k / fs``; an event is active from the first sample with
 ``k / fs >= onset_s``. Labels (state, severity) are the scenario's; the plant's
-severity follows them to within the staircase of :data:`~amb_env.variants.SEVERITY_GRID`.
+severity follows them to within the staircase of :data:`~amb_env.model.variants.SEVERITY_GRID`.
 """
 
 from __future__ import annotations
@@ -22,14 +22,14 @@ import numpy as np
 from tqdm import tqdm
 
 from amb_env.channels import IDX_CURR, IDX_DISP, INPUTS
-from amb_env.disturbances import DisturbanceConfig, DisturbanceGenerator, generate_batch
-from amb_env.measurement import MeasurementRecord, RecordTruth
-from amb_env.model import resolve
-from amb_env.rigs import OperatingPoint, RigParams
-from amb_env.scenario import FaultEvent, Scenario
-from amb_env.signals import ExcitationSignal
-from amb_env.simulator import BlockSimulator
-from amb_env.variants import REFERENCE, VariantKey, build_variants, plant_levels, snap_operating_point
+from amb_env.model.build import resolve
+from amb_env.model.rigs import OperatingPoint, RigParams
+from amb_env.model.variants import REFERENCE, VariantKey, build_variants, plant_levels, snap_operating_point
+from amb_env.records import MeasurementRecord, RecordTruth
+from amb_env.sim.disturbances import DisturbanceConfig, DisturbanceGenerator, generate_batch
+from amb_env.sim.scenario import FaultEvent, Scenario
+from amb_env.sim.signals import ExcitationSignal
+from amb_env.sim.simulator import BlockSimulator
 
 DEFAULT_DISTURBANCES = DisturbanceConfig()
 
@@ -91,7 +91,7 @@ def plant_schedule(scenario: Scenario, fs: float) -> list[tuple[int, VariantKey]
     """Plant switches of a scenario: ``(sample, (state, plant severity))``, sorted.
 
     The first entry is at sample 0. Abrupt events switch once at their onset; ramped
-    events step through :func:`~amb_env.variants.plant_levels` (reference model until
+    events step through :func:`~amb_env.model.variants.plant_levels` (reference model until
     the ramp passes half the first level). Entries at the same sample keep the last.
     """
     sched: dict[int, VariantKey] = {0: REFERENCE}

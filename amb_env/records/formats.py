@@ -1,0 +1,236 @@
+"""Record files: ``.npz``, ``.mat`` and ``.csv`` readers and writers (see :mod:`amb_env.records`)."""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import scipy.io
+
+from amb_env._io import atomic_write
+from amb_env.channels import N_AXES
+from amb_env.records.schema import (
+    EXTENSIONS,
+    GROUPS,
+    PREFIX,
+    SCHEMA,
+    MeasurementRecord,
+    RecordError,
+    _check_channels,
+    _normalise,
+    _short,
+)
+
+
+def _extension(path: Path) -> str:
+    ext = path.suffix.lower()
+    if ext not in EXTENSIONS:
+        raise RecordError(path, "extension", repr(path.suffix), f"use one of {EXTENSIONS}")
+    return ext
+
+
+def _json(src: str, name: str, text: object) -> Any:
+    try:
+        return json.loads(str(np.asarray(text).reshape(())) if not isinstance(text, str)
+                          else text)
+    except (ValueError, TypeError):
+        raise RecordError(src, name, _short(text), "expected valid JSON text") from None
+
+
+def _npz_payload(rec: MeasurementRecord) -> dict[str, np.ndarray]:
+    text = {k: np.array(json.dumps(getattr(rec, k))) for k in ("channels", "units", "metadata")}
+    return {"schema": np.array(SCHEMA), "fs": np.array(rec.fs), **{g: getattr(rec, g) for g in
+            GROUPS}, "speed_rpm": np.asarray(rec.speed_rpm), **text}
+
+
+def _read_npz(path: Path) -> dict[str, Any]:
+    with path.open("rb") as fh:
+        magic = fh.read(4)
+    if magic != b"PK\x03\x04":
+        raise RecordError(path, "file", f"leading bytes {magic!r}", "expected an .npz (zip) "
+                          "archive written by write_record or numpy.savez; re-export it")
+    with np.load(path, allow_pickle=False) as data:
+        raw = {k: data[k] for k in data.files}
+    for key in ("channels", "units", "metadata"):
+        if key in raw:
+            raw[key] = _json(str(path), key, raw[key])
+    return raw
+
+
+def _mat_payload(rec: MeasurementRecord) -> dict[str, Any]:
+    channels = {g: np.array(rec.channels[g], dtype=object) for g in GROUPS}
+    return {"schema": SCHEMA, "fs": rec.fs, **{g: getattr(rec, g) for g in GROUPS},
+            "speed_rpm": rec.speed_rpm, "units": dict(rec.units), "channels": channels,
+            "metadata_json": json.dumps(rec.metadata)}
+
+
+def _read_mat(path: Path) -> dict[str, Any]:
+    raw = {k: v for k, v in scipy.io.loadmat(path, simplify_cells=True).items()
+           if not k.startswith("__")}
+    for g in GROUPS:  # loadmat squeezes a single sample (1 x 4) to shape (4,)
+        if isinstance(raw.get(g), np.ndarray) and raw[g].shape == (N_AXES,):
+            raw[g] = raw[g][None, :]
+    if isinstance(raw.get("channels"), dict):
+        raw["channels"] = {k: list(np.atleast_1d(v)) for k, v in raw["channels"].items()}
+    if "metadata_json" in raw:
+        raw["metadata"] = _json(str(path), "metadata", raw.pop("metadata_json") or "{}")
+    return raw
+
+
+def _csv_text(rec: MeasurementRecord) -> str:
+    per_sample = np.ndim(rec.speed_rpm) == 1
+    cols = ["t_s", *(f"{PREFIX[g]}_{c}" for g in GROUPS for c in rec.channels[g])]
+    data = [rec.time_s[:, None], *(getattr(rec, g) for g in GROUPS)]
+    if per_sample:
+        cols.append("speed_rpm")
+        data.append(np.asarray(rec.speed_rpm)[:, None])
+    head = {"schema": SCHEMA, "n_samples": rec.n_samples, "fs": repr(rec.fs),
+            "speed_rpm": "column" if per_sample else repr(rec.speed_rpm),
+            "units": json.dumps(rec.units), "channels": json.dumps(rec.channels),
+            "metadata": json.dumps(rec.metadata)}
+    buf = io.StringIO()
+    buf.write("".join(f"# {k}: {v}\n" for k, v in head.items()))
+    np.savetxt(buf, np.hstack(data), fmt="%.17g", delimiter=",", header=",".join(cols),
+               comments="")
+    return buf.getvalue()
+
+
+def write_record(path: str | os.PathLike, record: MeasurementRecord) -> Path:
+    """Write ``record`` atomically; the format follows the extension (.npz, .mat, .csv).
+
+    Returns
+    -------
+    Path
+        The written path.
+    """
+    path = Path(path)
+    ext = _extension(path)
+    if not isinstance(record, MeasurementRecord):
+        raise TypeError(f"record must be a MeasurementRecord, got {type(record).__name__}")
+    if ext == ".npz":
+        return atomic_write(path, lambda tmp: np.savez(tmp, **_npz_payload(record)))
+    if ext == ".mat":
+        return atomic_write(path, lambda tmp: scipy.io.savemat(tmp, _mat_payload(record),
+                                                               oned_as="column"))
+    return atomic_write(path, lambda tmp: Path(tmp).write_text(_csv_text(record), "utf-8"))
+
+
+def _csv_header(src: str, lines: list[str]) -> tuple[dict[str, str], int]:
+    head, i = {}, 0
+    while i < len(lines) and lines[i].startswith("#"):
+        key, sep, value = lines[i][1:].partition(":")
+        if not sep or not key.strip():
+            raise RecordError(src, f"header line {i + 1}", _short(lines[i]),
+                              "expected '# key: value'")
+        head[key.strip()] = value.strip()
+        i += 1
+    return head, i
+
+
+def _csv_floats(src: str, rows: list[str], cols: list[str], first_line: int) -> np.ndarray:
+    try:
+        return np.loadtxt(rows, delimiter=",", dtype=np.float64, ndmin=2).reshape(-1, len(cols))
+    except ValueError:
+        pass
+    for r, row in enumerate(rows):  # slow path: locate the offending cell
+        cells = row.split(",")
+        if len(cells) != len(cols):
+            raise RecordError(src, f"line {first_line + r}", f"{len(cells)} values",
+                              f"expected {len(cols)} (one per column); truncated file?")
+        for c, cell in enumerate(cells):
+            try:
+                float(cell)
+            except ValueError:
+                group = next((g for g in GROUPS if cols[c].startswith(PREFIX[g] + "_")), cols[c])
+                raise RecordError(src, f"{group} (column {cols[c]}, line {first_line + r})",
+                                  _short(cell), "expected a real number") from None
+    raise RecordError(src, "data", "unparseable rows", "expected comma-separated numbers")
+
+
+def _read_csv(path: Path) -> dict[str, Any]:
+    src = str(path)
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except UnicodeDecodeError:
+        raise RecordError(src, "file", "non-UTF-8 bytes", "expected a UTF-8 text file") from None
+    head, i = _csv_header(src, lines)
+    if head.get("schema", SCHEMA) != SCHEMA:
+        raise RecordError(src, "schema", repr(head["schema"]), f"expected {SCHEMA!r}")
+    raw: dict[str, Any] = {k: _json(src, k, head[k]) for k in ("units", "channels", "metadata")
+                           if k in head}
+    channels = _check_channels(src, raw.get("channels"))
+    per_sample = head.get("speed_rpm") == "column"
+    cols = ["t_s", *(f"{PREFIX[g]}_{c}" for g in GROUPS for c in channels[g])]
+    cols += ["speed_rpm"] if per_sample else []
+    found = lines[i].split(",") if i < len(lines) else []
+    if found != cols:
+        raise RecordError(src, f"column header (line {i + 1})", _short(",".join(found)),
+                          f"expected {','.join(cols)}")
+    rows = [ln for ln in lines[i + 1:] if ln.strip()]
+    data = _csv_floats(src, rows, cols, i + 2) if rows else np.empty((0, len(cols)))
+    if "n_samples" in head and head["n_samples"] != str(len(rows)):
+        raise RecordError(src, "n_samples", f"{len(rows)} data rows",
+                          f"header says {head['n_samples']}; the file is truncated or edited")
+    for k in ("fs", "speed_rpm"):
+        if k in head and not (k == "speed_rpm" and per_sample):
+            try:
+                raw[k] = float(head[k])
+            except ValueError:
+                raise RecordError(src, k, repr(head[k]), "expected a number") from None
+    raw.update({g: data[:, 1 + N_AXES * j:1 + N_AXES * (j + 1)] for j, g in enumerate(GROUPS)})
+    if per_sample:
+        raw["speed_rpm"] = data[:, -1]
+    raw["t_s"] = data[:, 0]  # checked against fs once fs is validated
+    return raw
+
+
+def read_record(path: str | os.PathLike, *, convert_units: bool = False) -> MeasurementRecord:
+    """Read and validate a record (.npz, .mat or .csv).
+
+    Parameters
+    ----------
+    path : str or PathLike
+        Record file.
+    convert_units : bool
+        Convert known non-SI units (see :data:`UNIT_FACTORS`, e.g. displacement in
+        ``"um"``) instead of refusing them.
+
+    Returns
+    -------
+    MeasurementRecord
+
+    Raises
+    ------
+    RecordError
+        Missing/unreadable/corrupt file or any schema violation.
+    """
+    path = Path(path)
+    ext = _extension(path)
+    if not path.is_file():
+        raise RecordError(path, "file", "no such file", "check the path")
+    reader = {".npz": _read_npz, ".mat": _read_mat, ".csv": _read_csv}[ext]
+    try:
+        raw = reader(path)
+    except RecordError:
+        raise
+    except (OSError, EOFError, zipfile.BadZipFile) as exc:
+        raise RecordError(path, "file", f"unreadable ({exc})",
+                          "the file is truncated or corrupt; re-export it") from exc
+    except Exception as exc:  # any parser failure means a corrupt file
+        raise RecordError(path, "file", f"corrupt ({type(exc).__name__}: {exc})",
+                          f"expected a valid {ext} record; re-export it") from exc
+    if raw.get("schema", SCHEMA) != SCHEMA:
+        raise RecordError(path, "schema", _short(raw["schema"]), f"expected {SCHEMA!r}")
+    rec = MeasurementRecord(**_normalise(raw, str(path), convert_units))
+    dt = np.diff(raw.get("t_s", rec.time_s))
+    if not np.allclose(dt, 1.0 / rec.fs, rtol=1e-6, atol=0):
+        raise RecordError(path, "t_s", f"spacing {np.median(dt):g} s",
+                          f"expected 1/fs = {1.0 / rec.fs:g} s; check fs or the time column")
+    return rec
+
+
