@@ -19,6 +19,7 @@ from functools import lru_cache
 from pathlib import Path
 
 from agents.episodes import EpisodeSpec, load_record, rollout, save_record
+from amb_env._io import cache_key
 
 
 def _single_thread_env() -> None:
@@ -57,7 +58,7 @@ def set_tag(specs: list[EpisodeSpec]) -> str:
     """Short hash identifying an episode set (seeds, options, env kwargs, env code)."""
     desc = json.dumps([env_code_fingerprint()] + [[s.index, s.seed, s.options, sorted(s.env_kwargs.items())]
                                                   for s in specs], sort_keys=True, default=str)
-    return hashlib.sha1(desc.encode()).hexdigest()[:12]
+    return cache_key("episodes", desc, length=12)
 
 
 def _progress(total: int, desc: str, enabled: bool):

@@ -29,7 +29,6 @@ from detectors.synchronous import SynchronousBank
 
 FloatArray = NDArray[np.float64]
 STATES = ("reference", "dry_run", "wear", "loose_nut")
-N_BLOCK = 500
 
 
 def synchronous_features(

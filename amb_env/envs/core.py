@@ -18,11 +18,14 @@ variant, the same in every block, is added to it.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numba
 import numpy as np
 
 from amb_env.channels import FAULT_STATES, IDX_CURR, IDX_DISP, INPUTS
+from amb_env.constants import BLOCK
+from amb_env.constants import FS_HZ as FS
 from amb_env.envs.config import EnvConfig
 from amb_env.model.modal import DiscreteModalModel
 from amb_env.model.rigs import OperatingPoint, RigParams
@@ -34,8 +37,6 @@ from amb_env.sim.rig_simulator import plant_schedule
 from amb_env.sim.scenario import FaultEvent, Scenario
 from amb_env.sim.simulator import BlockSimulator
 
-BLOCK = 500
-FS = 10_000.0
 TEST_INPUTS = np.arange(4)  # u_test_* [A]
 DIST_INPUTS = np.arange(4, len(INPUTS))  # hydraulic forces [N], sensor noise and runout [m]
 NO_SWITCH = np.iinfo(np.int64).max  # next-switch sample of a run without switches ahead
@@ -91,7 +92,7 @@ class PumpBatch:
             hydraulic_rms_n=base.hydraulic_rms_n * scale,
             noise_rms_m=params.sensor.noise_rms * scale, runout_m=params.sensor.runout * scale,
         )
-        self._events = np.zeros((self.n_runs, 4))  # state index, severity, onset [s], ramp [s]
+        self._events = np.zeros((self.n_runs, len(EVENT_COLUMNS)))  # one row per run, columns EVENT_COLUMNS
         self._speed = np.zeros(self.n_runs)
         self.episodes: list[EpisodeState | None] = [None] * self.n_runs
         self.position = np.zeros(self.n_runs, dtype=np.int64)
@@ -167,8 +168,9 @@ class PumpBatch:
             self._dist.load(r, DisturbanceGenerator(self.params, op, self.dist_cfg, seed, FS))
             self.episodes[r] = EpisodeState(sc, op, [int(k) for k, _ in sched], models.tolist())
             e = sc.events[0] if sc.events else None
-            self._events[r] = (0, 0, 0, 0) if e is None else (FAULT_STATES.index(e.state), e.severity,
-                                                              e.onset_s, e.ramp_s)
+            row = EventRow(0, 0.0, 0.0, 0.0) if e is None else EventRow(FAULT_STATES.index(e.state), e.severity,
+                                                                        e.onset_s, e.ramp_s)
+            self._events[r] = row
             self._speed[r] = sc.speed_rpm
             first[j] = models[0]
             self._next_switch[r] = int(sched[1][0]) if len(sched) > 1 else NO_SWITCH
@@ -243,6 +245,19 @@ class PumpBatch:
                     time_s=t_end.copy())
 
 
+class EventRow(NamedTuple):
+    """One run's fault event as the truth kernel reads it (a row of ``PumpBatch._events``)."""
+
+    state_index: int  # index into FAULT_STATES; 0: no fault in the episode
+    severity: float  # final severity (0, 1]
+    onset_s: float  # onset time [s]
+    ramp_s: float  # ramp duration [s]; 0: abrupt
+
+
+EVENT_COLUMNS = EventRow._fields
+EV_STATE, EV_SEVERITY, EV_ONSET, EV_RAMP = range(len(EVENT_COLUMNS))
+
+
 @numba.njit(cache=True, nogil=True)
 def _truth_kernel(events, speed, sel, t_end, state, episode_fault, real) -> None:
     """:meth:`PumpBatch._truth` run by run (about 25 numpy calls on a few-element array
@@ -250,7 +265,7 @@ def _truth_kernel(events, speed, sel, t_end, state, episode_fault, real) -> None
     none), severity, onset [s], ramp [s]."""
     for j in range(sel.size):
         r, t = sel[j], t_end[j]
-        kind, sev, onset, ramp = events[r, 0], events[r, 1], events[r, 2], events[r, 3]
+        kind, sev, onset, ramp = events[r, EV_STATE], events[r, EV_SEVERITY], events[r, EV_ONSET], events[r, EV_RAMP]
         has = kind > 0
         after = has and t >= onset
         frac = min(max((t - onset) / ramp, 0.0), 1.0) if ramp > 0 else 1.0

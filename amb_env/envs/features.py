@@ -33,12 +33,12 @@ from __future__ import annotations
 import numpy as np
 from gymnasium import spaces
 
+from amb_env.constants import BLOCK
 from amb_env.envs.config import EnvConfig
 from detectors.synchronous import SynchronousBank
 
 MM_BOUND, TF_BOUND, RAW_BOUND = 10.0, 20.0, 100.0
 MM_SCALE_M = 0.3e-6
-N_BLOCK = 500
 
 
 class FeatureMap:
@@ -60,7 +60,7 @@ class FeatureMap:
         self.bank = SynchronousBank(list(extractor.models.values()), extractor.balancing, test_block,
                                     extractor.freqs, n_runs=n_runs, n_avg=cfg.average_blocks)
         self.n_models = len(self.bank.models)
-        self.n_raw = N_BLOCK // cfg.raw_decimation
+        self.n_raw = BLOCK // cfg.raw_decimation
         self.set_test_block(test_block, extractor.freqs)
 
     def set_test_block(self, test_block: np.ndarray, freqs) -> None:

@@ -10,6 +10,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from amb_env.constants import FS_HZ
+
 MU0 = 4e-7 * math.pi  # vacuum permeability [H/m]
 
 
@@ -156,7 +158,7 @@ class ControllerParams:
 
     plane1: PIDParams
     plane2: PIDParams
-    fs: float = 10_000.0  # [Hz]
+    fs: float = FS_HZ  # [Hz]
     delay_samples: int = 1  # computation delay of the digital controller
     extra_delay_s: float = 0.0  # additional (possibly fractional) delay [s]
 

@@ -30,9 +30,9 @@ import numpy as np
 from scipy.signal import max_len_seq
 
 from amb_env.channels import N_AXES
+from amb_env.constants import BLOCK as DEFAULT_BLOCK
+from amb_env.constants import FS_HZ as DEFAULT_FS_HZ
 
-DEFAULT_FS_HZ = 10_000.0
-DEFAULT_BLOCK = 500
 DEFAULT_AMPLITUDE_A = 0.25
 _GRID_TOL = 1e-9  # relative tolerance [bins] for "frequency is on the DFT grid"
 SPEC_SYNTAX = ("multisine", "prbs", "chirp", "sine:F1[,F2]")

@@ -18,6 +18,7 @@ the kernel skips the padding. The projections of all runs are stacked products
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 
@@ -25,6 +26,15 @@ from amb_env.model.modal import DiscreteModalModel
 from amb_env.sim._kernels import modal_scan_inplace
 
 __all__ = ["BlockSimulator"]
+
+
+class PendingSwitch(NamedTuple):
+    """A variant switch scheduled inside a later block (see :meth:`BlockSimulator.set_model`)."""
+
+    offset: int  # samples from the start of the next block [samples]
+    run: int  # run index
+    model: int  # index of the new variant
+    shift: np.ndarray | None  # added to the mapped modal state, shape (n_modes of the new variant,)
 
 
 def _check_variants(models: Sequence[DiscreteModalModel]) -> None:
@@ -108,7 +118,7 @@ class BlockSimulator:
         self._lam_re = np.zeros((self.n_runs, n))  # per-run eigenvalues and active modes,
         self._lam_im = np.zeros((self.n_runs, n))  # rows kept in step with _model by _assign
         self._n_act = np.zeros(self.n_runs, dtype=np.int64)
-        self._pending: list[tuple] = []  # (offset, run, model, shift)
+        self._pending: list[PendingSwitch] = []
         self._stack_key = b""  # models of the runs behind the cached stacked matrices
         self._work = np.empty(0)  # chunk work buffer, see _work_buffer
         self._assign(np.arange(self.n_runs), model_index)
@@ -159,7 +169,8 @@ class BlockSimulator:
             New variant for these runs; unchanged by default.
         """
         runs = np.arange(self.n_runs) if runs is None else np.asarray(runs, dtype=np.int64)
-        self._pending = [p for p in self._pending if p[1] not in set(runs.tolist())]
+        dropped = set(runs.tolist())
+        self._pending = [p for p in self._pending if p.run not in dropped]
         if model_index is not None:
             self._assign(runs, model_index)
         value = np.zeros((runs.size, self.n_modes), complex) if state is None else state
@@ -212,7 +223,7 @@ class BlockSimulator:
         if offset == 0:
             self._switch(runs, int(model_index), shift)
         else:
-            self._pending += [(int(offset), int(r), int(model_index), shift) for r in runs]
+            self._pending += [PendingSwitch(int(offset), int(r), int(model_index), shift) for r in runs]
 
     def transition(self, new: int, old: int) -> np.ndarray:
         """Cached map ``[Re xi_old ; Im xi_old] -> xi_new``, shape (n_new, 2 n_old)."""
@@ -283,23 +294,23 @@ class BlockSimulator:
             return self._advance_runs(u, None if runs is None else sel)
         mine = set(sel.tolist())
         # switches of this block, by sample and run (stable: scheduling order within a sample)
-        due = sorted((p for p in self._pending if p[0] < n_samp and p[1] in mine), key=lambda p: p[:2])
-        self._pending = [(p[0] - n_samp, *p[1:]) if p[1] in mine else p for p in self._pending
-                         if not (p[1] in mine and p[0] < n_samp)]
+        due = sorted((p for p in self._pending if p.offset < n_samp and p.run in mine), key=lambda p: (p.offset, p.run))
+        self._pending = [p._replace(offset=p.offset - n_samp) if p.run in mine else p for p in self._pending
+                         if not (p.run in mine and p.offset < n_samp)]
         if not due:
             return self._advance_runs(u, None if runs is None else sel)
         # every run advances in one batched piece with the variant it starts with; each
         # switching run's state at its first switch is taken from the piece's state
         # trajectory, and the run is re-simulated from there, split at its switches
-        switching = sorted({p[1] for p in due})
-        first = {r: min(p[0] for p in due if p[1] == r) for r in switching}
+        switching = sorted({p.run for p in due})
+        first = {r: min(p.offset for p in due if p.run == r) for r in switching}
         pos = {int(r): j for j, r in enumerate(sel)}
         capture = (np.array([pos[r] for r in switching]), np.array([first[r] for r in switching]))
         y, (cap_re, cap_im) = self._advance_runs(u, None if runs is None else sel, capture)
         for i, r in enumerate(switching):
             j, start = pos[r], first[r]
             self._x_re[r], self._x_im[r] = cap_re[i], cap_im[i]
-            mine_due = [(o, g, shift) for o, rr, g, shift in due if rr == r]
+            mine_due = [(p.offset, p.model, p.shift) for p in due if p.run == r]
             for cut in sorted({o for o, _, _ in mine_due} | {n_samp}):
                 if cut > start:
                     y[j, start:cut] = self._advance_runs(np.ascontiguousarray(u[j : j + 1, start:cut]),
