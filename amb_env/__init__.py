@@ -7,7 +7,24 @@ re-import the package (``SubprocVecEnv``, Dask workers) do not warn or fail.
 
 from __future__ import annotations
 
-__version__ = "0.1.0"
+from importlib import metadata as _metadata
+
+DISTRIBUTION = "amb-fault-gym"
+
+
+def _package_version(distribution: str = DISTRIBUTION) -> str:
+    """Version of the installed distribution (``pyproject.toml`` is the one place it is set).
+
+    ``"0+unknown"`` when the distribution is not installed, e.g. a bare checkout on
+    ``PYTHONPATH``.
+    """
+    try:
+        return _metadata.version(distribution)
+    except _metadata.PackageNotFoundError:
+        return "0+unknown"
+
+
+__version__ = _package_version()
 
 ENV_ID = "amb_env/AMBPump-v0"
 ACTIVE_ENV_ID = "amb_env/AMBPumpActive-v0"
