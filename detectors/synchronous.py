@@ -1,11 +1,11 @@
 """Multi-model bank and transfer factors on synchronously averaged blocks.
 
 For a test signal periodic in the block (``N`` samples), the bank models' outputs are
-periodic too, and can be computed once, in the frequency domain, per test signal
-(DESIGN.md section 5). :class:`SynchronousBank` keeps, per run, the last ``n_avg``
-displacement blocks; their average contains the test response coherently while
-unbalance, hydraulic forces and noise, which are not synchronous with the test signal,
-average down. On it, for every bank model ``i`` and axis ``a``:
+periodic too, and can be computed once, in the frequency domain, per test signal.
+:class:`SynchronousBank` keeps, per run, the last ``n_avg`` displacement blocks; their
+average contains the test response coherently while unbalance, hydraulic forces and
+noise, which are not synchronous with the test signal, average down. On it, for every
+bank model ``i`` and axis ``a``:
 
 * the std of the balanced residual ``W (y - yhat_i)``: ``W`` acts as a circular
   convolution over the block (exact for the periodic test response), so by Parseval

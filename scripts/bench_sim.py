@@ -36,7 +36,7 @@ def _log(msg: str) -> None:
 def _load_model(name: str) -> DiscreteModalModel:
     """Model to benchmark: a rig's reference closed loop (``A``, ``B``) or ``random``.
 
-    ``random`` is a random 44-state system (22 pairs), the DESIGN.md section 5 setting.
+    ``random`` is a random 44-state system (22 pairs), the size of the paper's reduced model.
     """
     if name == "random":
         _log("model: random_modal_model(seed 0, 22 pairs, 10 in, 8 out)")

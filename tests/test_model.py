@@ -128,7 +128,7 @@ def test_seal_direct_stiffness_equals_first_principles_lomakin(monkeypatch):
 def test_seal_magnitudes_and_fault_trends():
     p = rig("A")
     ref = p.seal.coefficients(21.0, 2500.0)
-    assert 1e5 < ref.K < 5e5 and 5e4 < ref.k < 3e5 and 300 < ref.C < 3000  # DESIGN.md estimates
+    assert 1e5 < ref.K < 5e5 and 5e4 < ref.k < 3e5 and 300 < ref.C < 3000  # docs/physics_parameters.md sec. 6
     worn = apply_fault(p, "wear", 1.0).seal.coefficients(21.0, 2500.0)
     assert worn.K < ref.K and worn.C < ref.C and worn.leakage > 2 * ref.leakage
     dry = apply_fault(p, "dry_run", 1.0)

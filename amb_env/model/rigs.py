@@ -1,7 +1,7 @@
-"""The paper's two test rigs as parameter sets (Table 1 and DESIGN.md section 2).
+"""The paper's two test rigs as parameter sets (its Table 1, plus estimates).
 
-Every value is either from the paper (Table 1, the bending frequencies) or an estimate
-marked as such in the README's model section. Shaft and disk tables come from the
+Every value is either from the paper (Table 1, the bending frequencies) or an estimate;
+``docs/physics_parameters.md`` gives the source or the reasoning of each. Shaft and disk tables come from the
 calibrated geometry files (see :mod:`amb_env.model.calibration`).
 """
 

@@ -3,14 +3,14 @@
 :class:`DisturbanceGenerator` produces the six disturbance inputs of
 :data:`amb_env.channels.INPUTS` for one run, ``f_imp_x, f_imp_y`` [N] (force at the
 impeller) and ``n_sens_x1 .. n_sens_y2`` [m] (additive at the displacement sensors).
-Defaults follow DESIGN.md section 2 (table "Signals"); every value there is an estimate:
+Every default is an estimate (reasoning in ``docs/physics_parameters.md``, section 11):
 
 ==========================  ====================================================  ===============
 component                   model                                                 default
 ==========================  ====================================================  ===============
 unbalance (1x)              ``F = m U_g Omega`` rotating (``x cos, y sin``) at    G2.5: ``U_g =
                             the impeller, ``m`` = total rotor mass, i.e.          2.5 mm/s``
-                            ``e = U_g / Omega`` (ISO 1940 balance grade)          (~15 N, rig A)
+                            ``e = U_g / Omega`` (ISO 21940-11 grade)          (~15 N, rig A)
 hydraulic (broadband)       white noise through a 4th-order Butterworth low-pass  3 N RMS at the
                             (``hydraulic_band_hz``), scaled ``(n / n_n)^2 (1 +    nominal point
                             2 (Q / Q_n - 1)^2)`` (affinity law; grows away from
@@ -55,14 +55,15 @@ ANCHOR = 500  # samples between exact evaluations of the rotating phasor
 
 @dataclass(frozen=True)
 class DisturbanceConfig:
-    """Which disturbances act, and how strong (DESIGN.md section 2).
+    """Which disturbances act, and how strong (defaults: ``docs/physics_parameters.md``, section 11).
 
     Parameters
     ----------
     unbalance, hydraulic, sensor_noise, runout : bool
         Switch each component on or off (off gives exactly zero).
     balance_grade_mm_s : float
-        Balance grade ``U_g = e Omega`` [mm/s] (ISO 1940; G2.5 for pump impellers).
+        Balance grade ``U_g = e Omega`` [mm/s] (ISO 1940-1 / ISO 21940-11; their guidance
+        for pumps is G6.3, the default G2.5 is the next finer grade).
     hydraulic_rms_n : float
         RMS of the broadband hydraulic force per direction at the nominal point [N].
     hydraulic_band_hz : float
