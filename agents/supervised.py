@@ -3,8 +3,8 @@
 Candidates (``FAMILIES``), each on standardised ``multi_model`` + ``transfer_factor``:
 
 * ``"qda"``: one Gaussian per state (``QuadraticDiscriminantAnalysis``, covariance
-  shrinkage ``reg_param``). Data-efficient: on rig A it needs ~100 training episodes to
-  saturate, where the MLP still improves at 1000.
+  shrinkage ``reg_param``). Data-efficient: it saturates with far fewer training
+  episodes than the MLP (``docs/benchmarks.md``).
 * ``"mlp"``: ``MLPClassifier`` (Adam, early stopping on a random 10 % of the blocks),
   the mean posterior of ``N_MLP`` networks of consecutive seeds (one network's
   posteriors vary noticeably with the seed; the filter below profits from the average).
@@ -27,13 +27,8 @@ beats the unfiltered block decision. Every block of an episode is used, labelled
 block's true state (transitional blocks included, so the model also learns the feature
 build-up after onset).
 
-Measured on rig A (cross-validated over four folds of 600 training episodes; block
-accuracy / accuracy on the fault episodes of severity >= 0.5; the filter at the grid's
-best setting): one MLP 0.920 / 0.937, with the filter 0.926 / 0.946; three MLPs
-0.924 / 0.940, with the filter 0.927 / 0.950. A short history of observations as model
-input (frame stacks, first differences, stacked per-block posteriors), larger networks
-and gradient boosting did not help: the errors left are the first blocks after onset and
-incipient (ramped) faults, where the 4-block average holds too little of the fault.
+Why three MLPs, the filter, and no history input: measured comparisons in
+``docs/benchmarks.md``.
 """
 
 from __future__ import annotations

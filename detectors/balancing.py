@@ -332,9 +332,8 @@ def design_noise_balancing_filter(
     :func:`block_noise_spectrum` of ``records``, then :func:`design_balancing_filter`
     with that amplitude in place of ``|H|``: ``|W_a(f)| σ_a(f)`` is about constant over
     the band. 1/6-octave smoothing (default): the noise spectrum has narrow features
-    (leakage near the speed harmonics, the housing and shaft modes); rig A, s = 1,
-    n_avg = 4: worst-pair Fisher ratio of the residual power 45.6 at 1/6 octave, 43.9 at
-    1/3 (model-based filter: 29.8).
+    (leakage near the speed harmonics, the housing and shaft modes); the measured
+    separation at 1/6 and 1/3 octave is in ``docs/benchmarks.md``.
 
     Parameters
     ----------

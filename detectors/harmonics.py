@@ -252,8 +252,8 @@ def remove_speed_harmonics(y: FloatArray, n: int, speed_rpm: float, fs: float = 
 
     Least squares of the record on ``h f_1`` sinusoids (continuous phase) jointly with
     an arbitrary block-periodic part (period ``n``): the residual noise that the bank's
-    LS spectra see. (The pipeline designs the noise balancing filter on the raw records:
-    on these it did worse, docs/paper_reproduction.md.)
+    LS spectra see. The pipeline designs its noise balancing filter on such records by
+    default (``PipelineConfig.noise_records``, ``docs/benchmarks.md``).
 
     Parameters
     ----------

@@ -86,10 +86,9 @@ def residual_power(log_std: FloatArray, n_models: int, scale_m: float = 1e-6) ->
     is, for white ``n``, the log-likelihood ratio of models ``i`` and ``j``). A
     covariance ellipsoid captures such a common term exactly; on the ``log`` scale
     ``log‖e_i‖ − log‖e_j‖`` depends on ``‖n‖²`` non-linearly and the common noise
-    leaks into every model difference (rig A, s = 1, n_avg = 4: worst-pair Fisher ratio
-    8.9 for ``log`` std per model, 29.8 for power per model;
-    ``docs/paper_reproduction.md``). Summing over the axes gives one feature per model, so
-    the confidence regions are 4- instead of 16-dimensional and smaller at the same level.
+    leaks into every model difference (measured separations: ``docs/benchmarks.md``).
+    Summing over the axes gives one feature per model, so the confidence regions are 4-
+    instead of 16-dimensional and smaller at the same level.
 
     Parameters
     ----------

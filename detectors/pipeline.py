@@ -108,10 +108,9 @@ class PipelineConfig:
         Records the ``"noise"`` design whitens: ``"harmonic_free"`` (default) the
         monitoring records minus their speed harmonics
         (:func:`detectors.synchronous.remove_speed_harmonics`), i.e. the residual noise
-        the bank sees after its own harmonic least squares (the consistent design; rig A
-        ``multimodel_block_accuracy`` 0.997 at 4 blocks), or ``"raw"`` (leakage
-        included; measured better for the environment's ``ci_multi_model`` baseline on
-        rig A, 0.851 vs 0.795, but 0.990 in ``reproduce_paper``).
+        the bank sees after its own harmonic least squares (the consistent design), or
+        ``"raw"`` (leakage of the speed harmonics included). Measured accuracies of
+        both: ``docs/benchmarks.md``.
     """
 
     fs: float = 10_000.0

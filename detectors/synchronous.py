@@ -273,7 +273,7 @@ class SynchronousBank:
 
     def _transforms(self, y_block: FloatArray) -> tuple[np.ndarray, np.ndarray]:
         """One block per run: spectrum on the excited bins (scipy's rfft: numpy's values,
-        ~15 % faster on (runs, 500, 4)) and the Goertzel spectrum."""
+        faster, ``docs/benchmarks.md``) and the Goertzel spectrum."""
         return scipy.fft.rfft(y_block, axis=1)[:, self.bins], self.goertzel.spectrum(y_block)
 
     def _rows(self, runs: np.ndarray) -> tuple[bool, slice | np.ndarray]:

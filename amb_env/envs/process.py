@@ -27,8 +27,7 @@ def limit_blas_threads(n: int | None) -> None:
 
     The simulator and the detectors issue many small matrix products per step; with
     OpenBLAS's thread pool they run slower than on one thread, and under load
-    dramatically so (measured: a 29 x 82 by 82 x 58 product takes 0.7 ms on one thread,
-    30 ms on two on a busy 2-core machine).
+    dramatically so (timings in ``docs/benchmarks.md``).
     """
     if n is not None:
         import threadpoolctl
@@ -54,9 +53,8 @@ def keep_heap(enabled: bool = True) -> bool:
     A step allocates block-sized temporaries (inputs, outputs, spectra: 0.1 to 1 MB at 32
     sub-environments) and frees them again. glibc's default gives such memory back to the
     kernel (``mmap``/``munmap`` above its adaptive threshold, a ``brk`` trim at the heap
-    top), so the next step page-faults it in again. On this project's virtual machines
-    that cost about 200 minor faults and 10 % of a 32-environment step, and more with
-    both cores busy (the sharded vector env). This sets ``M_MMAP_THRESHOLD`` to 32 MiB and
+    top), so the next step page-faults it in again (its measured cost:
+    ``docs/benchmarks.md``). This sets ``M_MMAP_THRESHOLD`` to 32 MiB and
     ``M_TRIM_THRESHOLD`` to 64 MiB, so up to 64 MiB of free heap stays mapped.
     ``scripts/bench_env.py`` reports the faults per step (``minor_faults_per_step``).
 
