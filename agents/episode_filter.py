@@ -107,7 +107,7 @@ def filter_episodes(proba: np.ndarray, groups: np.ndarray, classes: np.ndarray, 
     proba : ndarray, shape (n, k)
         Classifier posteriors of the blocks.
     groups : ndarray of int, shape (n,)
-        Episode index of each block (:func:`episode_ids`); an episode's blocks are contiguous.
+        Episode index of each block (:func:`agents.supervised.episode_ids`); an episode's blocks are contiguous.
     classes, prior, onset, reset, gamma
         See :func:`transition_matrix` and :func:`filter_step`.
 

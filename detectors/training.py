@@ -2,13 +2,15 @@
 
 Everything the detectors learn from comes from records a rig would take:
 
-* :func:`simulate_identification`: per state, a few seconds of independent broadband
-  noise on all four axes (:class:`detectors.identification.BroadbandNoise`) under the
-  rig's default disturbances (:mod:`amb_env.sim.disturbances`: unbalance, hydraulic force,
-  sensor noise, runout);
-* :func:`simulate_monitoring`: per state and seed, block-periodic multisine monitoring
-  records (the environment's test signal), each seed with its own disturbance
-  realization (unbalance phase, noise).
+* identification records (for the simulated rigs:
+  :func:`amb_env.envs.extractor.simulate_identification`): per state, a few seconds of
+  independent broadband noise on all four axes
+  (:class:`detectors.identification.BroadbandNoise`) under the rig's default
+  disturbances (:mod:`amb_env.sim.disturbances`: unbalance, hydraulic force, sensor
+  noise, runout);
+* monitoring records (:func:`amb_env.envs.extractor.simulate_monitoring`): per state and
+  seed, block-periodic multisine monitoring records (the environment's test signal),
+  each seed with its own disturbance realization (unbalance phase, noise).
 
 :func:`synchronous_features` computes the paper's two feature sets on them exactly as
 the environment does (:class:`detectors.synchronous.SynchronousBank`): per block,

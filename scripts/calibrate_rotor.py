@@ -1,7 +1,7 @@
 """Fit each rig's shaft geometry to the paper's free-free bending modes and write it.
 
 Usage: ``python scripts/calibrate_rotor.py [--rig A|B|all]``. Writes
-``amb_env/data/rig_{a,b}_geometry.json`` (element and disk tables, SI units) and prints
+``amb_env/model/data/rig_{a,b}_geometry.json`` (element and disk tables, SI units) and prints
 the achieved frequencies against the paper's.
 """
 

@@ -3,7 +3,7 @@
 Usage: ``python scripts/tune_controller.py --rig A [--maxfev 70]``. The integrator
 (``Ti = 0.05 s``) and low-pass (3 kHz) are held fixed; plane 2 gets 5 % more ``kp`` and
 5 % less ``Td`` than plane 1 (the paper: slightly different parameters per plane). It
-prints the best parameters, which ``amb_env/rigs.py`` then holds (rounded).
+prints the best parameters, which ``amb_env/model/rigs.py`` then holds (rounded).
 """
 
 from __future__ import annotations

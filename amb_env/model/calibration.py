@@ -12,7 +12,7 @@ on the log frequencies:
 * an overall length scale (``scale``).
 
 ``python scripts/calibrate_rotor.py`` runs the fit and writes
-``amb_env/data/rig_{a,b}_geometry.json``, the element and disk tables that the rig
+``amb_env/model/data/rig_{a,b}_geometry.json``, the element and disk tables that the rig
 model loads. Nothing in the model uses a magic diameter: every number comes from that
 file, and the file comes from this function.
 """

@@ -73,7 +73,7 @@ class ShaftElement:
 
     @property
     def kappa(self) -> float:
-        """Shear coefficient of a (hollow) circular section (Hutchinson 2001, nu = 0.3)."""
+        """Shear coefficient of a (hollow) circular section (Cowper 1966, nu = 0.3)."""
         nu = 0.3
         r = self.d_inner / self.d_outer
         num = 6 * (1 + nu) * (1 + r**2) ** 2

@@ -197,7 +197,7 @@ def read_record(path: str | os.PathLike, *, convert_units: bool = False) -> Meas
     path : str or PathLike
         Record file.
     convert_units : bool
-        Convert known non-SI units (see :data:`UNIT_FACTORS`, e.g. displacement in
+        Convert known non-SI units (see :data:`amb_env.records.schema.UNIT_FACTORS`, e.g. displacement in
         ``"um"``) instead of refusing them.
 
     Returns
