@@ -22,9 +22,10 @@ from amb_env.model.plant import ritz_basis
 from amb_env.model.reduction import reduce_to_tolerance
 from amb_env.model.rigs import OperatingPoint, RigParams, rig
 
-#: Fewest modal states kept. 52 is the smallest count that keeps every channel of the
-#: as-built reduced model (not only test signal -> displacement) within 1 % of the full
-#: loop; effects that add dynamics get more (see :func:`~amb_env.model.reduction.reduce_to_tolerance`).
+#: Fewest modal states kept (the paper keeps 44). With 52, every channel of both as-built
+#: rigs (not only test signal -> displacement) is within the 0.5 % tolerance of
+#: :func:`~amb_env.model.reduction.reduce_to_tolerance`, which adds states for effects that
+#: add dynamics; the errors measured at 44-52 states are in ``docs/benchmarks.md``.
 N_STATES = 52
 
 
