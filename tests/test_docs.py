@@ -131,6 +131,7 @@ def test_doc_references_exist(doc):
 
 def test_no_citation_of_notes_outside_the_repository():
     marker = "DESIGN" + ".md"  # split so that this file does not match itself
-    hits = [str(p.relative_to(ROOT)) for pattern in ("*.py", "*.md") for p in ROOT.rglob(pattern)
-            if ".venv" not in p.parts and ".git" not in p.parts and marker in p.read_text(encoding="utf-8")]
+    files = [p for pattern in ("*.py", "*.md") for p in ROOT.rglob(pattern)
+             if ".venv" not in p.parts and ".git" not in p.parts]
+    hits = [str(p.relative_to(ROOT)) for p in files if marker in p.read_text(encoding="utf-8", errors="replace")]
     assert not hits, f"{hits} cite {marker}, which is not part of the repository: cite docs/ or the source"
