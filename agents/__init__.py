@@ -3,7 +3,8 @@
 Every agent has SB3's ``predict(obs, state=None, episode_start=None, deterministic=True)``
 for single or batched Dict observations, ``save(path)``, and is restored with
 :func:`load_agent`, which refuses an incompatible observation space
-(:class:`~agents.base.IncompatibleSpaceError`).
+(:class:`~agents.base.IncompatibleSpaceError`) and any file that would need code from it to
+run (:class:`~agents.agent_file.UnsafeAgentFileError`; format: :mod:`agents.agent_file`).
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from agents.agent_file import AgentFileError, UnsafeAgentFileError
 from agents.base import Agent, IncompatibleSpaceError, read_saved, space_signature
 from agents.baselines import AlwaysReference, ConfidenceInterval, MinimumResidual, NearestMean, stationary_mask
 from agents.supervised import SupervisedClassifier, SupervisedMLP, episode_ids
@@ -25,30 +27,49 @@ BASELINES = ("always_reference", "minimum_residual", "nearest_mean", "ci_multi_m
 EXTRA_BASELINES = ("supervised_mlp",)
 
 
-def load_agent(path: str | Path, observation_space=None) -> Agent:
-    """Load an agent saved with ``Agent.save`` (SB3 agents included).
+def load_agent(path: str | Path, observation_space=None, trust_pickle: bool = False) -> Agent:
+    """Load an agent saved with ``Agent.save`` (SB3 agents included); no code from the file runs.
 
     Parameters
     ----------
     path : path
     observation_space : gymnasium.spaces.Space, optional
         When given, raise :class:`IncompatibleSpaceError` unless the agent can act on it.
+    trust_pickle : bool
+        Also load the pickle files of earlier versions (format 1). Unpickling RUNS ARBITRARY
+        CODE FROM THE FILE: only for files from a trusted source; save the agent again to
+        convert it.
+
+    Raises
+    ------
+    UnsafeAgentFileError
+        The file would need code to run (a pickle without ``trust_pickle``, an object array).
+    AgentFileError
+        Not a complete agent file, or an unknown kind.
+    IncompatibleSpaceError
+        ``observation_space`` given and not the agent's.
     """
-    meta, state = read_saved(path)
+    meta, state, legacy = read_saved(path, trust_pickle)
     kind = meta["kind"]
-    if kind.startswith("sb3_"):
+    if isinstance(kind, str) and kind.startswith("sb3_"):
         from agents.sb3_agents import SB3Agent
 
         cls: type[Agent] = SB3Agent
     elif kind in KINDS:
         cls = KINDS[kind]
     else:
-        raise ValueError(f"{path}: unknown agent kind {kind!r}; known: {sorted(KINDS)} and sb3_*")
+        raise AgentFileError(f"{path}: unknown agent kind {kind!r}; known: {sorted(KINDS)} and sb3_*. "
+                             "This version has no code to load it: refused")
     agent = cls.__new__(cls)
-    Agent.__init__(agent, meta["name"], meta["observation_space"])
-    if hasattr(cls, "_init_defaults"):
-        cls._init_defaults(agent)
-    agent._load_state(state)
+    try:
+        Agent.__init__(agent, str(meta["name"]), meta["observation_space"])
+        if hasattr(cls, "_init_defaults"):
+            cls._init_defaults(agent)
+        (agent._load_legacy_state if legacy else agent._load_state)(state)
+    except AgentFileError as e:  # raised by a state loader (SB3 zip), which does not know the path
+        raise type(e)(f"{path}: {e}") from e
+    except (KeyError, TypeError, ValueError, AttributeError) as e:
+        raise AgentFileError(f"{path}: malformed {kind} agent file ({type(e).__name__}: {e}); save it again") from e
     if observation_space is not None:
         agent.check_space(observation_space)
     from agents.sweep import env_code_fingerprint
@@ -96,6 +117,6 @@ def fit_baselines(observation_space, obs: dict[str, np.ndarray], truth: dict[str
     return out
 
 
-__all__ = ["Agent", "AlwaysReference", "BASELINES", "ConfidenceInterval", "EXTRA_BASELINES", "IncompatibleSpaceError",
-           "KINDS", "MinimumResidual", "NearestMean", "SupervisedClassifier", "SupervisedMLP", "fit_baselines",
-           "load_agent", "space_signature"]
+__all__ = ["Agent", "AgentFileError", "AlwaysReference", "BASELINES", "ConfidenceInterval", "EXTRA_BASELINES",
+           "IncompatibleSpaceError", "KINDS", "MinimumResidual", "NearestMean", "SupervisedClassifier", "SupervisedMLP",
+           "UnsafeAgentFileError", "fit_baselines", "load_agent", "space_signature"]

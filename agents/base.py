@@ -2,17 +2,16 @@
 
 from __future__ import annotations
 
-import json
-import pickle
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from gymnasium import spaces
 
-from amb_env._io import atomic_write_bytes
+from agents.agent_file import FORMAT_VERSION, UnsafeAgentFileError, read_agent_file, read_pickle_agent, write_agent_file
 
-FORMAT_VERSION = 1
+__all__ = ["FORMAT_VERSION", "Agent", "IncompatibleSpaceError", "UnsafeAgentFileError", "as_batch", "read_saved",
+           "signature_diff", "space_signature"]
 
 
 class IncompatibleSpaceError(ValueError):
@@ -134,28 +133,47 @@ class Agent:
 
     # -- persistence -----------------------------------------------------------------
     def _state_dict(self) -> dict[str, Any]:
+        """Parameters as arrays, bytes and JSON values (:func:`agents.agent_file.pack`)."""
         return {}
 
     def _load_state(self, state: dict[str, Any]) -> None:
-        pass
+        """Inverse of :meth:`_state_dict` (arrays and JSON values read from a file)."""
+
+    def _load_legacy_state(self, state: dict[str, Any]) -> None:
+        """State unpickled from a format-1 file (may hold the objects themselves)."""
+        self._load_state(state)
 
     def save(self, path: str | Path) -> Path:
-        """Save to ``path`` (a pickle with a JSON header of kind and observation space)."""
+        """Save to ``path`` atomically in the pickle-free format of :mod:`agents.agent_file`."""
         from agents.sweep import env_code_fingerprint
 
-        meta = {"format": FORMAT_VERSION, "kind": self.kind, "name": self.name,
-                "observation_space": self.signature, "env_code": env_code_fingerprint()}
-        blob = pickle.dumps({"meta": meta, "state": self._state_dict()}, protocol=4)
-        header = json.dumps(meta).encode() + b"\n"
-        return atomic_write_bytes(path, header + blob)
+        meta = {"kind": self.kind, "name": self.name, "observation_space": self.signature,
+                "env_code": env_code_fingerprint()}
+        return write_agent_file(path, meta, self._state_dict())
 
 
-def read_saved(path: str | Path) -> tuple[dict, dict]:
-    """(meta, state) of a file written by :meth:`Agent.save`."""
-    data = Path(path).read_bytes()
-    _, _, blob = data.partition(b"\n")
-    payload = pickle.loads(blob)  # noqa: S301  (own files)
-    if payload["meta"].get("format") != FORMAT_VERSION:
-        raise ValueError(f"{path}: agent file format {payload['meta'].get('format')}, "
-                         f"this version reads {FORMAT_VERSION}")
-    return payload["meta"], payload["state"]
+def read_saved(path: str | Path, trust_pickle: bool = False) -> tuple[dict, dict, bool]:
+    """``(meta, state, legacy)`` of a file written by :meth:`Agent.save`.
+
+    Parameters
+    ----------
+    path : path
+    trust_pickle : bool
+        Also read pickle files of format 1 (earlier versions; ``legacy`` is then True).
+        Unpickling RUNS ARBITRARY CODE FROM THE FILE: only for files from a trusted source.
+
+    Raises
+    ------
+    agents.agent_file.UnsafeAgentFileError
+        A pickle without ``trust_pickle`` (or an object array, or a pickled member).
+    agents.agent_file.AgentFileError
+        Not a complete agent file.
+    """
+    try:
+        meta, state = read_agent_file(path)
+    except UnsafeAgentFileError:
+        if not trust_pickle or Path(path).read_bytes().startswith(b"PK"):
+            raise
+        meta, state = read_pickle_agent(path)
+        return meta, state, True
+    return meta, state, False

@@ -29,7 +29,7 @@ import numpy as np
 from gymnasium import spaces
 
 from agents.base import Agent
-from detectors.classify import AMBIGUOUS, UNKNOWN, ClassifierConfig, fit_classifier
+from detectors.classify import AMBIGUOUS, UNKNOWN, ClassifierConfig, ConfidenceClassifier, fit_classifier
 from detectors.multimodel import residual_power
 
 N_MODELS = 4
@@ -113,7 +113,8 @@ class NearestMean(Agent):
         return {"keys": self.keys, "means": self.means, "scale": self.scale}
 
     def _load_state(self, s):
-        self.keys, self.means, self.scale = tuple(s["keys"]), s["means"], s["scale"]
+        self.keys = tuple(str(k) for k in s["keys"])
+        self.means, self.scale = (None if s[k] is None else np.asarray(s[k], float) for k in ("means", "scale"))
         self.needs = self.keys
 
 
@@ -189,10 +190,25 @@ class ConfidenceInterval(Agent):
         return {"unknown_rate": self.stats["unknown"] / n, "ambiguous_rate": self.stats["ambiguous"] / n}
 
     def _state_dict(self) -> dict[str, Any]:
-        return {"key": self.key, "config": asdict(self.config), "clf": self.clf, "mm_features": self.mm_features}
+        clf = None if self.clf is None else {
+            "classes": list(self.clf.classes), "means": self.clf.means, "inv_covs": self.clf.inv_covs,
+            "stds": self.clf.stds, "threshold": self.clf.threshold, "cfg": asdict(self.clf.cfg)}
+        return {"key": self.key, "config": asdict(self.config), "clf": clf, "mm_features": self.mm_features}
 
     def _load_state(self, s):
-        self.key, self.clf = s["key"], s["clf"]
+        c = s["clf"]
+        clf = None if c is None else ConfidenceClassifier(
+            tuple(str(k) for k in c["classes"]), *(np.asarray(c[k], float) for k in ("means", "inv_covs", "stds",
+                                                                                      "threshold")),
+            ClassifierConfig(**c["cfg"]))
+        self._set_state(s, clf)
+
+    def _load_legacy_state(self, s):
+        """State of a format-1 pickle file: ``clf`` is the unpickled ConfidenceClassifier."""
+        self._set_state(s, s["clf"])
+
+    def _set_state(self, s, clf) -> None:
+        self.key, self.clf = s["key"], clf
         self.mm_features = s.get("mm_features", "log")  # files of earlier versions: log std
         self.config = ClassifierConfig(**s["config"])
         self.needs = (self.key,)

@@ -17,6 +17,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from agents.base import Agent
 from agents.episodes import ENV_ID
+from agents.sb3_files import load_sb3_model, sb3_state
 
 ALGOS = ("ppo", "a2c", "dqn")
 
@@ -114,11 +115,20 @@ class SB3Agent(Agent):
         return np.asarray(act).reshape(-1), state
 
     def _state_dict(self):
-        buf = io.BytesIO()
-        self.model.save(buf)
-        return {"algo": self.algo, "zip": buf.getvalue()}
+        return sb3_state(self.model, self.algo)
 
     def _load_state(self, s):
-        self.algo = s["algo"]
-        self.kind = f"sb3_{self.algo}"
+        """State of an agent file: SB3's zip loaded with every pickled entry replaced (:mod:`agents.sb3_files`)."""
+        self._set_algo(s["algo"])
+        self.model = load_sb3_model(algo_class(self.algo), s)
+
+    def _load_legacy_state(self, s):
+        """State of a format-1 pickle file (trusted): SB3's zip loaded as SB3 does, unpickling its entries."""
+        self._set_algo(s["algo"])
         self.model = algo_class(self.algo).load(io.BytesIO(s["zip"]), device="cpu")
+
+    def _set_algo(self, algo: str) -> None:
+        if algo not in ALGOS:
+            raise ValueError(f"algo = {algo!r}: allowed values are {ALGOS}")
+        self.algo = algo
+        self.kind = f"sb3_{algo}"

@@ -48,9 +48,10 @@ from gymnasium import spaces
 from agents.base import Agent
 from agents.baselines import _features
 from agents.episode_filter import filter_episodes, filter_step, initial_belief, transition_matrix
+from agents.sk_models import MeanProba, decode_model, encode_model
 
-__all__ = ["FAMILIES", "FILTER_GRID", "SupervisedClassifier", "SupervisedMLP", "episode_ids", "filter_episodes",
-           "filter_step", "initial_belief", "make_model", "transition_matrix", "validation_mask"]
+__all__ = ["FAMILIES", "FILTER_GRID", "MeanProba", "SupervisedClassifier", "SupervisedMLP", "episode_ids",
+           "filter_episodes", "filter_step", "initial_belief", "make_model", "transition_matrix", "validation_mask"]
 
 FAMILIES = ("qda", "mlp", "qda+mlp")
 QDA_REG = 0.03
@@ -93,34 +94,6 @@ def validation_mask(groups: np.ndarray, fraction: float = 0.25) -> np.ndarray:
     """
     every = max(int(round(1.0 / fraction)), 2)
     return (np.asarray(groups) // 4) % every == every - 1
-
-
-class MeanProba:
-    """Classifier averaging the posteriors of several scikit-learn classifiers (same classes).
-
-    Parameters
-    ----------
-    members : list
-        Unfitted estimators with ``fit``, ``predict_proba`` and ``classes_``.
-    """
-
-    def __init__(self, members: list) -> None:
-        self.members = members
-
-    def fit(self, X: np.ndarray, y: np.ndarray) -> MeanProba:
-        """Fit every member on (X, y)."""
-        for m in self.members:
-            m.fit(X, y)
-        self.classes_ = self.members[0].classes_
-        return self
-
-    def predict_proba(self, X: np.ndarray) -> np.ndarray:
-        """Mean posterior, shape (n, n_classes)."""
-        return np.mean([m.predict_proba(X) for m in self.members], axis=0)
-
-    def predict(self, X: np.ndarray) -> np.ndarray:
-        """Class of the largest mean posterior."""
-        return self.classes_[np.argmax(self.predict_proba(X), axis=1)]
 
 
 def make_model(family: str, seed: int, hidden: tuple[int, ...] = (64, 64), reg_param: float = QDA_REG,
@@ -308,12 +281,20 @@ class SupervisedClassifier(Agent):
 
     def _state_dict(self):
         return {"keys": self.keys, "families": self.families, "hidden": self.hidden, "seed": self.seed,
-                "n_mlp": self.n_mlp, "family": self.family, "validation": self.validation, "model": self.model,
+                "n_mlp": self.n_mlp, "family": self.family, "validation": self.validation,
+                "model": None if self.model is None else encode_model(self.model),
                 "filters": self.filters, "filter_validation": self.filter_validation, "filter": self.filter,
                 "class_prior": self.class_prior}
 
     def _load_state(self, s):
-        self.keys, self.hidden, self.seed, self.model = tuple(s["keys"]), tuple(s["hidden"]), s["seed"], s["model"]
+        self._set_state(s, None if s["model"] is None else decode_model(s["model"]))
+
+    def _load_legacy_state(self, s):
+        """State of a format-1 pickle file: ``model`` is the unpickled scikit-learn object."""
+        self._set_state(s, s["model"])
+
+    def _set_state(self, s, model):
+        self.keys, self.hidden, self.seed, self.model = tuple(s["keys"]), tuple(s["hidden"]), s["seed"], model
         self.families = tuple(s.get("families", ("mlp",)))
         self.family, self.validation = s.get("family", "mlp"), dict(s.get("validation", {}))
         # files of earlier versions: one network, block-by-block decisions, no filter
