@@ -225,7 +225,14 @@ def read_pickle_agent(path: str | Path) -> tuple[dict[str, Any], dict[str, Any]]
     Only for files from a trusted source (``trust_pickle=True`` of :func:`agents.load_agent`).
     """
     data = Path(path).read_bytes()
-    _, _, blob = data.partition(b"\n")
+    header, _, blob = data.partition(b"\n")
+    try:
+        head = json.loads(header.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError):
+        head = None
+    if not (isinstance(head, dict) and head.get("format") == PICKLE_FORMAT_VERSION and is_pickle(blob)):
+        raise UnsafeAgentFileError(f"{path}: a pickle, but not an agent file of format {PICKLE_FORMAT_VERSION} "
+                                   "(a JSON header line, then the pickle): refused even with trust_pickle")
     try:
         payload = pickle.loads(blob)  # noqa: S301  (explicitly trusted by the caller)
     except Exception as e:  # noqa: BLE001  (truncated or not a format-1 file)

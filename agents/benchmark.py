@@ -104,24 +104,28 @@ def run_benchmark(rig: str = "A", episodes: int = 40, seed: int = 0, train_episo
                   executor: str = "local", workers: int = 2, address: str | None = None,
                   episode_blocks: int | None = None, progress: bool = True,
                   env_overrides: dict[str, Any] | None = None,
-                  supervised_train_episodes: int | None = None) -> dict[str, Any]:
+                  supervised_train_episodes: int | None = None, trust_pickle: bool = False) -> dict[str, Any]:
     """Run the benchmark; returns ``{"detectors": {name: metrics}, ...}`` (see the script).
 
-    ``supervised_train_episodes``: see :func:`fitted_baselines`.
+    ``supervised_train_episodes``: see :func:`fitted_baselines`. The saved ``agents`` are
+    loaded (and space-checked) first, so a refused file stops the run before any roll-out;
+    ``trust_pickle``: see :func:`agents.load_agent` (runs arbitrary code from the files).
     """
     t0 = time.perf_counter()
     env_kw = env_kwargs_for(rig, episode_blocks, env_overrides)
     sweep = {"out_dir": out_dir, "executor": executor, "workers": workers, "address": address,
              "progress": progress}
+    loaded = [load_agent(p, trust_pickle=trust_pickle) for p in agent_paths(agents or [])]
+    space = get_env(env_kw).observation_space
+    for a in loaded:
+        a.check_space(space)
     n_sup = supervised_episodes(train_episodes, supervised_train_episodes)
     dets: dict[str, Agent] = fitted_baselines(env_kw, train_episodes, seed, sweep,
                                               supervised_train_episodes=n_sup)
-    for p in agent_paths(agents or []):
-        a = load_agent(p)
+    for a in loaded:
         if a.name not in dets:  # e.g. the fitted baselines saved in an earlier out dir
             dets[a.name] = a
     batch = records(env_kw, episodes, seed, False, sweep)
-    space = get_env(env_kw).observation_space
     results = score(dets, batch, space)
     if out_dir is not None:
         for name in BASELINES:

@@ -26,6 +26,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
 
+from agents import AgentFileError, IncompatibleSpaceError  # noqa: E402
 from agents.benchmark import run_benchmark  # noqa: E402
 from agents.report import public, table_text, write_plots, write_tables  # noqa: E402
 
@@ -48,16 +49,24 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                     help='extra gym.make kwargs as JSON, e.g. \'{"speed_range_rpm": [2500, 2500]}\'')
     ap.add_argument("--json", action="store_true", help="print only the JSON object on stdout")
     ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--trust-pickle", action="store_true",
+                    help="also load *.agent pickle files of earlier versions: unpickling runs arbitrary code from "
+                         "the file, use only for files from a trusted source (then save them again)")
     return ap.parse_args(argv)
 
 
 def main(argv: list[str] | None = None) -> int:
     a = parse_args(argv)
     out = Path(a.out or f"results/benchmark_rig{a.rig}")
-    res = run_benchmark(rig=a.rig, episodes=a.episodes, seed=a.seed, train_episodes=a.train_episodes,
-                        agents=a.agents, out_dir=out, executor=a.executor, workers=a.workers,
-                        address=a.address, episode_blocks=a.episode_blocks, progress=not a.no_progress,
-                        env_overrides=a.env_kwargs, supervised_train_episodes=a.supervised_train_episodes)
+    try:
+        res = run_benchmark(rig=a.rig, episodes=a.episodes, seed=a.seed, train_episodes=a.train_episodes,
+                            agents=a.agents, out_dir=out, executor=a.executor, workers=a.workers,
+                            address=a.address, episode_blocks=a.episode_blocks, progress=not a.no_progress,
+                            env_overrides=a.env_kwargs, supervised_train_episodes=a.supervised_train_episodes,
+                            trust_pickle=a.trust_pickle)
+    except (AgentFileError, IncompatibleSpaceError) as e:
+        print(f"--agents: {e}", file=sys.stderr)
+        return 2
     write_tables(res, out)
     write_plots(res, out)
     if a.json:

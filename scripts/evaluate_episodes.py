@@ -22,7 +22,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
 
-from agents import BASELINES, load_agent  # noqa: E402
+from agents import BASELINES, AgentFileError, IncompatibleSpaceError, load_agent  # noqa: E402
 from agents.benchmark import env_kwargs_for, fitted_baselines, records, score  # noqa: E402
 from agents.episodes import get_env  # noqa: E402
 from agents.report import public, table_text  # noqa: E402
@@ -43,6 +43,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--env-kwargs", type=json.loads, default=None,
                     help='extra gym.make kwargs as JSON, e.g. \'{"speed_range_rpm": [2500, 2500]}\'')
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--trust-pickle", action="store_true",
+                    help="also load *.agent pickle files of earlier versions: unpickling runs arbitrary code from "
+                         "the file, use only for files from a trusted source (then save them again)")
     return ap.parse_args(argv)
 
 
@@ -54,7 +57,12 @@ def main(argv: list[str] | None = None) -> int:
     if a.agent in BASELINES:
         agent = fitted_baselines(env_kw, a.train_episodes, a.seed, sweep, names=(a.agent,))[a.agent]
     elif Path(a.agent).exists():
-        agent = load_agent(a.agent)
+        try:
+            agent = load_agent(a.agent, trust_pickle=a.trust_pickle)
+            agent.check_space(get_env(env_kw).observation_space)
+        except (AgentFileError, IncompatibleSpaceError) as e:
+            print(f"--agent {a.agent}: {e}", file=sys.stderr)
+            return 2
     else:
         print(f"--agent {a.agent!r}: neither a baseline {BASELINES} nor an existing file", file=sys.stderr)
         return 2
