@@ -21,6 +21,8 @@ from agents.supervised import SupervisedClassifier, SupervisedMLP, episode_ids
 
 KINDS: dict[str, type[Agent]] = {c.kind: c for c in (AlwaysReference, MinimumResidual, NearestMean,
                                                       ConfidenceInterval, SupervisedClassifier, SupervisedMLP)}
+#: Kinds of :class:`agents.sb3_agents.SB3Agent` (one per algorithm of ``agents.sb3_agents.ALGOS``).
+SB3_KINDS = ("sb3_ppo", "sb3_a2c", "sb3_dqn")
 BASELINES = ("always_reference", "minimum_residual", "nearest_mean", "ci_multi_model",
              "ci_transfer_factor", "supervised")
 #: Also fitted by :func:`fit_baselines` on request, not part of the benchmark.
@@ -51,14 +53,14 @@ def load_agent(path: str | Path, observation_space=None, trust_pickle: bool = Fa
     """
     meta, state, legacy = read_saved(path, trust_pickle)
     kind = meta["kind"]
-    if isinstance(kind, str) and kind.startswith("sb3_"):
+    if kind in SB3_KINDS:
         from agents.sb3_agents import SB3Agent
 
         cls: type[Agent] = SB3Agent
     elif kind in KINDS:
         cls = KINDS[kind]
     else:
-        raise AgentFileError(f"{path}: unknown agent kind {kind!r}; known: {sorted(KINDS)} and sb3_*. "
+        raise AgentFileError(f"{path}: unknown agent kind {kind!r}; known: {sorted(KINDS) + list(SB3_KINDS)}. "
                              "This version has no code to load it: refused")
     agent = cls.__new__(cls)
     try:

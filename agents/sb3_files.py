@@ -154,16 +154,31 @@ def custom_objects(cls: type, s: dict[str, Any]) -> dict[str, Any]:
 
 
 def pickled_entries(blob: bytes) -> set[str]:
-    """Names of the cloudpickled entries of an SB3 zip's ``data``; refuses members SB3 would
-    read other than ``data`` and ``.pth`` weights."""
+    """Names of the cloudpickled entries of an SB3 zip's ``data``.
+
+    Also refuses members other than ``data``, text and ``.pth`` weights, and ``.pth`` members
+    that ``torch.load(weights_only=True)`` (tensors and plain containers only) cannot read, so
+    the weights are safe whatever ``torch.load`` options the installed SB3 version uses.
+    """
+    import pickle
+
+    import torch
+
     try:
         with zipfile.ZipFile(io.BytesIO(blob)) as zf:
             names = zf.namelist()
             other = [n for n in names if n not in SB3_MEMBERS and not n.endswith(".pth")]
             if other:
                 raise UnsafeAgentFileError(f"SB3 model zip has members {other} besides data and .pth weights: refused")
+            for n in names:
+                if n.endswith(".pth"):
+                    try:
+                        torch.load(io.BytesIO(zf.read(n)), map_location="cpu", weights_only=True)
+                    except pickle.UnpicklingError as e:
+                        raise UnsafeAgentFileError(f"SB3 model member {n!r} holds more than tensors (it would run "
+                                                   f"code when loaded): refused ({e})") from e
             data = json.loads(zf.read("data").decode("utf-8"))
-    except (zipfile.BadZipFile, KeyError, UnicodeDecodeError, json.JSONDecodeError) as e:
+    except (zipfile.BadZipFile, KeyError, UnicodeDecodeError, json.JSONDecodeError, RuntimeError, EOFError) as e:
         raise AgentFileError(f"the SB3 model zip is corrupt ({type(e).__name__}: {e})") from e
     if not isinstance(data, dict):
         raise AgentFileError("the SB3 model zip's data is not a JSON object")

@@ -182,8 +182,11 @@ def test_sb3_round_trip_unpickles_nothing(algo, steps, data, tmp_path, monkeypat
     assert want.keys() == have.keys() and all(torch.equal(want[k], have[k]) for k in want)
 
 
-def _sb3_with(tmp_path: Path, marker: Path, extra: dict[str, str] | None = None, every: bool = False) -> Path:
-    """A PPO agent file whose SB3 zip has the marker pickle in its data entries."""
+def _sb3_with(tmp_path: Path, marker: Path, extra: dict[str, str] | None = None, every: bool = False,
+              pth: bool = False) -> Path:
+    """A PPO agent file whose SB3 zip has the marker pickle in its data entries (or its weights)."""
+    import torch
+
     from agents.sb3_agents import SB3Agent
 
     p = SB3Agent("ppo", _sb3_model("ppo", 64), "ppo").save(tmp_path / "base_ppo.agent")
@@ -199,7 +202,12 @@ def _sb3_with(tmp_path: Path, marker: Path, extra: dict[str, str] | None = None,
             entries[k] = evil
     for k in extra or {}:
         entries[k] = evil
-    sb3 = _rewrite_bytes(blob, {"data": json.dumps(entries).encode()})
+    members = {"data": json.dumps(entries).encode()}
+    if pth:
+        weights = io.BytesIO()
+        torch.save({"w": Marker(marker)}, weights)
+        members["policy.pth"] = weights.getvalue()
+    sb3 = _rewrite_bytes(blob, members)
     buf = io.BytesIO()
     np.lib.format.write_array(buf, np.frombuffer(sb3, np.uint8))
     return _rewrite(p, {f"{name}.npy": buf.getvalue()}, tmp_path / "sb3_evil.agent")
@@ -219,6 +227,8 @@ def test_sb3_pickled_entries_are_replaced_or_refused(tmp_path):
     assert not marker.exists() and back.kind == "sb3_ppo"
     with pytest.raises(UnsafeAgentFileError, match=r"sb3_evil\.agent.*\['evil'\].*refused"):
         load_agent(_sb3_with(tmp_path, marker, extra={"evil": ""}), SPACE)
+    with pytest.raises(UnsafeAgentFileError, match=r"sb3_evil\.agent.*'policy\.pth' holds more than tensors"):
+        load_agent(_sb3_with(tmp_path, marker, pth=True), SPACE)
     assert not marker.exists()
 
 

@@ -11,7 +11,7 @@ import pytest
 from gymnasium import spaces
 
 from agents import SupervisedClassifier, load_agent
-from agents.base import FORMAT_VERSION
+from agents.agent_file import PICKLE_FORMAT_VERSION
 from agents.evaluation import predict_episodes
 from agents.supervised import (
     FILTER_GRID,
@@ -175,18 +175,18 @@ def test_mlp_ensemble_averages_networks_of_consecutive_seeds():
 
 
 def test_files_of_earlier_versions_load_without_filter(tmp_path):
-    """A file written before the filter (no filter, class prior or n_mlp keys) acts block by block."""
+    """A (pickle) file written before the filter (no filter, class prior or n_mlp keys) acts block by block."""
     rng = np.random.default_rng(3)
     X = rng.normal(size=(200, 3)) + np.repeat(np.eye(4, 3) * 3, 50, axis=0)
     y = np.repeat(np.arange(4), 50)
     model = make_model("qda", 0).fit(X, y)
     old_state = {"keys": ("multi_model", "transfer_factor"), "families": ("qda", "mlp", "qda+mlp"),
                  "hidden": (64, 64), "seed": 0, "family": "qda", "validation": {"qda": 0.9}, "model": model}
-    meta = {"format": FORMAT_VERSION, "kind": "supervised", "name": "supervised",
+    meta = {"format": PICKLE_FORMAT_VERSION, "kind": "supervised", "name": "supervised",
             "observation_space": _agent().signature, "env_code": None}
     path = tmp_path / "old.agent"
     path.write_bytes(json.dumps(meta).encode() + b"\n" + pickle.dumps({"meta": meta, "state": old_state}, protocol=4))
-    back = load_agent(path, SPACE)
+    back = load_agent(path, SPACE, trust_pickle=True)  # a pickle of an earlier version: only when trusted
     assert back.filter is None and back.n_mlp == 1 and back.family == "qda"
     o = {"multi_model": X[:, :2], "transfer_factor": X[:, 2:]}
     a, state = back.predict(o, state=None, episode_start=np.ones(len(X), bool))
