@@ -15,6 +15,8 @@ disjoint from training, see :mod:`agents.episodes`). Prints a results table (or,
 stderr. ``--out`` (default ``results/benchmark_rig<R>``) receives results.json/.csv,
 breakdown.csv, confusion.png, accuracy_vs_severity.png, delay_hist.png, the fitted
 baselines (``agents/*.agent``) and the per-episode records (resume after an interrupt).
+Saved agents are loaded first; a file that would run code when loaded (a pickle ``*.agent`` of
+an earlier version: ``--trust-pickle``) or does not fit the environment stops the run (exit 2).
 """
 
 from __future__ import annotations

@@ -9,7 +9,9 @@ Usage::
 ``ci_multi_model``, ``ci_transfer_factor``, ``supervised``; fitted on
 ``--train-episodes`` training episodes) and ``PATH`` a saved ``*.agent`` file (SB3 agents
 from ``train_agent.py`` included); a saved agent is refused with a clear message if its
-observation space does not match the environment's. Prints the metrics (JSON with
+observation space does not match the environment's, and so is any file that would run code
+when loaded (exit status 2): pickle ``*.agent`` files of earlier versions load only with
+``--trust-pickle``. Prints the metrics (JSON with
 ``--json``); evaluation seeds are ``seed * 100000 + i`` (see :mod:`agents.episodes`).
 """
 

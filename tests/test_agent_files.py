@@ -355,5 +355,10 @@ def test_scripts_refuse_pickle_agents_with_exit_2(tmp_path):
         assert str(evil) in r.stderr and "pickle" in r.stderr and "--trust-pickle" in r.stderr, r.stderr
         assert "Traceback" not in r.stderr and not marker.exists(), script
     assert not (tmp_path / "out").exists()  # refused before anything was rolled out or written
-    help_text = _run("evaluate_episodes.py", "--help").stdout
-    assert "--trust-pickle" in help_text and "arbitrary code" in help_text
+    bad = spaces.Dict({"multi_model": spaces.Box(-10, 10, (4,), np.float32)})
+    other = NearestMean("nm", bad, keys=("multi_model",)).save(tmp_path / "other_space.agent")
+    r = _run("evaluate_episodes.py", "--agent", str(other), "--episodes", "1")
+    assert r.returncode == 2 and "multi_model" in r.stderr and "Re-train" in r.stderr, r.stderr[-2000:]
+    for script in ("evaluate_episodes.py", "benchmark_detectors.py"):
+        help_text = " ".join(_run(script, "--help").stdout.split())
+        assert "--trust-pickle" in help_text and "runs arbitrary code from the file" in help_text, script
