@@ -129,6 +129,34 @@ def test_every_kind_round_trips_bit_for_bit(fitted, data, tmp_path):
     assert fitted["supervised"].families == ("qda", "mlp", "qda+mlp")
 
 
+@pytest.mark.parametrize("family", ["qda", "mlp", "qda+mlp"])
+def test_scikit_learn_models_reload_bit_for_bit(family, data, tmp_path):
+    """Every model family (pipelines, an MLP ensemble, QDA + ensemble) rebuilt from arrays and JSON."""
+    obs, y, _ = data
+    agent = SupervisedClassifier("s", SPACE, families=(family,), hidden=(8,), n_mlp=2, filters=()).fit(obs, y)
+    back = load_agent(agent.save(tmp_path / "s.agent"), SPACE)
+    X = np.concatenate([obs[k] for k in agent.keys], axis=1)
+    assert type(back.model) is type(agent.model)
+    assert np.array_equal(back.model.predict_proba(X), agent.model.predict_proba(X))
+    assert np.array_equal(back.model.predict(X), agent.model.predict(X))
+    assert np.array_equal(back.model.classes_, agent.model.classes_)
+
+
+def test_model_codec_accepts_only_the_listed_types_and_attributes(fitted):
+    from sklearn.linear_model import LogisticRegression
+
+    from agents.sk_models import decode_model, encode_model
+
+    with pytest.raises(TypeError, match="LogisticRegression cannot be saved without pickle"):
+        encode_model(LogisticRegression())
+    with pytest.raises(ValueError, match="'builtins.eval' is not one of the supported"):
+        decode_model({"type": "builtins.eval", "params": {}, "fitted": {}})
+    enc = encode_model(fitted["supervised_mlp"].model)
+    enc["steps"][0][1]["fitted"]["__class__"] = "x"
+    with pytest.raises(ValueError, match=r"fitted attributes \['__class__'\] are not among"):
+        decode_model(enc)
+
+
 def test_files_are_zips_of_json_and_plain_arrays(fitted, tmp_path):
     p = fitted["supervised"].save(tmp_path / "s.agent")
     with zipfile.ZipFile(p) as zf:
