@@ -20,6 +20,7 @@ diagnosed block and its ground truth, and agents are scored on the recording.
 from __future__ import annotations
 
 import io
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -96,7 +97,7 @@ def get_env(env_kwargs: dict):
     return _ENVS[key]
 
 
-def rollout(spec: EpisodeSpec) -> dict[str, np.ndarray]:
+def rollout(spec: EpisodeSpec) -> dict[str, np.ndarray | np.int64]:
     """Roll out one episode and record every diagnosed block.
 
     Parameters
@@ -121,15 +122,15 @@ def rollout(spec: EpisodeSpec) -> dict[str, np.ndarray]:
             v = info[k]
             rec[k].append(FAULT_STATES.index(v) if k in ("state", "episode_fault") else float(v))
         obs, _, _, _, info = env.step(0)
-    out = {k: np.asarray(v) for k, v in rec.items()}
+    out: dict[str, np.ndarray | np.int64] = {k: np.asarray(v) for k, v in rec.items()}
     out["index"], out["seed"] = np.int64(spec.index), np.int64(spec.seed)
     return out
 
 
-def save_record(path: str | Path, rec: dict[str, np.ndarray]) -> None:
+def save_record(path: str | Path, rec: Mapping[str, np.ndarray | np.int64]) -> None:
     """Persist one episode record atomically (``.npz``)."""
     buf = io.BytesIO()
-    np.savez(buf, **{k.replace("/", "__"): v for k, v in rec.items()})
+    np.savez(buf, allow_pickle=False, **{k.replace("/", "__"): v for k, v in rec.items()})
     atomic_write_bytes(path, buf.getvalue())
 
 

@@ -8,7 +8,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 
-def atomic_write(path: str | os.PathLike, write: Callable[[str], None], suffix: str = "") -> Path:
+def atomic_write(path: str | os.PathLike, write: Callable[[str], object], suffix: str = "") -> Path:
     """Call ``write(tmp_path)`` and move the result onto ``path`` atomically.
 
     The temporary file lives in the same directory, so ``os.replace`` is atomic; on any

@@ -50,7 +50,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from scipy.signal import freqz, lfilter, lfilter_zi
 
 FloatArray = NDArray[np.float64]
@@ -92,7 +92,7 @@ class BalancingFilter:
         """Number of axes."""
         return self.b.shape[0]
 
-    def response(self, f: FloatArray) -> ComplexArray:
+    def response(self, f: ArrayLike) -> ComplexArray:
         """Frequency response ``W_a(f)``, shape (n_f, n_ax)."""
         f = np.atleast_1d(np.asarray(f, float))
         w = 2 * np.pi * f / self.fs
@@ -146,12 +146,12 @@ def _min_phase(logmag_full: FloatArray) -> ComplexArray:
     return np.exp(np.fft.fft(fold))
 
 
-def _reflect(r: ComplexArray) -> ComplexArray:
+def _reflect(r: NDArray[np.inexact]) -> NDArray[np.inexact]:  # roots: complex, or real when all are
     return np.where(np.abs(r) > 0.999, 0.999 / np.conj(r), r)
 
 
 def fit_min_phase_iir(
-    w: FloatArray, target: ComplexArray, order: int, weight: FloatArray, n_iter: int = 5
+    w: NDArray[np.floating], target: ComplexArray, order: int, weight: FloatArray, n_iter: int = 5
 ) -> tuple[FloatArray, FloatArray]:
     """Stable, minimum-phase IIR ``b/a`` fitted to a complex response.
 

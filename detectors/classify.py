@@ -151,7 +151,8 @@ def fit_classifier(
     cfg = ClassifierConfig() if cfg is None else cfg
     if not features_by_class:
         raise ValueError("need at least one class")
-    data = {k: np.asarray(v, float).reshape(len(v), -1) for k, v in features_by_class.items()}
+    arrays = {k: np.asarray(v, float) for k, v in features_by_class.items()}
+    data = {k: a.reshape(len(a), -1) for k, a in arrays.items()}
     dims = {v.shape[1] for v in data.values()}
     if len(dims) != 1:
         raise ValueError(f"all classes need the same number of features, got {dims}")

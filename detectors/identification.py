@@ -34,6 +34,7 @@ broadband inputs do.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -195,10 +196,11 @@ def _identify_core(u: FloatArray, yh: FloatArray, fs: float, q: int, horizon: in
     info: dict = {"singular_values": S, "residual": {}}
     yv = yd.reshape(-1)
     first = np.arange(yv.size) < yv.size // 2
-    ad = {}
+    ad: dict[int, tuple[FloatArray, FloatArray]] = {}
     for n in orders:
         G = _observability(Us, n, horizon * m, horizon * l)
-        ad[n] = (np.linalg.lstsq(G[:-l], G[l:], rcond=None)[0], sy[:, None] * G[:l])
+        An = cast(FloatArray, np.linalg.lstsq(G[:-l], G[l:], rcond=None)[0])  # numpy stubs: floating[Any]
+        ad[n] = (An, sy[:, None] * G[:l])
         if len(orders) > 1:
             Ar, Cr = _real_modal(*ad[n], q / fs, min(f_max, 0.5 * fs / q))
             M = modal_regressors(Ar, Cr, ud)

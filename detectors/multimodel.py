@@ -159,7 +159,7 @@ class ModelBank:
     def reset(self) -> None:
         """Zero all model and filter states and the feature buffer."""
         self._z = np.zeros((self.n_runs, len(self._lam)), complex)
-        self._zi = None
+        self._zi: FloatArray | None = None
         self._buf = np.zeros((self.n_runs, self.n_models, 0, self.n_out))
 
     def predict(self, u_block: FloatArray) -> FloatArray:
@@ -243,7 +243,7 @@ class PeriodicBank:
 
     def reset(self) -> None:
         """Zero the filter state."""
-        self._zi = None
+        self._zi: FloatArray | None = None
 
     def step(self, y_block: FloatArray) -> FloatArray:
         """Residuals ``W(y) − W(ŷ_i)`` of one block, shape (n_models, N, n_out) or with runs."""

@@ -229,7 +229,15 @@ class FeatureExtractor:
         -------
         mm_labels, tf_labels : list of str
             State names, ``"unknown"`` or ``"ambiguous"``, per block.
+
+        Raises
+        ------
+        ValueError
+            ``mm_classifier`` or ``tf_classifier`` is None (not fitted).
         """
+        if self.mm_classifier is None or self.tf_classifier is None:
+            raise ValueError("FeatureExtractor.classify: mm_classifier or tf_classifier is None; "
+                             "fit them with FeatureExtractor.fit or load a file that holds both")
         return (self.mm_classifier.predict(self.mm_classifier_features(mm)),
                 self.tf_classifier.predict(tf))
 
@@ -283,8 +291,8 @@ class FeatureExtractor:
         ex = cls(c, models, W, u_period, sig.freqs)
         ccfg = ClassifierConfig(level=c.level)
         mm, tf = {}, {}
-        for s, recs in monitoring.items():
-            f = [ex.block_features(u, y) for u, y in recs]
+        for s, records in monitoring.items():
+            f = [ex.block_features(u, y) for u, y in records]
             mm[s] = np.concatenate([a for a, _ in f])
             tf[s] = np.concatenate([b for _, b in f])
         ex.mm_classifier = fit_classifier(
@@ -294,7 +302,16 @@ class FeatureExtractor:
 
     # ---------------------------------------------------------------- persistence
     def save(self, path: str | os.PathLike) -> None:
-        """Write to ``path`` (.npz; config and names as JSON inside)."""
+        """Write to ``path`` (.npz; config and names as JSON inside).
+
+        Raises
+        ------
+        ValueError
+            ``balancing`` is None: the file format holds the balancing filter.
+        """
+        if self.balancing is None:
+            raise ValueError("FeatureExtractor.save: balancing is None, but the file stores the "
+                             "balancing filter (W_b, W_a); build the extractor with a BalancingFilter")
         arrs: dict[str, np.ndarray] = {"u_period": self.u_period, "freqs": np.array(self.freqs),
                                        "W_b": self.balancing.b, "W_a": self.balancing.a}
         for i, m in enumerate(self.models.values()):
@@ -309,7 +326,7 @@ class FeatureExtractor:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(path.name + f".{os.getpid()}.tmp.npz")
-        np.savez(tmp, meta=np.array(json.dumps(meta)), **arrs)
+        np.savez(tmp, meta=np.array(json.dumps(meta)), allow_pickle=False, **arrs)
         os.replace(tmp, path)
 
     @classmethod
@@ -320,15 +337,14 @@ class FeatureExtractor:
             # files from before these fields: log features, model-based filter
             c = {"mm_features": "log", "balancing": "model", "noise_records": "raw", **meta["config"]}
             cfg = PipelineConfig(**{**c, "band": tuple(c["band"]), "orders": tuple(c["orders"])})
-            models = {s: DiscreteStateSpace(*(z[f"m{i}_{k}"] for k in "ABCD"), 1 / cfg.fs)
+            models = {s: DiscreteStateSpace(z[f"m{i}_A"], z[f"m{i}_B"], z[f"m{i}_C"], z[f"m{i}_D"], 1 / cfg.fs)
                       for i, s in enumerate(meta["states"])}
             ccfg = ClassifierConfig(**meta["classifier_config"])
             clf = {}
             for tag in ("mm", "tf"):
                 if f"{tag}_means" in z:
-                    clf[tag] = ConfidenceClassifier(
-                        tuple(meta["states"]), *(z[f"{tag}_{k}"] for k in
-                                                 ("means", "inv_covs", "stds", "threshold")), ccfg)
+                    clf[tag] = ConfidenceClassifier(tuple(meta["states"]), z[f"{tag}_means"], z[f"{tag}_inv_covs"],
+                                                    z[f"{tag}_stds"], z[f"{tag}_threshold"], ccfg)
             W = BalancingFilter(z["W_b"], z["W_a"], cfg.fs)
             return cls(cfg, models, W, z["u_period"], z["freqs"], clf.get("mm"), clf.get("tf"))
 

@@ -57,7 +57,8 @@ def transfer_features(T: ArrayLike, indices: Sequence[int]) -> NDArray[np.float6
     -------
     ndarray, shape (n_blocks, 2 · len(indices) · n_ax)
     """
-    sub = np.asarray(T)[:, list(indices), :].reshape(len(T), -1)
+    sub = np.asarray(T)[:, list(indices), :]
+    sub = sub.reshape(sub.shape[0], -1)
     return np.hstack([sub.real, sub.imag])
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 FloatArray = NDArray[np.float64]
 ComplexArray = NDArray[np.complex128]
@@ -102,7 +102,7 @@ class DiscreteStateSpace:
         zeta = np.where(wn > 0, -s.real / np.where(wn > 0, wn, 1.0), 1.0)
         return wn[order] / (2 * np.pi), zeta[order]
 
-    def frequency_response(self, f: NDArray[np.float64] | list[float]) -> ComplexArray:
+    def frequency_response(self, f: ArrayLike) -> ComplexArray:
         """Frequency response ``H(e^{j2πf dt})``.
 
         Parameters

@@ -99,7 +99,7 @@ class SynchronousBank:
         (``None``: ``guard_hz``; 0: only the ``max_inflation`` criterion).
     """
 
-    def __init__(self, models: Sequence, balancing, u_period: FloatArray, freqs: Sequence[float],
+    def __init__(self, models: Sequence, balancing, u_period: FloatArray, freqs: Sequence[float] | FloatArray,
                  n_runs: int = 1, n_avg: int = 4, fs: float = 10_000.0, guard_hz: float = 25.0,
                  remove_harmonics: bool = True, harmonics: Sequence[int] = HARMONICS,
                  max_inflation: float = 1.5, ls_guard_hz: float | None = None) -> None:
@@ -121,7 +121,7 @@ class SynchronousBank:
         self._padded_cache: dict[tuple, tuple] = {}  # (plan id, shapes) -> (plan, padded operators)
         self.set_test_signal(u_period, freqs)
 
-    def set_test_signal(self, u_period: FloatArray, freqs: Sequence[float]) -> None:
+    def set_test_signal(self, u_period: FloatArray, freqs: Sequence[float] | FloatArray) -> None:
         """Precompute ``W H_i U`` on the excited bins and the Goertzel bank."""
         self.u_period = np.asarray(u_period, float)
         U = np.fft.rfft(self.u_period, axis=0)
@@ -200,7 +200,7 @@ class SynchronousBank:
             self._A = np.zeros((self.n_runs, K, K, m, m))
             self._Bre = np.zeros((self.n_runs, K, m, nb))
             self._Bim = np.zeros((self.n_runs, K, m, nb))
-            self._F = np.zeros((self.n_runs, K, nb, m), complex)
+            self._F: ComplexArray = np.zeros((self.n_runs, K, nb, m), complex)
             self._Fg = np.zeros((self.n_runs, K, nf, m), complex)
         self._ls_run = np.array([p is not None for p in self._plan_of])
         runs = np.unique(runs)

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -130,10 +131,10 @@ def _hankel_svd(un: FloatArray, yn: FloatArray, cfg: SipcaConfig) -> tuple[Float
     if M < 2 * f * (un.shape[1] + yn.shape[1]):
         raise ValueError(f"too few samples ({len(un)}) for past={p}, future={f}")
     Zf = np.vstack([block_hankel(yn, p, f, M), block_hankel(un, p, f, M)])
-    Psi = [block_hankel(yn, 0, p, M), block_hankel(un, 0, p, M)]
+    instruments = [block_hankel(yn, 0, p, M), block_hankel(un, 0, p, M)]
     if cfg.future_input_instrument:
-        Psi.append(block_hankel(un, p, f, M))
-    Psi = np.vstack(Psi)
+        instruments.append(block_hankel(un, p, f, M))
+    Psi = np.vstack(instruments)
     lam, V = np.linalg.eigh(Psi @ Psi.T / M)
     ok = lam > 1e-10 * lam[-1]  # pseudo-inverse square root (noise-free data are rank poor)
     R = (Zf @ Psi.T / M) @ (V[:, ok] / np.sqrt(lam[ok]))  # PCA of Z_f projected on Ψ
@@ -229,7 +230,7 @@ def sipca(
     if not 0 < n < cfg.future * l:
         raise ValueError(f"order must lie in [1, {cfg.future * l - 1}], got {n}")
     G = _observability(U, n, n_fu, cfg.future * l)
-    A = np.linalg.lstsq(G[:-l], G[l:], rcond=None)[0]
+    A = cast(FloatArray, np.linalg.lstsq(G[:-l], G[l:], rcond=None)[0])  # numpy stubs: floating[Any]
     C = G[:l]
     B, D, _ = fit_bd(A, C, un, yn, with_d)
     model = DiscreteStateSpace(A, B / su, sy[:, None] * C, sy[:, None] * D / su, dt)
@@ -238,7 +239,9 @@ def sipca(
 
 def _real_modal_basis(A: FloatArray) -> tuple[FloatArray, list[slice], NDArray]:
     lam, V = np.linalg.eig(A)
-    cols, slices, poles = [], [], []
+    cols: list[FloatArray] = []
+    slices: list[slice] = []
+    poles: list[complex] = []
     for i in np.argsort(np.abs(np.log(lam.astype(complex)))):
         if lam[i].imag < -1e-12:
             continue
@@ -295,7 +298,7 @@ def _pick_modes(
         for fk in known_modes_hz:
             free = [i for i in idx if i not in picked]
             if free:
-                picked.append(min(free, key=lambda i: abs(fn[i] - fk)))
+                picked.append(int(min(free, key=lambda i: abs(fn[i] - fk))))
         idx = np.array(sorted(picked), int)
     if n_modes is not None:
         idx = np.sort(idx[np.argsort(gains[idx])[::-1][:n_modes]])

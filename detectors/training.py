@@ -34,7 +34,7 @@ STATES = ("reference", "dry_run", "wear", "loose_nut")
 
 
 def synchronous_features(
-    models: Sequence, balancing, u_period: FloatArray, freqs: Sequence[float], y: FloatArray,
+    models: Sequence, balancing, u_period: FloatArray, freqs: Sequence[float] | FloatArray, y: FloatArray,
     n_avg: int, speed_rpm: float, skip: int = 4,
 ) -> tuple[FloatArray, NDArray[np.complex128]]:
     """Per-block SynchronousBank features of one record (the environment's path).
@@ -74,7 +74,7 @@ def synchronous_features(
 
 
 def features_by_state(
-    models: Sequence, balancing, u_period: FloatArray, freqs: Sequence[float],
+    models: Sequence, balancing, u_period: FloatArray, freqs: Sequence[float] | FloatArray,
     records: Mapping[str, list[tuple[FloatArray, FloatArray]]], n_avg: int, speed_rpm: float,
 ) -> tuple[dict[str, FloatArray], dict[str, NDArray[np.complex128]]]:
     """:func:`synchronous_features` of every record, stacked per state."""

@@ -113,7 +113,7 @@ def write_record(path: str | os.PathLike, record: MeasurementRecord) -> Path:
     if not isinstance(record, MeasurementRecord):
         raise TypeError(f"record must be a MeasurementRecord, got {type(record).__name__}")
     if ext == ".npz":
-        return atomic_write(path, lambda tmp: np.savez(tmp, **_npz_payload(record)))
+        return atomic_write(path, lambda tmp: np.savez(tmp, allow_pickle=False, **_npz_payload(record)))
     if ext == ".mat":
         return atomic_write(path, lambda tmp: scipy.io.savemat(tmp, _mat_payload(record),
                                                                oned_as="column"))

@@ -23,6 +23,7 @@ from tqdm import tqdm
 
 from amb_env.channels import IDX_CURR, IDX_DISP, INPUTS
 from amb_env.model.build import resolve
+from amb_env.model.modal import DiscreteModalModel
 from amb_env.model.rigs import OperatingPoint, RigParams
 from amb_env.model.variants import REFERENCE, VariantKey, build_variants, plant_levels, snap_operating_point
 from amb_env.records import MeasurementRecord, RecordTruth
@@ -177,7 +178,8 @@ class RigSimulator:
         needed: dict[OperatingPoint, set[VariantKey]] = {}
         for op, sc in zip(self.ops, scheds, strict=True):
             needed.setdefault(op, set()).update(key for _, key in sc)
-        self._models, index = [], {}
+        self._models: list[DiscreteModalModel] = []
+        index: dict[tuple[OperatingPoint, VariantKey], int] = {}
         for op, keys in needed.items():
             keys_sorted = sorted(keys)
             for key, model in zip(keys_sorted, build_variants(self.params, op, keys_sorted), strict=True):
@@ -261,7 +263,7 @@ def simulate_record(rig_or_params: str | RigParams, scenario: Scenario, duration
     op = sim.ops[0]
     meta = {"source": "amb_env simulation", "rig": sim.params.name, "flow_m3h": op.flow_m3h,
             "test_signal": type(test_signal).__name__,
-            "test_amplitude_a": list(test_signal.amplitude_a)}
+            "test_amplitude_a": [float(a) for a in np.atleast_1d(test_signal.amplitude_a)]}
     record = MeasurementRecord(fs=sim.fs, test_signal=out[0], displacement=out[1], current=out[2],
                                speed_rpm=op.speed_rpm, metadata=meta)
     extra = {"seed": int(seed), "speed_rpm": op.speed_rpm, "flow_m3h": op.flow_m3h,

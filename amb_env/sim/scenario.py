@@ -31,8 +31,8 @@ def _fail(owner: str, name: str, value: object, rule: str) -> ValueError:
 
 
 def _finite(owner: str, name: str, value: object, minimum: float, strict: bool = False) -> None:
-    ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
-    if not ok or value < minimum or (strict and value == minimum):
+    if (not isinstance(value, int | float) or isinstance(value, bool) or not math.isfinite(value)
+            or value < minimum or (strict and value == minimum)):
         rule = f"must be a finite number {'>' if strict else '>='} {minimum}"
         raise _fail(owner, name, value, rule)
 
@@ -70,7 +70,7 @@ class FaultEvent:
         _finite("FaultEvent", "onset_s", self.onset_s, 0.0)
         _finite("FaultEvent", "ramp_s", self.ramp_s, 0.0)
 
-    def severity_at(self, t: np.ndarray | float) -> np.ndarray:
+    def severity_at(self, t: np.ndarray | float) -> np.ndarray | np.float64:
         """Severity of this event at times ``t`` [s] (0 before onset) [-]."""
         if isinstance(t, float):  # scalar path: the same IEEE operations without numpy
             if self.ramp_s == 0:

@@ -24,7 +24,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Literal, Protocol, runtime_checkable
+from typing import Any, Literal, Protocol, runtime_checkable
 
 import numpy as np
 from scipy.signal import max_len_seq
@@ -44,8 +44,13 @@ AmplitudeLike = float | Sequence[float]
 class ExcitationSignal(Protocol):
     """Common interface of all test signals."""
 
-    fs: float
-    amplitude_a: tuple[float, ...]
+    @property
+    def fs(self) -> float:
+        """Sample rate [Hz]."""
+
+    @property
+    def amplitude_a(self) -> AmplitudeLike:
+        """Per-axis amplitude [A] (the built-in signals hold a tuple of 4 after construction)."""
 
     @property
     def tones_hz(self) -> np.ndarray: ...
@@ -97,7 +102,7 @@ def _tone_period(bins: np.ndarray, phases: np.ndarray, block: int) -> np.ndarray
     return out
 
 
-def _scale(period: np.ndarray, amps: tuple[float, ...], kind: str) -> np.ndarray:
+def _scale(period: np.ndarray, amps: AmplitudeLike, kind: str) -> np.ndarray:
     ref = np.max(np.abs(period), axis=0) if kind == "peak" else np.sqrt(np.mean(period**2, 0))
     return period * (np.asarray(amps) / ref)[None, :]
 
@@ -274,8 +279,11 @@ class Sines(_Periodic):
             raise _fail(self, "freqs_hz", self.freqs_hz, "must hold 1 or 2 frequencies [Hz]")
         if self.amplitude_kind not in ("peak", "rms"):
             raise _fail(self, "amplitude_kind", self.amplitude_kind, "allowed: 'peak', 'rms'")
-        bins = _grid_bins(self, "freqs_hz", self.freqs_hz, self.fs, self.block, self.snap)
-        object.__setattr__(self, "_bins", bins)
+        self._bins  # noqa: B018 - validates freqs_hz against the grid now (raises on off-grid values)
+
+    @cached_property
+    def _bins(self) -> np.ndarray:
+        return _grid_bins(self, "freqs_hz", self.freqs_hz, self.fs, self.block, self.snap)
 
     @property
     def tones_hz(self) -> np.ndarray:
@@ -425,7 +433,7 @@ def _parse_sine_freqs(spec: str, arg: str) -> tuple[float, ...]:
 
 def make_test_signal(spec: str, amplitude_a: AmplitudeLike = DEFAULT_AMPLITUDE_A,
                      seed: int | None = 0, fs: float = DEFAULT_FS_HZ, block: int = DEFAULT_BLOCK,
-                     **options: object) -> Multisine | Prbs | Chirp | Sines:
+                     **options: Any) -> Multisine | Prbs | Chirp | Sines:
     """Build a test signal from the CLI syntax of ``scripts/make_measurement.py``.
 
     Parameters
@@ -457,7 +465,7 @@ def make_test_signal(spec: str, amplitude_a: AmplitudeLike = DEFAULT_AMPLITUDE_A
                          f"{', '.join(SPEC_SYNTAX)}")
     kind, sep, arg = spec.strip().partition(":")
     kind = kind.lower()
-    common = {"amplitude_a": amplitude_a, "seed": seed, "fs": fs}
+    common: dict[str, Any] = {"amplitude_a": amplitude_a, "seed": seed, "fs": fs}
     if kind == "sine":
         return Sines(freqs_hz=_parse_sine_freqs(spec, arg), block=block, **common, **options)
     if kind not in ("multisine", "prbs", "chirp"):
