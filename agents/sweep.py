@@ -47,6 +47,8 @@ def env_code_fingerprint() -> str:
 
     h = hashlib.sha1()
     for pkg in (amb_env, detectors):
+        if pkg.__file__ is None:  # a namespace package: no installed source to hash
+            raise RuntimeError(f"{pkg.__name__}.__file__ is None; install the package from its source tree")
         root = Path(pkg.__file__).parent
         for f in sorted(root.rglob("*.py")):
             h.update(str(f.relative_to(root)).encode())

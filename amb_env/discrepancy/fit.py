@@ -317,10 +317,15 @@ def _fit_discrete(ev: Evaluator, effect: Effect, base: RigParams,
         b = ev.bic(z, len(free))
         if best is None or b < best.bic:
             best = EffectFit(effect, vals, {k: [v, v] for k, v in vals.items()}, b, z, params)
+    if best is None:  # _discrete_candidates always yields the 9-point grid
+        raise ValueError(f"effect {effect.name!r}: no discrete candidate values to fit")
     return best
 
 
 def _discrete_candidates(effect: Effect, base: RigParams) -> list[dict[str, float]]:
+    if effect.snap_fn is None:
+        raise ValueError(f"effect {effect.name!r}: snap_fn is None; only discrete effects (with a "
+                         f"snap_fn) have candidate values")
     free = [p for p in effect.parameters if p.fitted]
     fixed = _fixed(effect)
     cands: dict[tuple, dict[str, float]] = {}

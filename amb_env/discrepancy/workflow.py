@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -62,7 +63,7 @@ def _select(ev: Evaluator, base: RigParams, z0: np.ndarray, max_effects: int,
     return chosen
 
 
-def run_workflow(rec: MeasurementRecord, rig_name: str, nominal_without: list[str] = (),
+def run_workflow(rec: MeasurementRecord, rig_name: str, nominal_without: Sequence[str] = (),
                  out_dir: str | Path | None = None, max_effects: int = 2,
                  candidates: list[str] | None = None) -> dict:
     """Run the workflow on a record against the nominal model of ``rig_name``.
@@ -123,7 +124,7 @@ def run_workflow(rec: MeasurementRecord, rig_name: str, nominal_without: list[st
     return result
 
 
-def save_augmented(path: str | Path, rig_name: str, nominal_without: list[str],
+def save_augmented(path: str | Path, rig_name: str, nominal_without: Sequence[str],
                    named: list[dict], speed_rpm: float | None = None) -> Path:
     """Write the augmented model (rig + removed + added effects) as JSON, atomically."""
     doc = {"format": FORMAT, "version": 1, "rig": rig_name,

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -158,9 +158,9 @@ class AMBPumpEnv(gym.Env):
     def _observe(self, out: dict[str, np.ndarray]):
         feats = self._features.compute(out["u_test"], out["x"], out.get("i"), np.array([0]))
         self._truth_now = out
-        obs = {k: v[0] for k, v in feats.items()}
-        if self.cfg.flatten:
-            obs = spaces.flatten(self._dict_space, obs).astype(np.float32)
+        obs: dict[str, np.ndarray] | np.ndarray = {k: v[0] for k, v in feats.items()}
+        if self.cfg.flatten:  # flatten of a Dict space is an ndarray (gymnasium types it as any space's)
+            obs = cast(np.ndarray, spaces.flatten(self._dict_space, obs)).astype(np.float32)
         info = truth_info(out, 0, self._blocks)
         return obs, info
 

@@ -24,7 +24,7 @@ def _bad(name: str, value: object, allowed: str) -> ValueError:
 
 def _range(name: str, value: object, lo: float, hi: float) -> tuple[float, float]:
     try:
-        a, b = (float(v) for v in value)  # type: ignore[union-attr]
+        a, b = (float(v) for v in value)  # type: ignore[attr-defined]  # not iterable: TypeError below
     except (TypeError, ValueError):
         raise _bad(name, value, f"must be a (low, high) pair within [{lo}, {hi}]") from None
     if not (lo <= a <= b <= hi):

@@ -200,9 +200,11 @@ class PumpBatch:
         start = self.sim.models_of(sel)
         # switches of this block: (row, sample, variant before, variant after)
         switches: list[tuple[int, int, int, int]] = []
-        for j in (self._next_switch[sel] < self.position[sel] + BLOCK).nonzero()[0]:
+        for j in (self._next_switch[sel] < self.position[sel] + BLOCK).nonzero()[0].tolist():
             r = int(sel[j])
             ep, k0, cur = self.episodes[r], int(self.position[r]), int(start[j])
+            if ep is None:  # runs without an episode keep NO_SWITCH: never selected here
+                raise RuntimeError(f"PumpBatch.step: run {r} has a plant switch but no episode; call reset")
             i, samples = ep.next_switch, ep.switch_samples
             while i < len(samples) and samples[i] < k0 + BLOCK:
                 k, new = samples[i] - k0, ep.switch_models[i]

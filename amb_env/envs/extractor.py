@@ -26,6 +26,7 @@ from amb_env._io import cache_dir, cache_key
 from amb_env.constants import BLOCK
 from amb_env.model.analysis import modes
 from amb_env.model.build import full_loop
+from amb_env.model.rigs import RigParams
 from amb_env.model.rigs import rig as get_rig
 from amb_env.sim.rig_simulator import DEFAULT_DISTURBANCES, RigSimulator
 from amb_env.sim.scenario import FaultEvent, Scenario
@@ -110,7 +111,7 @@ def simulate_monitoring(
     return out
 
 
-def simulate_states(rig: object, states: Sequence[str] = STATES, severity: float = 1.0,
+def simulate_states(rig: str | RigParams, states: Sequence[str] = STATES, severity: float = 1.0,
                     n_blocks: int = 60, seed: int = 0, speed_rpm: float | None = None
                     ) -> dict[str, tuple[FloatArray, FloatArray]]:
     """One multisine monitoring record per state (:func:`simulate_monitoring`).
@@ -124,12 +125,12 @@ def simulate_states(rig: object, states: Sequence[str] = STATES, severity: float
     return {s: r[0] for s, r in rec.items()}
 
 
-def known_modes(rig: object, states: Sequence[str] = STATES) -> dict[str, list[float]]:
+def known_modes(rig: str | RigParams, states: Sequence[str] = STATES) -> dict[str, list[float]]:
     """Relevant modes [Hz] of the known model per state (:func:`relevant_modes`)."""
     return {s: relevant_modes(modes(full_loop(rig, s, 1.0), 1000.0)) for s in states}
 
 
-def build_default_extractor(rig: object, config: PipelineConfig | None = None,
+def build_default_extractor(rig: str | RigParams, config: PipelineConfig | None = None,
                             n_blocks: int = 20, seeds: Sequence[int] = tuple(range(24)),
                             use_cache: bool = True) -> FeatureExtractor:
     """Fit an extractor on simulated rig experiments (seeded), cached on disk.

@@ -75,7 +75,7 @@ class FeatureMap:
         self.bank.set_speed(runs, speed_rpm)
 
     def space(self) -> spaces.Dict:
-        d = {}
+        d: dict[str, spaces.Space] = {}
         if "multi_model" in self.cfg.features:
             d["multi_model"] = spaces.Box(-MM_BOUND, MM_BOUND, (4 * self.n_models,), np.float32)
         if "transfer_factor" in self.cfg.features:
@@ -84,9 +84,12 @@ class FeatureMap:
             d["raw"] = spaces.Box(-RAW_BOUND, RAW_BOUND, (12, self.n_raw), np.float32)
         return spaces.Dict(d)
 
-    def compute(self, u: np.ndarray, x: np.ndarray, i: np.ndarray,
+    def compute(self, u: np.ndarray, x: np.ndarray, i: np.ndarray | None,
                 runs: np.ndarray | None = None) -> dict[str, np.ndarray]:
-        """Features of a batch of blocks of ``runs`` (default all), float32, fresh arrays."""
+        """Features of a batch of blocks of ``runs`` (default all), float32, fresh arrays.
+
+        ``i`` (coil currents [A]) is needed by the ``"raw"`` features only (else None).
+        """
         std, T = self.bank.step(x, runs)
         out = {}
         if "multi_model" in self.cfg.features:
@@ -100,6 +103,9 @@ class FeatureMap:
                 v = np.concatenate([np.abs(T), np.angle(T) / np.pi], axis=-1)
             out["transfer_factor"] = np.clip(v, -TF_BOUND, TF_BOUND)
         if "raw" in self.cfg.features:
+            if i is None:
+                raise ValueError("FeatureMap.compute: features include 'raw' but i (coil currents [A]) is None; "
+                                 "pass out['i'] of a PumpBatch built with 'raw' in EnvConfig.features")
             q = self.cfg.raw_decimation
             sig = np.concatenate([u / self.cfg.test_amplitude_a, x / 1e-5, i], axis=-1)  # (runs, N, 12)
             dec = sig.reshape(sig.shape[0], self.n_raw, q, 12).mean(axis=2)

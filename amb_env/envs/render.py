@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 from collections import deque
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from amb_env.channels import AXES, FAULT_STATES
 from amb_env.envs.config import EnvConfig
+
+if TYPE_CHECKING:  # matplotlib is imported on the first rgb frame only
+    from matplotlib.figure import Figure
 
 HISTORY = 60
 
@@ -23,7 +26,7 @@ class Renderer:
         self.truth: deque = deque(maxlen=HISTORY)
         self.x_last: np.ndarray | None = None
         self.info: dict[str, Any] = {}
-        self._fig = None
+        self._fig: Figure | None = None
 
     def record(self, out: dict, obs: Any, diagnosis: int, info: dict) -> None:
         self.x_last = np.array(out["x"][0])
@@ -51,6 +54,7 @@ class Renderer:
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
 
         if self._fig is None:
             self._fig = plt.figure(figsize=(8, 6), dpi=80)
@@ -75,8 +79,11 @@ class Renderer:
         ax3.set(yticks=range(4), yticklabels=FAULT_STATES, xlabel="block")
         ax3.legend(loc="upper left", fontsize=7)
         fig.tight_layout()
-        fig.canvas.draw()
-        return np.asarray(fig.canvas.buffer_rgba())[:, :, :3].copy()
+        canvas = fig.canvas
+        if not isinstance(canvas, FigureCanvasAgg):
+            raise RuntimeError(f"rgb_array rendering needs an Agg canvas, got {type(canvas).__name__}")
+        canvas.draw()
+        return np.asarray(canvas.buffer_rgba())[:, :, :3].copy()
 
     def close(self) -> None:
         if self._fig is not None:

@@ -115,7 +115,7 @@ class ShardedVectorEnv(gym.vector.VectorEnv):
         self.offsets = np.cumsum([0, *self.sizes])
         # fork where there is one (as Gymnasium's AsyncVectorEnv): spawn would re-import the
         # user's main module, which breaks scripts without a ``__main__`` guard
-        ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+        ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context("spawn")
         self._conns, self._procs = [], []
         for size in self.sizes[1:]:
             parent, child = ctx.Pipe()
@@ -154,11 +154,11 @@ class ShardedVectorEnv(gym.vector.VectorEnv):
                 raise exc
         return [value for _, value in answers]
 
-    def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
+    def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
         if isinstance(seed, list | tuple):
             if len(seed) != self.num_envs:
                 raise ValueError(f"reset: {len(seed)} seeds for num_envs = {self.num_envs}")
-            seeds = list(seed)
+            seeds: list[int | None] = list(seed)
         else:
             seeds = [None if seed is None else seed + i for i in range(self.num_envs)]
         self._epoch += 1
@@ -170,7 +170,8 @@ class ShardedVectorEnv(gym.vector.VectorEnv):
         return _concat_obs([p[0] for p in parts]), _concat_infos([p[1] for p in parts], self.sizes)
 
     def step(self, actions):
-        if any(t is None for t in self._truth):
+        truths = [t for t in self._truth if t is not None]
+        if len(truths) < len(self._truth):
             raise RuntimeError("ShardedVectorEnv.step before reset: call reset() first")
         a = check_actions(actions, self.num_envs)
         for conn in self._conns:  # room for one more block ahead
@@ -178,7 +179,7 @@ class ShardedVectorEnv(gym.vector.VectorEnv):
         parts = [self._local.step(a[: self.offsets[1]])]
         for w, (obs, truncated, info) in enumerate(self._gather(), start=1):
             aw = a[self.offsets[w] : self.offsets[w + 1]]
-            reward = diagnosis_reward(self._local.cfg, self._truth[w - 1], aw)
+            reward = diagnosis_reward(self._local.cfg, truths[w - 1], aw)
             self._truth[w - 1] = info
             add_diagnosis(info, aw)
             parts.append((obs, reward, np.zeros(aw.size, bool), truncated, info))

@@ -55,7 +55,7 @@ class AMBPumpVectorEnv(gym.vector.VectorEnv):
         self._blocks = np.zeros(self.num_envs, dtype=np.int64)
         self._out: dict[str, np.ndarray] | None = None
 
-    def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
+    def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
         seeds = seed if isinstance(seed, list | tuple) else [None if seed is None else seed + i
                                                              for i in range(self.num_envs)]
         if len(seeds) != self.num_envs:
@@ -68,6 +68,8 @@ class AMBPumpVectorEnv(gym.vector.VectorEnv):
         return self._observe(out)
 
     def step(self, actions):
+        if self._out is None:
+            raise RuntimeError("AMBPumpVectorEnv.step before reset: call reset() first")
         a = check_actions(actions, self.num_envs)
         reward = diagnosis_reward(self.cfg, self._out, a)
         obs, truncated, infos = self.advance()
@@ -114,10 +116,12 @@ class AMBPumpVectorEnv(gym.vector.VectorEnv):
         truth = {k: v for k, v in out.items() if k not in SIGNALS}  # the last blocks' ground truth
         if runs is None:
             self._out = truth
+        elif self._out is None:  # runs are only given by the autoreset of step, after reset
+            raise RuntimeError("AMBPumpVectorEnv: partial observation before reset: call reset() first")
         else:
             for k in self._out:
                 self._out[k][runs] = truth[k]
-        obs = feats
+        obs: dict[str, np.ndarray] | np.ndarray = feats
         if self.cfg.flatten:
             # spaces.flatten of a Dict of Boxes, for the whole batch at once
             obs = np.concatenate([feats[k].reshape(sel.size, -1) for k in self._dict_space.spaces], axis=1)

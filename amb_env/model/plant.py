@@ -42,8 +42,8 @@ def mechanical_matrices(p: RigParams, op: OperatingPoint) -> dict[str, np.ndarra
     D[:n_r, :n_r] = (2 * p.shaft_damping / w1) * rm.K
     if p.joint_damping > 0:
         Ke = p.elements[p.hub_element].planar_K()
-        for plane in ("x", "y"):
-            idx = plane_indices(p.hub_element, plane)
+        for xy in ("x", "y"):
+            idx = plane_indices(p.hub_element, xy)
             D[np.ix_(idx, idx)] += p.joint_damping * Ke
     omega = (op.speed_rpm if p.gyro_speed_rpm is None else p.gyro_speed_rpm) * 2 * math.pi / 60
     if p.gyroscopic:

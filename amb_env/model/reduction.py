@@ -122,8 +122,8 @@ def hinf_rel_error(full: tuple, red: DiscreteModalModel, f_hz: np.ndarray, rows=
     for k, f in enumerate(f_hz):
         zk = np.exp(2j * np.pi * f * red.dt)
         Hf = (C @ np.linalg.solve(zk * np.eye(n) - A, B) + D)[rows, cols]
-        num = max(num, np.linalg.norm(Hr[k] - Hf, 2))
-        den = max(den, np.linalg.norm(Hf, 2))
+        num = max(num, float(np.linalg.norm(Hr[k] - Hf, 2)))
+        den = max(den, float(np.linalg.norm(Hf, 2)))
     return num / den
 
 

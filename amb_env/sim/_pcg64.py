@@ -61,7 +61,7 @@ def _lcg_step(typingctx, hi, lo, inc_hi, inc_lo):
 @numba.njit(inline="always")
 def next_uint64(hi, lo, inc_hi, inc_lo):
     """One PCG64 draw: ``(hi, lo, value)`` with the advanced state."""
-    hi, lo = _lcg_step(hi, lo, inc_hi, inc_lo)
+    hi, lo = _lcg_step(hi, lo, inc_hi, inc_lo)  # type: ignore[call-arg]  # numba intrinsic: typingctx is numba's
     x = hi ^ lo
     rot = hi >> _U(58)
     return hi, lo, (x >> rot) | (x << ((_U(64) - rot) & _U(63)))
