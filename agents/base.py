@@ -74,6 +74,9 @@ class Agent:
     kind = "agent"
     #: Observation entries the agent needs (Dict spaces); empty = the whole space must match.
     needs: tuple[str, ...] = ()
+    #: Environment-code fingerprint an agent read by :func:`agents.load_agent` was saved with
+    #: (set there only; no default).
+    env_code: str | None
 
     def __init__(self, name: str, observation_space: spaces.Space | dict) -> None:
         self.name = name

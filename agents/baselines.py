@@ -105,6 +105,8 @@ class NearestMean(Agent):
         return self
 
     def _act(self, obs, state):
+        if self.means is None or self.scale is None:
+            raise RuntimeError(f"{self.name}: not fitted; call fit() or load a saved agent first")
         X = _features(obs, self.keys) / self.scale
         d = ((X[:, None, :] - (self.means / self.scale)[None]) ** 2).sum(-1)
         return np.argmin(d, axis=1), state
@@ -146,7 +148,7 @@ class ConfidenceInterval(Agent):
         self.needs = (key,)
         self.config = config or ClassifierConfig(level=0.99, resolve_ambiguous=True)
         self.mm_features = mm_features
-        self.clf = None
+        self.clf: ConfidenceClassifier | None = None
         self._init_defaults()
 
     def _inputs(self, obs) -> np.ndarray:
@@ -169,6 +171,8 @@ class ConfidenceInterval(Agent):
         return self
 
     def _act(self, obs, state):
+        if self.clf is None:
+            raise RuntimeError(f"{self.name}: not fitted; call fit() or load a saved agent first")
         X = self._inputs(obs)
         raw = self.clf.predict_index(X)
         ins = self.clf.inside(X).sum(axis=1)

@@ -99,7 +99,7 @@ def write_plots(result: dict[str, Any], out: Path) -> None:
     for name, m in dets.items():
         d = m.get("_delays_blocks") or []
         if d:
-            ax.hist(d, bins=np.arange(0, max(d) + 2) - 0.5, histtype="step", label=name)
+            ax.hist(d, bins=(np.arange(0, max(d) + 2) - 0.5).tolist(), histtype="step", label=name)
     ax.set_xlabel("detection delay after onset [blocks]")
     ax.set_ylabel("episodes")
     ax.legend(fontsize=7)

@@ -182,7 +182,7 @@ class SupervisedClassifier(Agent):
         self.hidden, self.seed, self.n_mlp = tuple(hidden), int(seed), int(n_mlp)
         self.filters = tuple(tuple(float(v) for v in f) for f in filters)
         self.needs = self.keys
-        self.model = None
+        self.model: Any | None = None  # scikit-learn estimator (untyped) once fitted or loaded
         self.family: str | None = None
         self.validation: dict[str, float] = {}
         self.filter_validation: dict[str, float] = {}
@@ -223,7 +223,13 @@ class SupervisedClassifier(Agent):
 
     def _prior(self, y: np.ndarray) -> np.ndarray:
         """Class frequencies of labels ``y`` in the order of ``model.classes_``."""
-        return np.array([np.mean(y == c) for c in self.model.classes_])
+        return np.array([np.mean(y == c) for c in self._fitted().classes_])
+
+    def _fitted(self) -> Any:
+        """The fitted model; a clear error before :meth:`fit` or loading."""
+        if self.model is None:
+            raise RuntimeError(f"{self.name}: no fitted model; call fit() or load a saved agent first")
+        return self.model
 
     def _validate(self, X: np.ndarray, y: np.ndarray, groups: np.ndarray, held: np.ndarray) -> None:
         """Held-out block accuracy of every family, unfiltered and with every filter setting
@@ -236,7 +242,7 @@ class SupervisedClassifier(Agent):
             proba[f], classes = m.predict_proba(X[held]), m.classes_
         prior = np.array([np.mean(y[~held] == c) for c in classes])
         can_filter = bool(self.filters) and np.count_nonzero(classes == 0) == 1 and classes.size > 1
-        best = (-1.0, None, None)
+        best: tuple[float, str | None, tuple[float, ...] | None] = (-1.0, None, None)
         for fam in self.families:  # "a+b": the mean posterior, as MeanProba
             p = np.mean([proba[f] for f in fam.split("+")], axis=0)
             acc = float(np.mean(classes[np.argmax(p, axis=1)] == y[held]))
@@ -249,15 +255,19 @@ class SupervisedClassifier(Agent):
                 self.filter_validation[fam] = max(self.filter_validation.get(fam, -1.0), acc_f)
                 if acc_f > best[0]:
                     best = (acc_f, fam, setting)
-        _, self.family, setting = best
-        self.filter = None if setting is None else dict(zip(("onset", "reset", "gamma"), setting, strict=True))
+        _, self.family, best_setting = best
+        self.filter = (None if best_setting is None
+                       else dict(zip(("onset", "reset", "gamma"), best_setting, strict=True)))
 
     def _act(self, obs, state):
         X = _features(obs, self.keys)
-        classes = self.model.classes_
+        model = self._fitted()
+        classes = model.classes_
         if self.filter is None:
-            return self.model.predict(X), state
-        proba = self.model.predict_proba(X)
+            return model.predict(X), state
+        if self.class_prior is None:
+            raise ValueError(f"{self.name}: filter {self.filter} set but class_prior is None; refit the agent")
+        proba = model.predict_proba(X)
         if state is None:
             state = np.tile(initial_belief(classes), (len(X), 1))
         elif np.shape(state) != proba.shape:
@@ -271,7 +281,7 @@ class SupervisedClassifier(Agent):
         if self.filter is None or state is None or not np.any(starts):
             return state
         state = np.array(state, float)
-        state[np.asarray(starts, bool)] = initial_belief(self.model.classes_)
+        state[np.asarray(starts, bool)] = initial_belief(self._fitted().classes_)
         return state
 
     def _state_dict(self):

@@ -23,6 +23,7 @@ import os
 import subprocess
 import sys
 from pathlib import Path
+from typing import IO
 
 import numpy as np
 
@@ -46,11 +47,18 @@ v.close()
 """
 
 
+def pipes(proc: subprocess.Popen) -> tuple[IO[str], IO[str]]:
+    """``(stdin, stdout)`` of a server started by :func:`start`."""
+    if proc.stdin is None or proc.stdout is None:
+        raise RuntimeError(f"env server {proc.args!r} has no stdin/stdout pipes")
+    return proc.stdin, proc.stdout
+
+
 def start(path: Path, args: argparse.Namespace) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=str(path))
     proc = subprocess.Popen([sys.executable, "-c", SERVER, str(args.num_envs), str(args.num_workers), args.rig],
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, cwd=path, env=env)
-    if proc.stdout.readline().strip() != "ready":
+    if pipes(proc)[1].readline().strip() != "ready":
         raise RuntimeError(f"the env server of {path} did not start (see its error above)")
     return proc
 
@@ -74,23 +82,24 @@ def main(argv: list[str] | None = None) -> int:
     try:
         for r in range(args.rounds):
             for name in (("candidate", "baseline") if r % 2 == 0 else ("baseline", "candidate")):
-                p = procs[name]
-                p.stdin.write(f"{args.steps}\n")
-                p.stdin.flush()
-                times[name].append(float(p.stdout.readline()))
+                stdin, stdout = pipes(procs[name])
+                stdin.write(f"{args.steps}\n")
+                stdin.flush()
+                times[name].append(float(stdout.readline()))
             print(f"round {r + 1}/{args.rounds}", file=sys.stderr)
     finally:
         for p in procs.values():
-            p.stdin.close()
+            pipes(p)[0].close()
             p.wait(timeout=60)
-    out: dict[str, object] = {"num_envs": args.num_envs, "num_workers": args.num_workers, "rig": args.rig,
-                              "rounds": args.rounds, "steps": args.steps, "baseline": str(args.baseline)}
+    stats: dict[str, float] = {}
     for name, t in times.items():
-        out[f"{name}_step_ms_p25"] = float(np.percentile(t, 25))
-        out[f"{name}_step_ms_median"] = float(np.median(t))
-    out["ratio_p25"] = out["candidate_step_ms_p25"] / out["baseline_step_ms_p25"]
-    out["ratio_median"] = out["candidate_step_ms_median"] / out["baseline_step_ms_median"]
-    out["candidate_env_steps_per_s_p25"] = args.num_envs / out["candidate_step_ms_p25"] * 1e3
+        stats[f"{name}_step_ms_p25"] = float(np.percentile(t, 25))
+        stats[f"{name}_step_ms_median"] = float(np.median(t))
+    stats["ratio_p25"] = stats["candidate_step_ms_p25"] / stats["baseline_step_ms_p25"]
+    stats["ratio_median"] = stats["candidate_step_ms_median"] / stats["baseline_step_ms_median"]
+    stats["candidate_env_steps_per_s_p25"] = args.num_envs / stats["candidate_step_ms_p25"] * 1e3
+    out: dict[str, object] = {"num_envs": args.num_envs, "num_workers": args.num_workers, "rig": args.rig,
+                              "rounds": args.rounds, "steps": args.steps, "baseline": str(args.baseline), **stats}
     if args.json:
         print(json.dumps(out))
         return 0

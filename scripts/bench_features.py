@@ -17,6 +17,7 @@ import json
 import sys
 import time
 from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -104,7 +105,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         b64 = SynchronousBank(list(ex.models.values()), ex.balancing, ex.u_period, ex.freqs,
                               n_runs=64, n_avg=ex.config.n_avg, remove_harmonics=ls)
         b64.set_speed(np.arange(64), sp64)
-        out[key] = _median_us(lambda b=b64: b.step(y64), max(r // 10, 50))
+        out[key] = _median_us(partial(b64.step, y64), max(r // 10, 50))
     out["ratio_bank_64runs_ls_to_plain"] = (out["pipeline_bank_64runs_us_per_step"]
                                             / out["pipeline_bank_64runs_plain_us_per_step"])
     out["ratio_python_to_goertzel"] = (

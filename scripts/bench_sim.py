@@ -15,6 +15,7 @@ import json
 import sys
 import time
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import scipy.signal
@@ -76,14 +77,14 @@ def _blas_gflops(n: int = 1000, repeats: int = 5) -> float:
     return 8.0 * n**3 / min(_median_time(lambda: a @ a, 1) for _ in range(repeats)) / 1e9
 
 
-def _blas_info() -> dict[str, object]:
+def _blas_info() -> dict[str, Any]:
     """BLAS library, core type and threads (threadpoolctl), plus the 1-thread zgemm rate."""
     try:
         from threadpoolctl import threadpool_info, threadpool_limits  # noqa: PLC0415
     except ImportError:
         return {}
     blas = [i for i in threadpool_info() if i.get("user_api") == "blas"][:1]
-    info = {k: blas[0].get(k) for k in ("internal_api", "architecture", "num_threads")}
+    info: dict[str, Any] = {k: blas[0].get(k) for k in ("internal_api", "architecture", "num_threads")}
     with threadpool_limits(1, user_api="blas"):
         info["gflops_1thread"] = _blas_gflops()
     return info

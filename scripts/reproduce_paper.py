@@ -77,8 +77,10 @@ def switching_run(rig, schedule, seed: int, disturbances=None, spec: str = "mult
 def accuracy(ex: FeatureExtractor, test, n_avg: int) -> tuple[float, float, float]:
     """Block accuracy of both classifiers (unknown/ambiguous count as wrong), and of the
     multi-model one with overlaps resolved by the smallest Mahalanobis distance."""
-    res = dataclasses.replace(ex.mm_classifier, cfg=dataclasses.replace(
-        ex.mm_classifier.cfg, resolve_ambiguous=True))
+    clf = ex.mm_classifier
+    if clf is None:
+        raise ValueError("accuracy: the extractor has no multi-model classifier; fit it first")
+    res = dataclasses.replace(clf, cfg=dataclasses.replace(clf.cfg, resolve_ambiguous=True))
     hit_mm = hit_tf = hit_res = tot = 0
     for s, recs in test.items():
         for u, y in recs:

@@ -26,6 +26,7 @@ import re
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
 
@@ -45,7 +46,7 @@ class TqdmCallback(BaseCallback):
     def __init__(self, total: int) -> None:
         super().__init__()
         self.total = total
-        self.bar = None
+        self.bar: Any | None = None  # tqdm (untyped), from the start of training
 
     def _on_training_start(self) -> None:
         from tqdm import tqdm
@@ -53,11 +54,13 @@ class TqdmCallback(BaseCallback):
         self.bar = tqdm(total=self.total, initial=self.num_timesteps, file=sys.stderr, unit="step")
 
     def _on_step(self) -> bool:
-        self.bar.update(self.num_timesteps - self.bar.n)
+        if self.bar is not None:
+            self.bar.update(self.num_timesteps - self.bar.n)
         return True
 
     def _on_training_end(self) -> None:
-        self.bar.close()
+        if self.bar is not None:
+            self.bar.close()
 
 
 class TimeBudgetCallback(BaseCallback):
