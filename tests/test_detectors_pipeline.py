@@ -148,3 +148,51 @@ def test_runs_unchanged_on_mat_record(fitted, tmp_path):
     a = ex.block_features(u, y)
     b = ex.block_features(np.asarray(back.test_signal), np.asarray(back.displacement))
     np.testing.assert_allclose(a[1], b[1], rtol=1e-9)
+
+
+def _small_extractor(balancing=None, classifiers=False) -> FeatureExtractor:
+    """A FeatureExtractor of two 2-state models, built without any simulation."""
+    from detectors.classify import ClassifierConfig, fit_classifier
+    from detectors.statespace import DiscreteStateSpace
+
+    def model(p: float) -> DiscreteStateSpace:
+        return DiscreteStateSpace(np.diag([p, -p]), np.ones((2, 4)), np.ones((4, 2)), np.zeros((4, 4)), 1e-4)
+
+    rng = np.random.default_rng(0)
+    clf = {}
+    if classifiers:
+        feats = {s: rng.normal(k, 0.1, (40, 3)) for k, s in enumerate(("reference", "loose_nut"))}
+        ccfg = ClassifierConfig(level=PipelineConfig().level)  # as save() stores it
+        clf = {"mm_classifier": fit_classifier(feats, ccfg), "tf_classifier": fit_classifier(feats, ccfg)}
+    return FeatureExtractor(PipelineConfig(), {"reference": model(0.5), "loose_nut": model(0.6)}, balancing,
+                            rng.normal(size=(500, 4)), (540.0,), **clf)
+
+
+def test_classify_without_classifiers_names_the_fix():
+    with pytest.raises(ValueError, match="mm_classifier or tf_classifier is None"):
+        _small_extractor().classify(np.zeros((1, 8)), np.zeros((1, 8)))
+
+
+def test_save_without_balancing_filter_names_the_field(tmp_path):
+    with pytest.raises(ValueError, match="balancing is None"):
+        _small_extractor().save(tmp_path / "ex.npz")
+    assert not (tmp_path / "ex.npz").exists()
+
+
+def test_save_load_roundtrip_keeps_models_and_classifiers(tmp_path):
+    from detectors.balancing import BalancingFilter
+
+    W = BalancingFilter(np.tile([1.0, 0.3], (4, 1)), np.tile([1.0, -0.5], (4, 1)), 10_000.0)
+    ex = _small_extractor(W, classifiers=True)
+    ex.save(tmp_path / "ex.npz")
+    ex2 = FeatureExtractor.load(tmp_path / "ex.npz")
+    assert ex2.states == ex.states and ex2.freqs == ex.freqs
+    for s in ex.states:
+        for k in "ABCD":
+            np.testing.assert_array_equal(getattr(ex2.models[s], k), getattr(ex.models[s], k))
+    np.testing.assert_array_equal(ex2.balancing.b, W.b)
+    for tag in ("mm_classifier", "tf_classifier"):
+        c, c2 = getattr(ex, tag), getattr(ex2, tag)
+        for k in ("means", "inv_covs", "stds", "threshold"):
+            np.testing.assert_array_equal(getattr(c2, k), getattr(c, k))
+        assert c2.classes == c.classes and c2.cfg == c.cfg

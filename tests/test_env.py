@@ -226,3 +226,19 @@ def test_sharded_worker_ends_with_a_killed_parent(group_gone):
         proc.send_signal(signal.SIGKILL)
         proc.wait()
     assert group_gone(proc.pid), "the worker process outlived its killed parent"
+
+
+def test_vector_env_step_before_reset_names_the_fix():
+    venv = gym.make_vec(ENV_ID, num_envs=2, vectorization_mode="vector_entry_point", rig="A", **SMALL)
+    with pytest.raises(RuntimeError, match=r"step before reset: call reset\(\) first"):
+        venv.step(np.zeros(2, np.int64))
+    venv.close()
+
+
+def test_raw_features_without_currents_name_the_field():
+    env = gym.make(ENV_ID, rig="A", features=("multi_model", "raw"), raw_decimation=25, **SMALL)
+    env.reset(seed=0)
+    blocks = np.zeros((1, 500, 4))
+    with pytest.raises(ValueError, match=r"features include 'raw' but i \(coil currents \[A\]\) is None"):
+        env.unwrapped._features.compute(blocks, blocks, None, np.array([0]))
+    env.close()

@@ -12,6 +12,7 @@ from gymnasium import spaces
 
 from agents import SupervisedClassifier, load_agent
 from agents.agent_file import PICKLE_FORMAT_VERSION
+from agents.baselines import ConfidenceInterval, NearestMean
 from agents.evaluation import predict_episodes
 from agents.supervised import (
     FILTER_GRID,
@@ -199,3 +200,14 @@ def test_filter_step_normalises_and_floors_zero_posteriors():
                     PRIOR, A, 1.0)
     assert np.allclose(b.sum(axis=1), 1.0) and np.isfinite(b).all() and (b > 0).all()
     assert b[0].argmax() == 0 and b[1].argmax() == 1
+
+
+@pytest.mark.parametrize("make", [
+    lambda: SupervisedClassifier("s", SPACE, filters=()),
+    lambda: NearestMean("nm", SPACE),
+    lambda: ConfidenceInterval("ci", SPACE, key="transfer_factor"),
+])
+def test_predict_before_fit_names_the_fix(make):
+    obs = {"multi_model": np.zeros((3, 2), np.float32), "transfer_factor": np.zeros((3, 1), np.float32)}
+    with pytest.raises(RuntimeError, match=r"call fit\(\) or load a saved agent first"):
+        make().predict(obs)
