@@ -202,9 +202,8 @@ class ConfidenceInterval(Agent):
     def _load_state(self, s):
         c = s["clf"]
         clf = None if c is None else ConfidenceClassifier(
-            tuple(str(k) for k in c["classes"]), *(np.asarray(c[k], float) for k in ("means", "inv_covs", "stds",
-                                                                                      "threshold")),
-            ClassifierConfig(**c["cfg"]))
+            tuple(str(k) for k in c["classes"]), np.asarray(c["means"], float), np.asarray(c["inv_covs"], float),
+            np.asarray(c["stds"], float), np.asarray(c["threshold"], float), ClassifierConfig(**c["cfg"]))
         self._set_state(s, clf)
 
     def _load_legacy_state(self, s):

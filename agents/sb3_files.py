@@ -22,12 +22,15 @@ from __future__ import annotations
 import io
 import json
 import zipfile
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from gymnasium import spaces
 
 from agents.agent_file import AgentFileError, UnsafeAgentFileError
+
+if TYPE_CHECKING:  # stable-baselines3 (and torch) are imported only when an SB3 agent is loaded
+    from stable_baselines3.common.base_class import BaseAlgorithm
 
 #: Zip members SB3 reads besides the ``.pth`` weights (plain text).
 SB3_MEMBERS = ("data", "_stable_baselines3_version", "system_info.txt")
@@ -134,7 +137,7 @@ def sb3_state(model: Any, algo: str) -> dict[str, Any]:
             "train_freq": None if tf is None else [int(tf.frequency), str(tf.unit.value)]}
 
 
-def custom_objects(cls: type, s: dict[str, Any]) -> dict[str, Any]:
+def custom_objects(cls: type[BaseAlgorithm], s: dict[str, Any]) -> dict[str, Any]:
     """Replacements of every entry SB3 pickles in ``data``, from the JSON values of :func:`sb3_state`."""
     from stable_baselines3.common.utils import FloatSchedule
 
@@ -185,7 +188,7 @@ def pickled_entries(blob: bytes) -> set[str]:
     return {k for k, v in data.items() if isinstance(v, dict) and ":serialized:" in v}
 
 
-def load_sb3_model(cls: type, s: dict[str, Any]) -> Any:
+def load_sb3_model(cls: type[BaseAlgorithm], s: dict[str, Any]) -> Any:
     """The SB3 model of an agent-file state (:func:`sb3_state`), unpickling nothing.
 
     Raises
@@ -201,5 +204,6 @@ def load_sb3_model(cls: type, s: dict[str, Any]) -> Any:
                                    "safe replacement for them; loading them would run code from the file: refused")
     from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
-    extra = {"buffer_size": 1} if issubclass(cls, OffPolicyAlgorithm) else {}  # prediction only: no replay memory
+    # prediction only: no replay memory
+    extra: dict[str, Any] = {"buffer_size": 1} if issubclass(cls, OffPolicyAlgorithm) else {}
     return cls.load(io.BytesIO(blob), device="cpu", custom_objects=replace, **extra)

@@ -58,7 +58,7 @@ class MeanProba:
         return self.classes_[np.argmax(self.predict_proba(X), axis=1)]
 
 
-def _estimator_types() -> dict[str, type]:
+def _estimator_types() -> dict[str, type[Any]]:
     from sklearn.discriminant_analysis import QuadraticDiscriminantAnalysis
     from sklearn.neural_network import MLPClassifier
     from sklearn.preprocessing import LabelBinarizer, StandardScaler
