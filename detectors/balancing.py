@@ -53,6 +53,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.signal import freqz, lfilter, lfilter_zi
 
+from detectors.defaults import FS_HZ
+
 FloatArray = NDArray[np.float64]
 ComplexArray = NDArray[np.complex128]
 
@@ -73,7 +75,7 @@ class BalancingFilter:
 
     b: FloatArray
     a: FloatArray
-    fs: float = 10_000.0
+    fs: float = FS_HZ
     _zi_unit: FloatArray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -191,7 +193,7 @@ def fit_min_phase_iir(
 def design_balancing_filter(
     H: ComplexArray,
     f: FloatArray,
-    fs: float = 10_000.0,
+    fs: float = FS_HZ,
     band: tuple[float, float] = (20.0, 1000.0),
     order: int = 8,
     smooth_octaves: float = 1.0 / 3.0,
@@ -271,7 +273,7 @@ def band_flatness_db(
 
 def block_noise_spectrum(
     records: Sequence[FloatArray], u_period: FloatArray, speed_rpm: float,
-    fs: float = 10_000.0, skip: int = 4, guard_hz: float = 25.0,
+    fs: float = FS_HZ, skip: int = 4, guard_hz: float = 25.0,
 ) -> tuple[FloatArray, FloatArray]:
     """Noise amplitude of the block spectrum at the test tones, from monitoring records.
 
@@ -324,7 +326,7 @@ def block_noise_spectrum(
 
 def design_noise_balancing_filter(
     records: Sequence[FloatArray], u_period: FloatArray, speed_rpm: float,
-    fs: float = 10_000.0, band: tuple[float, float] = (20.0, 1000.0), order: int = 8,
+    fs: float = FS_HZ, band: tuple[float, float] = (20.0, 1000.0), order: int = 8,
     smooth_octaves: float = 1.0 / 6.0, rolloff: float = 1.0,
 ) -> BalancingFilter:
     """Balancing filter that whitens the residual noise over the band (module docstring).

@@ -35,6 +35,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from detectors.defaults import BLOCK, FS_HZ
+
 FloatArray = NDArray[np.float64]
 ComplexArray = NDArray[np.complex128]
 
@@ -117,8 +119,8 @@ class GoertzelBank:
     """
 
     freqs: tuple[float, ...]
-    fs: float = 10_000.0
-    n: int = 500
+    fs: float = FS_HZ
+    n: int = BLOCK
     _P: FloatArray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -200,7 +202,7 @@ class GoertzelBank:
 
 
 def transfer_factors(
-    u_block: FloatArray, y_block: FloatArray, freqs: ArrayLike, fs: float = 10_000.0
+    u_block: FloatArray, y_block: FloatArray, freqs: ArrayLike, fs: float = FS_HZ
 ) -> ComplexArray:
     """Per-axis transfer factors ``Y_a(f)/U_a(f)`` of one block (convenience wrapper).
 
@@ -224,7 +226,7 @@ def transfer_factors(
 
 
 def transfer_matrix(
-    u_blocks: FloatArray, y_blocks: FloatArray, freqs: ArrayLike, fs: float = 10_000.0
+    u_blocks: FloatArray, y_blocks: FloatArray, freqs: ArrayLike, fs: float = FS_HZ
 ) -> ComplexArray:
     """Full transfer matrix by least squares over several blocks.
 

@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from detectors.defaults import FS_HZ
 from detectors.goertzel import GoertzelBank
 
 FloatArray = NDArray[np.float64]
@@ -194,7 +195,7 @@ def _plan(speed_rpm: float, n: int, fs: float, bins: np.ndarray, n_avg: int,
 _PLAN_CACHE: dict[tuple, _LSPlan | None] = {}
 
 
-def harmonic_ls(blocks: FloatArray, u_period: FloatArray, speed_rpm: float, fs: float = 10_000.0,
+def harmonic_ls(blocks: FloatArray, u_period: FloatArray, speed_rpm: float, fs: float = FS_HZ,
                 harmonics: Sequence[int] = HARMONICS) -> tuple[ComplexArray, FloatArray]:
     """Reference window least squares with :func:`numpy.linalg.lstsq` (tests, checks).
 
@@ -246,7 +247,7 @@ def harmonic_ls(blocks: FloatArray, u_period: FloatArray, speed_rpm: float, fs: 
     return X, th
 
 
-def remove_speed_harmonics(y: FloatArray, n: int, speed_rpm: float, fs: float = 10_000.0,
+def remove_speed_harmonics(y: FloatArray, n: int, speed_rpm: float, fs: float = FS_HZ,
                            harmonics: Sequence[int] = HARMONICS) -> FloatArray:
     """Record minus its off-grid speed harmonics, fitted over the whole record.
 

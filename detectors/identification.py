@@ -41,6 +41,7 @@ from numpy.typing import NDArray
 from scipy import signal
 
 from detectors.balancing import BalancingFilter, design_balancing_filter
+from detectors.defaults import FS_HZ
 from detectors.statespace import DiscreteStateSpace
 from detectors.sysid import SipcaConfig, _hankel_svd, _observability
 
@@ -65,7 +66,7 @@ class BroadbandNoise:
     """
 
     def __init__(self, n: int = 65_536, rms_a: float = 0.25, f_lo: float = 2.0,
-                 f_hi: float = 1200.0, fs: float = 10_000.0, seed: int = 0) -> None:
+                 f_hi: float = 1200.0, fs: float = FS_HZ, seed: int = 0) -> None:
         rng = np.random.default_rng(seed)
         f = np.fft.rfftfreq(n, 1 / fs)
         k = (f >= f_lo) & (f <= f_hi)

@@ -28,6 +28,8 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from detectors.defaults import BLOCK, FS_HZ
+
 FloatArray = NDArray[np.float64]
 ComplexArray = NDArray[np.complex128]
 
@@ -64,7 +66,7 @@ class LmsConfig:
     """
 
     f: float
-    fs: float = 10_000.0
+    fs: float = FS_HZ
     mu: float = 0.005
 
     def __post_init__(self) -> None:
@@ -118,7 +120,7 @@ def lms_transfer_trace(u: FloatArray, y: FloatArray, cfg: LmsConfig) -> ComplexA
 
 
 def goertzel_hold_trace(
-    u: FloatArray, y: FloatArray, f: float, fs: float = 10_000.0, n: int = 500
+    u: FloatArray, y: FloatArray, f: float, fs: float = FS_HZ, n: int = BLOCK
 ) -> ComplexArray:
     """Block-wise Goertzel transfer factor held per sample (for comparison with LMS).
 

@@ -29,6 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from detectors.balancing import BalancingFilter
+from detectors.defaults import BLOCK
 from detectors.statespace import DiscreteStateSpace
 
 FloatArray = NDArray[np.float64]
@@ -132,7 +133,7 @@ class ModelBank:
         self,
         models: Mapping[str, DiscreteStateSpace],
         balancing: BalancingFilter | None = None,
-        window: int = 500,
+        window: int = BLOCK,
         n_runs: int = 1,
     ) -> None:
         if not models:

@@ -49,6 +49,7 @@ from detectors.balancing import (
     design_noise_balancing_filter,
 )
 from detectors.classify import ClassifierConfig, ConfidenceClassifier, fit_classifier
+from detectors.defaults import BLOCK, FS_HZ
 from detectors.identification import identify_experiment
 from detectors.multimodel import residual_power
 from detectors.significant import select_frequencies
@@ -113,8 +114,8 @@ class PipelineConfig:
         both: ``docs/benchmarks.md``.
     """
 
-    fs: float = 10_000.0
-    block: int = 500
+    fs: float = FS_HZ
+    block: int = BLOCK
     decimate: int = 4
     horizon: int = 30
     orders: tuple[int, ...] = (40, 48)

@@ -41,6 +41,7 @@ import scipy.fft
 from numpy.typing import NDArray
 
 from detectors._bank_kernel import bank_step
+from detectors.defaults import FS_HZ
 from detectors.goertzel import GoertzelBank
 from detectors.harmonics import (
     _PLAN_CACHE,
@@ -100,7 +101,7 @@ class SynchronousBank:
     """
 
     def __init__(self, models: Sequence, balancing, u_period: FloatArray, freqs: Sequence[float] | FloatArray,
-                 n_runs: int = 1, n_avg: int = 4, fs: float = 10_000.0, guard_hz: float = 25.0,
+                 n_runs: int = 1, n_avg: int = 4, fs: float = FS_HZ, guard_hz: float = 25.0,
                  remove_harmonics: bool = True, harmonics: Sequence[int] = HARMONICS,
                  max_inflation: float = 1.5, ls_guard_hz: float | None = None) -> None:
         self.n, self.fs, self.guard_hz, self.n_avg = len(u_period), float(fs), float(guard_hz), int(n_avg)

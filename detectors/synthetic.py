@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import cont2discrete
 
+from detectors.defaults import FS_HZ
 from detectors.statespace import DiscreteStateSpace
 
 
@@ -56,7 +57,7 @@ class ModalSpec:
         return ModalSpec(tuple(f), tuple(z), self.n_io, self.gain, self.seed)
 
 
-def modal_system(spec: ModalSpec, fs: float = 10_000.0) -> DiscreteStateSpace:
+def modal_system(spec: ModalSpec, fs: float = FS_HZ) -> DiscreteStateSpace:
     """Build the discrete (ZOH) model of a modal system, output = displacement.
 
     Each mode ``i`` contributes ``phi_i phi_i^T / (s² + 2ζω s + ω²)`` scaled so that
@@ -99,7 +100,7 @@ def fault_family(
         (4, 0.03, 0.0),
         (1, -0.05, 0.2),
     ),
-    fs: float = 10_000.0,
+    fs: float = FS_HZ,
 ) -> dict[str, DiscreteStateSpace]:
     """A reference system and fault variants, each shifting one mode.
 

@@ -27,6 +27,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
+from detectors.defaults import FS_HZ
 from detectors.synchronous import SynchronousBank
 
 FloatArray = NDArray[np.float64]
@@ -88,7 +89,7 @@ def features_by_state(
     return mm, tf
 
 
-def candidate_tones(u_period: FloatArray, speed_rpm: float, fs: float = 10_000.0,
+def candidate_tones(u_period: FloatArray, speed_rpm: float, fs: float = FS_HZ,
                     guard_hz: float = 25.0) -> FloatArray:
     """Excited tones of ``u_period`` away from the speed harmonics 1x..3x [Hz]."""
     f = np.fft.rfftfreq(len(u_period), 1 / fs)

@@ -153,3 +153,12 @@ def test_checker_catches_cycles(tmp_path):
         (tmp_path / rel).write_text(text)
     cycle = find_cycle(import_graph(tmp_path))
     assert cycle is not None and set(cycle) == {"amb_env.envs.a", "amb_env.envs.b"}
+
+
+def test_detector_defaults_equal_the_rig_constants():
+    """``detectors`` keeps its own defaults (it never imports amb_env); they are the rigs' values."""
+    import amb_env.constants as rig_constants
+    import detectors.defaults as detector_defaults
+
+    assert detector_defaults.FS_HZ == rig_constants.FS_HZ
+    assert detector_defaults.BLOCK == rig_constants.BLOCK
