@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from agents.episodes import FAULT_STATES
-from amb_env._io import atomic_write, atomic_write_text
+from amb_env._io import atomic_savefig, atomic_write_text
 
 TABLE_KEYS = ("accuracy", "macro_f1", "false_alarm_rate", "missed_detection_rate",
               "detection_delay_median_blocks", "detection_delay_p95_blocks",
@@ -61,7 +61,7 @@ def write_tables(result: dict[str, Any], out: Path) -> None:
 
 
 def _save(fig, path: Path) -> None:
-    atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=90))
+    atomic_savefig(fig, path, "png", dpi=90)
 
 
 def write_plots(result: dict[str, Any], out: Path) -> None:

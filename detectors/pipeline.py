@@ -307,11 +307,7 @@ class FeatureExtractor:
                     arrs[f"{tag}_{k}"] = getattr(clf, k)
         meta = {"config": dataclasses.asdict(self.config), "states": list(self.models),
                 "classifier_config": dataclasses.asdict(ClassifierConfig(level=self.config.level))}
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + f".{os.getpid()}.tmp.npz")
-        np.savez(tmp, meta=np.array(json.dumps(meta)), **arrs)
-        os.replace(tmp, path)
+        _atomic_npz(Path(path), meta=np.array(json.dumps(meta)), **arrs)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> FeatureExtractor:
@@ -332,6 +328,29 @@ class FeatureExtractor:
                                                  ("means", "inv_covs", "stds", "threshold")), ccfg)
             W = BalancingFilter(z["W_b"], z["W_a"], cfg.fs)
             return cls(cfg, models, W, z["u_period"], z["freqs"], clf.get("mm"), clf.get("tf"))
+
+
+def _atomic_npz(path: Path, **arrays: np.ndarray) -> None:
+    """``np.savez`` to exactly ``path``, atomically (temporary sibling, fsync, rename).
+
+    Written through an open handle, so numpy appends no ``.npz`` to a name in another case
+    or without extension; an existing file survives any failure untouched. (``detectors``
+    does not import ``amb_env``, hence this small copy of :func:`amb_env._io.atomic_write`.)
+    """
+    import tempfile
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.savez(fh, **arrays)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
 
 
 def relevant_modes(modes: Sequence[Mapping[str, float]], band: tuple[float, float] = (20.0, 1000.0),

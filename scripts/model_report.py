@@ -130,9 +130,9 @@ def plots(name: str, outdir: Path) -> list[Path]:
 
 
 def _save(fig, path: Path) -> Path:
-    from amb_env._io import atomic_write
+    from amb_env._io import atomic_savefig
 
-    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png"))
+    atomic_savefig(fig, path, "png", dpi=110, bbox_inches="tight")
     import matplotlib.pyplot as plt
 
     plt.close(fig)

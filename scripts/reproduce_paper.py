@@ -206,7 +206,7 @@ def plots(outdir: Path, ex: FeatureExtractor, rig, fig9, fig10, f: float) -> Non
         ax.axvline(fk, color="k", ls="--", lw=0.8)
     ax.set(xlabel="f [Hz]", ylabel="|x1/u1| [µm/A]", title="Fig. 7 analogue")
     ax.legend(fontsize=8)
-    fig.savefig(outdir / "fig7_frf.png", dpi=90)
+    atomic_savefig(fig, outdir / "fig7_frf.png", "png", dpi=90)
     mm, labels = fig9
     fig, ax = plt.subplots(figsize=(8, 4))
     per_model = mm.reshape(len(mm), -1, 4).mean(axis=2)
@@ -219,7 +219,7 @@ def plots(outdir: Path, ex: FeatureExtractor, rig, fig9, fig10, f: float) -> Non
     ax.set(xlabel="block (after averaging start)", ylabel="balanced residual std [µm]",
            title="Fig. 9: symptom run (SynchronousBank, n_avg = 4, balancing filter)")
     ax.legend()
-    fig.savefig(outdir / "fig9_multimodel.png", dpi=80)
+    atomic_savefig(fig, outdir / "fig9_multimodel.png", "png", dpi=80)
     g, lms, gm, lm, c, final = fig10
     k = np.arange(len(g)) - c
     fig, ax = plt.subplots(figsize=(8, 4))
@@ -235,7 +235,7 @@ def plots(outdir: Path, ex: FeatureExtractor, rig, fig9, fig10, f: float) -> Non
            ylabel=f"|T({f:.0f} Hz)| [µm/A]", title="Fig. 10: Goertzel vs LMS after a sudden change")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(outdir / "fig10_goertzel_lms.png", dpi=100)
+    atomic_savefig(fig, outdir / "fig10_goertzel_lms.png", "png", dpi=100)
 
 
 def frf_errors(ex: FeatureExtractor, rig) -> tuple[dict, dict]:

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from amb_env._io import atomic_write, atomic_write_text
+from amb_env._io import atomic_savefig, atomic_write_text
 
 
 def public(result: dict) -> dict:
@@ -27,7 +27,7 @@ def public(result: dict) -> dict:
 
 
 def _save(fig, path: Path) -> str:
-    atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=90))
+    atomic_savefig(fig, path, "png", dpi=90)
     return path.name
 
 

@@ -16,10 +16,30 @@ Data flow inside this package:
   :mod:`~amb_env.model.analysis` (modes, sensitivity, stability).
 
 The public entry points are re-exported here: ``from amb_env.model import build_model``.
+The re-exports load on first use (:pep:`562`), so importing one light submodule (e.g.
+:mod:`~amb_env.model.effects` for a script's argument checks) does not import the
+builder and its control-systems dependencies.
 """
 
-from amb_env.model.build import N_STATES, build_model, full_loop, operating_point, resolve
-from amb_env.model.rigs import RIGS, OperatingPoint, RigParams, rig
+from __future__ import annotations
+
+from typing import Any
+
+_BUILD = ("N_STATES", "build_model", "full_loop", "operating_point", "resolve")
+_RIGS = ("RIGS", "OperatingPoint", "RigParams", "rig")
+
+
+def __getattr__(name: str) -> Any:
+    if name in _BUILD:
+        from amb_env.model import build
+
+        return getattr(build, name)
+    if name in _RIGS:
+        from amb_env.model import rigs
+
+        return getattr(rigs, name)
+    raise AttributeError(f"module 'amb_env.model' has no attribute {name!r}")
+
 
 __all__ = ["N_STATES", "RIGS", "OperatingPoint", "RigParams", "build_model", "full_loop",
            "operating_point", "resolve", "rig"]

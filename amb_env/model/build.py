@@ -103,10 +103,9 @@ def full_loop(rig_or_params: str | RigParams = "A", state: str = "reference", se
 
 
 def _save(path: Path, m: DiscreteModalModel) -> None:
-    def write(tmp: str) -> None:
-        with open(tmp, "wb") as fh:
-            np.savez(fh, lam=m.lam, Bm=m.Bm, Cm=m.Cm, D=m.D, Vm=m.Vm, Wm=m.Wm, dt=m.dt,
-                     n_states_full=m.meta.get("n_states_full", -1))
+    def write(fh) -> None:
+        np.savez(fh, lam=m.lam, Bm=m.Bm, Cm=m.Cm, D=m.D, Vm=m.Vm, Wm=m.Wm, dt=m.dt,
+                 n_states_full=m.meta.get("n_states_full", -1))
 
     try:
         atomic_write(path, write)

@@ -65,6 +65,10 @@ class EffectParameter:
         Draw (and fit) log-uniformly in ``[lo, hi]``.
     fitted : bool
         ``False`` for parameters fixed by the operating point (not fitted).
+    bounds : (float, float)
+        Physical range ``[min, max]`` a given value must lie in (wider than ``[lo, hi]``);
+        checked by :meth:`Effect.check_values` before any matrix is built, so a value such
+        as a one-second delay (30 000 delay states) is refused instead of allocated.
     """
 
     name: str
@@ -74,6 +78,7 @@ class EffectParameter:
     doc: str
     log: bool = False
     fitted: bool = True
+    bounds: tuple[float, float] = (-math.inf, math.inf)
 
     def draw(self, rng: np.random.Generator) -> float:
         """A random value from the default range [unit of the parameter]."""
@@ -145,10 +150,26 @@ class Effect:
         rng = rng if rng is not None else np.random.default_rng(0)
         out = {p.name: float(values[p.name]) if p.name in values else p.draw(rng)
                for p in self.parameters}
-        for k, v in out.items():
-            if not math.isfinite(v):
-                raise ValueError(f"effect {self.name!r}: parameter {k!r} = {v!r} is not finite")
+        self.check_values(out)
         return self.snap_fn(params, out) if self.snap_fn else out
+
+    def check_values(self, values: Mapping[str, float]) -> None:
+        """Check given values against each parameter's physical ``bounds``.
+
+        Raises
+        ------
+        ValueError
+            Naming the effect, parameter, value and allowed range (in the parameter's unit).
+        """
+        for k, v in values.items():
+            p = self.parameter(k)
+            lo, hi = p.bounds
+            if not math.isfinite(v):
+                raise ValueError(f"effect {self.name!r}: parameter {k!r} = {v!r} is not finite; "
+                                 f"give a value in [{lo:g}, {hi:g}] {p.unit}")
+            if not lo <= v <= hi:
+                raise ValueError(f"effect {self.name!r}: parameter {k!r} = {v:g} {p.unit} is outside "
+                                 f"its physical range [{lo:g}, {hi:g}] {p.unit}; give a value inside it")
 
     def apply(self, params: RigParams, **values: float) -> RigParams:
         """Switch the effect on ``params`` with the given parameter values.
@@ -271,17 +292,21 @@ BUILTIN: tuple[Effect, ...] = (
     Effect(
         "housing_mode", "substructure (bearing housing) mode of eq. (4)-(5)",
         "resonance/anti-resonance pair near f0_hz on the housing plane's channels",
-        (EffectParameter("f0_hz", "Hz", 120.0, 600.0, "housing natural frequency"),
-         EffectParameter("damping", "-", 0.01, 0.08, "modal damping ratio D_LG", log=True),
+        (EffectParameter("f0_hz", "Hz", 120.0, 600.0, "housing natural frequency",
+                         bounds=(1.0, 5000.0)),
+         EffectParameter("damping", "-", 0.01, 0.08, "modal damping ratio D_LG", log=True,
+                         bounds=(1e-4, 1.0)),
          EffectParameter("coupling", "kg^-1/2", 0.15, 0.35,
-                         "c_sub = 1 / sqrt(modal mass)"),
-         EffectParameter("direction_deg", "deg", 0.0, 180.0, "direction of housing motion")),
+                         "c_sub = 1 / sqrt(modal mass)", bounds=(1e-3, 10.0)),
+         EffectParameter("direction_deg", "deg", 0.0, 180.0, "direction of housing motion",
+                         bounds=(-360.0, 360.0))),
         _housing_apply, lambda p: replace(p, housing=replace(p.housing, enabled=False)),
         read_fn=_housing_read),
     Effect(
         "computation_delay", "extra controller computation delay",
         "phase lag linear in frequency, -360 f tau deg; crossover peak rises",
-        (EffectParameter("delay_s", "s", 20e-6, 150e-6, "extra delay"),),
+        (EffectParameter("delay_s", "s", 20e-6, 150e-6, "extra delay (at most 10 samples at 10 kHz)",
+                         bounds=(0.0, 1e-3)),),
         _delay_apply,
         lambda p: replace(p, controller=replace(p.controller, extra_delay_s=0.0)),
         read_fn=lambda p: ({"delay_s": float(p.controller.extra_delay_s)}
@@ -290,7 +315,7 @@ BUILTIN: tuple[Effect, ...] = (
         "amplifier_bandwidth", "first-order current amplifier",
         "lag -atan(f/f_c) on every channel; sensitivity peak rises",
         (EffectParameter("corner_hz", "Hz", 600.0, 2500.0, "amplifier corner frequency",
-                         log=True),),
+                         log=True, bounds=(10.0, 1e6)),),
         _amp_apply, lambda p: replace(p, amplifier=replace(p.amplifier, bandwidth_hz=None)),
         read_fn=lambda p: ({"corner_hz": float(p.amplifier.bandwidth_hz)}
                            if p.amplifier.bandwidth_hz is not None else None)),
@@ -299,7 +324,7 @@ BUILTIN: tuple[Effect, ...] = (
         "phase lag growing like sqrt(f) from low frequencies on",
         (EffectParameter("corner_hz", "Hz", 600.0, 3000.0,
                          "eddy corner frequency (below ~300 Hz rig A's loop is unstable)",
-                         log=True),),
+                         log=True, bounds=(10.0, 1e6)),),
         lambda p, v: _eddy_set(p, v["corner_hz"]), lambda p: _eddy_set(p, None),
         read_fn=lambda p: ({"corner_hz": float(p.bearing1.eddy_corner_hz)}
                            if p.bearing1.eddy_corner_hz is not None else None)),
@@ -307,23 +332,26 @@ BUILTIN: tuple[Effect, ...] = (
         "seal_cross_coupling", "Lomakin seal forces with cross-coupled stiffness/damping",
         "x-y coupling of the impeller-side axes; shifted, split rotor modes",
         (EffectParameter("stiffness_scale", "-", 0.5, 2.0,
-                         "factor on the cross-coupled stiffness k and damping c", log=True),
+                         "factor on the cross-coupled stiffness k and damping c", log=True,
+                         bounds=(0.0, 20.0)),
          EffectParameter("damping_scale", "-", 0.5, 2.0, "factor on the direct damping C",
-                         log=True)),
+                         log=True, bounds=(0.0, 20.0))),
         _seal_apply, _seal_remove, read_fn=_seal_read),
     Effect(
         "sensor_noncollocation", "sensor planes apart from the actuator planes",
         "changed mode-shape weights near the bending mode (zero passing a pole)",
         (EffectParameter("offset_m", "m", 0.085, 0.16,
                          "axial sensor offset outboard of each bearing, snapped to a node; "
-                         "as built 0.072 m, collocated or 0.034 m destabilise the loop"),),
+                         "as built 0.072 m, collocated or 0.034 m destabilise the loop",
+                         bounds=(0.0, 0.5)),),
         _noncolloc_apply, lambda p: replace(p, sensor=replace(p.sensor, collocated=True)),
         _noncolloc_snap, _noncolloc_read),
     Effect(
         "gyroscopic", "speed-dependent gyroscopic terms",
         "forward/backward whirl splitting, x-y coupling growing with speed",
         (EffectParameter("speed_rpm", "rpm", 1500.0, 6000.0,
-                         "speed the gyroscopic terms are evaluated at (RigParams.gyro_speed_rpm)"),),
+                         "speed the gyroscopic terms are evaluated at (RigParams.gyro_speed_rpm)",
+                         bounds=(0.0, 30000.0)),),
         lambda p, v: replace(p, gyroscopic=True, gyro_speed_rpm=v["speed_rpm"]),
         lambda p: replace(p, gyroscopic=False, gyro_speed_rpm=None),
         read_fn=lambda p: ({"speed_rpm": float(p.gyro_speed_rpm)}
@@ -370,6 +398,15 @@ def parse_effect_spec(spec: str) -> tuple[str, dict[str, float]]:
         except ValueError:
             raise ValueError(f"effect spec {spec!r}: {key}={val!r} is not a number") from None
     return effect.name, values
+
+
+def check_effect_values(name: str, values: Mapping[str, float]) -> None:
+    """Check given parameter ``values`` of effect ``name`` against their physical bounds.
+
+    The one place the bounds are checked (also called by :meth:`Effect.complete`), so a
+    script can refuse an out-of-range ``--effect`` before it builds or simulates anything.
+    """
+    get_effect(name).check_values(values)
 
 
 def _bad_param(effect: Effect, key: str, spec: str) -> None:

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 import scipy.io
 
-from amb_env._io import atomic_write
+from amb_env._io import atomic_write, atomic_write_text
 from amb_env.channels import N_AXES
 from amb_env.records.schema import (
     EXTENSIONS,
@@ -113,11 +113,11 @@ def write_record(path: str | os.PathLike, record: MeasurementRecord) -> Path:
     if not isinstance(record, MeasurementRecord):
         raise TypeError(f"record must be a MeasurementRecord, got {type(record).__name__}")
     if ext == ".npz":
-        return atomic_write(path, lambda tmp: np.savez(tmp, **_npz_payload(record)))
+        return atomic_write(path, lambda fh: np.savez(fh, **_npz_payload(record)))
     if ext == ".mat":
-        return atomic_write(path, lambda tmp: scipy.io.savemat(tmp, _mat_payload(record),
-                                                               oned_as="column"))
-    return atomic_write(path, lambda tmp: Path(tmp).write_text(_csv_text(record), "utf-8"))
+        return atomic_write(path, lambda fh: scipy.io.savemat(fh, _mat_payload(record),
+                                                              oned_as="column"))
+    return atomic_write_text(path, _csv_text(record))
 
 
 def _csv_header(src: str, lines: list[str]) -> tuple[dict[str, str], int]:
