@@ -2,41 +2,74 @@
 
 Usage: python scripts/discrepancy.py --measured FILE --rig A [--nominal-without N1,N2]
        --out DIR --json
+
+``--out`` receives the output set (``augmented_model.json``, ``report.json``,
+``report.md``, ``frf.png``, ``zmap.png``, ``gap.png``) as a whole: it is built in a
+temporary sibling directory and swapped in at the end, so a failure leaves a previous set
+intact. ``--out`` must be new, empty or hold only a previous set.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from amb_env.discrepancy.frf import ExcitationError  # noqa: E402
-from amb_env.discrepancy.report import public  # noqa: E402
-from amb_env.discrepancy.workflow import run_workflow  # noqa: E402
-from amb_env.model.effects import get_effect  # noqa: E402
-from amb_env.records import RecordError, read_record  # noqa: E402
+from scripts._cli import CliError, main_guard, parser, readable_file, writable_dir  # noqa: E402
+
+RECORD_SUFFIXES = (".npz", ".mat", ".csv")
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--measured", required=True, help="record (.npz, .mat, .csv)")
+def parse_args(argv: list[str]):
+    ap = parser(__doc__.splitlines()[0])
+    ap.add_argument("--measured", required=True, type=readable_file, help="record (.npz, .mat, .csv)")
     ap.add_argument("--rig", required=True, choices=("A", "B"))
     ap.add_argument("--nominal-without", default="", help="effects off in the nominal model")
-    ap.add_argument("--out", required=True, help="output directory")
+    ap.add_argument("--out", required=True, type=writable_dir, help="output directory")
     ap.add_argument("--json", action="store_true", help="print the result as one JSON object")
-    a = ap.parse_args(argv)
+    return ap.parse_args(argv)
+
+
+def validate(a) -> tuple[list[str], object]:
+    """Check every option; returns the effect names and the record (read, not yet analysed)."""
+    if a.measured.suffix.lower() not in RECORD_SUFFIXES:
+        raise CliError("--measured", a.measured, f"extension {a.measured.suffix or '(none)'!r} is not a "
+                       "record format", f"give a {', '.join(RECORD_SUFFIXES)} file")
+    from amb_env.discrepancy.report import check_output_dir
+    from amb_env.model.effects import get_effect
+    from amb_env.records import RecordError, read_record
+
     names = [n.strip() for n in a.nominal_without.split(",") if n.strip()]
-    try:
-        for n in names:
+    for n in names:
+        try:
             get_effect(n)
+        except ValueError as exc:
+            raise CliError("--nominal-without", n, str(exc)) from None
+    try:
+        check_output_dir(a.out)
+    except ValueError as exc:
+        raise CliError("--out", a.out, str(exc).split(": ", 1)[-1]) from None
+    try:
         rec = read_record(a.measured)
+    except RecordError as exc:
+        raise CliError("--measured", a.measured, str(exc)) from None
+    return names, rec
+
+
+@main_guard
+def main(argv: list[str] | None = None) -> int:
+    a = parse_args(argv)
+    names, rec = validate(a)
+    from amb_env.discrepancy.frf import ExcitationError
+    from amb_env.discrepancy.report import public
+    from amb_env.discrepancy.workflow import run_workflow
+
+    try:
         res = public(run_workflow(rec, a.rig, names, a.out))
-    except (ValueError, RecordError, ExcitationError) as e:
-        print(f"discrepancy: error: {e}", file=sys.stderr)
-        return 2
+    except ExcitationError as exc:
+        raise CliError("--measured", a.measured, str(exc)) from None
     keys = ("disagreement", "named_effects", "unexplained", "gap_before", "gap_after",
             "gap_reduction", "augmented_model")
     if a.json:

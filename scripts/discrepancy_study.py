@@ -6,25 +6,45 @@ Usage::
         --outside 10 --seed 0 --workers 2 --out results/discrepancy_study.jsonl --json
 
 Each finished case is appended to ``--out`` (JSON lines) at once, so an interrupted
-study resumes where it stopped (cases already in the file are skipped). Prints the
-summary (top-1 accuracy, parameter error, gap reduction, rates, confusion matrix).
+study resumes where it stopped (cases already in the file are skipped). The file's first
+line is a header with the options that change a case's result (``--duration``, the file
+format); a resume with other values is refused, naming the option, and a row that cannot
+be read is recomputed with a warning. Prints the summary (top-1 accuracy, parameter
+error, gap reduction, rates, confusion matrix) as valid JSON: a metric without cases is
+``null``, with the reason under ``null_reasons``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from amb_env.discrepancy.study import draw_case, run_case, summarise  # noqa: E402
+from scripts._cli import (  # noqa: E402
+    CliError,
+    check,
+    finite_float,
+    main_guard,
+    nonneg_int,
+    parser,
+    positive_int,
+    seed_int,
+    writable_file,
+)
+
+#: Format of the resume file (bump when a row's meaning changes).
+STUDY_FORMAT = 1
+ROW_KEYS = ("kind", "index", "seed", "effects", "named", "unexplained", "gap_reduction", "seconds")
 
 
 def _cases(a: argparse.Namespace) -> list[dict]:
+    from amb_env.discrepancy.study import draw_case
+
     counts = {"single": a.draws, "none": a.none, "pair": a.pairs, "outside": a.outside}
     return [draw_case(k, i, a.seed) for k, n in counts.items() for i in range(n)]
 
@@ -33,16 +53,57 @@ def _key(case: dict) -> tuple:
     return case["kind"], case["index"], case["seed"]
 
 
-def _load(path: Path) -> list[dict]:
-    if not path.exists():
+def header(a: argparse.Namespace) -> dict:
+    """The resume file's header: every option that changes the result of a case."""
+    return {"study_header": {"format": STUDY_FORMAT, "duration": a.duration}}
+
+
+def load_rows(path: Path, head: dict) -> list[dict]:
+    """Rows of a resume file made with the same options (refused otherwise)."""
+    if not path.exists() or path.stat().st_size == 0:
         return []
-    rows = []
-    for line in path.read_text().splitlines():
+    lines = path.read_text(encoding="utf-8", errors="replace").splitlines()
+    try:
+        got = json.loads(lines[0]).get("study_header")
+    except (json.JSONDecodeError, AttributeError):
+        got = None
+    if not isinstance(got, dict):
+        raise CliError("--out", path, "has no study header (an older or foreign file), so its rows "
+                       "cannot be matched to these options", "give a new --out or move the file away")
+    for k, v in head["study_header"].items():
+        opt = "--duration" if k == "duration" else "(file format)"
+        check(got.get(k) == v, opt, v, f"the resume file {path} was made with {got.get(k)!r}",
+              f"give the same value or a new --out")
+    rows, bad = [], 0
+    for line in lines[1:]:
         try:
-            rows.append(json.loads(line))
-        except json.JSONDecodeError:  # a line cut by an interruption
-            continue
+            row = json.loads(line)
+            ok = isinstance(row, dict) and all(k in row for k in ROW_KEYS)
+        except json.JSONDecodeError:  # a line cut by an interruption, or damaged
+            ok = False
+        if ok:
+            rows.append(row)
+        else:
+            bad += 1
+    if bad:
+        print(f"warning: {path}: {bad} unreadable row(s); those cases are recomputed", file=sys.stderr)
     return rows
+
+
+def json_safe(summary: dict) -> dict:
+    """The summary with non-finite numbers as ``null`` and the reason in ``null_reasons``."""
+    out, reasons = {}, {}
+    kind_of = {"single": "single", "none": "none", "pair": "pair", "outside": "outside"}
+    for k, v in summary.items():
+        if isinstance(v, float) and not math.isfinite(v):
+            kind = kind_of.get(k.split("_")[0])
+            empty = kind is not None and summary["n"].get(kind, 0) == 0 or not sum(summary["n"].values())
+            reasons[k] = (f"no {kind or ''} cases".replace("  ", " ") if empty
+                          else "not finite (no case with a measurable value)")
+            v = None
+        out[k] = v
+    out["null_reasons"] = reasons
+    return out
 
 
 def _init_worker() -> None:
@@ -57,29 +118,48 @@ def _init_worker() -> None:
         pass
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point; returns the exit status."""
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--draws", type=int, default=42, help="single-effect draws")
-    ap.add_argument("--none", type=int, default=10, help="draws without a hidden effect")
-    ap.add_argument("--pairs", type=int, default=10, help="two-effect draws")
-    ap.add_argument("--outside", type=int, default=10, help="out-of-catalog draws")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--duration", type=float, default=20.0, help="record length [s]")
-    ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--out", type=Path, default=Path("results/discrepancy_study.jsonl"))
+def parse_args(argv: list[str]) -> argparse.Namespace:
+    ap = parser(__doc__.splitlines()[0])
+    ap.add_argument("--draws", type=nonneg_int, default=42, help="single-effect draws")
+    ap.add_argument("--none", type=nonneg_int, default=10, help="draws without a hidden effect")
+    ap.add_argument("--pairs", type=nonneg_int, default=10, help="two-effect draws")
+    ap.add_argument("--outside", type=nonneg_int, default=10, help="out-of-catalog draws")
+    ap.add_argument("--seed", type=seed_int, default=0)
+    ap.add_argument("--duration", type=finite_float(1.0, 600.0, unit="s"), default=20.0, help="record length [s]")
+    ap.add_argument("--workers", type=positive_int, default=2)
+    ap.add_argument("--out", type=writable_file, default=Path("results/discrepancy_study.jsonl"))
     ap.add_argument("--json", action="store_true", help="print the summary as JSON")
     a = ap.parse_args(argv)
+    check(a.draws + a.none + a.pairs + a.outside >= 1, "--draws", a.draws,
+          "no cases at all (--draws, --none, --pairs and --outside are all 0)", "give at least one case")
+    return a
+
+
+@main_guard
+def main(argv: list[str] | None = None) -> int:
+    """Entry point; returns the exit status."""
+    a = parse_args(argv)
+    head = header(a)
+    stored = load_rows(a.out, head)
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
     from tqdm import tqdm
 
-    a.out.parent.mkdir(parents=True, exist_ok=True)
+    from amb_env.discrepancy.study import run_case, summarise
+
     wanted = _cases(a)
     keys = {_key(c) for c in wanted}
-    done = [r for r in _load(a.out) if _key(r) in keys]
+    done = [r for r in stored if _key(r) in keys]
     have = {_key(r) for r in done}
     todo = [c for c in wanted if _key(c) not in have]
-    with ProcessPoolExecutor(max(1, a.workers), initializer=_init_worker) as pool, \
-            a.out.open("a") as fh:
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    fresh = not a.out.exists() or a.out.stat().st_size == 0
+    with ProcessPoolExecutor(a.workers, initializer=_init_worker) as pool, a.out.open("a") as fh:
+        if fresh:
+            fh.write(json.dumps(head) + "\n")
+        elif not a.out.read_bytes().endswith(b"\n"):
+            fh.write("\n")  # end a line cut by an interruption before appending
+        fh.flush()
         futs = [pool.submit(run_case, c, a.duration) for c in todo]
         for fut in tqdm(as_completed(futs), total=len(futs), desc="study", file=sys.stderr,
                         initial=0, unit="case"):
@@ -87,8 +167,8 @@ def main(argv: list[str] | None = None) -> int:
             fh.write(json.dumps(row, allow_nan=True) + "\n")
             fh.flush()
             done.append(row)
-    summary = summarise(done)
-    print(json.dumps(summary, indent=None if a.json else 2))
+    summary = json_safe(summarise(done))
+    print(json.dumps(summary, indent=None if a.json else 2, allow_nan=False))
     return 0
 
 

@@ -10,7 +10,22 @@ closed-loop model responses), :mod:`.locate` (z-scores, FDR bands, normalised ch
 augmented model (used by ``gym.make(..., model=FILE)``).
 """
 
-from amb_env.discrepancy.frf import ExcitationError
-from amb_env.discrepancy.workflow import load_augmented, run_workflow, save_augmented
+from typing import Any
+
+_WORKFLOW = ("load_augmented", "run_workflow", "save_augmented")
+
+
+def __getattr__(name: str) -> Any:
+    """Re-exports loaded on first use, so ``discrepancy.report``'s checks import light."""
+    if name == "ExcitationError":
+        from amb_env.discrepancy.frf import ExcitationError
+
+        return ExcitationError
+    if name in _WORKFLOW:
+        from amb_env.discrepancy import workflow
+
+        return getattr(workflow, name)
+    raise AttributeError(f"module 'amb_env.discrepancy' has no attribute {name!r}")
+
 
 __all__ = ["ExcitationError", "load_augmented", "run_workflow", "save_augmented"]

@@ -21,6 +21,38 @@ import numpy as np
 from amb_env._io import atomic_savefig, atomic_write_text
 
 
+#: The files of one workflow output set (the directory holds nothing else).
+OUTPUT_FILES = ("augmented_model.json", "report.json", "report.md", "frf.png", "zmap.png", "gap.png")
+
+
+def check_output_dir(out: str | Path) -> Path:
+    """Check that ``out`` can receive a workflow output set, replacing it as a whole.
+
+    ``out`` must be absent, an empty directory or a previous output set (only
+    :data:`OUTPUT_FILES`), and not the working directory or one above it, since the set
+    is swapped in whole (:func:`amb_env._io.atomic_directory`).
+
+    Raises
+    ------
+    ValueError
+        Naming the directory, what is wrong and the fix.
+    """
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out}: exists and is not a directory; give a directory name")
+    here = Path.cwd().resolve()
+    if out.resolve() == here or out.resolve() in here.parents:
+        raise ValueError(f"--out {out}: is the working directory or above it; the output set replaces "
+                         "the whole directory, give a new one such as results/discrepancy")
+    if out.is_dir():
+        foreign = sorted(p.name for p in out.iterdir() if p.name not in OUTPUT_FILES)
+        if foreign:
+            raise ValueError(f"--out {out}: holds {foreign[0]!r}, which is not part of a discrepancy "
+                             "output set (the set replaces the whole directory); give a new or empty "
+                             "directory")
+    return out
+
+
 def public(result: dict) -> dict:
     """The JSON-serialisable part of a workflow result."""
     return {k: v for k, v in result.items() if not k.startswith("_")}

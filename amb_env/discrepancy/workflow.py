@@ -88,6 +88,10 @@ def run_workflow(rec: MeasurementRecord, rig_name: str, nominal_without: list[st
         Keys disagreement, named_effects, unexplained, gap_before, gap_after,
         gap_reduction, augmented_model, residual_shape, and (private) ``_arrays``.
     """
+    if out_dir is not None:
+        from amb_env.discrepancy.report import check_output_dir
+
+        check_output_dir(out_dir)  # before the computation, not after it
     base = without_effects(rig(rig_name), list(nominal_without))
     obs = estimate(rec)
     speed = float(np.mean(rec.speed_rpm))
@@ -113,14 +117,25 @@ def run_workflow(rec: MeasurementRecord, rig_name: str, nominal_without: list[st
         "_arrays": {"obs": obs, "z0": z0, "z1": z1, "h0": h0, "h1": h1},
     }
     if out_dir is not None:
-        out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        path = save_augmented(out / "augmented_model.json", rig_name, nominal_without,
-                              named, speed)
-        result["augmented_model"] = str(path)
-        from amb_env.discrepancy.report import write_report
-        write_report(out, result)
+        _write_set(Path(out_dir), result, rig_name, nominal_without, named, speed)
     return result
+
+
+def _write_set(out: Path, result: dict, rig_name: str, nominal_without: list[str],
+               named: list[dict], speed: float) -> None:
+    """Augmented model, report and plots into ``out``, swapped in as one set.
+
+    Built in a temporary sibling (:func:`amb_env._io.atomic_directory`): a failure
+    anywhere leaves the previous set (model, report and plots together) intact.
+    """
+    from amb_env._io import atomic_directory
+    from amb_env.discrepancy.report import check_output_dir, write_report
+
+    check_output_dir(out)  # again: it may have changed during the computation
+    with atomic_directory(out) as tmp:
+        save_augmented(tmp / "augmented_model.json", rig_name, list(nominal_without), named, speed)
+        result["augmented_model"] = str(out / "augmented_model.json")
+        write_report(tmp, result)
 
 
 def save_augmented(path: str | Path, rig_name: str, nominal_without: list[str],
