@@ -75,8 +75,13 @@ def atomic_write(path: str | os.PathLike, write: Writer) -> Path:
         with os.fdopen(fd, "wb") as fh:
             fd = -1
             write(fh)
-            fh.flush()
-            os.fsync(fh.fileno())
+            closed_by_writer = fh.closed  # some writers close the handle they are given
+            if not closed_by_writer:
+                fh.flush()
+                os.fsync(fh.fileno())
+        if closed_by_writer:
+            with open(tmp, "rb") as again:
+                os.fsync(again.fileno())
         os.replace(tmp, path)
     except BaseException:
         if fd >= 0:

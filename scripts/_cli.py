@@ -105,7 +105,8 @@ def _number(text: str, kind: type) -> float | int:
     try:
         value = kind(text)
     except (TypeError, ValueError):
-        raise argparse.ArgumentTypeError(f"{text}: not {'an integer' if kind is int else 'a number'}") from None
+        what = "an integer; give a whole number" if kind is int else "a number; give a decimal number"
+        raise argparse.ArgumentTypeError(f"{text}: not {what}") from None
     if kind is float and not math.isfinite(value):
         raise argparse.ArgumentTypeError(f"{text}: not finite; give a finite number")
     return value
@@ -259,3 +260,22 @@ def check_effects(specs: Iterable[str], option: str = "--effect") -> None:
             check_effect_values(*parse_effect_spec(spec))
         except (ValueError, KeyError) as exc:
             raise spec_error(option, spec, exc) from None
+
+
+def precheck(parse: Callable[[list[str]], object]) -> None:
+    """Check ``sys.argv`` with ``parse`` before a script's heavy module imports.
+
+    Called at module level under ``if __name__ == "__main__":``, above the heavy imports,
+    so a bad argument exits with status 2 in milliseconds; ``--help`` exits 0 there too.
+    """
+    status = main_guard(lambda argv: (parse(argv), 0)[1])(sys.argv[1:])
+    if status:
+        sys.exit(status)
+
+
+def as_option(option: str, type_fn: Callable[[str], object], value: str) -> object:
+    """Apply a ``type=`` check to ``value`` outside argparse; :class:`CliError` naming ``option``."""
+    try:
+        return type_fn(value)
+    except argparse.ArgumentTypeError as exc:
+        raise CliError(option, "", str(exc)) from None

@@ -73,7 +73,7 @@ def load_rows(path: Path, head: dict) -> list[dict]:
     for k, v in head["study_header"].items():
         opt = "--duration" if k == "duration" else "(file format)"
         check(got.get(k) == v, opt, v, f"the resume file {path} was made with {got.get(k)!r}",
-              f"give the same value or a new --out")
+              "give the same value or a new --out")
     rows, bad = [], 0
     for line in lines[1:]:
         try:

@@ -22,30 +22,61 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
 
+from scripts._cli import (  # noqa: E402
+    as_option,
+    check,
+    int_range,
+    json_object,
+    main_guard,
+    nonneg_int,
+    parser,
+    positive_int,
+    precheck,
+    readable_file,
+    seed_int,
+    writable_dir,
+)
+
+#: Baselines (agents.BASELINES, listed here to check --agent before the heavy imports).
+BASELINE_NAMES = ("always_reference", "minimum_residual", "nearest_mean", "ci_multi_model",
+                  "ci_transfer_factor", "supervised")
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    ap = parser(__doc__.split("\n\n")[0])
+    ap.add_argument("--agent", required=True, help=f"a baseline {BASELINE_NAMES} or a saved *.agent file")
+    ap.add_argument("--episodes", type=positive_int, default=40)
+    ap.add_argument("--seed", type=seed_int, default=0)
+    ap.add_argument("--rig", default="A", choices=("A", "B"))
+    ap.add_argument("--train-episodes", type=positive_int, default=60)
+    ap.add_argument("--episode-blocks", type=int_range(1, 100_000), default=None)
+    ap.add_argument("--executor", default="local", choices=("local", "dask"))
+    ap.add_argument("--address", default=None)
+    ap.add_argument("--workers", type=nonneg_int, default=2)
+    ap.add_argument("--out", type=writable_dir, default=None, help="episode cache directory (resume); default none")
+    ap.add_argument("--env-kwargs", type=json_object, default=None,
+                    help='extra gym.make kwargs as JSON, e.g. \'{"speed_range_rpm": [2500, 2500]}\'')
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args(argv)
+    if a.agent not in BASELINE_NAMES:
+        check(Path(a.agent).exists(), "--agent", a.agent, "neither a baseline nor an existing file",
+              f"give one of {', '.join(BASELINE_NAMES)} or a saved *.agent file")
+        as_option("--agent", readable_file, a.agent)
+    check(a.address is None or a.executor == "dask", "--address", a.address, "needs --executor dask",
+          "add --executor dask or drop --address")
+    return a
+
+
+if __name__ == "__main__":
+    precheck(parse_args)
+
 from agents import BASELINES, load_agent  # noqa: E402
 from agents.benchmark import env_kwargs_for, fitted_baselines, records, score  # noqa: E402
 from agents.episodes import get_env  # noqa: E402
 from agents.report import public, table_text  # noqa: E402
 
 
-def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--agent", required=True, help=f"a baseline {BASELINES} or a saved *.agent file")
-    ap.add_argument("--episodes", type=int, default=40)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--rig", default="A", choices=("A", "B"))
-    ap.add_argument("--train-episodes", type=int, default=60)
-    ap.add_argument("--episode-blocks", type=int, default=None)
-    ap.add_argument("--executor", default="local", choices=("local", "dask"))
-    ap.add_argument("--address", default=None)
-    ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--out", default=None, help="episode cache directory (resume); default none")
-    ap.add_argument("--env-kwargs", type=json.loads, default=None,
-                    help='extra gym.make kwargs as JSON, e.g. \'{"speed_range_rpm": [2500, 2500]}\'')
-    ap.add_argument("--json", action="store_true")
-    return ap.parse_args(argv)
-
-
+@main_guard
 def main(argv: list[str] | None = None) -> int:
     a = parse_args(argv)
     env_kw = env_kwargs_for(a.rig, a.episode_blocks, a.env_kwargs)

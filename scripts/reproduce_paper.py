@@ -24,10 +24,26 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
 
+from scripts._cli import main_guard, parser, precheck, writable_dir  # noqa: E402
+
+
+def parse_args(argv: list[str]) -> argparse.Namespace:
+    """Command-line options (checked before the heavy imports below)."""
+    p = parser(__doc__.splitlines()[0])
+    p.add_argument("--rig", default="A", choices=("A", "B"))
+    p.add_argument("--json", action="store_true", help="only the JSON object on stdout")
+    p.add_argument("--plots", type=writable_dir, default=None, help="directory for the figures")
+    return p.parse_args(argv)
+
+
+if __name__ == "__main__":
+    precheck(parse_args)
+
+import numpy as np  # noqa: E402
+
+from amb_env._io import atomic_savefig  # noqa: E402
 from amb_env.envs.extractor import (  # noqa: E402
     known_modes,
     simulate_identification,
@@ -276,13 +292,8 @@ def n4sid_crosscheck(rig, ident, models, km) -> dict:
             "n4sid_frf_hinf_rel_error": hinf}
 
 
-def main(argv: list[str] | None = None) -> dict:
-    """Run everything and print the JSON result."""
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--rig", default="A")
-    p.add_argument("--json", action="store_true", help="only the JSON object on stdout")
-    p.add_argument("--plots", type=Path, default=None)
-    args = p.parse_args(argv)
+def run(args: argparse.Namespace) -> dict:
+    """Run everything; the JSON result."""
     t0 = time.perf_counter()
     rig = get_rig(args.rig)
     cfg = PipelineConfig()
@@ -350,9 +361,17 @@ def main(argv: list[str] | None = None) -> dict:
         mm, _ = ex.block_features(u, y, skip=0)
         plots(args.plots, ex, rig, (mm, labels[ex.config.n_avg - 1 :]), fig10, fl)
     out["runtime_s"] = time.perf_counter() - t0
-    print(json.dumps(out, indent=None if args.json else 2))
     return out
 
 
+@main_guard
+def main(argv: list[str] | None = None) -> int:
+    """Entry point: run everything and print the JSON result; returns the exit status."""
+    args = parse_args(argv)
+    out = run(args)
+    print(json.dumps(out, indent=None if args.json else 2))
+    return 0
+
+
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
