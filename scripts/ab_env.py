@@ -26,6 +26,10 @@ from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
+
+from scripts._cli import CliError, int_range, main_guard, parser, positive_int  # noqa: E402
+
 SERVER = """
 import sys, time, numpy as np, gymnasium as gym, amb_env
 n, w = int(sys.argv[1]), int(sys.argv[2])
@@ -55,19 +59,20 @@ def start(path: Path, args: argparse.Namespace) -> subprocess.Popen:
     return proc
 
 
+@main_guard
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = parser(__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--baseline", type=Path, required=True, help="checkout of the baseline commit")
-    ap.add_argument("--num-envs", type=int, default=64)
-    ap.add_argument("--num-workers", type=int, default=2)
+    ap.add_argument("--num-envs", type=int_range(1, 4096), default=64)
+    ap.add_argument("--num-workers", type=int_range(1, 64), default=2)
     ap.add_argument("--rig", choices=["A", "B"], default="A")
-    ap.add_argument("--rounds", type=int, default=20)
-    ap.add_argument("--steps", type=int, default=60, help="steps per round and checkout")
+    ap.add_argument("--rounds", type=positive_int, default=20)
+    ap.add_argument("--steps", type=positive_int, default=60, help="steps per round and checkout")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     if not (args.baseline / "amb_env" / "__init__.py").is_file():
-        ap.error(f"--baseline {args.baseline}: no amb_env package there; make one with "
-                 "`git worktree add DIR COMMIT`")
+        raise CliError("--baseline", args.baseline, "no amb_env package there",
+                       "make one with `git worktree add DIR COMMIT`")
     here = Path(__file__).resolve().parents[1]
     procs = {"candidate": start(here, args), "baseline": start(args.baseline.resolve(), args)}
     times: dict[str, list[float]] = {k: [] for k in procs}

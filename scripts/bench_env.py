@@ -32,6 +32,10 @@ import time
 
 import numpy as np
 
+sys.path.insert(0, str(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))  # a checkout
+
+from scripts._cli import int_range, main_guard, parser, positive_int  # noqa: E402
+
 CONSTRUCT = ("import time, os; t = time.perf_counter(); import gymnasium as gym, amb_env; "
              "gym.make('amb_env/AMBPump-v0', rig='{rig}'); print(time.perf_counter() - t)")
 
@@ -106,13 +110,14 @@ def vector_step_ms(rig: str, num_envs: int, num_workers: int, steps: int = 300, 
             "minor_faults_per_step": faults / steps}
 
 
+@main_guard
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = parser(__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--rig", choices=["A", "B"], default="A")
-    ap.add_argument("--steps", type=int, default=400, help="single-env steps per repeat")
-    ap.add_argument("--num-envs", type=int, default=64)
-    ap.add_argument("--num-workers", type=int, default=min(2, os.cpu_count() or 1),
+    ap.add_argument("--steps", type=positive_int, default=400, help="single-env steps per repeat")
+    ap.add_argument("--num-envs", type=int_range(1, 4096), default=64)
+    ap.add_argument("--num-workers", type=int_range(1, 64), default=min(2, os.cpu_count() or 1),
                     help="worker processes of the native vector env (default: one per core, at most 2)")
     ap.add_argument("--no-construct", action="store_true", help="skip the cold/warm construction timing")
     args = ap.parse_args(argv)

@@ -19,9 +19,23 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
+
+from scripts._cli import int_range, main_guard, parser, precheck  # noqa: E402
+
+
+def parse_args(argv: list[str]) -> argparse.Namespace:
+    """Command-line options (checked before the heavy imports below)."""
+    p = parser(__doc__.splitlines()[0])
+    p.add_argument("--json", action="store_true", help="only the JSON object on stdout")
+    p.add_argument("--repeats", type=int_range(1, 10_000_000), default=2000)
+    return p.parse_args(argv)
+
+
+if __name__ == "__main__":
+    precheck(parse_args)
+
+import numpy as np  # noqa: E402
 
 from detectors import (  # noqa: E402
     GoertzelBank,
@@ -45,12 +59,10 @@ def _median_us(fn: Callable[[], object], repeats: int) -> float:
     return float(np.median(t) * 1e6)
 
 
-def main(argv: list[str] | None = None) -> dict[str, float]:
-    """Run the benchmark and print the JSON result."""
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--json", action="store_true", help="only the JSON object on stdout")
-    p.add_argument("--repeats", type=int, default=2000)
-    args = p.parse_args(argv)
+@main_guard
+def main(argv: list[str] | None = None) -> int:
+    """Run the benchmark and print the JSON result; returns the exit status."""
+    args = parse_args(argv)
     rng = np.random.default_rng(0)
     fam = fault_family()
     u, y = rng.standard_normal((N, 4)), rng.standard_normal((N, 4)) * 1e-6
@@ -115,8 +127,8 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     out["goertzel_within_100us"] = float(out["pipeline_goertzel_us_per_block"] <= 100.0)
     out["bank_within_1ms"] = float(out["pipeline_bank_us_per_block"] <= 1000.0)
     print(json.dumps(out, indent=None if args.json else 2))
-    return out
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -15,13 +15,30 @@ import json
 import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 
-import numpy as np
-import scipy.signal
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
 
-from amb_env.model.modal import DiscreteModalModel
-from amb_env.sim.simulator import BlockSimulator
-from amb_env.testing import random_modal_model, simulate_dlsim
+from scripts._cli import main_guard, parser, precheck  # noqa: E402
+
+
+def parse_args(argv: list[str]) -> argparse.Namespace:
+    """Command-line options (checked before the heavy imports below)."""
+    p = parser(__doc__.splitlines()[0])
+    p.add_argument("--json", action="store_true", help="only one JSON object on stdout")
+    p.add_argument("--model", default="A", choices=("A", "B", "random"), help="A | B | random")
+    return p.parse_args(argv)
+
+
+if __name__ == "__main__":
+    precheck(parse_args)
+
+import numpy as np  # noqa: E402
+import scipy.signal  # noqa: E402
+
+from amb_env.model.modal import DiscreteModalModel  # noqa: E402
+from amb_env.sim.simulator import BlockSimulator  # noqa: E402
+from amb_env.testing import random_modal_model, simulate_dlsim  # noqa: E402
 
 BLOCK = 500
 N_SAMPLES = 50_000
@@ -212,19 +229,18 @@ def run(model_name: str) -> dict[str, object]:
     }
 
 
-def main(argv: list[str] | None = None) -> None:
-    """Command-line entry point."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--json", action="store_true", help="only one JSON object on stdout")
-    parser.add_argument("--model", default="A", help="A | B | random")
-    args = parser.parse_args(argv)
+@main_guard
+def main(argv: list[str] | None = None) -> int:
+    """Command-line entry point; returns the exit status."""
+    args = parse_args(argv)
     result = run(args.model)
     if args.json:
         print(json.dumps(result))
     else:
         for key, value in result.items():
             print(f"{key:32s} {value}")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

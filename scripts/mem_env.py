@@ -6,13 +6,13 @@ Usage: ``python scripts/mem_env.py [--env-steps 1000000] [--num-envs 64]``. Prin
 
 from __future__ import annotations
 
-import argparse
+import sys
 import time
+from pathlib import Path
 
-import gymnasium as gym
-import numpy as np
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
 
-import amb_env  # noqa: F401
+from scripts._cli import int_range, main_guard, parser, positive_int  # noqa: E402
 
 
 def rss_mb() -> float:
@@ -23,11 +23,16 @@ def rss_mb() -> float:
     return float("nan")
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--env-steps", type=int, default=1_000_000)
-    ap.add_argument("--num-envs", type=int, default=64)
-    args = ap.parse_args()
+@main_guard
+def main(argv: list[str] | None = None) -> int:
+    ap = parser(__doc__)
+    ap.add_argument("--env-steps", type=positive_int, default=1_000_000)
+    ap.add_argument("--num-envs", type=int_range(1, 4096), default=64)
+    args = ap.parse_args(argv)
+    import gymnasium as gym
+    import numpy as np
+
+    import amb_env  # noqa: F401
     venv = gym.make_vec("amb_env/AMBPump-v0", num_envs=args.num_envs, vectorization_mode="vector_entry_point")
     venv.reset(seed=0)
     steps = args.env_steps // args.num_envs + 1
@@ -37,7 +42,8 @@ def main() -> None:
         if k in (100, 1000) or k % 3000 == 0:
             print(k * args.num_envs, round(rss_mb(), 1), round(time.time() - t, 1), flush=True)
     print(steps * args.num_envs, round(rss_mb(), 1), round(time.time() - t, 1), flush=True)
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -17,10 +17,28 @@ import sys
 from dataclasses import asdict
 from pathlib import Path
 
-import numpy as np
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
 
-from amb_env.channels import AXES, FAULT_STATES
-from amb_env.model.analysis import (
+from scripts._cli import main_guard, parser, precheck, writable_dir  # noqa: E402
+
+
+def parse_args(argv: list[str]) -> argparse.Namespace:
+    """Command-line options (checked before the heavy imports below)."""
+    ap = parser(__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--rig", choices=["A", "B"], default="A")
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--geometry", action="store_true", help="add the element and disk tables")
+    ap.add_argument("--plots", type=writable_dir, help="directory for the plots")
+    return ap.parse_args(argv)
+
+
+if __name__ == "__main__":
+    precheck(parse_args)
+
+import numpy as np  # noqa: E402
+
+from amb_env.channels import AXES, FAULT_STATES  # noqa: E402
+from amb_env.model.analysis import (  # noqa: E402
     ISO_14839_ZONES,
     campbell,
     iso_zone,
@@ -29,10 +47,10 @@ from amb_env.model.analysis import (
     sensitivity,
     stable_on_grid,
 )
-from amb_env.model.build import build_model, full_loop
-from amb_env.model.reduction import hinf_rel_error
-from amb_env.model.rigs import rig
-from amb_env.model.rotor import free_free_bending_hz
+from amb_env.model.build import build_model, full_loop  # noqa: E402
+from amb_env.model.reduction import hinf_rel_error  # noqa: E402
+from amb_env.model.rigs import rig  # noqa: E402
+from amb_env.model.rotor import free_free_bending_hz  # noqa: E402
 
 F_BAND = np.geomspace(1.0, 1000.0, 200)
 F_PLOT = np.geomspace(10.0, 3000.0, 500)
@@ -155,13 +173,9 @@ def print_table(r: dict) -> None:
         print(f"  max |dH|/|H| 100-1000 Hz, {st}: {d:.2f}")
 
 
+@main_guard
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--rig", choices=["A", "B"], default="A")
-    ap.add_argument("--json", action="store_true", help="print one JSON object")
-    ap.add_argument("--geometry", action="store_true", help="add the element and disk tables")
-    ap.add_argument("--plots", type=Path, help="directory for the plots")
-    args = ap.parse_args(argv)
+    args = parse_args(argv)
     r = report(args.rig, args.geometry)
     if args.plots:
         for path in plots(args.rig, args.plots):

@@ -8,23 +8,29 @@ prints the best parameters, which ``amb_env/rigs.py`` then holds (rounded).
 
 from __future__ import annotations
 
-import argparse
+import sys
 from dataclasses import replace
+from pathlib import Path
 
-import numpy as np
-from scipy.optimize import minimize
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
 
-from amb_env.model.analysis import sensitivity
-from amb_env.model.build import full_loop
-from amb_env.model.closed_loop import UnstableLoopError
-from amb_env.model.rigs import rig
+from scripts._cli import int_range, main_guard, parser  # noqa: E402
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
+@main_guard
+def main(argv: list[str] | None = None) -> int:
+    ap = parser(__doc__)
     ap.add_argument("--rig", choices=["A", "B"], default="A")
-    ap.add_argument("--maxfev", type=int, default=70)
-    args = ap.parse_args()
+    ap.add_argument("--maxfev", type=int_range(1, 100_000), default=70)
+    args = ap.parse_args(argv)
+    import numpy as np
+    from scipy.optimize import minimize
+
+    from amb_env.model.analysis import sensitivity
+    from amb_env.model.build import full_loop
+    from amb_env.model.closed_loop import UnstableLoopError
+    from amb_env.model.rigs import rig
+
     p0 = rig(args.rig)
     f = np.geomspace(10, 3000, 250)
     c0 = p0.controller
@@ -43,7 +49,8 @@ def main() -> None:
                    options=dict(maxfev=args.maxfev, xatol=1e-3, fatol=1e-3))
     kp, td, n = np.exp(res.x)
     print(f"rig {args.rig}: peak sensitivity {res.fun:.3f} at kp = {kp:.4g} A/m, Td = {td:.4g} s, N = {min(n, 20):.3g}")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
