@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -18,10 +19,25 @@ TABLE_KEYS = ("accuracy", "macro_f1", "false_alarm_rate", "missed_detection_rate
               "detection_delay_median_s", "detection_delay_p95_s", "accuracy_severity_ge_0.5")
 
 
+def _finite(v: Any) -> Any:
+    """``v`` with every non-finite float (a metric without samples) as ``None`` (JSON ``null``)."""
+    if isinstance(v, dict):
+        return {k: _finite(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return type(v)(_finite(x) for x in v)
+    if isinstance(v, float | np.floating) and not math.isfinite(v):
+        return None
+    return v
+
+
 def public(result: dict[str, Any]) -> dict[str, Any]:
-    """The result without private (``_``-prefixed) metric entries, for JSON output."""
+    """The result without private (``_``-prefixed) metric entries, for JSON output.
+
+    A metric that has no samples (``NaN``, e.g. the accuracy at severity >= 0.5 on a set
+    without such episodes) becomes ``None``, so the JSON is valid (``allow_nan=False``).
+    """
     dets = {n: {k: v for k, v in m.items() if not k.startswith("_")} for n, m in result["detectors"].items()}
-    return {**result, "detectors": dets}
+    return _finite({**result, "detectors": dets})
 
 
 def _csv(rows: list[list[Any]]) -> str:
@@ -47,7 +63,7 @@ def table_text(result: dict[str, Any]) -> str:
 
 def write_tables(result: dict[str, Any], out: Path) -> None:
     """``results.json``, ``results.csv`` and ``breakdown.csv`` (per fault, severity, speed)."""
-    atomic_write_text(out / "results.json", json.dumps(public(result), indent=1) + "\n")
+    atomic_write_text(out / "results.json", json.dumps(public(result), indent=1, allow_nan=False) + "\n")
     rows = [["detector", *TABLE_KEYS]]
     rows += [[n, *(_fmt(m.get(k)) for k in TABLE_KEYS)] for n, m in result["detectors"].items()]
     atomic_write_text(out / "results.csv", _csv(rows))

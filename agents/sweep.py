@@ -53,11 +53,64 @@ def env_code_fingerprint() -> str:
     return h.hexdigest()[:16]
 
 
+def _description(specs: list[EpisodeSpec]) -> str:
+    """Every input of an episode set's records (env code, seeds, options, env kwargs), as JSON."""
+    return json.dumps([env_code_fingerprint()] + [[s.index, s.seed, s.options, sorted(s.env_kwargs.items())]
+                                                  for s in specs], sort_keys=True, default=str)
+
+
 def set_tag(specs: list[EpisodeSpec]) -> str:
     """Short hash identifying an episode set (seeds, options, env kwargs, env code)."""
-    desc = json.dumps([env_code_fingerprint()] + [[s.index, s.seed, s.options, sorted(s.env_kwargs.items())]
-                                                  for s in specs], sort_keys=True, default=str)
-    return hashlib.sha1(desc.encode()).hexdigest()[:12]
+    return hashlib.sha1(_description(specs).encode()).hexdigest()[:12]
+
+
+MANIFEST = "manifest.json"
+
+
+def _warn(msg: str) -> None:
+    print(f"warning: {msg}", file=sys.stderr)
+
+
+def _open_cache(folder: Path, specs: list[EpisodeSpec]) -> bool:
+    """Check (or write) the folder's manifest; ``False`` when its records must not be reused.
+
+    The manifest holds :func:`_description` of the set, so a cache folder is reused only
+    for exactly the inputs it was made from (a tag collision or a hand-copied folder
+    is recomputed, never mixed in).
+    """
+    from amb_env._io import atomic_write_text
+
+    desc = _description(specs)
+    path = folder / MANIFEST
+    if path.exists():
+        try:
+            same = json.loads(path.read_text())["description"] == desc
+        except (OSError, ValueError, KeyError, TypeError):
+            same = False
+        if same:
+            return True
+        _warn(f"{path} does not describe this episode set (other options or code, or damaged); "
+              "its records are recomputed")
+    elif any(folder.glob("*.npz")):
+        _warn(f"{folder} holds records without a manifest (an older version); they are recomputed")
+    for stale in folder.glob("*.npz"):  # removed first, so an interrupted rerun cannot reuse them
+        stale.unlink()
+    atomic_write_text(path, json.dumps({"description": desc}) + "\n")
+    return False
+
+
+def _load_cached(path: Path, spec: EpisodeSpec) -> dict | None:
+    """The cached record of ``spec`` at ``path``, or ``None`` (with a warning) if unusable."""
+    try:
+        rec = load_record(path)
+        ok = int(rec["index"]) == spec.index and int(rec["seed"]) == spec.seed
+    except Exception as exc:  # noqa: BLE001 (any damage: truncated zip, bad pickle, missing key)
+        _warn(f"cached episode {path} cannot be read ({type(exc).__name__}: {exc}); recomputing it")
+        return None
+    if not ok:
+        _warn(f"cached episode {path} is not episode {spec.index} (seed {spec.seed}); recomputing it")
+        return None
+    return rec
 
 
 def _progress(total: int, desc: str, enabled: bool):
@@ -132,11 +185,13 @@ def run_episodes(specs: list[EpisodeSpec], out_dir: str | Path | None = None, ex
         raise ValueError(f"executor = {executor!r}: allowed values are ('local', 'dask')")
     folder = Path(out_dir) / "episodes" / set_tag(specs) if out_dir is not None else None
     done: dict[int, dict] = {}
-    if folder is not None and folder.is_dir():
-        for s in specs:
-            p = folder / f"{s.index:05d}.npz"
-            if p.exists():
-                done[s.index] = load_record(p)
+    if folder is not None:
+        folder.mkdir(parents=True, exist_ok=True)
+        if _open_cache(folder, specs):
+            for s in specs:
+                p = folder / f"{s.index:05d}.npz"
+                if p.exists() and (rec := _load_cached(p, s)) is not None:
+                    done[s.index] = rec
     pending = [s for s in specs if s.index not in done]
     bar = _progress(len(specs), desc, progress)
     bar.update(len(done))

@@ -279,3 +279,19 @@ def as_option(option: str, type_fn: Callable[[str], object], value: str) -> obje
         return type_fn(value)
     except argparse.ArgumentTypeError as exc:
         raise CliError(option, "", str(exc)) from None
+
+
+def check_env_kwargs(env_kw: dict, option: str = "--env-kwargs") -> None:
+    """Check environment kwargs with :class:`amb_env.envs.config.EnvConfig` (no env is built)."""
+    from amb_env.envs.config import EnvConfig
+
+    kw = {k: tuple(v) if isinstance(v, list) else v for k, v in env_kw.items() if k != "render_mode"}
+    try:
+        EnvConfig(**kw)
+    except TypeError as exc:
+        import dataclasses
+
+        allowed = ", ".join(f.name for f in dataclasses.fields(EnvConfig))
+        raise CliError(option, "", f"{exc}", f"allowed keys: {allowed}") from None
+    except ValueError as exc:
+        raise CliError(option, "", str(exc)) from None

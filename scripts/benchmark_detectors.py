@@ -29,6 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a check
 from scripts._cli import (  # noqa: E402
     as_option,
     check,
+    check_env_kwargs,
     int_range,
     json_object,
     main_guard,
@@ -77,13 +78,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 if __name__ == "__main__":
     precheck(parse_args)
 
-from agents.benchmark import run_benchmark  # noqa: E402
+from agents.benchmark import env_kwargs_for, run_benchmark  # noqa: E402
 from agents.report import public, table_text, write_plots, write_tables  # noqa: E402
 
 
 @main_guard
 def main(argv: list[str] | None = None) -> int:
     a = parse_args(argv)
+    check_env_kwargs(env_kwargs_for(a.rig, a.episode_blocks, a.env_kwargs))
     out = Path(a.out)
     res = run_benchmark(rig=a.rig, episodes=a.episodes, seed=a.seed, train_episodes=a.train_episodes,
                         agents=a.agents, out_dir=out, executor=a.executor, workers=a.workers,
@@ -92,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     write_tables(res, out)
     write_plots(res, out)
     if a.json:
-        print(json.dumps(public(res)))
+        print(json.dumps(public(res), allow_nan=False))
     else:
         print(table_text(res))
         print(f"\n{a.episodes} episodes, rig {a.rig}, seed {a.seed}: {res['wall_time_s']:.1f} s; outputs in {out}")

@@ -25,6 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a check
 from scripts._cli import (  # noqa: E402
     as_option,
     check,
+    check_env_kwargs,
     int_range,
     json_object,
     main_guard,
@@ -80,6 +81,7 @@ from agents.report import public, table_text  # noqa: E402
 def main(argv: list[str] | None = None) -> int:
     a = parse_args(argv)
     env_kw = env_kwargs_for(a.rig, a.episode_blocks, a.env_kwargs)
+    check_env_kwargs(env_kw)
     sweep = {"out_dir": a.out, "executor": a.executor, "workers": a.workers, "address": a.address,
              "progress": True}
     if a.agent in BASELINES:
@@ -92,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     batch = records(env_kw, a.episodes, a.seed, False, sweep)
     res = public({"rig": a.rig, "episodes": a.episodes, "seed": a.seed,
                   "detectors": score({agent.name: agent}, batch, get_env(env_kw).observation_space)})
-    print(json.dumps(res) if a.json else table_text(res))
+    print(json.dumps(res, allow_nan=False) if a.json else table_text(res))
     return 0
 
 

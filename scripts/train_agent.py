@@ -32,6 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a check
 
 from scripts._cli import (  # noqa: E402
     CliError,
+    check_env_kwargs,
     finite_float,
     int_range,
     json_object,
@@ -228,6 +229,7 @@ def main(argv: list[str] | None = None) -> int:
     atomic_write_text(out / MANIFEST, json.dumps(options(a), indent=1) + "\n")
     torch.set_num_threads(a.torch_threads)
     env_kw = env_kwargs_for(a.rig, a.episode_blocks, a.env_kwargs)
+    check_env_kwargs(env_kw)
     venv = make_native_vec_env(env_kw, a.n_envs, train_seed(a.seed, 0))
     model = make_model(a, venv, out, ckpts)
     remaining = max(a.timesteps - model.num_timesteps, 0)
