@@ -1,0 +1,294 @@
+"""Hostile inputs to every script: refused before any work, exit 2, one line, no traceback.
+
+Table-driven: each row runs one script in a subprocess with the cheapest arguments that
+reach the check. Also the data-loss cases of issue 15 (an existing good output survives
+every failure and every odd name) and the resume caches (a mismatch or a damaged entry is
+never reused).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from _write_safety import hidden_leftovers, limit_file_size, read_only_dir
+
+ROOT = Path(__file__).resolve().parents[1]
+#: Wall-time limit per refused run [s]: the checks take well under 1 s on an idle machine
+#: (see the measurements in the report); generous for CI machines under load.
+LIMIT_S = 10.0
+#: Checks that need the environment's configuration class (heavy imports, no env built).
+LIMIT_HEAVY_S = 60.0
+
+MM, DISC, STUDY, TRAIN = "make_measurement", "discrepancy", "discrepancy_study", "train_agent"
+EVAL, BENCH = "evaluate_episodes", "benchmark_detectors"
+OUT = ["--out", "{d}/x.npz"]
+
+CASES = [
+    # make_measurement: output paths, numbers, specs
+    (MM, ["--out", "{d}/run"], "extension '(none)' is not supported"),
+    (MM, ["--out", "{d}/run.txt"], "end the name in one of .npz, .mat, .csv"),
+    (MM, ["--out", "{d}"], "is a directory"),
+    (MM, ["--out", "{ro}/x.npz"], "cannot create files in"),
+    (MM, ["--out", "{file}/x.npz"], "is not a directory"),
+    (MM, ["--duration", "-1", *OUT], "--duration: -1: out of range"),
+    (MM, ["--duration", "nan", *OUT], "--duration: nan: not finite"),
+    (MM, ["--duration", "1e9", *OUT], "out of range"),
+    (MM, ["--seed", "-3", *OUT], "--seed: -3: out of range"),
+    (MM, ["--speed-rpm", "100", *OUT], "--speed-rpm: 100: out of range"),
+    (MM, ["--flow-m3h", "1e9", *OUT], "--flow-m3h"),
+    (MM, ["--amplitude-a", "inf", *OUT], "not finite"),
+    (MM, ["--fault", "wear:0.5@100", "--duration", "1", *OUT], "not inside the 1 s record"),
+    (MM, ["--fault", "rust:0.5", *OUT], "'rust'"),
+    (MM, ["--fault", "wear:2", *OUT], "(0, 1]"),
+    (MM, ["--fault", "wear", *OUT], "expected NAME:SEVERITY"),
+    (MM, ["--effect", "computation_delay:delay_s=1", *OUT], "'delay_s' = 1 s is outside its physical range"),
+    (MM, ["--effect", "housing_mode:f0_hz=-5", *OUT], "outside its physical range"),
+    (MM, ["--effect", "nope", *OUT], "unknown effect 'nope'"),
+    (MM, ["--test-signal", "square", *OUT], "unknown test signal"),
+    (MM, ["--test-signal", "sine:99999", *OUT], "fs/2"),
+    (MM, ["--truth-out", "{d}/x.npz", *OUT], "is the record file itself"),
+    (MM, ["--rig", "C", *OUT], "--rig: 'C': invalid choice"),
+    (MM, ["--bogus", *OUT], "unrecognized argument"),
+    (MM, [], "--out: (missing): required"),
+    # discrepancy
+    (DISC, ["--measured", "{d}/missing.npz", "--rig", "A", "--out", "{d}/o"], "no such file"),
+    (DISC, ["--measured", "{file}", "--rig", "A", "--out", "{d}/o"], "not a record format"),
+    (DISC, ["--measured", "{junk}", "--rig", "A", "--out", "{keep}"], "not part of a discrepancy output set"),
+    (DISC, ["--measured", "{junk}", "--rig", "A", "--out", "{file}"], "not a directory"),
+    (DISC, ["--measured", "{junk}", "--rig", "A", "--out", "{d}/o", "--nominal-without", "nope"],
+     "unknown effect 'nope'"),
+    (DISC, ["--measured", "{junk}", "--rig", "A", "--out", "{d}/o"], "--measured"),
+    (DISC, ["--measured", "{junk}", "--rig", "C", "--out", "{d}/o"], "invalid choice"),
+    # discrepancy_study: counts, resume
+    (STUDY, ["--draws", "-1", "--out", "{d}/s.jsonl"], "--draws: -1: out of range"),
+    (STUDY, ["--draws", "0", "--none", "0", "--pairs", "0", "--outside", "0", "--out", "{d}/s.jsonl"],
+     "no cases at all"),
+    (STUDY, ["--workers", "0", "--out", "{d}/s.jsonl"], "--workers: 0"),
+    (STUDY, ["--duration", "5", "--out", "{study}"], "--duration: 5.0: the resume file"),
+    (STUDY, ["--out", "{old_study}"], "has no study header"),
+    (STUDY, ["--out", "{d}"], "is a directory"),
+    # train_agent: counts, ranges, resume
+    (TRAIN, ["--algo", "ppo", "--timesteps", "-5", "--out", "{d}/t"], "--timesteps: -5: out of range"),
+    (TRAIN, ["--algo", "ppo", "--n-envs", "0", "--out", "{d}/t"], "--n-envs: 0"),
+    (TRAIN, ["--algo", "ppo", "--gamma", "2", "--out", "{d}/t"], "--gamma: 2: out of range"),
+    (TRAIN, ["--algo", "ppo", "--eval-episodes", "0", "--out", "{d}/t"], "--eval-episodes: 0"),
+    (TRAIN, ["--algo", "ppo", "--env-kwargs", "[1]", "--out", "{d}/t"], "not an object"),
+    (TRAIN, ["--algo", "ppo", "--out", "{file}"], "not a directory"),
+    (TRAIN, ["--algo", "ppo", "--out", "{ro}/t"], "cannot create files in"),
+    (TRAIN, ["--algo", "ppo", "--out", "{train}", "--resume"], "--seed: 0: the checkpoints"),
+    (TRAIN, ["--algo", "ppo", "--out", "{train}"], "holds checkpoints of an earlier run"),
+    (TRAIN, ["--algo", "sac", "--out", "{d}/t"], "--algo: 'sac': invalid choice"),
+    (TRAIN, ["--out", "{d}/t"], "--algo: (missing)"),
+    # evaluate_episodes / benchmark_detectors
+    (EVAL, ["--agent", "nope"], "neither a baseline nor an existing file"),
+    (EVAL, ["--agent", "{d}"], "not a regular file"),
+    (EVAL, ["--agent", "always_reference", "--episodes", "0"], "--episodes: 0"),
+    (EVAL, ["--agent", "always_reference", "--env-kwargs", "{"], "not valid JSON"),
+    (EVAL, ["--agent", "always_reference", "--out", "{file}"], "not a directory"),
+    (BENCH, ["--episodes", "0"], "--episodes: 0"),
+    (BENCH, ["--train-episodes", "-2"], "--train-episodes: -2"),
+    (BENCH, ["--agents", "{d}/missing.agent"], "no such file or directory"),
+    (BENCH, ["--address", "tcp://127.0.0.1:1"], "needs --executor dask"),
+    (BENCH, ["--out", "{file}"], "not a directory"),
+    # the rest of scripts/
+    ("reproduce_paper", ["--rig", "C"], "invalid choice"),
+    ("reproduce_paper", ["--plots", "{file}"], "not a directory"),
+    ("model_report", ["--plots", "{file}"], "not a directory"),
+    ("bench_env", ["--steps", "0"], "--steps: 0"),
+    ("bench_features", ["--repeats", "0"], "--repeats: 0"),
+    ("bench_sim", ["--model", "C"], "invalid choice"),
+    ("ab_env", ["--baseline", "{d}"], "no amb_env package there"),
+    ("calibrate_rotor", ["--rig", "C"], "invalid choice"),
+    ("tune_controller", ["--maxfev", "0"], "--maxfev: 0"),
+    ("mem_env", ["--num-envs", "0"], "--num-envs: 0"),
+]
+
+#: Refused after the heavy imports (the environment's EnvConfig checks them), before any roll-out.
+HEAVY_CASES = [
+    (EVAL, ["--agent", "always_reference", "--env-kwargs", '{"foo": 1}'], "unexpected keyword argument 'foo'"),
+]
+
+
+@pytest.fixture(scope="module")
+def places(tmp_path_factory):
+    """Paths the rows refer to: a plain file, a read-only dir, stale resume caches, ..."""
+    d = tmp_path_factory.mktemp("hostile")
+    (d / "file.txt").write_text("not a directory\n")
+    (d / "junk.npz").write_bytes(b"not a record")
+    (d / "keep").mkdir()
+    (d / "keep" / "my_notes.txt").write_text("precious")
+    (d / "ro").mkdir()
+    (d / "study.jsonl").write_text(json.dumps({"study_header": {"format": 1, "duration": 20.0}}) + "\n")
+    (d / "old_study.jsonl").write_text(json.dumps({"kind": "single", "index": 0, "seed": 1}) + "\n")
+    ckpt = d / "train" / "checkpoints"
+    ckpt.mkdir(parents=True)
+    (ckpt / "model_2048_steps.zip").write_bytes(b"PK")
+    opts = {"algo": "ppo", "rig": "A", "seed": 1, "n_envs": 16, "gamma": 0.0, "episode_blocks": None,
+            "env_kwargs": None}
+    (d / "train" / "train_options.json").write_text(json.dumps(opts))
+    names = {"d": d, "file": d / "file.txt", "junk": d / "junk.npz", "keep": d / "keep", "ro": d / "ro",
+             "study": d / "study.jsonl", "old_study": d / "old_study.jsonl", "train": d / "train"}
+    with read_only_dir(d / "ro"):
+        yield {k: str(v) for k, v in names.items()}
+
+
+def run_script(name: str, argv: list[str], *, preexec_fn=None, timeout: float = 300.0):
+    """Run ``scripts/<name>.py argv``; (completed process, wall time [s])."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    t0 = time.perf_counter()
+    run = subprocess.run([sys.executable, str(ROOT / "scripts" / f"{name}.py"), *argv], capture_output=True,
+                         text=True, cwd=ROOT, env=env, timeout=timeout, preexec_fn=preexec_fn)
+    return run, time.perf_counter() - t0
+
+
+def _fill(arg: str, places: dict) -> str:
+    """``arg`` with ``{name}`` replaced by the path ``places[name]`` (JSON braces kept)."""
+    for k, v in places.items():
+        arg = arg.replace("{" + k + "}", v)
+    return arg
+
+
+def _check_refused(script: str, argv: list[str], fragment: str, places: dict, limit: float) -> None:
+    run, wall = run_script(script, [_fill(a, places) for a in argv])
+    lines = [ln for ln in run.stderr.splitlines() if ln.strip()]
+    assert run.returncode == 2, (run.returncode, run.stderr[-2000:])
+    assert "Traceback" not in run.stderr + run.stdout
+    assert len(lines) == 1 and lines[0].startswith("error: "), run.stderr
+    assert fragment in lines[0], lines[0]
+    assert wall < limit, f"{script} took {wall:.1f} s to refuse {argv}"
+
+
+@pytest.mark.parametrize(("script", "argv", "fragment"), CASES, ids=[f"{c[0]}-{i}" for i, c in enumerate(CASES)])
+def test_bad_argument_is_refused_at_once(script, argv, fragment, places):
+    _check_refused(script, argv, fragment, places, LIMIT_S)
+
+
+@pytest.mark.parametrize(("script", "argv", "fragment"), HEAVY_CASES)
+def test_bad_env_kwargs_refused_before_any_rollout(script, argv, fragment, places):
+    _check_refused(script, argv, fragment, places, LIMIT_HEAVY_S)
+
+
+def test_every_script_is_covered():
+    covered = {c[0] for c in CASES}
+    scripts = {p.stem for p in (ROOT / "scripts").glob("*.py") if not p.stem.startswith("_")}
+    assert scripts <= covered, sorted(scripts - covered)
+
+
+def test_debug_shows_the_traceback(places):
+    run, _ = run_script(MM, ["--duration", "-1", "--out", f"{places['d']}/x.npz", "--debug"])
+    assert run.returncode != 0 and "Traceback" in run.stderr and "CliError" in run.stderr
+
+
+def test_script_constants_match_the_package():
+    sys.path.insert(0, str(ROOT))
+    from agents import BASELINES
+    from amb_env.model.variants import FLOW_GRID_REL
+    from amb_env.records.schema import EXTENSIONS
+    from scripts.evaluate_episodes import BASELINE_NAMES
+    from scripts.make_measurement import FLOW_REL_RANGE, RECORD_SUFFIXES
+
+    assert BASELINE_NAMES == BASELINES
+    assert RECORD_SUFFIXES == EXTENSIONS
+    assert FLOW_REL_RANGE == (min(FLOW_GRID_REL), max(FLOW_GRID_REL))
+
+
+# ---------------------------------------------------------------- data loss (issue 15, item 2)
+@pytest.fixture(scope="module")
+def good_record(tmp_path_factory):
+    """An existing good record ``run.NPZ`` (upper-case extension), made by the script."""
+    d = tmp_path_factory.mktemp("good")
+    run, _ = run_script(MM, ["--duration", "0.1", "--seed", "3", "--out", str(d / "run.NPZ")])
+    assert run.returncode == 0, run.stderr
+    return d / "run.NPZ"
+
+
+def test_upper_case_extension_is_written_under_its_name(good_record):
+    from amb_env.records import read_record
+
+    assert good_record.stat().st_size > 1000
+    assert read_record(good_record).n_samples == 1000
+    assert hidden_leftovers(good_record.parent) == []
+    assert sorted(p.name for p in good_record.parent.iterdir()) == ["run.NPZ", "run.truth.json"]
+
+
+def test_no_extension_leaves_an_existing_file_alone(tmp_path):
+    (tmp_path / "run").write_bytes(b"precious")
+    run, _ = run_script(MM, ["--duration", "0.1", "--out", str(tmp_path / "run")])
+    assert run.returncode == 2 and "extension" in run.stderr
+    assert (tmp_path / "run").read_bytes() == b"precious"
+
+
+def test_read_only_directory_keeps_the_good_record(tmp_path, good_record):
+    folder = tmp_path / "ro"
+    folder.mkdir()
+    target = folder / "run.NPZ"
+    target.write_bytes(good_record.read_bytes())
+    with read_only_dir(folder):
+        run, wall = run_script(MM, ["--duration", "0.1", "--out", str(target)])
+    assert run.returncode == 2 and "cannot create files in" in run.stderr and wall < LIMIT_S
+    assert target.read_bytes() == good_record.read_bytes()
+
+
+def test_full_disk_keeps_the_good_record(tmp_path, good_record):
+    target = tmp_path / "run.NPZ"
+    target.write_bytes(good_record.read_bytes())
+    run, _ = run_script(MM, ["--duration", "1.0", "--out", str(target)],
+                        preexec_fn=limit_file_size(len(good_record.read_bytes()) + 4096))
+    assert run.returncode == 1 and "File too large" in run.stderr and "Traceback" not in run.stderr
+    assert target.read_bytes() == good_record.read_bytes()
+    assert hidden_leftovers(tmp_path) == []
+
+
+# ---------------------------------------------------------------- resume caches (item 3)
+def _spec(i: int, seed: int):
+    from agents.episodes import EpisodeSpec
+
+    return EpisodeSpec(i, seed, {}, {"rig": "A"})
+
+
+def test_episode_cache_reuses_only_intact_matching_records(tmp_path, capsys):
+    from agents.episodes import save_record
+    from agents.sweep import _load_cached, _open_cache
+
+    specs = [_spec(0, 10), _spec(1, 11), _spec(2, 12)]
+    assert _open_cache(tmp_path, specs) is False  # new folder: manifest written
+    for s in specs:
+        save_record(tmp_path / f"{s.index:05d}.npz", {"index": np.int64(s.index), "seed": np.int64(s.seed),
+                                                       "state": np.zeros(3)})
+    (tmp_path / "00001.npz").write_bytes((tmp_path / "00001.npz").read_bytes()[:40])  # cut by a crash
+    assert _open_cache(tmp_path, specs) is True
+    assert _load_cached(tmp_path / "00000.npz", specs[0]) is not None
+    assert _load_cached(tmp_path / "00001.npz", specs[1]) is None
+    assert _load_cached(tmp_path / "00002.npz", _spec(2, 99)) is None  # another episode's record
+    err = capsys.readouterr().err
+    assert "00001.npz cannot be read" in err and "recomputing" in err
+    assert _open_cache(tmp_path, [_spec(0, 10)]) is False  # other inputs: stale records removed
+    assert not list(tmp_path.glob("*.npz"))
+
+
+def test_study_resume_refuses_other_duration_and_recomputes_damaged_rows(tmp_path, capsys):
+    sys.path.insert(0, str(ROOT))
+    from scripts._cli import CliError
+    from scripts.discrepancy_study import header, json_safe, load_rows
+
+    a = type("A", (), {"duration": 10.0})()
+    row = {"kind": "single", "index": 0, "seed": 5, "effects": ["gyroscopic"], "named": [],
+           "unexplained": True, "gap_reduction": 0.1, "seconds": 1.0}
+    path = tmp_path / "s.jsonl"
+    path.write_text(json.dumps(header(a)) + "\n" + json.dumps(row) + "\n" + '{"kind": "sin')
+    assert load_rows(path, header(a)) == [row]
+    assert "1 unreadable row(s)" in capsys.readouterr().err
+    with pytest.raises(CliError, match="--duration"):
+        load_rows(path, header(type("A", (), {"duration": 20.0})()))
+    from amb_env.discrepancy.study import summarise
+
+    s = json_safe(summarise([]))
+    json.dumps(s, allow_nan=False)
+    assert s["single_top1"] is None and s["null_reasons"]["single_top1"] == "no single cases"
