@@ -106,8 +106,11 @@ def test_convert_units_flag(tmp_path):
 
 
 def _partial_then_fail(target, *args, **kwargs):
-    with open(target, "wb") as fh:  # the writers get the temporary path
-        fh.write(b"partial garbage")
+    if hasattr(target, "write"):  # the writers get an open temporary file
+        target.write(b"partial garbage")
+    else:
+        with open(target, "wb") as fh:
+            fh.write(b"partial garbage")
     raise RuntimeError("disk full")
 
 

@@ -24,7 +24,6 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from amb_env.model.rotor import Disk, ShaftElement, free_free_bending_hz
 
@@ -114,6 +113,8 @@ def calibrate(rig: str) -> dict:
     def resid(p: np.ndarray) -> np.ndarray:
         els = elements_from(lay, *p)
         return np.log(free_free_bending_hz(els, lay.disks) / target)
+
+    from scipy.optimize import least_squares  # only for a re-calibration; keeps `rig()` light
 
     p0 = np.array([lay.d_journal * 0.8, lay.d_journal * 0.7, 1.0])
     sol = least_squares(resid, p0, bounds=([0.01, 0.01, 0.4], [0.2, 0.2, 2.5]), x_scale=[0.01, 0.01, 0.1])
