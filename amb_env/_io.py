@@ -93,6 +93,42 @@ def atomic_write(path: str | os.PathLike, write: Writer) -> Path:
     return path
 
 
+def atomic_write_many(writers: dict[str | os.PathLike, Writer]) -> list[Path]:
+    """Write several files that belong together: all data first, then all renames.
+
+    Every file is written to its temporary sibling and fsynced before the first rename,
+    so a failure while writing (full disk, an error in a writer) leaves every existing
+    file untouched: never a new record next to an old truth sidecar.
+
+    Parameters
+    ----------
+    writers : dict
+        Final path -> ``write(fh)`` as in :func:`atomic_write`.
+
+    Returns
+    -------
+    list of Path
+        The written paths, in the order given.
+    """
+    staged: list[tuple[Path, Path]] = []
+    try:
+        for path, write in writers.items():
+            path = Path(path)
+            tmp = path.with_name(f".{path.name}.{os.getpid()}.staged")
+            atomic_write(tmp, write)
+            staged.append((tmp, path))
+        for tmp, path in staged:
+            os.replace(tmp, path)
+    except BaseException:
+        for tmp, _ in staged:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp)
+        raise
+    for parent in {path.parent for _, path in staged}:
+        _fsync_dir(parent)
+    return [path for _, path in staged]
+
+
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     """Write ``text`` to ``path`` atomically (UTF-8)."""
     return atomic_write(path, lambda fh: fh.write(text.encode("utf-8")))

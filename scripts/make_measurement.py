@@ -131,7 +131,10 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit status."""
     args = parse_args(argv)
     events = validate(args)
-    from amb_env.records import truth_path_for, write_record, write_truth
+    from amb_env._io import atomic_write_many
+    from amb_env.records import truth_path_for
+    from amb_env.records.formats import record_writer
+    from amb_env.records.truth import truth_text
     from amb_env.sim.disturbances import DisturbanceConfig
     from amb_env.sim.rig_simulator import simulate_record
     from amb_env.sim.scenario import Scenario
@@ -149,8 +152,10 @@ def main(argv: list[str] | None = None) -> int:
         raise CliError("", "options", str(exc), "see --help") from None
     extra = dict(truth.extra, rig=args.rig, test_signal=args.test_signal, effects=effects)
     truth = type(truth)(truth.n_samples, truth.segments, extra)
-    out = write_record(args.out, record)
-    truth_out = write_truth(args.truth_out or truth_path_for(args.out), truth)
+    out, truth_out = args.out, args.truth_out or truth_path_for(args.out)
+    text = truth_text(truth).encode("utf-8")
+    # both files' data written before either is renamed: never a new record beside an old truth
+    atomic_write_many({out: record_writer(out, record), truth_out: lambda fh: fh.write(text)})
     print(f"wrote {out} ({record.n_samples} samples, {record.n_samples / record.fs:g} s, "
           f"rig {args.rig}, {record.speed_rpm:g} rpm) and truth {truth_out} "
           f"({len(truth.segments)} segments)", file=sys.stderr)

@@ -114,3 +114,49 @@ def test_feature_extractor_npz_keeps_the_name(tmp_path):
 
     _atomic_npz(tmp_path / "EX.NPZ", a=np.ones(2))
     assert [p.name for p in tmp_path.iterdir()] == ["EX.NPZ"]
+
+
+def test_atomic_write_many_renames_nothing_when_one_writer_fails(tmp_path):
+    from amb_env._io import atomic_write_many
+
+    atomic_write_many({tmp_path / "run.npz": lambda fh: fh.write(b"old record"),
+                       tmp_path / "run.truth.json": lambda fh: fh.write(b"old truth")})
+
+    def broken(fh):
+        raise OSError(28, "No space left on device")
+
+    with pytest.raises(OSError, match="No space"):
+        atomic_write_many({tmp_path / "run.npz": lambda fh: fh.write(b"new record"),
+                           tmp_path / "run.truth.json": broken})
+    assert (tmp_path / "run.npz").read_bytes() == b"old record"
+    assert (tmp_path / "run.truth.json").read_bytes() == b"old truth"
+    assert hidden_leftovers(tmp_path) == []
+
+
+def test_discrepancy_output_set_survives_a_failing_report(tmp_path, monkeypatch):
+    import amb_env.discrepancy.report as report
+    from amb_env.discrepancy.workflow import _write_set
+
+    out = tmp_path / "disc"
+    out.mkdir()
+    for name in ("augmented_model.json", "report.json", "report.md"):
+        (out / name).write_text(f"old {name}")
+
+    def fail(folder, result):
+        raise RuntimeError("plotting failed")
+
+    monkeypatch.setattr(report, "write_report", fail)
+    with pytest.raises(RuntimeError, match="plotting failed"):
+        _write_set(out, {}, "A", [], [{"name": "computation_delay", "parameters": {"delay_s": 5e-5}}], 2500.0)
+    assert {p.name: p.read_text() for p in out.iterdir()} == {
+        n: f"old {n}" for n in ("augmented_model.json", "report.json", "report.md")}
+    assert hidden_leftovers(tmp_path) == []
+
+
+def test_discrepancy_output_dir_with_foreign_files_is_refused(tmp_path):
+    from amb_env.discrepancy.report import check_output_dir
+
+    (tmp_path / "thesis.tex").write_text("precious")
+    with pytest.raises(ValueError, match="thesis.tex"):
+        check_output_dir(tmp_path)
+    check_output_dir(tmp_path / "new")  # absent: fine

@@ -6,13 +6,14 @@ import io
 import json
 import os
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 import scipy.io
 
-from amb_env._io import atomic_write, atomic_write_text
+from amb_env._io import atomic_write
 from amb_env.channels import N_AXES
 from amb_env.records.schema import (
     EXTENSIONS,
@@ -108,16 +109,24 @@ def write_record(path: str | os.PathLike, record: MeasurementRecord) -> Path:
     Path
         The written path.
     """
-    path = Path(path)
-    ext = _extension(path)
+    return atomic_write(path, record_writer(path, record))
+
+
+def record_writer(path: str | os.PathLike, record: MeasurementRecord) -> Callable[[BinaryIO], None]:
+    """``write(fh)`` of ``record`` in the format of ``path``'s extension (for :mod:`amb_env._io`).
+
+    The writer gets an open binary file, so the data lands under the exact name whatever
+    its case (``run.NPZ``): ``numpy.savez`` and ``scipy.io.savemat`` append an extension
+    only to a *name*.
+    """
+    ext = _extension(Path(path))
     if not isinstance(record, MeasurementRecord):
         raise TypeError(f"record must be a MeasurementRecord, got {type(record).__name__}")
     if ext == ".npz":
-        return atomic_write(path, lambda fh: np.savez(fh, **_npz_payload(record)))
+        return lambda fh: np.savez(fh, **_npz_payload(record))
     if ext == ".mat":
-        return atomic_write(path, lambda fh: scipy.io.savemat(fh, _mat_payload(record),
-                                                              oned_as="column"))
-    return atomic_write_text(path, _csv_text(record))
+        return lambda fh: scipy.io.savemat(fh, _mat_payload(record), oned_as="column")
+    return lambda fh: fh.write(_csv_text(record).encode("utf-8"))
 
 
 def _csv_header(src: str, lines: list[str]) -> tuple[dict[str, str], int]:

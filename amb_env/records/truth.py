@@ -119,12 +119,16 @@ def truth_path_for(record_path: str | os.PathLike) -> Path:
 
 
 
-def write_truth(path: str | os.PathLike, truth: RecordTruth) -> Path:
-    """Write the ground-truth sidecar (JSON) atomically; returns the path."""
-    path = Path(path)
+def truth_text(truth: RecordTruth) -> str:
+    """The ground-truth sidecar's JSON text (what :func:`write_truth` writes)."""
     doc = {"schema": TRUTH_SCHEMA, "n_samples": truth.n_samples,
            "segments": [asdict(s) for s in truth.segments], "extra": truth.extra}
-    return atomic_write_text(path, json.dumps(doc, indent=2, allow_nan=False) + "\n")
+    return json.dumps(doc, indent=2, allow_nan=False) + "\n"
+
+
+def write_truth(path: str | os.PathLike, truth: RecordTruth) -> Path:
+    """Write the ground-truth sidecar (JSON) atomically; returns the path."""
+    return atomic_write_text(Path(path), truth_text(truth))
 
 
 def read_truth(path: str | os.PathLike, n_samples: int | None = None) -> RecordTruth:
