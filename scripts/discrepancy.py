@@ -17,7 +17,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from scripts._cli import CliError, main_guard, parser, readable_file, writable_dir  # noqa: E402
+from scripts._cli import CliError, as_option, main_guard, parser, readable_file, writable_dir  # noqa: E402
 
 RECORD_SUFFIXES = (".npz", ".mat", ".csv")
 
@@ -51,6 +51,8 @@ def validate(a) -> tuple[list[str], object]:
         check_output_dir(a.out)
     except ValueError as exc:
         raise CliError("--out", a.out, str(exc).split(": ", 1)[-1]) from None
+    # the new set is built in a sibling of --out, then renamed: its parent must take files
+    as_option("--out", writable_dir, str(a.out.resolve().parent))
     try:
         rec = read_record(a.measured)
     except RecordError as exc:

@@ -127,7 +127,8 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     ap.add_argument("--seed", type=seed_int, default=0)
     ap.add_argument("--duration", type=finite_float(1.0, 600.0, unit="s"), default=20.0, help="record length [s]")
     ap.add_argument("--workers", type=positive_int, default=2)
-    ap.add_argument("--out", type=writable_file, default=Path("results/discrepancy_study.jsonl"))
+    ap.add_argument("--out", type=writable_file, default="results/discrepancy_study.jsonl",
+                    help="resume file (JSON lines)")
     ap.add_argument("--json", action="store_true", help="print the summary as JSON")
     a = ap.parse_args(argv)
     check(a.draws + a.none + a.pairs + a.outside >= 1, "--draws", a.draws,

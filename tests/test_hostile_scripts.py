@@ -66,6 +66,7 @@ CASES = [
      "unknown effect 'nope'"),
     (DISC, ["--measured", "{junk}", "--rig", "A", "--out", "{d}/o"], "--measured"),
     (DISC, ["--measured", "{junk}", "--rig", "C", "--out", "{d}/o"], "invalid choice"),
+    (DISC, ["--measured", "{junk}", "--rig", "A", "--out", "{ro}/sub"], "cannot create files in"),
     # discrepancy_study: counts, resume
     (STUDY, ["--draws", "-1", "--out", "{d}/s.jsonl"], "--draws: -1: out of range"),
     (STUDY, ["--draws", "0", "--none", "0", "--pairs", "0", "--outside", "0", "--out", "{d}/s.jsonl"],
@@ -124,7 +125,7 @@ def places(tmp_path_factory):
     (d / "junk.npz").write_bytes(b"not a record")
     (d / "keep").mkdir()
     (d / "keep" / "my_notes.txt").write_text("precious")
-    (d / "ro").mkdir()
+    (d / "ro" / "sub").mkdir(parents=True)  # writable, but in a read-only parent
     (d / "study.jsonl").write_text(json.dumps({"study_header": {"format": 1, "duration": 20.0}}) + "\n")
     (d / "old_study.jsonl").write_text(json.dumps({"kind": "single", "index": 0, "seed": 1}) + "\n")
     ckpt = d / "train" / "checkpoints"
