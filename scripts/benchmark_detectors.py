@@ -26,66 +26,52 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
 
-from scripts._cli import (  # noqa: E402
-    as_option,
-    check,
-    check_env_kwargs,
-    int_range,
-    json_object,
-    main_guard,
-    nonneg_int,
-    parser,
-    positive_int,
-    precheck,
-    readable_file,
-    seed_int,
-    writable_dir,
-)
+from scripts import _cli as cli  # noqa: E402
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    ap = parser(__doc__.split("\n\n")[0])
+    ap = cli.parser(__doc__.split("\n\n")[0])
     ap.add_argument("--rig", default="A", choices=("A", "B"))
-    ap.add_argument("--episodes", type=positive_int, default=40, help="evaluation episodes")
-    ap.add_argument("--seed", type=seed_int, default=0, help="episode-set seed (evaluation and training sets)")
-    ap.add_argument("--train-episodes", type=positive_int, default=60, help="training episodes for the baselines")
-    ap.add_argument("--supervised-train-episodes", type=positive_int, default=None,
+    ap.add_argument("--episodes", type=cli.positive_int, default=40, help="evaluation episodes")
+    ap.add_argument("--seed", type=cli.seed_int, default=0, help="episode-set seed (evaluation and training sets)")
+    ap.add_argument("--train-episodes", type=cli.positive_int, default=60, help="training episodes for the baselines")
+    ap.add_argument("--supervised-train-episodes", type=cli.positive_int, default=None,
                     help="training episodes of the supervised classifier (default 3 x --train-episodes)")
-    ap.add_argument("--episode-blocks", type=int_range(1, 100_000), default=None,
+    ap.add_argument("--episode-blocks", type=cli.int_range(1, 100_000), default=None,
                     help="blocks per episode (default 40)")
     ap.add_argument("--agents", nargs="*", default=[], help="saved agents (*.agent files or directories)")
     ap.add_argument("--executor", default="local", choices=("local", "dask"))
     ap.add_argument("--address", default=None, help="Dask scheduler, e.g. tcp://127.0.0.1:8786")
-    ap.add_argument("--workers", type=nonneg_int, default=2, help="worker processes (local pool or LocalCluster)")
-    ap.add_argument("--out", type=writable_dir, default=None,
+    ap.add_argument("--workers", type=cli.nonneg_int, default=2, help="worker processes (local pool or LocalCluster)")
+    ap.add_argument("--out", type=cli.writable_dir, default=None,
                     help="output directory (default results/benchmark_rig<R>)")
-    ap.add_argument("--env-kwargs", type=json_object, default=None,
+    ap.add_argument("--env-kwargs", type=cli.json_object, default=None,
                     help='extra gym.make kwargs as JSON, e.g. \'{"speed_range_rpm": [2500, 2500]}\'')
     ap.add_argument("--json", action="store_true", help="print only the JSON object on stdout")
     ap.add_argument("--no-progress", action="store_true")
     a = ap.parse_args(argv)
     for p in map(Path, a.agents):
-        check(p.exists(), "--agents", p, "no such file or directory", "check the path")
+        cli.check(p.exists(), "--agents", p, "no such file or directory", "cli.check the path")
         if p.is_file():
-            as_option("--agents", readable_file, str(p))
-    check(a.address is None or a.executor == "dask", "--address", a.address, "needs --executor dask",
+            cli.as_option("--agents", cli.readable_file, str(p))
+    cli.check(a.address is None or a.executor == "dask", "--address", a.address, "needs --executor dask",
           "add --executor dask or drop --address")
     if a.out is None:
-        a.out = as_option("--out", writable_dir, f"results/benchmark_rig{a.rig}")
+        a.out = cli.as_option("--out", cli.writable_dir, f"results/benchmark_rig{a.rig}")
     return a
 
 
 if __name__ == "__main__":
-    precheck(parse_args)
+    cli.precheck(parse_args)
 
 from agents.benchmark import env_kwargs_for, run_benchmark  # noqa: E402
 from agents.report import public, table_text, write_plots, write_tables  # noqa: E402
 
 
-@main_guard
+@cli.main_guard
 def main(argv: list[str] | None = None) -> int:
     a = parse_args(argv)
-    check_env_kwargs(env_kwargs_for(a.rig, a.episode_blocks, a.env_kwargs))
+    cli.check_env_kwargs(env_kwargs_for(a.rig, a.episode_blocks, a.env_kwargs))
     out = Path(a.out)
     res = run_benchmark(rig=a.rig, episodes=a.episodes, seed=a.seed, train_episodes=a.train_episodes,
                         agents=a.agents, out_dir=out, executor=a.executor, workers=a.workers,

@@ -22,21 +22,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
 
-from scripts._cli import (  # noqa: E402
-    as_option,
-    check,
-    check_env_kwargs,
-    int_range,
-    json_object,
-    main_guard,
-    nonneg_int,
-    parser,
-    positive_int,
-    precheck,
-    readable_file,
-    seed_int,
-    writable_dir,
-)
+from scripts import _cli as cli  # noqa: E402
 
 #: Baselines (agents.BASELINES, listed here to check --agent before the heavy imports).
 BASELINE_NAMES = ("always_reference", "minimum_residual", "nearest_mean", "ci_multi_model",
@@ -44,32 +30,32 @@ BASELINE_NAMES = ("always_reference", "minimum_residual", "nearest_mean", "ci_mu
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    ap = parser(__doc__.split("\n\n")[0])
+    ap = cli.parser(__doc__.split("\n\n")[0])
     ap.add_argument("--agent", required=True, help=f"a baseline {BASELINE_NAMES} or a saved *.agent file")
-    ap.add_argument("--episodes", type=positive_int, default=40)
-    ap.add_argument("--seed", type=seed_int, default=0)
+    ap.add_argument("--episodes", type=cli.positive_int, default=40)
+    ap.add_argument("--seed", type=cli.seed_int, default=0)
     ap.add_argument("--rig", default="A", choices=("A", "B"))
-    ap.add_argument("--train-episodes", type=positive_int, default=60)
-    ap.add_argument("--episode-blocks", type=int_range(1, 100_000), default=None)
+    ap.add_argument("--train-episodes", type=cli.positive_int, default=60)
+    ap.add_argument("--episode-blocks", type=cli.int_range(1, 100_000), default=None)
     ap.add_argument("--executor", default="local", choices=("local", "dask"))
     ap.add_argument("--address", default=None)
-    ap.add_argument("--workers", type=nonneg_int, default=2)
-    ap.add_argument("--out", type=writable_dir, default=None, help="episode cache directory (resume); default none")
-    ap.add_argument("--env-kwargs", type=json_object, default=None,
+    ap.add_argument("--workers", type=cli.nonneg_int, default=2)
+    ap.add_argument("--out", type=cli.writable_dir, default=None, help="episode cache directory (resume); default none")
+    ap.add_argument("--env-kwargs", type=cli.json_object, default=None,
                     help='extra gym.make kwargs as JSON, e.g. \'{"speed_range_rpm": [2500, 2500]}\'')
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     if a.agent not in BASELINE_NAMES:
-        check(Path(a.agent).exists(), "--agent", a.agent, "neither a baseline nor an existing file",
+        cli.check(Path(a.agent).exists(), "--agent", a.agent, "neither a baseline nor an existing file",
               f"give one of {', '.join(BASELINE_NAMES)} or a saved *.agent file")
-        as_option("--agent", readable_file, a.agent)
-    check(a.address is None or a.executor == "dask", "--address", a.address, "needs --executor dask",
+        cli.as_option("--agent", cli.readable_file, a.agent)
+    cli.check(a.address is None or a.executor == "dask", "--address", a.address, "needs --executor dask",
           "add --executor dask or drop --address")
     return a
 
 
 if __name__ == "__main__":
-    precheck(parse_args)
+    cli.precheck(parse_args)
 
 from agents import BASELINES, load_agent  # noqa: E402
 from agents.benchmark import env_kwargs_for, fitted_baselines, records, score  # noqa: E402
@@ -77,11 +63,11 @@ from agents.episodes import get_env  # noqa: E402
 from agents.report import public, table_text  # noqa: E402
 
 
-@main_guard
+@cli.main_guard
 def main(argv: list[str] | None = None) -> int:
     a = parse_args(argv)
     env_kw = env_kwargs_for(a.rig, a.episode_blocks, a.env_kwargs)
-    check_env_kwargs(env_kw)
+    cli.check_env_kwargs(env_kw)
     sweep = {"out_dir": a.out, "executor": a.executor, "workers": a.workers, "address": a.address,
              "progress": True}
     if a.agent in BASELINES:

@@ -30,19 +30,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
 
-from scripts._cli import (  # noqa: E402
-    CliError,
-    check_env_kwargs,
-    finite_float,
-    int_range,
-    json_object,
-    main_guard,
-    nonneg_int,
-    parser,
-    positive_int,
-    seed_int,
-    writable_dir,
-)
+from scripts import _cli as cli  # noqa: E402
 
 #: Options that change the trained model; recorded in ``train_options.json`` and compared on ``--resume``.
 RESULT_OPTIONS = ("algo", "rig", "seed", "n_envs", "gamma", "episode_blocks", "env_kwargs")
@@ -106,25 +94,25 @@ def _callbacks():
 
 
 def parse_args(argv: list[str]) -> argparse.Namespace:
-    ap = parser(__doc__.split("\n\n")[0])
+    ap = cli.parser(__doc__.split("\n\n")[0])
     ap.add_argument("--algo", required=True, choices=("ppo", "a2c", "dqn"))
     ap.add_argument("--rig", default="A", choices=("A", "B"))
-    ap.add_argument("--timesteps", type=positive_int, default=200_000)
-    ap.add_argument("--seed", type=seed_int, default=0)
-    ap.add_argument("--n-envs", type=int_range(1, 1024), default=16)
-    ap.add_argument("--out", required=True, type=writable_dir)
+    ap.add_argument("--timesteps", type=cli.positive_int, default=200_000)
+    ap.add_argument("--seed", type=cli.seed_int, default=0)
+    ap.add_argument("--n-envs", type=cli.int_range(1, 1024), default=16)
+    ap.add_argument("--out", required=True, type=cli.writable_dir)
     ap.add_argument("--tensorboard", action="store_true")
     ap.add_argument("--resume", action="store_true")
-    ap.add_argument("--gamma", type=finite_float(0.0, 1.0), default=0.0)
-    ap.add_argument("--episode-blocks", type=positive_int, default=None)
-    ap.add_argument("--env-kwargs", type=json_object, default=None, help="extra gym.make kwargs as JSON")
-    ap.add_argument("--checkpoint-every", type=positive_int, default=50_000)
-    ap.add_argument("--eval-episodes", type=positive_int, default=40)
-    ap.add_argument("--eval-seed", type=seed_int, default=0)
-    ap.add_argument("--workers", type=nonneg_int, default=2)
-    ap.add_argument("--time-budget-min", type=finite_float(0.0, unit="min"), default=0.0,
+    ap.add_argument("--gamma", type=cli.finite_float(0.0, 1.0), default=0.0)
+    ap.add_argument("--episode-blocks", type=cli.positive_int, default=None)
+    ap.add_argument("--env-kwargs", type=cli.json_object, default=None, help="extra gym.make kwargs as JSON")
+    ap.add_argument("--checkpoint-every", type=cli.positive_int, default=50_000)
+    ap.add_argument("--eval-episodes", type=cli.positive_int, default=40)
+    ap.add_argument("--eval-seed", type=cli.seed_int, default=0)
+    ap.add_argument("--workers", type=cli.nonneg_int, default=2)
+    ap.add_argument("--time-budget-min", type=cli.finite_float(0.0, unit="min"), default=0.0,
                     help="stop training after this wall time (0: no limit)")
-    ap.add_argument("--torch-threads", type=int_range(1, 256), default=1)
+    ap.add_argument("--torch-threads", type=cli.int_range(1, 256), default=1)
     return ap.parse_args(argv)
 
 
@@ -151,7 +139,7 @@ def _intact(path: Path) -> bool:
 def check_resume(a: argparse.Namespace) -> list[Path]:
     """Checkpoints a ``--resume`` may continue from (intact ones, newest first).
 
-    Refuses (:class:`CliError`) checkpoints of a run with other :data:`RESULT_OPTIONS`
+    Refuses (:class:`scripts._cli.CliError`) checkpoints of a run with other :data:`RESULT_OPTIONS`
     or without a record of its options; a damaged checkpoint is skipped with a warning.
     Without ``--resume`` an ``--out`` holding checkpoints is refused (they would mix).
     """
@@ -159,16 +147,16 @@ def check_resume(a: argparse.Namespace) -> list[Path]:
     if not found:
         return []
     if not a.resume:
-        raise CliError("--out", a.out, f"holds checkpoints of an earlier run ({found[0].name})",
+        raise cli.CliError("--out", a.out, f"holds checkpoints of an earlier run ({found[0].name})",
                        "give --resume to continue it, or a new --out")
     try:
         saved = json.loads((a.out / MANIFEST).read_text())
     except (OSError, ValueError):
-        raise CliError("--resume", a.out, f"no readable {MANIFEST} records the options of its checkpoints",
+        raise cli.CliError("--resume", a.out, f"no readable {MANIFEST} records the options of its checkpoints",
                        "start a new --out (without --resume)") from None
     for k, v in options(a).items():
         if saved.get(k) != v:
-            raise CliError(f"--{k.replace('_', '-')}", v, f"the checkpoints in {a.out} were trained with "
+            raise cli.CliError(f"--{k.replace('_', '-')}", v, f"the checkpoints in {a.out} were trained with "
                            f"{saved.get(k)!r}", "give the same value to resume, or a new --out")
     intact = [p for p in found if _intact(p)]
     for p in sorted(set(found) - set(intact)):
@@ -213,7 +201,7 @@ def evaluate(a: argparse.Namespace, agent, env_kw: dict) -> dict:
     return public({"detectors": score({agent.name: agent, "always_reference": floor}, batch, space)})
 
 
-@main_guard
+@cli.main_guard
 def main(argv: list[str] | None = None) -> int:
     a = parse_args(argv)
     ckpts = check_resume(a)
@@ -229,7 +217,7 @@ def main(argv: list[str] | None = None) -> int:
     atomic_write_text(out / MANIFEST, json.dumps(options(a), indent=1) + "\n")
     torch.set_num_threads(a.torch_threads)
     env_kw = env_kwargs_for(a.rig, a.episode_blocks, a.env_kwargs)
-    check_env_kwargs(env_kw)
+    cli.check_env_kwargs(env_kw)
     venv = make_native_vec_env(env_kw, a.n_envs, train_seed(a.seed, 0))
     model = make_model(a, venv, out, ckpts)
     remaining = max(a.timesteps - model.num_timesteps, 0)
