@@ -51,6 +51,8 @@ class _Parser(argparse.ArgumentParser):
             v = re.match(r"invalid \S+ value: (.*)", rest)
             if v:
                 raise CliError(opt, v.group(1), "not a valid value", "see --help")
+            if rest.startswith("expected"):
+                raise CliError(opt, "(no value)", rest, f"give {opt} VALUE (see --help)")
             raise CliError(opt, "", rest)  # a type= check: "VALUE: problem; fix"
         m = re.match(r"the following arguments are required: (.*)", message)
         if m:

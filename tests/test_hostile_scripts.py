@@ -57,6 +57,7 @@ CASES = [
     (MM, ["--rig", "C", *OUT], "--rig: 'C': invalid choice"),
     (MM, ["--bogus", *OUT], "unrecognized argument"),
     (MM, [], "--out: (missing): required"),
+    (MM, ["--out"], "--out: (no value): expected one argument"),
     # discrepancy
     (DISC, ["--measured", "{d}/missing.npz", "--rig", "A", "--out", "{d}/o"], "no such file"),
     (DISC, ["--measured", "{file}", "--rig", "A", "--out", "{d}/o"], "not a record format"),
@@ -293,3 +294,20 @@ def test_study_resume_refuses_other_duration_and_recomputes_damaged_rows(tmp_pat
     s = json_safe(summarise([]))
     json.dumps(s, allow_nan=False)
     assert s["single_top1"] is None and s["null_reasons"]["single_top1"] == "no single cases"
+
+
+def test_train_resume_skips_damaged_checkpoints(tmp_path, capsys):
+    sys.path.insert(0, str(ROOT))
+    from scripts.train_agent import MANIFEST, check_resume, options, parse_args
+
+    a = parse_args(["--algo", "ppo", "--out", str(tmp_path), "--resume"])
+    ckpt = tmp_path / "checkpoints"
+    ckpt.mkdir()
+    (ckpt / "model_4096_steps.zip").write_bytes(b"PK\x03\x04 cut short")
+    import zipfile
+
+    with zipfile.ZipFile(ckpt / "model_2048_steps.zip", "w") as z:
+        z.writestr("data", "{}")
+    (tmp_path / MANIFEST).write_text(json.dumps(options(a)))
+    assert check_resume(a) == [ckpt / "model_2048_steps.zip"]  # newest intact one first
+    assert "model_4096_steps.zip is damaged; skipped" in capsys.readouterr().err
