@@ -27,7 +27,6 @@ from functools import cached_property
 from typing import Literal, Protocol, runtime_checkable
 
 import numpy as np
-from scipy.signal import max_len_seq
 
 from amb_env.channels import N_AXES
 
@@ -337,6 +336,8 @@ class Prbs(_Periodic):
     @cached_property
     def _period(self) -> np.ndarray:
         length = 2**self.nbits - 1
+        from scipy.signal import max_len_seq  # scipy.signal is slow to import; only PRBS needs it
+
         seq = 2.0 * max_len_seq(self.nbits)[0].astype(float) - 1.0
         shifts = np.random.default_rng(self.seed).choice(length, N_AXES, replace=False)
         cols = np.stack([np.roll(seq, -int(s)) for s in shifts], axis=1)
