@@ -19,6 +19,7 @@ from functools import lru_cache
 from pathlib import Path
 
 from agents.episodes import EpisodeSpec, load_record, rollout, save_record
+from amb_env._io import atomic_write_text, cache_key
 
 
 def _single_thread_env() -> None:
@@ -61,7 +62,7 @@ def _description(specs: list[EpisodeSpec]) -> str:
 
 def set_tag(specs: list[EpisodeSpec]) -> str:
     """Short hash identifying an episode set (seeds, options, env kwargs, env code)."""
-    return hashlib.sha1(_description(specs).encode()).hexdigest()[:12]
+    return cache_key("episodes", _description(specs), length=12)
 
 
 MANIFEST = "manifest.json"
@@ -78,8 +79,6 @@ def _open_cache(folder: Path, specs: list[EpisodeSpec]) -> bool:
     for exactly the inputs it was made from (a tag collision or a hand-copied folder
     is recomputed, never mixed in).
     """
-    from amb_env._io import atomic_write_text
-
     desc = _description(specs)
     path = folder / MANIFEST
     if path.exists():

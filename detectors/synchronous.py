@@ -1,11 +1,11 @@
 """Multi-model bank and transfer factors on synchronously averaged blocks.
 
 For a test signal periodic in the block (``N`` samples), the bank models' outputs are
-periodic too, and can be computed once, in the frequency domain, per test signal
-(DESIGN.md section 5). :class:`SynchronousBank` keeps, per run, the last ``n_avg``
-displacement blocks; their average contains the test response coherently while
-unbalance, hydraulic forces and noise, which are not synchronous with the test signal,
-average down. On it, for every bank model ``i`` and axis ``a``:
+periodic too, and can be computed once, in the frequency domain, per test signal.
+:class:`SynchronousBank` keeps, per run, the last ``n_avg`` displacement blocks; their
+average contains the test response coherently while unbalance, hydraulic forces and
+noise, which are not synchronous with the test signal, average down. On it, for every
+bank model ``i`` and axis ``a``:
 
 * the std of the balanced residual ``W (y - yhat_i)``: ``W`` acts as a circular
   convolution over the block (exact for the periodic test response), so by Parseval
@@ -273,7 +273,7 @@ class SynchronousBank:
 
     def _transforms(self, y_block: FloatArray) -> tuple[np.ndarray, np.ndarray]:
         """One block per run: spectrum on the excited bins (scipy's rfft: numpy's values,
-        ~15 % faster on (runs, 500, 4)) and the Goertzel spectrum."""
+        faster, ``docs/benchmarks.md``) and the Goertzel spectrum."""
         return scipy.fft.rfft(y_block, axis=1)[:, self.bins], self.goertzel.spectrum(y_block)
 
     def _rows(self, runs: np.ndarray) -> tuple[bool, slice | np.ndarray]:
