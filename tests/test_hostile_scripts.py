@@ -220,6 +220,17 @@ def test_upper_case_extension_is_written_under_its_name(good_record):
     assert sorted(p.name for p in good_record.parent.iterdir()) == ["run.NPZ", "run.truth.json"]
 
 
+def test_upper_case_extension_over_an_existing_good_record(tmp_path, good_record):
+    from amb_env.records import read_record
+
+    target = tmp_path / "run.NPZ"
+    target.write_bytes(good_record.read_bytes())
+    run, _ = run_script(MM, ["--duration", "0.2", "--seed", "4", "--out", str(target)])
+    assert run.returncode == 0, run.stderr
+    assert read_record(target).n_samples == 2000  # the new record, under the same name
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.NPZ", "run.truth.json"]
+
+
 def test_no_extension_leaves_an_existing_file_alone(tmp_path):
     (tmp_path / "run").write_bytes(b"precious")
     run, _ = run_script(MM, ["--duration", "0.1", "--out", str(tmp_path / "run")])
