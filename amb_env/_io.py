@@ -19,7 +19,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import BinaryIO
 
-Writer = Callable[[BinaryIO], None]
+Writer = Callable[[BinaryIO], object]  # the return value (e.g. bytes written) is ignored
 
 
 def _umask() -> int:

@@ -23,6 +23,7 @@ import sys
 import tempfile
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
+from typing import Any, Protocol
 
 EXIT_USAGE = 2
 EXIT_FAILURE = 1
@@ -71,7 +72,13 @@ def parser(description: str | None, **kwargs: object) -> argparse.ArgumentParser
     return p
 
 
-def main_guard(main: Callable[[list[str]], int | None]) -> Callable[[list[str] | None], int]:
+class ScriptMain(Protocol):
+    """A script's ``main``: ``main()`` reads ``sys.argv``, ``main(argv)`` a given list."""
+
+    def __call__(self, argv: list[str] | None = None) -> int: ...
+
+
+def main_guard(main: Callable[[list[str]], int | None]) -> ScriptMain:
     """Wrap ``main(argv)``: :class:`CliError` -> exit 2, other errors -> exit 1, one line each.
 
     With ``--debug`` in ``argv`` every error propagates with its traceback.
@@ -191,8 +198,8 @@ def writable_file(text: str, suffixes: Sequence[str] | None = None) -> Path:
 def file_with(suffixes: Sequence[str]) -> Callable[[str], Path]:
     """``type=`` for :func:`writable_file` with the allowed ``suffixes``."""
     check = functools.partial(writable_file, suffixes=tuple(suffixes))
-    check.__name__ = "file"  # type: ignore[attr-defined]
-    return check  # type: ignore[return-value]
+    check.__name__ = "file"  # type: ignore[attr-defined]  # argparse names the type in errors
+    return check
 
 
 def writable_dir(text: str) -> Path:
@@ -287,7 +294,7 @@ def check_env_kwargs(env_kw: dict, option: str = "--env-kwargs") -> None:
     """Check environment kwargs with :class:`amb_env.envs.config.EnvConfig` (no env is built)."""
     from amb_env.envs.config import EnvConfig
 
-    kw = {k: tuple(v) if isinstance(v, list) else v for k, v in env_kw.items() if k != "render_mode"}
+    kw: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in env_kw.items() if k != "render_mode"}
     try:
         EnvConfig(**kw)
     except TypeError as exc:

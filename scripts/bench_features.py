@@ -25,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a check
 from scripts._cli import int_range, main_guard, parser, precheck  # noqa: E402
 
 
-def parse_args(argv: list[str]) -> argparse.Namespace:
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     """Command-line options (checked before the heavy imports below)."""
     p = parser(__doc__.splitlines()[0])
     p.add_argument("--json", action="store_true", help="only the JSON object on stdout")

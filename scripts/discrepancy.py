@@ -11,18 +11,23 @@ intact. ``--out`` must be new, empty or hold only a previous set.
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from scripts._cli import CliError, as_option, main_guard, parser, readable_file, writable_dir  # noqa: E402
 
+if TYPE_CHECKING:
+    from amb_env.records import MeasurementRecord
+
 RECORD_SUFFIXES = (".npz", ".mat", ".csv")
 
 
-def parse_args(argv: list[str]):
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap = parser(__doc__.splitlines()[0])
     ap.add_argument("--measured", required=True, type=readable_file, help="record (.npz, .mat, .csv)")
     ap.add_argument("--rig", required=True, choices=("A", "B"))
@@ -32,7 +37,7 @@ def parse_args(argv: list[str]):
     return ap.parse_args(argv)
 
 
-def validate(a) -> tuple[list[str], object]:
+def validate(a) -> tuple[list[str], MeasurementRecord]:
     """Check every option; returns the effect names and the record (read, not yet analysed)."""
     if a.measured.suffix.lower() not in RECORD_SUFFIXES:
         raise CliError("--measured", a.measured, f"extension {a.measured.suffix or '(none)'!r} is not a "

@@ -118,7 +118,7 @@ def _init_worker() -> None:
         pass
 
 
-def parse_args(argv: list[str]) -> argparse.Namespace:
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap = parser(__doc__.splitlines()[0])
     ap.add_argument("--draws", type=nonneg_int, default=42, help="single-effect draws")
     ap.add_argument("--none", type=nonneg_int, default=10, help="draws without a hidden effect")

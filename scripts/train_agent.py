@@ -27,6 +27,7 @@ import sys
 import time
 import zipfile
 from pathlib import Path
+from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
 
@@ -49,7 +50,7 @@ def _callbacks():
         def __init__(self, total: int) -> None:
             super().__init__()
             self.total = total
-            self.bar = None
+            self.bar: Any = None  # tqdm, from the start of training
 
         def _on_training_start(self) -> None:
             from tqdm import tqdm
@@ -93,7 +94,7 @@ def _callbacks():
     return TqdmCallback, TimeBudgetCallback, AtomicCheckpoint
 
 
-def parse_args(argv: list[str]) -> argparse.Namespace:
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap = cli.parser(__doc__.split("\n\n")[0])
     ap.add_argument("--algo", required=True, choices=("ppo", "a2c", "dqn"))
     ap.add_argument("--rig", default="A", choices=("A", "B"))

@@ -112,7 +112,7 @@ def write_record(path: str | os.PathLike, record: MeasurementRecord) -> Path:
     return atomic_write(path, record_writer(path, record))
 
 
-def record_writer(path: str | os.PathLike, record: MeasurementRecord) -> Callable[[BinaryIO], None]:
+def record_writer(path: str | os.PathLike, record: MeasurementRecord) -> Callable[[BinaryIO], object]:
     """``write(fh)`` of ``record`` in the format of ``path``'s extension (for :mod:`amb_env._io`).
 
     The writer gets an open binary file, so the data lands under the exact name whatever
