@@ -14,6 +14,7 @@ from amb_env.sim.simulator import BlockSimulator
 from amb_env.testing import modal_from_physical, random_modal_model, simulate_dlsim, simulate_reference
 
 N_IN, N_OUT = 10, 8
+pytestmark = pytest.mark.numerics  # compares computation paths: tools/test.sh reruns it on a 2nd BLAS kernel
 
 
 def _rel(a: np.ndarray, b: np.ndarray) -> float:
@@ -94,6 +95,8 @@ def test_batch_invariance_bitwise(model: DiscreteModalModel) -> None:
     for i in (0, 17, 63):
         alone = BlockSimulator([model], n_runs=1)
         for y_b in y_batch:
+            # bitwise: one BLAS product per run with the same shapes in both (the design,
+            # see BlockSimulator._advance_runs), so the same computation path; the vector env relies on it
             assert np.array_equal(alone.step(u[i : i + 1])[0], y_b[i])
 
 
@@ -139,14 +142,28 @@ def test_switch_keeps_physical_state(variants: list[DiscreteModalModel]) -> None
 def test_switch_to_truncated_variant_keeps_its_subspace(
     variants: list[DiscreteModalModel],
 ) -> None:
-    """Truncated variant 3 shares modes with 0: switching 3 -> 0 -> 3 is exact."""
+    """Truncated variant 3 keeps 8 of the modes of 0: after 3 -> 0 -> 3 the state is the one
+    of staying in 3 all along (the kept subspace is invariant under 0), and every output
+    is the oracle's on the variant sequence 3, 0, 3 with the physical-space map at each switch."""
+    m0, m3 = variants[0], variants[3]
+    u1, u2 = _u(np.random.default_rng(8), 2, 400), _u(np.random.default_rng(9), 2, 10)
     sim = BlockSimulator(variants, n_runs=2, model_index=3)
-    sim.step(_u(np.random.default_rng(8), 2, 400))
-    xi = sim.state
-    _run_with_switch(sim, _u(np.random.default_rng(9), 2, 10), 5, 0)
+    y1 = sim.step(u1)
+    y2 = _run_with_switch(sim, u2, 5, 0)
     sim.set_model([0, 1], 3)
     assert sim.model_index.tolist() == [3, 3]
-    assert sim.state.shape == xi.shape
+    assert sim.state.shape == (2, m0.lam.size) and np.all(sim.state[:, m3.lam.size :] == 0)
+    for r in range(2):
+        y_ref1, xi = simulate_reference(m3, u1[r])
+        y_ref2, xi = simulate_reference(m3, u2[r, :5], xi)
+        y_ref3, xi = simulate_reference(m0, u2[r, 5:], m0.Wm @ (m3.Vm @ xi).real)
+        xi_back = m3.Wm @ (m0.Vm @ xi).real
+        # 1e-12: as the other oracle checks; measured 1.3e-15 (Haswell), 1.8e-15 (Sandybridge)
+        assert _rel(y1[r], y_ref1) < 1e-12
+        assert _rel(y2[r], np.vstack([y_ref2, y_ref3])) < 1e-12
+        assert _rel(sim.state[r, : m3.lam.size], xi_back) < 1e-12
+        _, xi_stay = simulate_reference(m3, np.vstack([u1[r], u2[r]]))
+        assert _rel(sim.state[r, : m3.lam.size], xi_stay) < 1e-12  # the subspace is kept exactly
 
 
 def test_switch_within_block_equals_split_blocks(variants: list[DiscreteModalModel]) -> None:
@@ -161,9 +178,13 @@ def test_switch_within_block_equals_split_blocks(variants: list[DiscreteModalMod
     y_b += [b.step(u[:, 137:]), b.step(u[:, :137])]
     b.set_model([3], 1)
     y_b.append(b.step(u[:, 137:]))
-    np.testing.assert_allclose(y_a, np.concatenate(y_b, axis=1), rtol=0, atol=1e-12)
+    y_b = np.concatenate(y_b, axis=1)
+    # The in-block switch re-simulates from the captured state in shorter BLAS products than
+    # the split blocks: reordered float64 sums over 2 x 12 modal states + 10 inputs. Measured
+    # (max diff / max value): y 2.8e-16, state 3.4e-17 on Haswell, 0 on Sandybridge.
+    np.testing.assert_allclose(y_a, y_b, rtol=0, atol=1e-13 * np.abs(y_b).max())
     assert a.model_index.tolist() == [0, 2, 2, 1]
-    np.testing.assert_array_equal(a.state, b.state)
+    np.testing.assert_allclose(a.state, b.state, rtol=0, atol=1e-14 * np.abs(b.state).max())
 
 
 def test_reset_state_and_determinism(model: DiscreteModalModel) -> None:
@@ -182,9 +203,9 @@ def test_reset_state_and_determinism(model: DiscreteModalModel) -> None:
     y_next = sim.step(u)
     sim.state = saved * 0 + sim.state  # setter round trip
     sim.reset()
-    assert np.array_equal(sim.step(u), y0)
+    assert np.array_equal(sim.step(u), y0)  # bitwise: the same path from the same state, run twice
     sim.reset(runs=[1], state=np.zeros((1, sim.n_modes)))
-    assert np.array_equal(BlockSimulator([model], n_runs=3).step(u)[1], y0[1])
+    assert np.array_equal(BlockSimulator([model], n_runs=3).step(u)[1], y0[1])  # bitwise: ditto
     assert y_next.shape == (3, 500, N_OUT)
 
 
