@@ -19,6 +19,7 @@ from detectors.synthetic import fault_family
 
 FS, N = 10_000.0, 500
 F_DENSE = np.linspace(5.0, 2000.0, 800)
+pytestmark = pytest.mark.numerics  # compares computation paths: tools/test.sh reruns it on a 2nd BLAS kernel
 
 
 @pytest.fixture(scope="module")

@@ -20,6 +20,7 @@ from detectors.synthetic import fault_family
 
 FS = 10_000.0
 N = 500
+pytestmark = pytest.mark.numerics  # compares computation paths: tools/test.sh reruns it on a 2nd BLAS kernel
 
 
 @pytest.fixture(scope="module")

@@ -16,6 +16,7 @@ from detectors.synchronous import (
 
 FS, N = 10_000.0, 500
 TONES = np.arange(20.0, 1001.0, 20.0)
+pytestmark = pytest.mark.numerics  # compares computation paths: tools/test.sh reruns it on a 2nd BLAS kernel
 
 
 class _Flat:

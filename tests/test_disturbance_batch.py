@@ -7,6 +7,8 @@ from amb_env.model.rigs import OperatingPoint, rig
 from amb_env.sim.disturbance_batch import DisturbanceBatch
 from amb_env.sim.disturbances import DisturbanceConfig, DisturbanceGenerator
 
+pytestmark = pytest.mark.numerics  # compares computation paths: tools/test.sh reruns it on a 2nd BLAS kernel
+
 
 def _gen(speed, seed, cfg=None):
     return DisturbanceGenerator(rig("A"), OperatingPoint(speed, 18.0), cfg or DisturbanceConfig(), seed)
@@ -23,6 +25,8 @@ def test_rows_equal_their_generators_at_their_own_positions():
     for n, rows in ((500, [0, 1, 2]), (500, [2, 0]), (300, [1]), (500, [0, 1, 2])):
         out = batch.generate_into(np.empty((len(rows), n, 6)), np.array(rows))
         for j, r in enumerate(rows):
+            # bitwise: both kernels inline one body (disturbances.run_into): the same IEEE
+            # operations in the same order, no BLAS, numba without fastmath (no reordering, no FMA)
             assert np.array_equal(out[j], refs[r].generate(n))
     assert list(batch.position[:3]) == [g.position for g in refs]
     assert [g.position for g in gens] == [0, 700, 0]  # the loaded generators did not move

@@ -101,6 +101,7 @@ def test_rewards_follow_cost_matrix(env_a):
     assert r_ok == 0.0 and r_fa == -1.0
 
 
+@pytest.mark.numerics  # bitwise batched vs single: rerun on a 2nd BLAS kernel by tools/test.sh
 def test_native_vector_env_matches_single_envs_and_sb3_vec_envs():
     from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -119,9 +120,12 @@ def test_native_vector_env_matches_single_envs_and_sb3_vec_envs():
     for k in range(steps):
         o, *_ = dummy.step(np.full(n, k % 4))
         sb3_mm.append(o["multi_model"].copy())
+    # bitwise: a run's simulation and features do not depend on the batch (one BLAS product per
+    # run with the same shapes, BlockSimulator._advance_runs): the same computation path
     np.testing.assert_array_equal(np.array(vec_mm), np.array(sb3_mm))
 
 
+@pytest.mark.numerics  # bitwise batched vs single, as above
 def test_sharded_vector_env_equals_in_process_and_flat_equals_single():
     """num_workers = 2 (two processes) gives the in-process batch's trajectories, infos
     included; the batched flatten equals gymnasium's flatten of single envs."""
@@ -131,7 +135,7 @@ def test_sharded_vector_env_equals_in_process_and_flat_equals_single():
     two = gym.make_vec(ENV_ID, num_envs=n, num_workers=2, **kw)
     try:
         a, b = one.reset(seed=seed), two.reset(seed=seed)
-        assert np.array_equal(a[0], b[0])
+        assert np.array_equal(a[0], b[0])  # bitwise here and below: the same code in two processes
         single = gym.make(ENV_ID, rig="A", flatten=True, **SMALL)
         assert np.array_equal(single.reset(seed=seed + 3)[0], a[0][3])
         resets = 0
@@ -195,11 +199,32 @@ def test_render_modes():
     assert "diagnosis=dry_run" in env_t.render()
 
 
-def test_registration_is_idempotent():
+def test_registration_resolves_and_is_idempotent():
+    """The ids resolve to the env classes and the vector factory; registering again (a
+    re-import, as in SubprocVecEnv or Dask workers) keeps the one spec and warns nothing."""
     import importlib
 
-    importlib.reload(amb_env)
-    assert ENV_ID in gym.registry
+    from gymnasium.envs.registration import load_env_creator
+
+    from amb_env.envs.active import AMBPumpActiveEnv
+    from amb_env.envs.ambpump import AMBPumpEnv
+    from amb_env.envs.entry import make_vector_env
+
+    spec, active = gym.spec(ENV_ID), gym.spec(ACTIVE_ENV_ID)
+    assert load_env_creator(spec.entry_point) is AMBPumpEnv
+    assert spec.vector_entry_point == "amb_env.envs.entry:make_vector_env"
+    assert load_env_creator(spec.vector_entry_point) is make_vector_env
+    assert load_env_creator(active.entry_point) is AMBPumpActiveEnv and active.vector_entry_point is None
+    assert spec.disable_env_checker is False
+    ours = sorted(k for k in gym.registry if k.startswith("amb_env/"))
+    assert ours == sorted([ENV_ID, ACTIVE_ENV_ID])
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        amb_env._register()
+        importlib.reload(amb_env)
+    assert [str(w.message) for w in caught] == []  # gymnasium warns "Overriding environment ..."
+    assert sorted(k for k in gym.registry if k.startswith("amb_env/")) == ours
+    assert gym.spec(ENV_ID) is spec and gym.spec(ACTIVE_ENV_ID) is active  # not replaced
 
 
 KILLED_PARENT = """

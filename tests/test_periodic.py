@@ -17,6 +17,7 @@ from amb_env.testing import modal_from_physical, random_modal_model, simulate_dl
 
 N, N_IN, N_OUT = 500, 10, 8
 PERIODIC, APERIODIC = np.arange(4), np.arange(4, N_IN)
+pytestmark = pytest.mark.numerics  # compares computation paths: tools/test.sh reruns it on a 2nd BLAS kernel
 
 
 def _rel(a: np.ndarray, b: np.ndarray) -> float:

@@ -20,6 +20,7 @@ from amb_env.sim.signals import make_test_signal
 
 FS = 1e4
 QUIET = DisturbanceConfig.none()
+pytestmark = pytest.mark.numerics  # compares computation paths: tools/test.sh reruns it on a 2nd BLAS kernel
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +33,7 @@ def test_same_seed_bit_identical_different_seed_differs(sig):
     a, ta = simulate_record("A", sc, 0.1, sig, seed=5)
     b, tb = simulate_record("A", sc, 0.1, sig, seed=5)
     c, _ = simulate_record("A", sc, 0.1, sig, seed=6)
-    for field in ("test_signal", "displacement", "current"):
+    for field in ("test_signal", "displacement", "current"):  # bitwise: the same path run twice
         assert np.array_equal(getattr(a, field), getattr(b, field))
     assert ta == tb
     assert np.array_equal(a.test_signal, c.test_signal)  # same excitation, other disturbances
@@ -63,7 +64,10 @@ def test_fault_onset_keeps_displacement_continuous(sig):
     k0 = 4123  # mid-block
     healthy, _ = _onset_run(sig, Scenario((), 2500))
     faulty, truth = _onset_run(sig, Scenario((FaultEvent("loose_nut", 1.0, k0 / FS),), 2500))
-    assert np.array_equal(healthy[:k0], faulty[:k0])
+    # Not bitwise: the faulty run pads every variant to 32 modes (loose_nut), the healthy one
+    # to 29, so the BLAS products differ in shape. Measured 0 on Haswell and Sandybridge;
+    # 1e-13 of the peak is ~350x the 2.8e-16 such reordering gives in test_simulator.
+    np.testing.assert_allclose(faulty[:k0], healthy[:k0], rtol=0, atol=1e-13 * np.abs(healthy).max())
     step = np.abs(np.diff(healthy[k0 - 500:k0 + 500], axis=0)).max(axis=0)
     jump = np.abs(faulty[k0] - faulty[k0 - 1])
     assert np.all(jump <= step)  # no jump beyond the noise-free sample-to-sample change
@@ -174,7 +178,7 @@ def test_disturbance_levels_and_block_continuity():
     whole = gen.generate(20000, 0)
     parts = DisturbanceGenerator(p, op, DisturbanceConfig(unbalance=False, runout=False), 1)
     split = np.vstack([parts.generate(n) for n in (500, 1234, 18266)])
-    assert np.array_equal(whole, split)
+    assert np.array_equal(whole, split)  # bitwise: one per-sample numba recursion, values a function of k alone
     gens = [DisturbanceGenerator(p, OperatingPoint(v, 18.0), DisturbanceConfig(), int(v)) for v in (1500., 3000.)]
     batch = generate_batch(gens, 700, 300)
     for g, b in zip(gens, batch, strict=True):

@@ -3,8 +3,14 @@
 import types
 
 import numpy as np
+import pytest
 
 from amb_env.envs.core import PumpBatch
+
+pytestmark = pytest.mark.numerics  # a numba kernel against a numpy formula: tools/test.sh reruns it
+
+#: fields the kernel computes in floating point (the others are copies or integers: bitwise)
+COMPUTED = ("severity", "time_since_onset_s")
 
 
 def _numpy_truth(events, speed, sel, t_end):
@@ -36,6 +42,12 @@ def test_truth_kernel_equals_the_numpy_formula():
     got, want = PumpBatch._truth(batch, sel, t), _numpy_truth(ev, batch._speed, sel, t)
     assert sorted(got) == sorted(want)
     for k in want:
-        assert got[k].dtype == want[k].dtype and np.array_equal(got[k], want[k]), k
+        assert got[k].dtype == want[k].dtype, k
+        if k in COMPUTED:
+            # rtol=1e-15 (~5 ulp): (t - onset) / ramp * severity, three IEEE operations in both;
+            # measured 0, a compiler that fused them into an FMA would differ by <= 2 ulp
+            np.testing.assert_allclose(got[k], want[k], rtol=1e-15, atol=0, err_msg=k)
+        else:
+            assert np.array_equal(got[k], want[k]), k
     partial = (got["severity"] > 0) & (got["severity"] < got["fault_severity"])
     assert partial.sum() > 10  # the sample holds ramps in progress
