@@ -1,5 +1,6 @@
 """Discrepancy workflow: excitation check, fast evaluator, naming, files, report, CLI."""
 
+import importlib.util
 import json
 import subprocess
 import sys
@@ -18,9 +19,12 @@ from amb_env.discrepancy.synth import synth_record
 from amb_env.model.build import build_model
 from amb_env.model.effects import EFFECTS
 from amb_env.model.rigs import rig
-from amb_env.records import MeasurementRecord, read_record, write_record
+from amb_env.records import GROUPS, MeasurementRecord, read_record, write_record
 
 ROOT = Path(__file__).resolve().parents[1]
+_spec = importlib.util.spec_from_file_location("discrepancy_cli", ROOT / "scripts" / "discrepancy.py")
+discrepancy_cli = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(discrepancy_cli)
 
 
 @pytest.fixture(scope="module")
@@ -33,13 +37,17 @@ def short_rec():
     return synth_record(rig("A"), 1.0, seed=1)
 
 
-def test_zero_axis_refused(rec):
+def _without_axis(rec: MeasurementRecord, axis: int) -> MeasurementRecord:
+    """``rec`` with no test signal on ``axis`` (its transfer function cannot be estimated)."""
     ts = rec.test_signal.copy()
-    ts[:, 1] = 0.0
-    bad = MeasurementRecord(fs=rec.fs, test_signal=ts, displacement=rec.displacement,
-                            current=rec.current, speed_rpm=rec.speed_rpm)
+    ts[:, axis] = 0.0
+    return MeasurementRecord(fs=rec.fs, test_signal=ts, displacement=rec.displacement,
+                             current=rec.current, speed_rpm=rec.speed_rpm)
+
+
+def test_zero_axis_refused(rec):
     with pytest.raises(ExcitationError, match="y1.*cannot be estimated"):
-        estimate(bad)
+        estimate(_without_axis(rec, 1))
 
 
 def test_as_built_consistent(rec):
@@ -95,27 +103,28 @@ def test_names_hidden_delay_and_writes_report(tmp_path):
 
 
 @pytest.mark.parametrize("ext", ["npz", "mat", "csv"])
-def test_cli_formats_and_errors(tmp_path, short_rec, ext):
-    rec = short_rec
-    path = write_record(tmp_path / f"r.{ext}", rec)
-    assert read_record(path).n_samples == rec.n_samples
-    if ext != "csv":
-        return
+def test_cli_reads_every_format_and_names_the_unexcited_axis(tmp_path, short_rec, ext, capsys):
+    """Every format round-trips the record exactly, and the CLI reads it: a record without
+    excitation on y2 is refused with exit status 2 and a message naming the axis."""
+    back = read_record(write_record(tmp_path / f"r.{ext}", short_rec))
+    for g in GROUPS:  # bitwise: a save/load round trip of the same arrays
+        assert np.array_equal(getattr(back, g), getattr(short_rec, g)), g
+    assert back.fs == short_rec.fs and np.array_equal(back.speed_rpm, short_rec.speed_rpm)
+    bad = write_record(tmp_path / f"bad.{ext}", _without_axis(short_rec, 3))
+    assert discrepancy_cli.main(["--measured", str(bad), "--rig", "A", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "y2" in err and "cannot be estimated" in err
+
+
+def test_cli_on_a_clean_record_names_nothing(tmp_path, short_rec):
+    """The script itself (a subprocess, as a user runs it) on a record of the nominal model."""
+    path = write_record(tmp_path / "r.csv", short_rec)
     run = subprocess.run([sys.executable, str(ROOT / "scripts/discrepancy.py"), "--measured",
                           str(path), "--rig", "A", "--out", str(tmp_path / "o"), "--json"],
                          capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert run.returncode == 0, run.stderr
     out = json.loads(run.stdout)
     assert out["named_effects"] == [] and out["unexplained"] is False
-    ts = rec.test_signal.copy()
-    ts[:, 3] = 0.0
-    bad = write_record(tmp_path / "bad.npz", MeasurementRecord(
-        fs=rec.fs, test_signal=ts, displacement=rec.displacement, current=rec.current,
-        speed_rpm=rec.speed_rpm))
-    run = subprocess.run([sys.executable, str(ROOT / "scripts/discrepancy.py"), "--measured",
-                          str(bad), "--rig", "A", "--out", str(tmp_path / "o2")],
-                         capture_output=True, text=True, timeout=300, cwd=ROOT)
-    assert run.returncode == 2 and "y2" in run.stderr and "cannot be estimated" in run.stderr
 
 
 def test_moved_effect_starts_from_nominal_values():
