@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import json
 import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -25,6 +28,7 @@ from amb_env.records import (
 )
 from amb_env.records import formats as m
 
+ROOT = Path(__file__).resolve().parents[1]
 N = 64
 EXTS = [".npz", ".mat", ".csv"]
 
@@ -100,6 +104,34 @@ def test_convert_units_flag(tmp_path):
     got = read_record(tmp_path / "um.npz", convert_units=True)
     np.testing.assert_allclose(got.displacement, rec.displacement, rtol=1e-15)
     assert got.speed_rpm == 3000.0 and got.units == UNITS
+
+
+BAD_METADATA = """
+import numpy as np
+from amb_env.records import MeasurementRecord, RecordError
+z = np.zeros((64, 4))
+try:
+    MeasurementRecord(fs=1e3, test_signal=z, displacement=z, current=z, speed_rpm=0.0, metadata=[1, 2])
+except RecordError as e:
+    print("refused:", e)
+else:
+    print("accepted")
+"""
+
+
+@pytest.mark.parametrize("bad, found", [([1, 2], r"list \[1, 2\]"), ("x", "str 'x'"), (0, "int 0"),
+                                        ({"g": float("nan")}, "nan"), ({"f": object()}, "object")])
+def test_metadata_must_be_a_json_dict(bad, found):
+    z = np.zeros((N, 4))
+    with pytest.raises(RecordError, match=rf"field 'metadata': found .*{found}.*JSON-serialisable dict"):
+        MeasurementRecord(fs=1e3, test_signal=z, displacement=z, current=z, speed_rpm=0.0, metadata=bad)
+
+
+def test_metadata_check_holds_under_python_O():
+    """The check is no ``assert``: ``python -O`` (which strips asserts) refuses ``[1, 2]`` too."""
+    out = subprocess.run([sys.executable, "-O", "-c", BAD_METADATA], capture_output=True, text=True,
+                         check=True, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert out.stdout.startswith("refused:") and "field 'metadata'" in out.stdout, out.stdout + out.stderr
 
 
 # --- atomicity ------------------------------------------------------------------------

@@ -128,6 +128,21 @@ def _check_speed(src: str, value: object, n: int, factor: float) -> float | np.n
     return float(arr.reshape(())) if arr.size == 1 and arr.ndim == 0 else arr
 
 
+def _check_metadata(src: str, metadata: object) -> dict[str, Any]:
+    """``metadata`` (``None``: empty) as a JSON-serialisable dict, else ``RecordError``
+    (a real check, not an ``assert``: it holds under ``python -O`` too)."""
+    fix = "expected a JSON-serialisable dict (str keys, finite numbers), e.g. {'operator': 'me'}"
+    if metadata is None:
+        return {}
+    if not isinstance(metadata, dict):
+        raise RecordError(src, "metadata", f"{type(metadata).__name__} {_short(metadata)}", fix)
+    try:
+        json.dumps(metadata, allow_nan=False)
+    except (TypeError, ValueError):
+        raise RecordError(src, "metadata", _short(metadata), fix) from None
+    return metadata
+
+
 def _normalise(raw: Mapping[str, Any], src: str, convert: bool = False) -> dict[str, Any]:
     """Validate raw fields (from a file or the constructor); return canonical kwargs."""
     for key in _REQUIRED:
@@ -146,13 +161,7 @@ def _normalise(raw: Mapping[str, Any], src: str, convert: bool = False) -> dict[
                               "like test_signal: all arrays must have the same length")
     if n < MIN_SAMPLES:
         raise RecordError(src, "test_signal", f"{n} samples", f"expected >= {MIN_SAMPLES}")
-    metadata = raw.get("metadata") or {}
-    try:
-        json.dumps(metadata, allow_nan=False)
-        assert isinstance(metadata, dict)
-    except (TypeError, ValueError, AssertionError):
-        raise RecordError(src, "metadata", _short(metadata),
-                          "expected a JSON-serialisable dict (str keys, finite numbers)") from None
+    metadata = _check_metadata(src, raw.get("metadata"))
     speed = _check_speed(src, raw["speed_rpm"], n, factors["speed"])
     return {"fs": fs, **arrays, "speed_rpm": speed, "channels": channels,
             "units": dict(UNITS), "metadata": metadata}
