@@ -108,7 +108,9 @@ def test_off_grid_harmonics_removed_exactly(u_period, speed):
     for i, (xa, ga) in enumerate(zip(X, G, strict=True)):
         if not plan.use[min(i + 1, 4) - 1]:
             continue  # one block: not identifiable, plain average
-        np.testing.assert_allclose(xa, ref, rtol=0, atol=1e-11 * np.abs(ref).max())
+        # 1e-9: the LS cancels leakage ~100x |ref| (amplitude-2 harmonics) in float64; measured
+        # 3.4e-12 of |ref| (Haswell and Sandybridge alike: no BLAS-3 in it), 1.1e-13 for the Goertzel bins
+        np.testing.assert_allclose(xa, ref, rtol=0, atol=1e-9 * np.abs(ref).max())
         np.testing.assert_allclose(ga, gref, rtol=0, atol=1e-11 * np.abs(gref).max())
     # harmonics on the block grid (2x at 3000 rpm = 100 Hz): that bin is left out
     fb = bank.f[bank.bins]
