@@ -19,7 +19,6 @@ from detectors.synthetic import fault_family
 
 FS, N = 10_000.0, 500
 F_DENSE = np.linspace(5.0, 2000.0, 800)
-pytestmark = pytest.mark.numerics  # compares computation paths: tools/test.sh reruns it on a 2nd BLAS kernel
 
 
 @pytest.fixture(scope="module")
@@ -42,6 +41,7 @@ def balancing(family) -> BalancingFilter:
     return design_balancing_filter(family["reference"].frequency_response(F_DENSE), F_DENSE, FS)
 
 
+@pytest.mark.numerics
 def test_bank_matches_dlsim_across_blocks(family):
     rng = np.random.default_rng(0)
     u = rng.standard_normal((3 * N, 4))
@@ -54,6 +54,7 @@ def test_bank_matches_dlsim_across_blocks(family):
         np.testing.assert_allclose(-res[i], m.simulate(u), rtol=1e-9, atol=1e-9 * 1e-5)
 
 
+@pytest.mark.numerics
 def test_bank_batched_runs(family):
     rng = np.random.default_rng(1)
     u = rng.standard_normal((2, N, 4))
@@ -77,6 +78,7 @@ def test_matching_model_has_smallest_feature(family, u_period, balancing):
     assert feat[list(family).index("wear")] < 1e-3 * feat.max()
 
 
+@pytest.mark.numerics
 def test_periodic_fast_path_equals_bank(family, u_period, balancing):
     u = np.tile(u_period, (30, 1))
     y = family["dry_run"].simulate(u) + 1e-8 * np.random.default_rng(2).standard_normal(u.shape)

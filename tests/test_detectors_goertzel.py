@@ -20,7 +20,6 @@ from detectors.synthetic import fault_family
 
 FS = 10_000.0
 N = 500
-pytestmark = pytest.mark.numerics  # compares computation paths: tools/test.sh reruns it on a 2nd BLAS kernel
 
 
 @pytest.fixture(scope="module")
@@ -28,6 +27,7 @@ def block() -> np.ndarray:
     return np.random.default_rng(1).standard_normal((N, 8))
 
 
+@pytest.mark.numerics
 def test_reference_matches_fft_on_grid(block):
     X = np.fft.rfft(block[:, 0]) * 2 / N
     for k in (0, 1, 5, 14, 32, 49, 200):
@@ -35,6 +35,7 @@ def test_reference_matches_fft_on_grid(block):
         assert abs(G - X[k]) <= 1e-10 * np.max(np.abs(X))
 
 
+@pytest.mark.numerics
 @settings(max_examples=30, deadline=None)
 @given(f=st.floats(1.0, 4999.0), n=st.integers(8, 700))
 def test_reference_matches_dtft_off_grid(f, n):
@@ -44,6 +45,7 @@ def test_reference_matches_dtft_off_grid(f, n):
     assert abs(G - D) <= 1e-10 * max(abs(D), np.linalg.norm(x) / n)
 
 
+@pytest.mark.numerics
 def test_bank_matches_fft_and_dtft(block):
     grid = (20.0, 240.0, 620.0, 1000.0)
     X = np.fft.rfft(block, axis=0) * 2 / N
@@ -58,6 +60,7 @@ def test_bank_matches_fft_and_dtft(block):
         assert abs(goertzel_reference(block[:, 3], f, FS) - S[j, 3]) <= 1e-10 * abs(D).max()
 
 
+@pytest.mark.numerics
 def test_bank_batched_equals_loop(block):
     gb = GoertzelBank((240.0, 620.0), FS, N)
     runs = np.stack([block, 2 * block, -block])

@@ -20,7 +20,6 @@ from amb_env.sim.signals import make_test_signal
 
 FS = 1e4
 QUIET = DisturbanceConfig.none()
-pytestmark = pytest.mark.numerics  # compares computation paths: tools/test.sh reruns it on a 2nd BLAS kernel
 
 
 @pytest.fixture(scope="module")
@@ -40,6 +39,7 @@ def test_same_seed_bit_identical_different_seed_differs(sig):
     assert not np.allclose(a.displacement, c.displacement)
 
 
+@pytest.mark.numerics
 def test_run_independent_of_batch_and_speeds(sig):
     """A run gives the same output alone or in a batch with other speeds and faults."""
     scs = [Scenario((), 1500), Scenario((FaultEvent("dry_run", 1.0, 0.013),), 3000),
@@ -60,6 +60,7 @@ def _onset_run(sig, sc, n=6000):
     return rec.displacement, truth
 
 
+@pytest.mark.numerics
 def test_fault_onset_keeps_displacement_continuous(sig):
     k0 = 4123  # mid-block
     healthy, _ = _onset_run(sig, Scenario((), 2500))
@@ -130,6 +131,7 @@ def test_faults_in_sequence_replace_each_other(sig):
     assert keys[-1] == "reference" and "dry_run" in keys and "wear" in keys
 
 
+@pytest.mark.numerics
 def test_block_size_does_not_change_output(sig):
     sc = [Scenario((FaultEvent("wear", 0.8, 0.0371),), 2500)]
     a = RigSimulator("A", 1, sig, seeds=[4])
@@ -141,6 +143,7 @@ def test_block_size_does_not_change_output(sig):
     np.testing.assert_allclose(xa, xb, rtol=0, atol=1e-12 * np.abs(xa).max())
 
 
+@pytest.mark.numerics
 @pytest.mark.parametrize("off", ["unbalance", "hydraulic", "sensor_noise", "runout"])
 def test_each_disturbance_switches_off(off):
     p, op = rig("A"), OperatingPoint(2500.0, 18.0)
@@ -156,6 +159,7 @@ def test_each_disturbance_switches_off(off):
     assert np.all(only[off][:, 2:] == 0) if cols == slice(0, 2) else np.all(only[off][:, :2] == 0)
 
 
+@pytest.mark.numerics
 def test_periodic_disturbances_match_scipy_and_direct_trig():
     """The one-pass kernel (anchored phasor, numba draws, SOS in the loop) against an
     independent build: numpy's own draws, scipy.signal.sosfilt and cos/sin per sample."""
@@ -172,6 +176,7 @@ def test_periodic_disturbances_match_scipy_and_direct_trig():
     assert np.all(np.abs(x - ref).max(axis=0) <= 2e-13 * np.abs(ref).max(axis=0))  # per channel
 
 
+@pytest.mark.numerics
 def test_disturbance_levels_and_block_continuity():
     p, op = rig("A"), OperatingPoint(2500.0, 18.0)
     gen = DisturbanceGenerator(p, op, DisturbanceConfig(unbalance=False, runout=False), 1)

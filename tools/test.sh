@@ -32,8 +32,11 @@ if [ "$arch_ok" = 1 ] && has_avx; then
   got=$(loaded_kernels)
   if [ "$got" = "$KERNEL" ]; then
     echo "tools/test.sh: numerics tests again with OPENBLAS_CORETYPE=$KERNEL"
+    # one BLAS thread, as the environments run (EnvConfig.blas_threads = 1): half the time on
+    # a busy 2-core machine (about 15 s of CPU)
     rc=0
-    OPENBLAS_CORETYPE=$KERNEL .venv/bin/python -m pytest -m "numerics and not slow" -q "$@" || rc=$?
+    OPENBLAS_CORETYPE=$KERNEL OPENBLAS_NUM_THREADS=1 .venv/bin/python -m pytest -m "numerics and not slow" -q "$@" \
+      || rc=$?
     # 5: no numerics test among the selected ones (e.g. a file argument without any)
     if [ "$rc" != 0 ] && [ "$rc" != 5 ]; then status=$rc; fi
   else
@@ -41,7 +44,7 @@ if [ "$arch_ok" = 1 ] && has_avx; then
          "(not a DYNAMIC_ARCH OpenBLAS?)"
   fi
 else
-  echo "tools/test.sh: skipping the $KERNEL rerun of the numerics tests: $(uname -m) without AVX is not" \
-       "an x86-64 CPU that OpenBLAS's $KERNEL kernel runs on"
+  echo "tools/test.sh: skipping the $KERNEL rerun of the numerics tests: it needs an x86-64 CPU with AVX," \
+       "this is $(uname -m)$([ "$arch_ok" = 1 ] && echo " without AVX")"
 fi
 exit "$status"
