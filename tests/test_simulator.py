@@ -163,7 +163,7 @@ def test_switch_to_truncated_variant_keeps_its_subspace(
         assert _rel(y2[r], np.vstack([y_ref2, y_ref3])) < 1e-12
         assert _rel(sim.state[r, : m3.lam.size], xi_back) < 1e-12
         _, xi_stay = simulate_reference(m3, np.vstack([u1[r], u2[r]]))
-        assert _rel(sim.state[r, : m3.lam.size], xi_stay) < 1e-12  # the subspace is kept exactly
+        assert _rel(sim.state[r, : m3.lam.size], xi_stay) < 1e-12  # the subspace is kept (to rounding)
 
 
 def test_switch_within_block_equals_split_blocks(variants: list[DiscreteModalModel]) -> None:
