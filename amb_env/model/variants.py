@@ -28,10 +28,8 @@ import sys
 from collections.abc import Sequence
 
 import numpy as np
-from tqdm import tqdm
 
 from amb_env.channels import FAULT_STATES
-from amb_env.model.build import build_model
 from amb_env.model.modal import DiscreteModalModel
 from amb_env.model.rigs import OperatingPoint, RigParams
 
@@ -104,6 +102,12 @@ def build_variants(params: RigParams, op: OperatingPoint, keys: Sequence[Variant
         only if building takes longer than 0.5 s (cold cache).
     """
     show = len(keys) >= _PROGRESS_MIN if progress is None else progress
+    # the builder (python-control, matplotlib) and tqdm load here, not on import: the grids
+    # above are read by argument checks that must stay fast
+    from tqdm import tqdm
+
+    from amb_env.model.build import build_model
+
     bar = tqdm(keys, desc=f"models {params.name} @ {op.speed_rpm:.0f} rpm", unit="model",
                file=sys.stderr, disable=not show, delay=0.5, leave=False)
     out = []
