@@ -11,6 +11,6 @@ augmented model (used by ``gym.make(..., model=FILE)``).
 """
 
 from amb_env.discrepancy.frf import ExcitationError
-from amb_env.discrepancy.workflow import load_augmented, run_workflow, save_augmented
+from amb_env.discrepancy.workflow import ModelFileError, load_augmented, run_workflow, save_augmented
 
-__all__ = ["ExcitationError", "load_augmented", "run_workflow", "save_augmented"]
+__all__ = ["ExcitationError", "ModelFileError", "load_augmented", "run_workflow", "save_augmented"]

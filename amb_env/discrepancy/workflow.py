@@ -19,9 +19,9 @@ from amb_env.discrepancy.fit import (
     screen_effect,
 )
 from amb_env.discrepancy.frf import estimate
-from amb_env.model.effects import EFFECTS, get_effect, without_effects
-from amb_env.model.rigs import RigParams, rig
-from amb_env.records import MeasurementRecord
+from amb_env.model.effects import EFFECTS, without_effects
+from amb_env.model.rigs import RIGS, RigParams, rig
+from amb_env.records import MeasurementRecord, check_plausible
 
 FORMAT = "amb-fault-gym/augmented-model"
 N_REFINE = 3  # effects refined by least squares after the coarse screen
@@ -64,8 +64,15 @@ def _select(ev: Evaluator, base: RigParams, z0: np.ndarray, max_effects: int,
 
 def run_workflow(rec: MeasurementRecord, rig_name: str, nominal_without: list[str] = (),
                  out_dir: str | Path | None = None, max_effects: int = 2,
-                 candidates: list[str] | None = None) -> dict:
+                 candidates: list[str] | None = None, *, resample: bool = False,
+                 source: str | Path | None = None) -> dict:
     """Run the workflow on a record against the nominal model of ``rig_name``.
+
+    The record is first checked against the rig
+    (:func:`amb_env.records.plausibility.check_plausible`: sample rate, test signal on
+    the 20 Hz grid of the 500-sample blocks, amplitudes within the air gap and the bias
+    current), so that a record of another rig or in the wrong units is refused before
+    any effect is fitted.
 
     Parameters
     ----------
@@ -81,14 +88,28 @@ def run_workflow(rec: MeasurementRecord, rig_name: str, nominal_without: list[st
         Forward-selection depth.
     candidates : list of str, optional
         Effects tried (all registered effects by default).
+    resample : bool
+        Resample a record at another sample rate to the rig's (else it is refused).
+    source : path, optional
+        Record file, named in errors.
 
     Returns
     -------
     dict
         Keys disagreement, named_effects, unexplained, gap_before, gap_after,
-        gap_reduction, augmented_model, residual_shape, and (private) ``_arrays``.
+        gap_reduction, augmented_model, residual_shape, frequencies_hz (the excited
+        bins evaluated [Hz]), resampled_from_hz, and (private) ``_arrays``.
+
+    Raises
+    ------
+    RecordError
+        The record is implausible for the rig (names field, value and fix).
+    ExcitationError
+        The test signal cannot identify the responses.
     """
     base = without_effects(rig(rig_name), list(nominal_without))
+    plausible = check_plausible(rec, base, source=source, resample=resample)
+    rec = plausible.record
     obs = estimate(rec)
     speed = float(np.mean(rec.speed_rpm))
     ev = Evaluator(obs, speed, base)
@@ -110,6 +131,7 @@ def run_workflow(rec: MeasurementRecord, rig_name: str, nominal_without: list[st
         "remaining_disagreement": locate.bands(obs, z1),
         "residual_shape": locate.residual_shape(obs, z1, obs.predict(h1)),
         "augmented_model": None, "n_model_evaluations": ev.n_evals,
+        "frequencies_hz": [float(f) for f in obs.f_hz], "resampled_from_hz": plausible.resampled_from_hz,
         "_arrays": {"obs": obs, "z0": z0, "z1": z1, "h0": h0, "h1": h1},
     }
     if out_dir is not None:
@@ -133,14 +155,80 @@ def save_augmented(path: str | Path, rig_name: str, nominal_without: list[str],
     return atomic_write_text(path, json.dumps(doc, indent=2, allow_nan=False) + "\n")
 
 
-def load_augmented(path: str | Path) -> RigParams:
-    """Parameter set of a saved augmented model (for the simulator / ``gym.make``)."""
-    doc = json.loads(Path(path).read_text())
-    if doc.get("format") != FORMAT:
-        raise ValueError(f"{path}: format {doc.get('format')!r} is not {FORMAT!r}")
-    params = without_effects(rig(doc["rig"]), doc.get("nominal_without", []))
-    for e in doc.get("effects", []):
-        effect = get_effect(e["name"])
-        params = effect.apply_fn(params, effect.complete(params, e["parameters"]))
-    return params
+class ModelFileError(ValueError):
+    """An augmented model file (``model=FILE``) is malformed; names the file, key and fix."""
 
+    def __init__(self, path: object, key: str, found: object, fix: str) -> None:
+        self.path, self.key = str(path), key
+        super().__init__(f"{path}: key {key!r}: found {found}; {fix}")
+
+
+_MODEL_KEYS = ("format", "version", "rig", "nominal_without", "effects", "speed_rpm")
+_MODEL_FIX = "expected the augmented_model.json written by scripts/discrepancy.py --out DIR"
+
+
+def _read_model_doc(path: Path) -> dict:
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise ModelFileError(path, "(file)", f"an unreadable file ({exc})", _MODEL_FIX) from exc
+    if not isinstance(doc, dict):
+        raise ModelFileError(path, "(top level)", f"a JSON {type(doc).__name__}",
+                             f"expected a JSON object with keys {_MODEL_KEYS}; {_MODEL_FIX}")
+    unknown = sorted(set(doc) - set(_MODEL_KEYS))
+    checks = [("format", doc.get("format") == FORMAT, f"expected {FORMAT!r}"),
+              ("version", doc.get("version") == 1, "expected 1 (the only version)"),
+              ("rig", doc.get("rig") in RIGS, f"expected one of {RIGS}"),
+              ("nominal_without", isinstance(doc.get("nominal_without", []), list)
+               and all(n in EFFECTS for n in doc.get("nominal_without", [])),
+               f"expected a list of effect names from {tuple(EFFECTS)}"),
+              ("effects", isinstance(doc.get("effects", []), list), "expected a list of "
+               '{"name": ..., "parameters": {...}} objects')]
+    for key, ok, fix in checks:
+        if not ok:
+            found = repr(doc[key]) if key in doc else "nothing (missing)"
+            raise ModelFileError(path, key, found[:200], f"{fix}; {_MODEL_FIX}")
+    if unknown:
+        raise ModelFileError(path, unknown[0], repr(doc[unknown[0]])[:200],
+                             f"unknown key; allowed keys are {_MODEL_KEYS}")
+    return doc
+
+
+def _apply_saved_effect(path: Path, k: int, e: object, params: RigParams) -> RigParams:
+    key = f"effects[{k}]"
+    if not (isinstance(e, dict) and set(e) == {"name", "parameters"} and isinstance(e["parameters"], dict)):
+        raise ModelFileError(path, key, repr(e)[:200], 'expected {"name": <effect>, "parameters": {<name>: <number>}}')
+    if e["name"] not in EFFECTS:
+        raise ModelFileError(path, f"{key}.name", repr(e["name"]), f"unknown effect; allowed: {tuple(EFFECTS)}")
+    effect, values = EFFECTS[e["name"]], e["parameters"]
+    names = set(effect.parameter_names)
+    for name in sorted(names ^ set(values)):
+        what = "unknown parameter" if name in values else "missing parameter"
+        raise ModelFileError(path, f"{key}.parameters.{name}", what,
+                             f"effect {effect.name!r} takes exactly {sorted(names)}")
+    for name, v in values.items():
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise ModelFileError(path, f"{key}.parameters.{name}", repr(v), "expected a finite number (SI units)")
+    try:
+        return effect.apply_fn(params, effect.complete(params, values))
+    except ValueError as exc:
+        raise ModelFileError(path, f"{key}.parameters", exc, f"the values do not make a valid {effect.name!r}; "
+                             f"see amb_env.model.effects.EFFECTS[{effect.name!r}].parameters") from exc
+
+
+def load_augmented(path: str | Path) -> RigParams:
+    """Parameter set of a saved augmented model (for the simulator / ``gym.make``).
+
+    Raises
+    ------
+    ModelFileError
+        (a ``ValueError``) unreadable or non-object JSON, wrong ``format``/``version``,
+        missing or unknown ``rig``, unknown effects, missing/unknown/non-finite
+        parameters, or values the effect refuses; names the file, the key and the fix.
+    """
+    path = Path(path)
+    doc = _read_model_doc(path)
+    params = without_effects(rig(doc["rig"]), doc.get("nominal_without", []))
+    for k, e in enumerate(doc.get("effects", [])):
+        params = _apply_saved_effect(path, k, e, params)
+    return params

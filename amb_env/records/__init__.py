@@ -48,6 +48,12 @@ Ground truth (:class:`RecordTruth`, ``<name>.truth.json``, schema ``amb-truth/1`
     :data:`amb_env.channels.FAULT_STATES`, and the severity ramps linearly from
     ``severity_start`` at ``start_sample`` to ``severity_end`` at ``stop_sample - 1``.
 
+Reading caps the declared size (``max_bytes``, default 2 GiB: an .npz's member sizes and
+array headers are checked before anything is decompressed) and warns
+(:class:`RecordWarning`) about unknown fields, naming the known ones.
+:func:`check_plausible` (:mod:`amb_env.records.plausibility`) checks a record against a rig
+(sample rate, test signal on the analysis grid, amplitudes within air gap and bias).
+
 Writing is atomic (:mod:`amb_env._io`: temporary file in the same directory, fsync,
 ``os.replace``). Reading
 validates everything above and raises :class:`RecordError` naming the file, the field,
@@ -57,9 +63,12 @@ the value found and the fix.
 from __future__ import annotations
 
 from amb_env.records.formats import read_record, write_record
+from amb_env.records.plausibility import Plausibility, check_plausible, resample_record
 from amb_env.records.schema import (
     EXTENSIONS,
     GROUPS,
+    KNOWN_FIELDS,
+    MAX_BYTES,
     MIN_SAMPLES,
     SCHEMA,
     TRUTH_SCHEMA,
@@ -67,9 +76,11 @@ from amb_env.records.schema import (
     UNITS,
     MeasurementRecord,
     RecordError,
+    RecordWarning,
 )
 from amb_env.records.truth import RecordTruth, TruthSegment, read_truth, truth_path_for, write_truth
 
-__all__ = ["EXTENSIONS", "GROUPS", "MIN_SAMPLES", "SCHEMA", "TRUTH_SCHEMA", "UNITS", "UNIT_FACTORS",
-           "MeasurementRecord", "RecordError", "RecordTruth", "TruthSegment", "read_record", "read_truth",
-           "truth_path_for", "write_record", "write_truth"]
+__all__ = ["EXTENSIONS", "GROUPS", "KNOWN_FIELDS", "MAX_BYTES", "MIN_SAMPLES", "SCHEMA", "TRUTH_SCHEMA", "UNITS",
+           "UNIT_FACTORS", "MeasurementRecord", "Plausibility", "RecordError", "RecordTruth", "RecordWarning",
+           "TruthSegment", "check_plausible", "read_record", "read_truth", "resample_record", "truth_path_for",
+           "write_record", "write_truth"]

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import difflib
 import io
 import json
+import math
 import os
+import warnings
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -15,12 +18,16 @@ import scipy.io
 from amb_env._io import atomic_write
 from amb_env.channels import N_AXES
 from amb_env.records.schema import (
+    _REQUIRED,
     EXTENSIONS,
     GROUPS,
+    KNOWN_FIELDS,
+    MAX_BYTES,
     PREFIX,
     SCHEMA,
     MeasurementRecord,
     RecordError,
+    RecordWarning,
     _check_channels,
     _normalise,
     _short,
@@ -48,12 +55,55 @@ def _npz_payload(rec: MeasurementRecord) -> dict[str, np.ndarray]:
             GROUPS}, "speed_rpm": np.asarray(rec.speed_rpm), **text}
 
 
-def _read_npz(path: Path) -> dict[str, Any]:
+def _too_big(path: Path, name: str, declared: int, max_bytes: int, what: str = "") -> RecordError:
+    return RecordError(path, name, f"a declared size of {declared} bytes ({declared / 2**30:.3g} GiB){what}",
+                       f"the cap is {max_bytes} bytes ({max_bytes / 2**30:.3g} GiB); split the record, or pass "
+                       "read_record(..., max_bytes=N) if it is genuine")
+
+
+def _npy_nbytes(zf: zipfile.ZipFile, info: zipfile.ZipInfo, path: Path) -> int:
+    """Bytes the array of an .npz member declares in its .npy header (nothing else is
+    decompressed)."""
+    name = info.filename[:-4]
+    with zf.open(info) as fh:
+        version = np.lib.format.read_magic(fh)
+        reader = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                  else np.lib.format.read_array_header_2_0)
+        shape, _, dtype = reader(fh)
+    if dtype.hasobject:
+        raise RecordError(path, name, f"dtype {dtype} (pickled Python objects)",
+                          "expected numeric arrays or JSON text; re-export with write_record")
+    return math.prod(shape) * dtype.itemsize
+
+
+def _check_npz_sizes(path: Path, max_bytes: int) -> None:
+    """Refuse an archive whose members declare more than ``max_bytes`` in total, from the
+    zip directory (uncompressed sizes) and the .npy headers, before decompressing."""
+    total = 0
+    with zipfile.ZipFile(path) as zf:
+        for info in zf.infolist():
+            name = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
+            declared = max(info.file_size, _npy_nbytes(zf, info, path) if info.filename.endswith(".npy") else 0)
+            total += declared
+            if declared > max_bytes:
+                raise _too_big(path, name, declared, max_bytes, f" in member {info.filename!r}")
+            if total > max_bytes:
+                raise _too_big(path, name, total, max_bytes, f" in total up to member {info.filename!r}")
+
+
+def _check_file_size(path: Path, max_bytes: int) -> None:
+    size = path.stat().st_size
+    if size > max_bytes:
+        raise _too_big(path, "file", size, max_bytes, " (file size)")
+
+
+def _read_npz(path: Path, max_bytes: int) -> dict[str, Any]:
     with path.open("rb") as fh:
         magic = fh.read(4)
     if magic != b"PK\x03\x04":
         raise RecordError(path, "file", f"leading bytes {magic!r}", "expected an .npz (zip) "
                           "archive written by write_record or numpy.savez; re-export it")
+    _check_npz_sizes(path, max_bytes)
     with np.load(path, allow_pickle=False) as data:
         raw = {k: data[k] for k in data.files}
     for key in ("channels", "units", "metadata"):
@@ -69,7 +119,14 @@ def _mat_payload(rec: MeasurementRecord) -> dict[str, Any]:
             "metadata_json": json.dumps(rec.metadata)}
 
 
-def _read_mat(path: Path) -> dict[str, Any]:
+def _read_mat(path: Path, max_bytes: int) -> dict[str, Any]:
+    _check_file_size(path, max_bytes)
+    total = 0
+    for name, shape, cls in scipy.io.whosmat(path):  # variable headers only
+        declared = math.prod(shape) * 8
+        total += declared
+        if total > max_bytes:
+            raise _too_big(path, name, total, max_bytes, f" (in total, up to the {cls} {name!r} of shape {shape})")
     raw = {k: v for k, v in scipy.io.loadmat(path, simplify_cells=True).items()
            if not k.startswith("__")}
     for g in GROUPS:  # loadmat squeezes a single sample (1 x 4) to shape (4,)
@@ -152,8 +209,9 @@ def _csv_floats(src: str, rows: list[str], cols: list[str], first_line: int) -> 
     raise RecordError(src, "data", "unparseable rows", "expected comma-separated numbers")
 
 
-def _read_csv(path: Path) -> dict[str, Any]:
+def _read_csv(path: Path, max_bytes: int) -> dict[str, Any]:
     src = str(path)
+    _check_file_size(path, max_bytes)
     try:
         lines = path.read_text(encoding="utf-8").splitlines()
     except UnicodeDecodeError:
@@ -186,10 +244,31 @@ def _read_csv(path: Path) -> dict[str, Any]:
     if per_sample:
         raw["speed_rpm"] = data[:, -1]
     raw["t_s"] = data[:, 0]  # checked against fs once fs is validated
+    raw.update({k: v for k, v in head.items() if k not in raw and k not in _CSV_HEADER})
     return raw
 
 
-def read_record(path: str | os.PathLike, *, convert_units: bool = False) -> MeasurementRecord:
+_CSV_HEADER = ("schema", "n_samples", "fs", "speed_rpm", "units", "channels", "metadata")
+
+
+def _check_fields(path: Path, raw: dict[str, Any]) -> None:
+    """Warn about unknown fields (naming the known ones); a missing required field that
+    looks misspelt is named in the error."""
+    unknown = sorted(set(raw) - set(KNOWN_FIELDS) - {"t_s"})
+    for key in _REQUIRED:
+        close = difflib.get_close_matches(key, unknown, n=1)
+        if key not in raw and close:
+            raise RecordError(path, key, f"nothing (missing), but an unknown field {close[0]!r}",
+                              f"rename {close[0]!r} to {key!r}; the schema requires {_REQUIRED}")
+    if unknown:
+        hints = [f"{u!r} (did you mean {m[0]!r}?)" if (m := difflib.get_close_matches(u, KNOWN_FIELDS, n=1))
+                 else repr(u) for u in unknown]
+        warnings.warn(f"{path}: unknown field(s) {', '.join(hints)} ignored; known fields: "
+                      f"{', '.join(KNOWN_FIELDS)}", RecordWarning, stacklevel=3)
+
+
+def read_record(path: str | os.PathLike, *, convert_units: bool = False,
+                max_bytes: int = MAX_BYTES) -> MeasurementRecord:
     """Read and validate a record (.npz, .mat or .csv).
 
     Parameters
@@ -199,6 +278,11 @@ def read_record(path: str | os.PathLike, *, convert_units: bool = False) -> Meas
     convert_units : bool
         Convert known non-SI units (see :data:`amb_env.records.schema.UNIT_FACTORS`, e.g. displacement in
         ``"um"``) instead of refusing them.
+    max_bytes : int
+        Cap on the bytes the file may declare [bytes] (default :data:`MAX_BYTES`, 2 GiB):
+        for .npz the members' uncompressed sizes and array headers, checked before
+        anything is decompressed; for .mat the file size and the variables' declared
+        shapes; for .csv the file size.
 
     Returns
     -------
@@ -207,15 +291,22 @@ def read_record(path: str | os.PathLike, *, convert_units: bool = False) -> Meas
     Raises
     ------
     RecordError
-        Missing/unreadable/corrupt file or any schema violation.
+        Missing/unreadable/corrupt/oversized file or any schema violation.
+
+    Warns
+    -----
+    RecordWarning
+        Unknown fields (ignored), named together with the known ones.
     """
     path = Path(path)
+    if isinstance(max_bytes, bool) or not isinstance(max_bytes, int | np.integer) or max_bytes < 1:
+        raise ValueError(f"max_bytes = {max_bytes!r}: must be an integer >= 1 [bytes]")
     ext = _extension(path)
     if not path.is_file():
         raise RecordError(path, "file", "no such file", "check the path")
     reader = {".npz": _read_npz, ".mat": _read_mat, ".csv": _read_csv}[ext]
     try:
-        raw = reader(path)
+        raw = reader(path, int(max_bytes))
     except RecordError:
         raise
     except (OSError, EOFError, zipfile.BadZipFile) as exc:
@@ -226,6 +317,7 @@ def read_record(path: str | os.PathLike, *, convert_units: bool = False) -> Meas
                           f"expected a valid {ext} record; re-export it") from exc
     if raw.get("schema", SCHEMA) != SCHEMA:
         raise RecordError(path, "schema", _short(raw["schema"]), f"expected {SCHEMA!r}")
+    _check_fields(path, raw)
     rec = MeasurementRecord(**_normalise(raw, str(path), convert_units))
     dt = np.diff(raw.get("t_s", rec.time_s))
     if not np.allclose(dt, 1.0 / rec.fs, rtol=1e-6, atol=0):

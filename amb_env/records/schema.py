@@ -30,6 +30,10 @@ UNIT_FACTORS: dict[str, dict[str, float]] = {
 }
 EXTENSIONS = (".npz", ".mat", ".csv")
 _REQUIRED = ("fs", *GROUPS, "speed_rpm", "units")
+#: Every field a record file may hold (others are ignored with a :class:`RecordWarning`).
+KNOWN_FIELDS: tuple[str, ...] = ("schema", *_REQUIRED, "channels", "metadata")
+#: Default cap on the bytes a record file may declare (array sizes, decompressed) [bytes].
+MAX_BYTES = 2 * 1024**3
 
 
 class RecordError(ValueError):
@@ -41,6 +45,10 @@ class RecordError(ValueError):
     def __init__(self, source: object, field_name: str, found: object, fix: str) -> None:
         self.source, self.field = str(source), field_name
         super().__init__(f"{source}: field '{field_name}': found {found}; {fix}")
+
+
+class RecordWarning(UserWarning):
+    """A record file holds something the schema ignores (e.g. a misspelt optional field)."""
 
 
 def _default_channels() -> dict[str, tuple[str, ...]]:
