@@ -66,14 +66,11 @@ class AMBPumpActiveEnv(AMBPumpEnv):
         self._set_tones(0)
         return super().reset(seed=seed, options=options)
 
-    def _diagnosis(self, action) -> int:
-        a = np.asarray(action).reshape(-1)
-        if a.size != 2 or not self.action_space.contains(a.astype(self.action_space.dtype)):
-            raise ValueError(f"action = {action!r}: must be in {self.action_space}")
-        return int(a[0])
+    def _diagnosis(self, action: np.ndarray) -> int:
+        return int(action[0])
 
-    def _apply_action(self, action) -> None:
-        self._set_tones(int(np.asarray(action).reshape(-1)[1]))
+    def _apply_action(self, action: np.ndarray) -> None:
+        self._set_tones(int(action[1]))
 
     def _observe(self, out):
         obs, info = super()._observe(out)

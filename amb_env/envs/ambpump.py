@@ -15,6 +15,7 @@ from amb_env.envs.features import FeatureMap
 from amb_env.envs.process import tune_process
 from amb_env.envs.render import Renderer
 from amb_env.envs.resources import load_resources
+from amb_env.envs.scoring import check_action
 
 
 class AMBPumpEnv(gym.Env):
@@ -106,7 +107,7 @@ class AMBPumpEnv(gym.Env):
     def __init__(self, render_mode: str | None = None, **kwargs: Any) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode = {render_mode!r}: allowed values are {self.metadata['render_modes']}")
-        self.cfg = EnvConfig(**_tuple_kwargs(kwargs))
+        self.cfg = EnvConfig.from_kwargs(kwargs)
         tune_process(self.cfg.blas_threads, self.cfg.malloc_tuning)
         self.render_mode = render_mode
         res = load_resources(self.cfg)
@@ -118,12 +119,14 @@ class AMBPumpEnv(gym.Env):
         self.action_space = self._make_action_space()
         self._renderer = Renderer(self.cfg) if render_mode else None
         self._last: dict[str, Any] | None = None
+        self._closed = False
 
     def _make_action_space(self) -> spaces.Space:
         return spaces.Discrete(len(FAULT_STATES))
 
     # ----------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        self._check_open("reset")
         super().reset(seed=seed)
         start_episodes(self._batch, self._features, np.array([0]), [self.np_random], options)
         self._blocks = 0
@@ -132,6 +135,10 @@ class AMBPumpEnv(gym.Env):
         return obs, info
 
     def step(self, action):
+        self._check_open("step")
+        if getattr(self, "_truth_now", None) is None:
+            raise RuntimeError(f"{type(self).__name__}.step before reset: call reset() first")
+        action = check_action(action, self.action_space)
         diagnosis = self._diagnosis(action)
         truth = self._truth_now
         cost = self.cfg.costs.cost(truth["state"], np.array([diagnosis]), truth["time_since_onset_s"])
@@ -146,11 +153,14 @@ class AMBPumpEnv(gym.Env):
         truncated = self._blocks >= self.cfg.episode_blocks
         return obs, -float(cost[0]), False, truncated, info
 
-    def _diagnosis(self, action) -> int:
-        a = int(np.asarray(action).reshape(-1)[0])
-        if not 0 <= a < len(FAULT_STATES):
-            raise ValueError(f"action = {action!r}: must be in {self.action_space}")
-        return a
+    def _check_open(self, what: str) -> None:
+        if getattr(self, "_closed", False):
+            raise RuntimeError(f"{type(self).__name__}.{what} after close(): a closed environment cannot be "
+                               "used again; make a new one with gym.make")
+
+    def _diagnosis(self, action: int) -> int:
+        """The diagnosis of a checked action (:func:`~amb_env.envs.scoring.check_action`)."""
+        return action
 
     def _apply_action(self, action) -> None:
         """Hook for the active variant (choose the next block's tones)."""
@@ -172,8 +182,10 @@ class AMBPumpEnv(gym.Env):
         return self._renderer.render(self.render_mode)
 
     def close(self) -> None:
+        """Release the renderer; afterwards ``step`` and ``reset`` raise ``RuntimeError``."""
         if self._renderer is not None:
             self._renderer.close()
+        self._closed = True
 
 
 def start_episodes(batch: PumpBatch, features: FeatureMap, runs: np.ndarray, rngs: list, options) -> None:
@@ -210,11 +222,6 @@ def truth_infos(out: dict[str, np.ndarray], blocks: np.ndarray) -> dict[str, np.
         "episode_fault": names[np.asarray(out["episode_fault"], dtype=np.int64)],
         "block": np.asarray(blocks, dtype=np.int64).copy(),
     }
-
-
-def _tuple_kwargs(kwargs: dict) -> dict:
-    """Lists (e.g. from JSON or YAML configs) to tuples for the frozen config."""
-    return {k: tuple(v) if isinstance(v, list) else v for k, v in kwargs.items()}
 
 
 __all__ = ["AMBPumpEnv", "BLOCK", "FS", "start_episodes", "truth_info", "truth_infos"]

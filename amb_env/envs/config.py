@@ -1,9 +1,22 @@
-"""Validated configuration of the AMB pump environments (the ``gym.make`` kwargs)."""
+"""Validated configuration of the AMB pump environments (the ``gym.make`` kwargs).
+
+Every kwarg is checked by one entry of :data:`FIELD_CHECKS` (field -> checker): the
+checker refuses a wrong type (a bool where a number is expected, a string for a number,
+NaN or inf) or a value out of range with a ``ValueError`` naming the kwarg, the value and
+what is allowed, and returns the normalised value. Checks across fields (a range must
+contain a point of the model grid) follow in :meth:`EnvConfig._check_grids`. A new kwarg
+is a new dataclass field plus one table entry.
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import difflib
+import math
+import os
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, fields
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 
@@ -16,20 +29,130 @@ FAULTS = FAULT_STATES[1:]
 FEATURES = ("multi_model", "transfer_factor", "raw")
 #: The paper's periodic multi-model bank needs a test signal periodic in the block.
 TEST_SIGNALS = ("multisine",)
+RAW_DECIMATIONS = (1, 2, 5, 10, 25, 50)
+#: ``reset(options=...)`` keys.
+OPTION_KEYS = ("fault", "severity", "onset_s", "ramp_s", "speed_rpm")
 
 
 def _bad(name: str, value: object, allowed: str) -> ValueError:
     return ValueError(f"{name} = {value!r}: {allowed}")
 
 
-def _range(name: str, value: object, lo: float, hi: float) -> tuple[float, float]:
-    try:
-        a, b = (float(v) for v in value)  # type: ignore[union-attr]
-    except (TypeError, ValueError):
-        raise _bad(name, value, f"must be a (low, high) pair within [{lo}, {hi}]") from None
-    if not (lo <= a <= b <= hi):
-        raise _bad(name, value, f"must satisfy {lo} <= low <= high <= {hi}")
-    return a, b
+def is_int(value: object) -> bool:
+    """A Python or numpy integer, not a bool."""
+    return isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_)
+
+
+def is_number(value: object) -> bool:
+    """A finite real Python or numpy number, not a bool (nor a string)."""
+    return (is_int(value) or isinstance(value, float | np.floating)) and math.isfinite(float(value))
+
+
+def number(name: str, value: object, lo: float = -math.inf, hi: float = math.inf, *, open_lo: bool = False,
+           unit: str = "") -> float:
+    """``value`` as a float after checking it is a finite number in ``[lo, hi]`` (``(lo, hi]``)."""
+    if hi == math.inf:
+        rule = "must be a finite number" + ("" if lo == -math.inf else f" {'>' if open_lo else '>='} {lo:g}{unit}")
+    else:
+        rule = f"must be a finite number in {'(' if open_lo else '['}{lo:g}, {hi:g}]{unit}"
+    numeric = is_int(value) or isinstance(value, float | np.floating)
+    if not numeric:
+        raise _bad(name, value, f"{rule}, not a {type(value).__name__}")
+    v = float(value)
+    if not math.isfinite(v) or not (lo < v if open_lo else lo <= v) or v > hi:
+        raise _bad(name, value, rule)
+    return v
+
+
+def integer(name: str, value: object, lo: int, hi: float = math.inf) -> int:
+    """``value`` as an int after checking it is an integer (not a bool) in ``[lo, hi]``."""
+    rule = f"must be an integer >= {lo}" if hi == math.inf else f"must be an integer in [{lo}, {hi:g}]"
+    if not is_int(value):
+        raise _bad(name, value, f"{rule}, not a {type(value).__name__}")
+    if not lo <= int(value) <= hi:
+        raise _bad(name, value, rule)
+    return int(value)
+
+
+def _pair(lo: float, hi: float, unit: str = "") -> Callable[[str, object], tuple[float, float]]:
+    def check(name: str, value: object) -> tuple[float, float]:
+        rule = f"must be a (low, high) pair of finite numbers with {lo:g} <= low <= high <= {hi:g}{unit}"
+        if isinstance(value, str | bytes) or not hasattr(value, "__len__") or len(value) != 2:
+            raise _bad(name, value, rule)
+        a, b = (number(f"{name}[{k}]", v, lo, hi, unit=unit) for k, v in enumerate(value))
+        if a > b:
+            raise _bad(name, value, rule)
+        return a, b
+    return check
+
+
+def _choice(allowed: tuple) -> Callable[[str, object], Any]:
+    def check(name: str, value: object) -> Any:
+        if not isinstance(value, type(allowed[0])) or isinstance(value, bool) or value not in allowed:
+            raise _bad(name, value, f"allowed values are {allowed}")
+        return value
+    return check
+
+
+def _subset(allowed: tuple[str, ...], what: str) -> Callable[[str, object], tuple[str, ...]]:
+    def check(name: str, value: object) -> tuple[str, ...]:
+        items = (value,) if isinstance(value, str) else value
+        if not isinstance(items, tuple | list) or not items or any(
+                not isinstance(v, str) or v not in allowed for v in items) or (
+                what == "distinct" and len(set(items)) != len(items)):
+            raise _bad(name, value, f"must be a non-empty{' distinct' if what == 'distinct' else ''} "
+                       f"subset of {allowed} (a str or a tuple of str)")
+        return tuple(items)
+    return check
+
+
+def _flag(name: str, value: object) -> bool:
+    if not isinstance(value, bool | np.bool_):
+        raise _bad(name, value, "must be True or False")
+    return bool(value)
+
+
+def _model(name: str, value: object) -> str | None:
+    if value is None:
+        return None
+    if not isinstance(value, str | os.PathLike):
+        raise _bad(name, value, "must be the path (str) of an augmented model JSON, or None")
+    path = os.fspath(value)
+    if not os.path.isfile(path):
+        raise _bad(name, value, "no such file; pass the augmented_model.json written by "
+                   "scripts/discrepancy.py --out DIR")
+    return path
+
+
+def _blas(name: str, value: object) -> int | None:
+    return None if value is None else integer(name, value, 1)
+
+
+#: One checker per kwarg: ``check(name, value) -> normalised value`` (raises ValueError).
+FIELD_CHECKS: dict[str, Callable[[str, Any], Any]] = {
+    "rig": _choice(RIGS),
+    "episode_blocks": lambda n, v: integer(n, v, 1),
+    "fault_menu": _subset(FAULTS, "any"),
+    "p_no_fault": lambda n, v: number(n, v, 0.0, 1.0),
+    "severity_range": _pair(0.0, 1.0),
+    "speed_range_rpm": _pair(SPEED_GRID_RPM[0], SPEED_GRID_RPM[-1], " rpm"),
+    "onset_range_s": _pair(0.0, 1e6, " s"),
+    "p_incipient": lambda n, v: number(n, v, 0.0, 1.0),
+    "ramp_range_s": _pair(0.0, 1e6, " s"),
+    "test_signal": _choice(TEST_SIGNALS),
+    "test_amplitude_a": lambda n, v: number(n, v, 0.0, open_lo=True, unit=" A"),
+    "test_seed": lambda n, v: integer(n, v, 0),
+    "noise_scale": lambda n, v: number(n, v, 0.0),
+    "features": _subset(FEATURES, "distinct"),
+    "flatten": _flag,
+    "tf_format": _choice(("re_im", "mag_phase")),
+    "raw_decimation": lambda n, v: _choice(RAW_DECIMATIONS)(n, integer(n, v, 1)),
+    "average_blocks": lambda n, v: integer(n, v, 1, 100),
+    "costs": lambda n, v: CostConfig.from_kwarg(v),
+    "model": _model,
+    "blas_threads": _blas,
+    "malloc_tuning": _flag,
+}
 
 
 @dataclass(frozen=True)
@@ -60,55 +183,35 @@ class EnvConfig:
     malloc_tuning: bool = True
 
     def __post_init__(self) -> None:
-        self._check_scenario()
-        self._check_signals()
-        object.__setattr__(self, "costs", CostConfig.from_kwarg(self.costs))
+        for f in fields(self):
+            object.__setattr__(self, f.name, FIELD_CHECKS[f.name](f.name, getattr(self, f.name)))
+        self._check_grids()
 
-    def _check_scenario(self) -> None:
-        if self.rig not in RIGS:
-            raise _bad("rig", self.rig, f"allowed values are {RIGS}")
-        if not (isinstance(self.episode_blocks, int | np.integer) and self.episode_blocks >= 1):
-            raise _bad("episode_blocks", self.episode_blocks, "must be an integer >= 1")
-        menu = tuple(self.fault_menu)
-        if not menu or any(f not in FAULTS for f in menu):
-            raise _bad("fault_menu", self.fault_menu, f"must be a non-empty subset of {FAULTS}")
-        object.__setattr__(self, "fault_menu", menu)
-        for name in ("p_no_fault", "p_incipient"):
-            if not 0 <= getattr(self, name) <= 1:
-                raise _bad(name, getattr(self, name), "must be in [0, 1]")
-        sev = _range("severity_range", self.severity_range, 0.0, 1.0)
-        if sev[0] <= 0:
+    @classmethod
+    def from_kwargs(cls, kwargs: Mapping[str, Any]) -> EnvConfig:
+        """The config of ``gym.make`` kwargs: lists (JSON, YAML) become tuples; an unknown
+        kwarg raises ``TypeError`` naming it, the closest known one and all of them."""
+        known = [f.name for f in fields(cls)]
+        for k in kwargs:
+            if k not in known:
+                close = difflib.get_close_matches(k, known, n=1)
+                hint = f" (did you mean {close[0]!r}?)" if close else ""
+                raise TypeError(f"unknown environment kwarg {k!r}{hint}; known kwargs: {', '.join(known)}")
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in kwargs.items()})
+
+    def _check_grids(self) -> None:
+        if self.severity_range[0] <= 0:
             raise _bad("severity_range", self.severity_range, "severities must be in (0, 1]")
-        if not self.severity_levels_for(sev):
-            raise _bad("severity_range", self.severity_range, f"contains no grid level of {SEVERITY_GRID}")
-        object.__setattr__(self, "severity_range", sev)
-        object.__setattr__(self, "speed_range_rpm", _range("speed_range_rpm", self.speed_range_rpm,
-                                                           SPEED_GRID_RPM[0], SPEED_GRID_RPM[-1]))
-        object.__setattr__(self, "onset_range_s", _range("onset_range_s", self.onset_range_s, 0.0, 1e6))
-        object.__setattr__(self, "ramp_range_s", _range("ramp_range_s", self.ramp_range_s, 0.0, 1e6))
-
-    def _check_signals(self) -> None:
-        if self.test_signal not in TEST_SIGNALS:
-            raise _bad("test_signal", self.test_signal, f"allowed values are {TEST_SIGNALS}")
-        for name in ("test_amplitude_a", "noise_scale"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v >= 0) or (name == "test_amplitude_a" and v == 0):
-                raise _bad(name, v, "must be a finite number > 0" if name == "test_amplitude_a" else ">= 0")
-        feats = (self.features,) if isinstance(self.features, str) else tuple(self.features)
-        if not feats or any(f not in FEATURES for f in feats) or len(set(feats)) != len(feats):
-            raise _bad("features", self.features, f"must be distinct values from {FEATURES}")
-        object.__setattr__(self, "features", feats)
-        if self.tf_format not in ("re_im", "mag_phase"):
-            raise _bad("tf_format", self.tf_format, "allowed values are ('re_im', 'mag_phase')")
-        if not (isinstance(self.average_blocks, int | np.integer) and 1 <= self.average_blocks <= 100):
-            raise _bad("average_blocks", self.average_blocks, "must be an integer in [1, 100]")
-        bt = self.blas_threads
-        if bt is not None and not (isinstance(bt, int | np.integer) and not isinstance(bt, bool) and bt >= 1):
-            raise _bad("blas_threads", bt, "must be an integer >= 1, or None to leave BLAS as it is")
-        if not isinstance(self.malloc_tuning, bool | np.bool_):
-            raise _bad("malloc_tuning", self.malloc_tuning, "must be True or False")
-        if self.raw_decimation not in (1, 2, 5, 10, 25, 50):
-            raise _bad("raw_decimation", self.raw_decimation, "allowed values are (1, 2, 5, 10, 25, 50)")
+        if not self.severity_levels:
+            raise _bad("severity_range", self.severity_range, f"contains no level of the severity grid "
+                       f"{SEVERITY_GRID} (faults are simulated on it); widen the range to include one")
+        if not self.speeds_rpm:
+            lo, hi = self.speed_range_rpm
+            below = max(s for s in SPEED_GRID_RPM if s < lo)
+            above = min(s for s in SPEED_GRID_RPM if s > hi)
+            raise _bad("speed_range_rpm", self.speed_range_rpm, f"contains no speed of the model grid "
+                       f"{SPEED_GRID_RPM} rpm (steps of {SPEED_GRID_RPM[1] - SPEED_GRID_RPM[0]:g} rpm); "
+                       f"use e.g. ({below:g}, {above:g}), ({below:g}, {below:g}) or ({above:g}, {above:g})")
 
     @staticmethod
     def severity_levels_for(rng: tuple[float, float]) -> tuple[float, ...]:
@@ -121,7 +224,39 @@ class EnvConfig:
 
     @cached_property
     def speeds_rpm(self) -> tuple[float, ...]:
-        """Grid speeds an episode can draw."""
+        """Grid speeds an episode can draw (at least one: checked at construction)."""
         lo, hi = self.speed_range_rpm
-        inside = tuple(s for s in SPEED_GRID_RPM if lo - 1e-9 <= s <= hi + 1e-9)
-        return inside or (min(SPEED_GRID_RPM, key=lambda s: abs(s - (lo + hi) / 2)),)
+        return tuple(s for s in SPEED_GRID_RPM if lo - 1e-9 <= s <= hi + 1e-9)
+
+    def check_options(self, options: object) -> dict[str, Any]:
+        """``reset(options=...)`` checked key by key; returns the normalised options.
+
+        ``fault`` is ``"reference"`` or a fault of ``fault_menu``; ``severity`` a level of
+        :attr:`severity_levels`; ``onset_s``, ``ramp_s`` finite >= 0 [s]; ``speed_rpm`` one
+        of :attr:`speeds_rpm` [rpm]. With ``fault="reference"`` the severity, onset and
+        ramp are not used.
+        """
+        if options is None:
+            return {}
+        if not isinstance(options, Mapping):
+            raise _bad("reset options", options, f"must be a dict with keys from {OPTION_KEYS}, or None")
+        unknown = sorted(set(options) - set(OPTION_KEYS), key=str)
+        if unknown:
+            close = difflib.get_close_matches(str(unknown[0]), OPTION_KEYS, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise ValueError(f"reset options: unknown key {unknown[0]!r}{hint}; allowed keys are {OPTION_KEYS}")
+        out: dict[str, Any] = {}
+        for key, value in options.items():
+            name = f"reset options: {key}"
+            if key == "fault":
+                out[key] = _choice(("reference", *self.fault_menu))(name, value)
+            elif key in ("severity", "speed_rpm"):
+                grid = self.severity_levels if key == "severity" else self.speeds_rpm
+                v = number(name, value)
+                if not any(abs(v - g) < 1e-9 for g in grid):
+                    raise _bad(name, value, f"allowed values are {grid} (the configured grid; see "
+                               f"{'severity_range' if key == 'severity' else 'speed_range_rpm'})")
+                out[key] = v
+            else:
+                out[key] = number(name, value, 0.0, unit=" s")
+        return out

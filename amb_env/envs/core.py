@@ -121,33 +121,25 @@ class PumpBatch:
 
     # -- scenarios -------------------------------------------------------------------------
     def draw_scenario(self, rng: np.random.Generator, options: dict | None) -> Scenario:
-        """Draw (or force, through ``options``) one episode's scenario on the model grid."""
-        cfg, opt = self.cfg, dict(options or {})
+        """Draw (or force, through ``options``) one episode's scenario on the model grid.
+
+        ``options`` are checked by :meth:`EnvConfig.check_options` first; the draws are
+        made whatever is forced, so that a forced key does not shift the later draws.
+        """
+        cfg, opt = self.cfg, self.cfg.check_options(options)
         speed = float(_pick(rng, cfg.speeds_rpm))
         faulty = rng.random() >= cfg.p_no_fault
         state = str(_pick(rng, cfg.fault_menu))
         sev = float(_pick(rng, cfg.severity_levels))
         onset = float(rng.uniform(*cfg.onset_range_s))
         ramp = float(rng.uniform(*cfg.ramp_range_s)) if rng.random() < cfg.p_incipient else 0.0
-        speed = float(opt.pop("speed_rpm", speed))
+        speed = opt.get("speed_rpm", speed)
         if "fault" in opt:
-            state = str(opt.pop("fault"))
+            state = str(opt["fault"])
             faulty = state != "reference"
-        sev = float(opt.pop("severity", sev))
-        onset = float(opt.pop("onset_s", onset))
-        ramp = float(opt.pop("ramp_s", ramp))
-        if opt:
-            raise ValueError(f"reset options: unknown keys {sorted(opt)}; allowed keys are "
-                             "('fault', 'severity', 'onset_s', 'ramp_s', 'speed_rpm')")
-        if speed not in cfg.speeds_rpm:
-            raise ValueError(f"reset options: speed_rpm = {speed!r}: allowed values are {cfg.speeds_rpm}")
         if faulty:
-            if state not in cfg.fault_menu:
-                raise ValueError(f"reset options: fault = {state!r}: allowed values are "
-                                 f"{('reference', *cfg.fault_menu)}")
-            if not any(abs(sev - g) < 1e-9 for g in cfg.severity_levels):
-                raise ValueError(f"reset options: severity = {sev!r}: allowed values are {cfg.severity_levels}")
-            return Scenario((FaultEvent(state, sev, onset, ramp),), speed, None)
+            event = FaultEvent(state, opt.get("severity", sev), opt.get("onset_s", onset), opt.get("ramp_s", ramp))
+            return Scenario((event,), speed, None)
         return Scenario((), speed, None)
 
     # -- episodes --------------------------------------------------------------------------
@@ -158,6 +150,7 @@ class PumpBatch:
         deviation (module docstring).
         """
         runs = np.asarray(runs, dtype=np.int64)
+        options = self.cfg.check_options(options)  # before any run changes
         first = np.empty(runs.size, np.int64)
         for j, (r, rng) in enumerate(zip(runs, rngs, strict=True)):
             sc = self.draw_scenario(rng, options)

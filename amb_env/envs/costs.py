@@ -39,8 +39,10 @@ class CostConfig:
     def __post_init__(self) -> None:
         for name in ("false_alarm", "missed_fault", "wrong_class", "delay_per_s"):
             value = getattr(self, name)
-            if not (isinstance(value, int | float) and np.isfinite(value) and value >= 0):
+            number = isinstance(value, int | float | np.integer | np.floating) and not isinstance(value, bool)
+            if not (number and np.isfinite(value) and value >= 0):
                 raise ValueError(f"costs[{name!r}] = {value!r}: must be a finite number >= 0")
+            object.__setattr__(self, name, float(value))
 
     @classmethod
     def from_kwarg(cls, costs: CostConfig | dict | None) -> CostConfig:

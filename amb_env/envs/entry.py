@@ -6,6 +6,7 @@ from typing import Any
 
 import gymnasium as gym
 
+from amb_env.envs.config import integer
 from amb_env.envs.sharded import ShardedVectorEnv
 from amb_env.envs.vector import AMBPumpVectorEnv
 
@@ -23,9 +24,15 @@ def make_vector_env(num_envs: int = 1, num_workers: int = 1, **kwargs: Any) -> g
         stepping its share of the batch on its own core (same trajectories).
     **kwargs
         The environment's kwargs.
+
+    Raises
+    ------
+    ValueError
+        ``num_envs`` not an integer >= 1 or ``num_workers`` not an integer in 1..num_envs
+        (bools refused), or any bad environment kwarg.
     """
-    if not (isinstance(num_workers, int) and 1 <= num_workers <= max(1, int(num_envs))):
-        raise ValueError(f"num_workers = {num_workers!r}: must be an int in 1..num_envs ({num_envs})")
+    num_envs = integer("num_envs", num_envs, 1)
+    num_workers = integer("num_workers", num_workers, 1, num_envs)
     if num_workers == 1:
         return AMBPumpVectorEnv(num_envs=num_envs, **kwargs)
-    return ShardedVectorEnv(num_envs=int(num_envs), num_workers=num_workers, **kwargs)
+    return ShardedVectorEnv(num_envs=num_envs, num_workers=num_workers, **kwargs)

@@ -29,6 +29,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
+from amb_env.envs.config import integer
 from amb_env.envs.process import exit_with_parent
 from amb_env.envs.scoring import add_diagnosis, check_actions, diagnosis_reward
 from amb_env.envs.vector import AMBPumpVectorEnv
@@ -105,12 +106,11 @@ class ShardedVectorEnv(gym.vector.VectorEnv):
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
 
     def __init__(self, num_envs: int, num_workers: int, depth: int = 2, **kwargs: Any) -> None:
-        if not (isinstance(num_workers, int) and 1 <= num_workers <= num_envs):
-            raise ValueError(f"num_workers = {num_workers!r}: must be an int in 1..num_envs ({num_envs})")
-        if not (isinstance(depth, int) and depth >= 1):
-            raise ValueError(f"depth = {depth!r}: must be an int >= 1")
+        num_envs = integer("num_envs", num_envs, 1)
+        num_workers = integer("num_workers", num_workers, 1, num_envs)
+        depth = integer("depth", depth, 1)
         kwargs.pop("render_mode", None)
-        self.num_envs, self.depth = int(num_envs), depth
+        self.num_envs, self.depth = num_envs, depth
         self.sizes = shard_sizes(self.num_envs, num_workers)
         self.offsets = np.cumsum([0, *self.sizes])
         # fork where there is one (as Gymnasium's AsyncVectorEnv): spawn would re-import the
@@ -154,7 +154,13 @@ class ShardedVectorEnv(gym.vector.VectorEnv):
                 raise exc
         return [value for _, value in answers]
 
+    def _check_open(self, what: str) -> None:
+        if self._closed:
+            raise RuntimeError(f"ShardedVectorEnv.{what} after close(): its workers are gone; make a new "
+                               "one with gym.make_vec")
+
     def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
+        self._check_open("reset")
         if isinstance(seed, list | tuple):
             if len(seed) != self.num_envs:
                 raise ValueError(f"reset: {len(seed)} seeds for num_envs = {self.num_envs}")
@@ -170,6 +176,7 @@ class ShardedVectorEnv(gym.vector.VectorEnv):
         return _concat_obs([p[0] for p in parts]), _concat_infos([p[1] for p in parts], self.sizes)
 
     def step(self, actions):
+        self._check_open("step")
         if any(t is None for t in self._truth):
             raise RuntimeError("ShardedVectorEnv.step before reset: call reset() first")
         a = check_actions(actions, self.num_envs)
@@ -190,7 +197,7 @@ class ShardedVectorEnv(gym.vector.VectorEnv):
         """Stop the workers (politely, unless ``terminate``)."""
         if getattr(self, "_closed", True):
             return
-        self._closed = True
+        self._closed = self.closed = True
         if getattr(self, "_local", None) is not None:
             self._local.close()
         for conn, proc in zip(self._conns, self._procs, strict=True):

@@ -21,8 +21,8 @@ from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
 from amb_env.channels import FAULT_STATES
-from amb_env.envs.ambpump import _tuple_kwargs, start_episodes, truth_infos
-from amb_env.envs.config import EnvConfig
+from amb_env.envs.ambpump import start_episodes, truth_infos
+from amb_env.envs.config import EnvConfig, integer
 from amb_env.envs.core import PumpBatch
 from amb_env.envs.features import FeatureMap
 from amb_env.envs.process import tune_process
@@ -39,9 +39,9 @@ class AMBPumpVectorEnv(gym.vector.VectorEnv):
 
     def __init__(self, num_envs: int = 1, **kwargs: Any) -> None:
         kwargs.pop("render_mode", None)
-        self.cfg = EnvConfig(**_tuple_kwargs(kwargs))
+        self.num_envs = integer("num_envs", num_envs, 1)
+        self.cfg = EnvConfig.from_kwargs(kwargs)
         tune_process(self.cfg.blas_threads, self.cfg.malloc_tuning)
-        self.num_envs = int(num_envs)
         res = load_resources(self.cfg)
         self._batch = PumpBatch(self.cfg, res.params, self.num_envs, test_block=res.test_block)
         self._features = FeatureMap(self.cfg, res.extractor, res.test_block, n_runs=self.num_envs)
@@ -55,7 +55,13 @@ class AMBPumpVectorEnv(gym.vector.VectorEnv):
         self._blocks = np.zeros(self.num_envs, dtype=np.int64)
         self._out: dict[str, np.ndarray] | None = None
 
+    def _check_open(self, what: str) -> None:
+        if self.closed:
+            raise RuntimeError(f"{type(self).__name__}.{what} after close(): a closed vector environment "
+                               "cannot be used again; make a new one with gym.make_vec")
+
     def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
+        self._check_open("reset")
         seeds = seed if isinstance(seed, list | tuple) else [None if seed is None else seed + i
                                                              for i in range(self.num_envs)]
         if len(seeds) != self.num_envs:
@@ -68,6 +74,9 @@ class AMBPumpVectorEnv(gym.vector.VectorEnv):
         return self._observe(out)
 
     def step(self, actions):
+        self._check_open("step")
+        if self._out is None:
+            raise RuntimeError(f"{type(self).__name__}.step before reset: call reset() first")
         a = check_actions(actions, self.num_envs)
         reward = diagnosis_reward(self.cfg, self._out, a)
         obs, truncated, infos = self.advance()
