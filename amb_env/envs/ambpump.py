@@ -51,7 +51,10 @@ class AMBPumpEnv(gym.Env):
     ``Discrete(4)``: the diagnosis of the block, 0 reference, 1 dry_run, 2 wear,
     3 loose_nut. ``AMBPumpActive-v0`` uses ``MultiDiscrete([4, n_tone_sets])``: the
     diagnosis and the tone pair of the next block's test signal (see
-    :data:`amb_env.envs.active.TONE_SETS`).
+    :data:`amb_env.envs.active.TONE_SETS`). Only integers are actions: a Python or numpy
+    integer or a 0-d integer array (``Discrete``), an integer vector (``MultiDiscrete``);
+    bools, floats, strings and lists raise ``ValueError`` naming the space
+    (:func:`amb_env.envs.scoring.check_action`).
 
     ## Rewards
 
@@ -68,7 +71,8 @@ class AMBPumpEnv(gym.Env):
     type (``fault_menu``), severity (grid of 0.1 in ``severity_range``), onset
     (``onset_range_s``) and course (ramped with probability ``p_incipient`` over
     ``ramp_range_s``). ``reset(options={"fault", "severity", "onset_s", "ramp_s",
-    "speed_rpm"})`` forces any of them. The rotor starts in the periodic steady state of
+    "speed_rpm"})`` forces any of them (each key checked: unknown keys, types, grid values
+    raise ``ValueError``, :meth:`EnvConfig.check_options`). The rotor starts in the periodic steady state of
     the test signal.
 
     ## Episode End
@@ -87,7 +91,10 @@ class AMBPumpEnv(gym.Env):
     model from ``scripts/discrepancy.py``), ``blas_threads`` (cap on BLAS threads,
     process-wide, default 1; ``None`` leaves it), ``malloc_tuning`` (default True: glibc
     keeps freed heap memory, process-wide, :func:`amb_env.envs.process.keep_heap`),
-    ``render_mode`` ("rgb_array" | "ansi").
+    ``render_mode`` ("rgb_array" | "ansi"). Every kwarg is type- and range-checked
+    (:data:`amb_env.envs.config.FIELD_CHECKS`); a range must contain a point of the model
+    grid; an unknown kwarg raises ``TypeError`` naming the closest one. After ``close()``,
+    ``step`` and ``reset`` raise ``RuntimeError``.
     ``gym.make_vec(..., vectorization_mode="vector_entry_point")`` also takes
     ``num_workers`` (default 1): the batch is split over that many worker processes, one
     per core, with the same trajectories (:mod:`amb_env.envs.sharded`).

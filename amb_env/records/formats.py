@@ -55,25 +55,26 @@ def _npz_payload(rec: MeasurementRecord) -> dict[str, np.ndarray]:
             GROUPS}, "speed_rpm": np.asarray(rec.speed_rpm), **text}
 
 
-def _too_big(path: Path, name: str, declared: int, max_bytes: int, what: str = "") -> RecordError:
-    return RecordError(path, name, f"a declared size of {declared} bytes ({declared / 2**30:.3g} GiB){what}",
+def _too_big(path: Path, name: str, declared: int, max_bytes: int, what: str = "",
+             kind: str = "a declared size") -> RecordError:
+    return RecordError(path, name, f"{kind} of {declared} bytes ({declared / 2**30:.3g} GiB){what}",
                        f"the cap is {max_bytes} bytes ({max_bytes / 2**30:.3g} GiB); split the record, or pass "
                        "read_record(..., max_bytes=N) if it is genuine")
 
 
-def _npy_nbytes(zf: zipfile.ZipFile, info: zipfile.ZipInfo, path: Path) -> int:
-    """Bytes the array of an .npz member declares in its .npy header (nothing else is
+def _npy_header(zf: zipfile.ZipFile, info: zipfile.ZipInfo, path: Path) -> tuple[tuple, np.dtype, int]:
+    """Shape, dtype and header length of an .npz member's .npy header (nothing else is
     decompressed)."""
-    name = info.filename[:-4]
     with zf.open(info) as fh:
         version = np.lib.format.read_magic(fh)
         reader = (np.lib.format.read_array_header_1_0 if version == (1, 0)
                   else np.lib.format.read_array_header_2_0)
         shape, _, dtype = reader(fh)
+        header = fh.tell()
     if dtype.hasobject:
-        raise RecordError(path, name, f"dtype {dtype} (pickled Python objects)",
+        raise RecordError(path, info.filename[:-4], f"dtype {dtype} (pickled Python objects)",
                           "expected numeric arrays or JSON text; re-export with write_record")
-    return math.prod(shape) * dtype.itemsize
+    return shape, dtype, header
 
 
 def _check_npz_sizes(path: Path, max_bytes: int) -> None:
@@ -82,19 +83,26 @@ def _check_npz_sizes(path: Path, max_bytes: int) -> None:
     total = 0
     with zipfile.ZipFile(path) as zf:
         for info in zf.infolist():
-            name = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
-            declared = max(info.file_size, _npy_nbytes(zf, info, path) if info.filename.endswith(".npy") else 0)
+            is_npy = info.filename.endswith(".npy")
+            name = info.filename[:-4] if is_npy else info.filename
+            shape, dtype, header = _npy_header(zf, info, path) if is_npy else ((), np.dtype("u1"), 0)
+            nbytes = math.prod(shape) * dtype.itemsize
+            declared = max(info.file_size, nbytes)
             total += declared
             if declared > max_bytes:
                 raise _too_big(path, name, declared, max_bytes, f" in member {info.filename!r}")
             if total > max_bytes:
                 raise _too_big(path, name, total, max_bytes, f" in total up to member {info.filename!r}")
+            if is_npy and header + nbytes != info.file_size:
+                raise RecordError(path, name, f"a header declaring shape {shape} of {dtype} ({nbytes} bytes) in "
+                                  f"a member of {info.file_size - header} data bytes",
+                                  "the file is corrupt or forged; re-export it")
 
 
 def _check_file_size(path: Path, max_bytes: int) -> None:
     size = path.stat().st_size
     if size > max_bytes:
-        raise _too_big(path, "file", size, max_bytes, " (file size)")
+        raise _too_big(path, "file", size, max_bytes, kind="a file size")
 
 
 def _read_npz(path: Path, max_bytes: int) -> dict[str, Any]:
