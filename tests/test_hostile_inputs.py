@@ -25,6 +25,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pytest
+import scipy.io
 
 import amb_env  # noqa: F401  (registers the ids)
 from amb_env import ACTIVE_ENV_ID, ENV_ID
@@ -130,6 +131,13 @@ def _bomb(c: Context):
     return read_record(path, max_bytes=1_000_000)
 
 
+def _mat_bomb(c: Context):
+    """A compressed .mat whose 8 MB variable inflates from ~8 kB, read with a 1 MB cap."""
+    path = c.path("bomb.mat")
+    scipy.io.savemat(path, {**fmt._mat_payload(c.rec), "current": np.zeros((250_000, 4))}, do_compression=True)
+    return read_record(path, max_bytes=1_000_000)
+
+
 def _written(ext: str, **kw) -> Callable[[Context], Any]:
     def run(c: Context):
         return read_record(write_record(c.path(f"r{ext}"), c.rec), **kw)
@@ -161,10 +169,10 @@ def _step(action: object, which: str = "env") -> Callable[[Context], Any]:
     return lambda c: getattr(c, which).step(action)
 
 
-def _after_close(env_id: str, what: str, vector: bool = False) -> Callable[[Context], Any]:
+def _after_close(env_id: str, what: str, vector: bool = False, workers: int = 1) -> Callable[[Context], Any]:
     def run(c: Context):
-        env = (gym.make_vec(env_id, num_envs=2, vectorization_mode="vector_entry_point", **SMALL) if vector
-               else gym.make(env_id, **SMALL))
+        env = (gym.make_vec(env_id, num_envs=2, vectorization_mode="vector_entry_point", num_workers=workers,
+                            **SMALL) if vector else gym.make(env_id, **SMALL))
         env.reset(seed=0)
         env.close()
         return env.reset(seed=0) if what == "reset" else env.step(np.zeros(2, int) if vector else 0)
@@ -219,6 +227,7 @@ CASES = [
                                           b"\0" * 640), RecordError, "corrupt or forged"),
     Case("npz-object-member", _npz_member("obj", {"descr": "|O", "fortran_order": False, "shape": (1,)}, b"\0" * 8),
          RecordError, "pickled"),
+    Case("mat-deflate-bomb", _mat_bomb, RecordError, "in total up to variable 'current' (uncompressed)"),
     Case("mat-file-size-cap", _written(".mat", max_bytes=10_000), RecordError, "found a file size of"),
     Case("csv-file-size-cap", _written(".csv", max_bytes=10_000), RecordError, "found a file size of"),
     Case("bad-max-bytes", _written(".npz", max_bytes=0), ValueError, "max_bytes = 0"),
@@ -272,6 +281,9 @@ CASES = [
     Case("closed-step", _after_close(ENV_ID, "step"), RuntimeError, "step after close()"),
     Case("closed-reset", _after_close(ACTIVE_ENV_ID, "reset"), RuntimeError, "reset after close()"),
     Case("closed-vector-step", _after_close(ENV_ID, "step", vector=True), RuntimeError, "step after close()"),
+    Case("closed-vector-reset", _after_close(ENV_ID, "reset", vector=True), RuntimeError, "reset after close()"),
+    Case("closed-sharded-step", _after_close(ENV_ID, "step", vector=True, workers=2), RuntimeError,
+         "ShardedVectorEnv.step after close()"),
     # make_vec
     Case("vec-num-envs-0", _make_vec(num_envs=0), ValueError, "num_envs = 0: must be an integer >= 1"),
     Case("vec-num-envs-bool", _make_vec(num_envs=True), ValueError, "num_envs = True"),

@@ -7,8 +7,10 @@ import io
 import json
 import math
 import os
+import struct
 import warnings
 import zipfile
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -127,14 +129,51 @@ def _mat_payload(rec: MeasurementRecord) -> dict[str, Any]:
             "metadata_json": json.dumps(rec.metadata)}
 
 
+_MI_MATRIX, _MI_COMPRESSED = 14, 15  # MATLAB v5 element types
+
+
+def _mat_name(inner: bytes, endian: str) -> str:
+    """Variable name from the start of a v5 miMATRIX element (tag, flags, dims, name)."""
+    try:
+        pos = 24  # matrix tag (8) + array-flags element (16)
+        _, n_dims = struct.unpack_from(endian + "II", inner, pos)
+        pos += 8 + -(-n_dims // 8) * 8
+        word, n = struct.unpack_from(endian + "II", inner, pos)
+        if word >> 16:  # small data element: size in the upper half, data in the next 4 bytes
+            return inner[pos + 4:pos + 4 + (word >> 16)].decode("latin1")
+        return inner[pos + 8:pos + 8 + n].decode("latin1")
+    except (struct.error, UnicodeDecodeError):
+        return "?"
+
+
+def _mat_declared_sizes(path: Path):
+    """``(name, bytes)`` per top-level variable of a MATLAB v5 file, read from the element
+    tags; of a compressed variable only the first bytes are inflated (its miMATRIX tag
+    declares the uncompressed size). Nothing for other versions (v4 is never compressed)."""
+    with path.open("rb") as fh:
+        head = fh.read(128)
+        endian = {b"IM": "<", b"MI": ">"}.get(head[126:128])
+        if len(head) < 128 or endian is None:
+            return
+        while len(tag := fh.read(8)) == 8:
+            mdtype, nbytes = struct.unpack(endian + "II", tag)
+            start = fh.tell()
+            if mdtype == _MI_COMPRESSED:
+                inner = zlib.decompressobj().decompress(fh.read(min(nbytes, 4096)), 512)
+            else:
+                inner = tag + fh.read(min(nbytes, 504))
+            if len(inner) >= 8 and struct.unpack_from(endian + "I", inner)[0] == _MI_MATRIX:
+                yield _mat_name(inner, endian), 8 + struct.unpack_from(endian + "I", inner, 4)[0]
+            fh.seek(start + nbytes)
+
+
 def _read_mat(path: Path, max_bytes: int) -> dict[str, Any]:
     _check_file_size(path, max_bytes)
     total = 0
-    for name, shape, cls in scipy.io.whosmat(path):  # variable headers only
-        declared = math.prod(shape) * 8
+    for name, declared in _mat_declared_sizes(path):
         total += declared
         if total > max_bytes:
-            raise _too_big(path, name, total, max_bytes, f" (in total, up to the {cls} {name!r} of shape {shape})")
+            raise _too_big(path, name, total, max_bytes, f" in total up to variable {name!r} (uncompressed)")
     raw = {k: v for k, v in scipy.io.loadmat(path, simplify_cells=True).items()
            if not k.startswith("__")}
     for g in GROUPS:  # loadmat squeezes a single sample (1 x 4) to shape (4,)
@@ -290,7 +329,7 @@ def read_record(path: str | os.PathLike, *, convert_units: bool = False,
         Cap on the bytes the file may declare [bytes] (default :data:`MAX_BYTES`, 2 GiB):
         for .npz the members' uncompressed sizes and array headers, checked before
         anything is decompressed; for .mat the file size and the variables' declared
-        shapes; for .csv the file size.
+        (uncompressed) sizes from the element tags; for .csv the file size.
 
     Returns
     -------
