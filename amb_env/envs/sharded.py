@@ -167,6 +167,7 @@ class ShardedVectorEnv(gym.vector.VectorEnv):
             seeds = list(seed)
         else:
             seeds = [None if seed is None else seed + i for i in range(self.num_envs)]
+        self._local.cfg.check_options(options)  # refuse bad options here, before any shard resets
         self._epoch += 1
         for w, conn in enumerate(self._conns, start=1):
             conn.send(("reset", dict(seed=seeds[self.offsets[w] : self.offsets[w + 1]], options=options,

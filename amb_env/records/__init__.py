@@ -48,8 +48,9 @@ Ground truth (:class:`RecordTruth`, ``<name>.truth.json``, schema ``amb-truth/1`
     :data:`amb_env.channels.FAULT_STATES`, and the severity ramps linearly from
     ``severity_start`` at ``start_sample`` to ``severity_end`` at ``stop_sample - 1``.
 
-Reading caps the declared size (``max_bytes``, default 2 GiB: an .npz's member sizes and
-array headers are checked before anything is decompressed) and warns
+Reading caps the declared size (``max_bytes``, default 2 GiB, :mod:`amb_env.records.sizes`:
+an .npz's member sizes and array headers, a .mat's variable tags, are checked before
+anything is decompressed) and warns
 (:class:`RecordWarning`) about unknown fields, naming the known ones.
 :func:`check_plausible` (:mod:`amb_env.records.plausibility`) checks a record against a rig
 (sample rate, test signal on the analysis grid, amplitudes within air gap and bias).

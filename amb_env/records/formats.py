@@ -5,12 +5,9 @@ from __future__ import annotations
 import difflib
 import io
 import json
-import math
 import os
-import struct
 import warnings
 import zipfile
-import zlib
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +31,7 @@ from amb_env.records.schema import (
     _normalise,
     _short,
 )
+from amb_env.records.sizes import check_file_size, check_mat_sizes, check_npz_sizes
 
 
 def _extension(path: Path) -> str:
@@ -57,63 +55,13 @@ def _npz_payload(rec: MeasurementRecord) -> dict[str, np.ndarray]:
             GROUPS}, "speed_rpm": np.asarray(rec.speed_rpm), **text}
 
 
-def _too_big(path: Path, name: str, declared: int, max_bytes: int, what: str = "",
-             kind: str = "a declared size") -> RecordError:
-    return RecordError(path, name, f"{kind} of {declared} bytes ({declared / 2**30:.3g} GiB){what}",
-                       f"the cap is {max_bytes} bytes ({max_bytes / 2**30:.3g} GiB); split the record, or pass "
-                       "read_record(..., max_bytes=N) if it is genuine")
-
-
-def _npy_header(zf: zipfile.ZipFile, info: zipfile.ZipInfo, path: Path) -> tuple[tuple, np.dtype, int]:
-    """Shape, dtype and header length of an .npz member's .npy header (nothing else is
-    decompressed)."""
-    with zf.open(info) as fh:
-        version = np.lib.format.read_magic(fh)
-        reader = (np.lib.format.read_array_header_1_0 if version == (1, 0)
-                  else np.lib.format.read_array_header_2_0)
-        shape, _, dtype = reader(fh)
-        header = fh.tell()
-    if dtype.hasobject:
-        raise RecordError(path, info.filename[:-4], f"dtype {dtype} (pickled Python objects)",
-                          "expected numeric arrays or JSON text; re-export with write_record")
-    return shape, dtype, header
-
-
-def _check_npz_sizes(path: Path, max_bytes: int) -> None:
-    """Refuse an archive whose members declare more than ``max_bytes`` in total, from the
-    zip directory (uncompressed sizes) and the .npy headers, before decompressing."""
-    total = 0
-    with zipfile.ZipFile(path) as zf:
-        for info in zf.infolist():
-            is_npy = info.filename.endswith(".npy")
-            name = info.filename[:-4] if is_npy else info.filename
-            shape, dtype, header = _npy_header(zf, info, path) if is_npy else ((), np.dtype("u1"), 0)
-            nbytes = math.prod(shape) * dtype.itemsize
-            declared = max(info.file_size, nbytes)
-            total += declared
-            if declared > max_bytes:
-                raise _too_big(path, name, declared, max_bytes, f" in member {info.filename!r}")
-            if total > max_bytes:
-                raise _too_big(path, name, total, max_bytes, f" in total up to member {info.filename!r}")
-            if is_npy and header + nbytes != info.file_size:
-                raise RecordError(path, name, f"a header declaring shape {shape} of {dtype} ({nbytes} bytes) in "
-                                  f"a member of {info.file_size - header} data bytes",
-                                  "the file is corrupt or forged; re-export it")
-
-
-def _check_file_size(path: Path, max_bytes: int) -> None:
-    size = path.stat().st_size
-    if size > max_bytes:
-        raise _too_big(path, "file", size, max_bytes, kind="a file size")
-
-
 def _read_npz(path: Path, max_bytes: int) -> dict[str, Any]:
     with path.open("rb") as fh:
         magic = fh.read(4)
     if magic != b"PK\x03\x04":
         raise RecordError(path, "file", f"leading bytes {magic!r}", "expected an .npz (zip) "
                           "archive written by write_record or numpy.savez; re-export it")
-    _check_npz_sizes(path, max_bytes)
+    check_npz_sizes(path, max_bytes)
     with np.load(path, allow_pickle=False) as data:
         raw = {k: data[k] for k in data.files}
     for key in ("channels", "units", "metadata"):
@@ -129,51 +77,8 @@ def _mat_payload(rec: MeasurementRecord) -> dict[str, Any]:
             "metadata_json": json.dumps(rec.metadata)}
 
 
-_MI_MATRIX, _MI_COMPRESSED = 14, 15  # MATLAB v5 element types
-
-
-def _mat_name(inner: bytes, endian: str) -> str:
-    """Variable name from the start of a v5 miMATRIX element (tag, flags, dims, name)."""
-    try:
-        pos = 24  # matrix tag (8) + array-flags element (16)
-        _, n_dims = struct.unpack_from(endian + "II", inner, pos)
-        pos += 8 + -(-n_dims // 8) * 8
-        word, n = struct.unpack_from(endian + "II", inner, pos)
-        if word >> 16:  # small data element: size in the upper half, data in the next 4 bytes
-            return inner[pos + 4:pos + 4 + (word >> 16)].decode("latin1")
-        return inner[pos + 8:pos + 8 + n].decode("latin1")
-    except (struct.error, UnicodeDecodeError):
-        return "?"
-
-
-def _mat_declared_sizes(path: Path):
-    """``(name, bytes)`` per top-level variable of a MATLAB v5 file, read from the element
-    tags; of a compressed variable only the first bytes are inflated (its miMATRIX tag
-    declares the uncompressed size). Nothing for other versions (v4 is never compressed)."""
-    with path.open("rb") as fh:
-        head = fh.read(128)
-        endian = {b"IM": "<", b"MI": ">"}.get(head[126:128])
-        if len(head) < 128 or endian is None:
-            return
-        while len(tag := fh.read(8)) == 8:
-            mdtype, nbytes = struct.unpack(endian + "II", tag)
-            start = fh.tell()
-            if mdtype == _MI_COMPRESSED:
-                inner = zlib.decompressobj().decompress(fh.read(min(nbytes, 4096)), 512)
-            else:
-                inner = tag + fh.read(min(nbytes, 504))
-            if len(inner) >= 8 and struct.unpack_from(endian + "I", inner)[0] == _MI_MATRIX:
-                yield _mat_name(inner, endian), 8 + struct.unpack_from(endian + "I", inner, 4)[0]
-            fh.seek(start + nbytes)
-
-
 def _read_mat(path: Path, max_bytes: int) -> dict[str, Any]:
-    _check_file_size(path, max_bytes)
-    total = 0
-    for name, declared in _mat_declared_sizes(path):
-        total += declared
-        if total > max_bytes:
-            raise _too_big(path, name, total, max_bytes, f" in total up to variable {name!r} (uncompressed)")
+    check_mat_sizes(path, max_bytes)
     raw = {k: v for k, v in scipy.io.loadmat(path, simplify_cells=True).items()
            if not k.startswith("__")}
     for g in GROUPS:  # loadmat squeezes a single sample (1 x 4) to shape (4,)
@@ -258,7 +163,7 @@ def _csv_floats(src: str, rows: list[str], cols: list[str], first_line: int) -> 
 
 def _read_csv(path: Path, max_bytes: int) -> dict[str, Any]:
     src = str(path)
-    _check_file_size(path, max_bytes)
+    check_file_size(path, max_bytes)
     try:
         lines = path.read_text(encoding="utf-8").splitlines()
     except UnicodeDecodeError:
