@@ -354,6 +354,10 @@ def test_resampling_on_request_gives_the_rig_rate(ctx):
     assert out.record.fs == 10_000.0 and out.resampled_from_hz == 20_000.0 and out.periodic
     assert abs(out.record.n_samples - ctx.rec.n_samples) < 50
     np.testing.assert_array_equal(out.tones_hz, check_plausible(ctx.rec, rig("A")).tones_hz)
+    res = run_workflow(rec, "A", resample=True)  # the workflow says what it resampled and evaluated
+    # 40 Hz is within two resolutions of the shaft's 1x (2500 rpm = 41.7 Hz): left out, and said so
+    assert res["resampled_from_hz"] == 20_000.0 and res["frequencies_hz"][:2] == [20.0, 60.0]
+    assert res["named_effects"] == [] and 0.7 < res["gap_before"] < 1.5
 
 
 def test_cli_refuses_a_record_at_another_rate(ctx):

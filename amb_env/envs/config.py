@@ -38,14 +38,15 @@ def _bad(name: str, value: object, allowed: str) -> ValueError:
     return ValueError(f"{name} = {value!r}: {allowed}")
 
 
+def _scalar(value: object) -> object:
+    """A 0-d numpy array as its scalar (anything else as it is)."""
+    return value[()] if isinstance(value, np.ndarray) and value.shape == () else value
+
+
 def is_int(value: object) -> bool:
-    """A Python or numpy integer, not a bool."""
+    """A Python or numpy integer (or 0-d integer array), not a bool."""
+    value = _scalar(value)
     return isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_)
-
-
-def is_number(value: object) -> bool:
-    """A finite real Python or numpy number, not a bool (nor a string)."""
-    return (is_int(value) or isinstance(value, float | np.floating)) and math.isfinite(float(value))
 
 
 def number(name: str, value: object, lo: float = -math.inf, hi: float = math.inf, *, open_lo: bool = False,
@@ -55,7 +56,7 @@ def number(name: str, value: object, lo: float = -math.inf, hi: float = math.inf
         rule = "must be a finite number" + ("" if lo == -math.inf else f" {'>' if open_lo else '>='} {lo:g}{unit}")
     else:
         rule = f"must be a finite number in {'(' if open_lo else '['}{lo:g}, {hi:g}]{unit}"
-    numeric = is_int(value) or isinstance(value, float | np.floating)
+    numeric = is_int(value) or isinstance(_scalar(value), float | np.floating)
     if not numeric:
         raise _bad(name, value, f"{rule}, not a {type(value).__name__}")
     v = float(value)
