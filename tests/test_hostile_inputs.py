@@ -156,6 +156,16 @@ def _npz_payload_edit(key_from: str, key_to: str, strict: bool = False) -> Calla
     return run
 
 
+def _csv_header_key(line: str) -> Callable[[Context], Any]:
+    def run(c: Context):
+        path = c.path("extra_header.csv")
+        path.write_text(line + fmt._csv_text(c.rec))
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", RecordWarning)
+            return read_record(path)
+    return run
+
+
 # --- environments -----------------------------------------------------------------------------
 def _make(**kw) -> Callable[[Context], Any]:
     return lambda c: gym.make(ENV_ID, **{**SMALL, **kw})
@@ -233,6 +243,8 @@ CASES = [
     Case("bad-max-bytes", _written(".npz", max_bytes=0), ValueError, "max_bytes = 0"),
     Case("misspelt-required-field", _npz_payload_edit("displacement", "displacment"), RecordError,
          "rename 'displacment' to 'displacement'"),
+    Case("csv-unknown-header-key-warns", _csv_header_key("# operater: bob\n"), RecordWarning,
+         "unknown field(s) 'operater' ignored"),
     Case("misspelt-optional-field-warns", _npz_payload_edit("metadata", "metdata", strict=True), RecordWarning,
          "'metdata' (did you mean 'metadata'?) ignored; known fields: schema, fs,"),
     # environment kwargs: types, NaN/inf, grids, unknown names
@@ -300,6 +312,10 @@ CASES = [
     Case("model-format", _model(format="x"), ModelFileError, "key 'format'"),
     Case("model-unknown-key", _model(rigg="A"), ModelFileError, "key 'rigg'"),
     Case("model-nominal-without", _model(nominal_without=["flux"]), ModelFileError, "key 'nominal_without'"),
+    Case("model-nominal-without-list", _model(nominal_without=[["housing_mode"]]), ModelFileError,
+         "key 'nominal_without': found [['housing_mode']]"),
+    Case("model-speed-str", _model(speed_rpm="2500"), ModelFileError, "key 'speed_rpm': found '2500'"),
+    Case("model-effect-name-list", _model(effects=_effect(name=["x"])), ModelFileError, "effects[0].name"),
     Case("model-unknown-effect", _model(effects=_effect(name="flux_capacitor")), ModelFileError,
          "key 'effects[0].name': found 'flux_capacitor'"),
     Case("model-unknown-parameter", _model(effects=_effect(parameters={"delay_s": 4e-5, "gain": 2.0})),

@@ -167,6 +167,12 @@ _MODEL_KEYS = ("format", "version", "rig", "nominal_without", "effects", "speed_
 _MODEL_FIX = "expected the augmented_model.json written by scripts/discrepancy.py --out DIR"
 
 
+def _is_speed(value: object) -> bool:
+    if value is None:
+        return True
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value) and value >= 0
+
+
 def _read_model_doc(path: Path) -> dict:
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
@@ -180,8 +186,9 @@ def _read_model_doc(path: Path) -> dict:
               ("version", doc.get("version") == 1, "expected 1 (the only version)"),
               ("rig", doc.get("rig") in RIGS, f"expected one of {RIGS}"),
               ("nominal_without", isinstance(doc.get("nominal_without", []), list)
-               and all(n in EFFECTS for n in doc.get("nominal_without", [])),
+               and all(isinstance(n, str) and n in EFFECTS for n in doc.get("nominal_without", [])),
                f"expected a list of effect names from {tuple(EFFECTS)}"),
+              ("speed_rpm", _is_speed(doc.get("speed_rpm")), "expected null or a finite speed >= 0 [rpm]"),
               ("effects", isinstance(doc.get("effects", []), list), "expected a list of "
                '{"name": ..., "parameters": {...}} objects')]
     for key, ok, fix in checks:
@@ -198,7 +205,7 @@ def _apply_saved_effect(path: Path, k: int, e: object, params: RigParams) -> Rig
     key = f"effects[{k}]"
     if not (isinstance(e, dict) and set(e) == {"name", "parameters"} and isinstance(e["parameters"], dict)):
         raise ModelFileError(path, key, repr(e)[:200], 'expected {"name": <effect>, "parameters": {<name>: <number>}}')
-    if e["name"] not in EFFECTS:
+    if not isinstance(e["name"], str) or e["name"] not in EFFECTS:
         raise ModelFileError(path, f"{key}.name", repr(e["name"]), f"unknown effect; allowed: {tuple(EFFECTS)}")
     effect, values = EFFECTS[e["name"]], e["parameters"]
     names = set(effect.parameter_names)
