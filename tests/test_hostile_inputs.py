@@ -218,6 +218,8 @@ CASES = [
     Case("fs-irrational-resample", _plausible(resample=True, fs=10_000 / math.pi), RecordError, "not a fraction"),
     Case("test-signal-period-333", _with_test_signal("multisine", block=333), RecordError, "periodic in 333 samples"),
     Case("test-signal-prbs-1023", _with_test_signal("prbs"), RecordError, "periodic in 1023 samples"),
+    Case("test-signal-10-Hz-grid", _with_test_signal("multisine", block=1000), RecordError,
+         "between the excited 20 Hz bins"),
     Case("test-signal-chirp", _with_test_signal("chirp"), RecordError, "between the excited 20 Hz bins"),
     Case("displacement-um-as-m", _plausible(displacement=lambda r: r.displacement * 1e6), RecordError,
          "x the air gap g0 = 0.0005 m of rig A"),
@@ -348,6 +350,10 @@ def test_valid_inputs_still_pass(ctx):
     """The control group: what the checkers, SB3 and the tables' neighbours use is accepted."""
     plaus = check_plausible(ctx.rec, rig("A"))
     assert plaus.periodic and plaus.tones_hz[0] == 20.0 and plaus.tones_hz.size == 50
+    cycle = np.concatenate([make_test_signal("multisine", 0.25, seed=s).generate(500) for s in range(4)])
+    u = np.tile(cycle, (ctx.rec.n_samples // cycle.shape[0] + 1, 1))[: ctx.rec.n_samples]
+    varying = check_plausible(replace(ctx.rec, test_signal=u), rig("A"))  # four multisines, one per block
+    assert not varying.periodic and varying.tones_hz.size == 50
     for action in (np.int64(1), np.array(2), np.uint8(3), 0):
         ctx.env.step(action)
     for action in (np.array([1, 7]), [2, 3], (0, 1), np.array([3, 0], dtype=np.int32)):

@@ -19,8 +19,10 @@ Checks, in order:
     :func:`amb_env.discrepancy.frf.estimate` assumes: periodic in the block (a multisine
     of the environment or :func:`amb_env.sim.signals.make_test_signal`), or changing from
     block to block with every block a sum of grid tones (at most :data:`LEAKAGE_MAX` of its
-    power between the excited bins). A signal periodic in another number of samples (a
-    multisine of period 333, a PRBS of period 1023) is refused, naming its period.
+    power between the excited bins; e.g. a cycle of different multisines, one per block,
+    for the ``"frf"`` estimate). A signal periodic in a number of samples that is no
+    multiple of the block (a multisine of period 333, a PRBS of period 1023) is refused,
+    naming its period.
 ``displacement``
     Peak ``|x| <= gap_multiple * g0`` of the axis's bearing (``bearing1`` for x1/y1,
     ``bearing2`` for x2/y2): a rotor cannot move further than its air gap.
@@ -207,8 +209,8 @@ def _check_grid(src: str, record: MeasurementRecord, block: int) -> tuple[np.nda
     leak = float(np.max(np.sum(power * ~excited, axis=0) / np.sum(power, axis=0)))
     df = record.fs / block
     if not periodic:
-        period = _period(u, block)
-        if period is not None:
+        period = _period(u)
+        if period is not None and period % block:  # (a cycle of several block-long multisines is fine)
             raise RecordError(src, "test_signal", f"a signal periodic in {period} samples (tones on a "
                               f"{record.fs / period:.4g} Hz grid)", _grid_fix(block, df))
         if leak > LEAKAGE_MAX:
@@ -231,7 +233,7 @@ def _deviation(u: np.ndarray, lag: int) -> float:
     return float(np.sqrt(np.sum((a - b) ** 2)) / den) if den > 0 else 0.0
 
 
-def _period(u: np.ndarray, block: int) -> int | None:
+def _period(u: np.ndarray) -> int | None:
     """Smallest period of ``u`` up to half of its first :data:`_PERIOD_SEARCH` samples, or None.
 
     Candidates come from the FFT autocorrelation (normalised > 0.99); the first one whose
@@ -246,6 +248,6 @@ def _period(u: np.ndarray, block: int) -> int | None:
     rho = r / r[0] * n / (n - np.arange(r.size))  # normalised by the overlap
     peaks = (rho[1:-1] >= rho[:-2]) & (rho[1:-1] >= rho[2:]) & (rho[1:-1] > 0.99)
     for lag in np.flatnonzero(peaks)[:200] + 1:
-        if lag != block and _deviation(x, int(lag)) <= PERIODIC_TOL:
+        if _deviation(x, int(lag)) <= PERIODIC_TOL:
             return int(lag)
     return None
