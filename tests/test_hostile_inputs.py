@@ -32,7 +32,7 @@ from amb_env import ACTIVE_ENV_ID, ENV_ID
 from amb_env.discrepancy import ModelFileError, load_augmented, run_workflow
 from amb_env.discrepancy.synth import synth_record
 from amb_env.model.rigs import rig
-from amb_env.records import RecordError, RecordWarning, check_plausible, read_record, write_record
+from amb_env.records import RecordError, RecordWarning, check_plausible, read_record, read_truth, write_record
 from amb_env.records import formats as fmt
 from amb_env.sim.signals import make_test_signal
 
@@ -156,6 +156,16 @@ def _npz_payload_edit(key_from: str, key_to: str, strict: bool = False) -> Calla
     return run
 
 
+def _truth(doc: dict, **kw) -> Callable[[Context], Any]:
+    def run(c: Context):
+        path = c.path("r.truth.json")
+        path.write_text(json.dumps(doc))
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", RecordWarning)
+            return read_truth(path, **kw)
+    return run
+
+
 def _csv_header_key(line: str) -> Callable[[Context], Any]:
     def run(c: Context):
         path = c.path("extra_header.csv")
@@ -247,6 +257,10 @@ CASES = [
          "rename 'displacment' to 'displacement'"),
     Case("csv-unknown-header-key-warns", _csv_header_key("# operater: bob\n"), RecordWarning,
          "unknown field(s) 'operater' ignored"),
+    Case("truth-unknown-key-warns", _truth({"schema": "amb-truth/1", "n_samples": 4, "segments": [
+        {"start_sample": 0, "stop_sample": 4, "state": "reference"}], "extras": {}}), RecordWarning,
+         "unknown key(s) 'extras' ignored"),
+    Case("truth-size-cap", _truth({"schema": "amb-truth/1"}, max_bytes=10), RecordError, "the cap is 10 bytes"),
     Case("misspelt-optional-field-warns", _npz_payload_edit("metadata", "metdata", strict=True), RecordWarning,
          "'metdata' (did you mean 'metadata'?) ignored; known fields: schema, fs,"),
     # environment kwargs: types, NaN/inf, grids, unknown names

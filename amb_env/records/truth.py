@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -13,7 +14,7 @@ import numpy as np
 
 from amb_env._io import atomic_write_text
 from amb_env.channels import FAULT_STATES
-from amb_env.records.schema import TRUTH_SCHEMA, RecordError, _short
+from amb_env.records.schema import MAX_BYTES, TRUTH_SCHEMA, RecordError, RecordWarning, _short
 
 
 @dataclass(frozen=True)
@@ -127,15 +128,34 @@ def write_truth(path: str | os.PathLike, truth: RecordTruth) -> Path:
     return atomic_write_text(path, json.dumps(doc, indent=2, allow_nan=False) + "\n")
 
 
-def read_truth(path: str | os.PathLike, n_samples: int | None = None) -> RecordTruth:
+def read_truth(path: str | os.PathLike, n_samples: int | None = None, *,
+               max_bytes: int = MAX_BYTES) -> RecordTruth:
     """Read a ``*.truth.json`` sidecar; optionally check it labels ``n_samples`` samples.
+
+    Parameters
+    ----------
+    path : str or PathLike
+        Sidecar file.
+    n_samples : int, optional
+        Length of the record it labels [samples].
+    max_bytes : int
+        Cap on the file size [bytes] (default 2 GiB).
 
     Raises
     ------
     RecordError
-        Missing/corrupt file, missing keys, bad segments or a length mismatch.
+        Missing/corrupt/oversized file, missing keys, bad segments or a length mismatch.
+
+    Warns
+    -----
+    RecordWarning
+        Unknown top-level keys (ignored), named with the known ones.
     """
     path, src = Path(path), str(path)
+    size = path.stat().st_size if path.is_file() else 0
+    if size > max_bytes:
+        raise RecordError(src, "file", f"a file size of {size} bytes",
+                          f"the cap is {max_bytes} bytes; pass read_truth(..., max_bytes=N) if it is genuine")
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, ValueError) as exc:
@@ -145,6 +165,10 @@ def read_truth(path: str | os.PathLike, n_samples: int | None = None) -> RecordT
         raise RecordError(src, "schema", _short(doc), f"expected a JSON object with {keys}")
     if doc["schema"] != TRUTH_SCHEMA:
         raise RecordError(src, "schema", repr(doc["schema"]), f"expected {TRUTH_SCHEMA!r}")
+    unknown = sorted(set(doc) - {*keys, "extra"})
+    if unknown:
+        warnings.warn(f"{src}: unknown key(s) {', '.join(map(repr, unknown))} ignored; known keys: "
+                      f"{', '.join((*keys, 'extra'))}", RecordWarning, stacklevel=2)
     segs = []
     for k, s in enumerate(doc["segments"] if isinstance(doc["segments"], list) else [None]):
         try:
