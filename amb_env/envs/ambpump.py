@@ -15,7 +15,7 @@ from amb_env.envs.features import FeatureMap
 from amb_env.envs.process import tune_process
 from amb_env.envs.render import Renderer
 from amb_env.envs.resources import load_resources
-from amb_env.envs.scoring import check_action
+from amb_env.envs.scoring import check_action, check_open
 
 
 class AMBPumpEnv(gym.Env):
@@ -133,7 +133,7 @@ class AMBPumpEnv(gym.Env):
 
     # ----------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        self._check_open("reset")
+        check_open(self, "reset", getattr(self, "_closed", False))
         super().reset(seed=seed)
         start_episodes(self._batch, self._features, np.array([0]), [self.np_random], options)
         self._blocks = 0
@@ -142,7 +142,7 @@ class AMBPumpEnv(gym.Env):
         return obs, info
 
     def step(self, action):
-        self._check_open("step")
+        check_open(self, "step", getattr(self, "_closed", False))
         if getattr(self, "_truth_now", None) is None:
             raise RuntimeError(f"{type(self).__name__}.step before reset: call reset() first")
         action = check_action(action, self.action_space)
@@ -159,11 +159,6 @@ class AMBPumpEnv(gym.Env):
             self._renderer.record(out, obs, diagnosis, info)
         truncated = self._blocks >= self.cfg.episode_blocks
         return obs, -float(cost[0]), False, truncated, info
-
-    def _check_open(self, what: str) -> None:
-        if getattr(self, "_closed", False):
-            raise RuntimeError(f"{type(self).__name__}.{what} after close(): a closed environment cannot be "
-                               "used again; make a new one with gym.make")
 
     def _diagnosis(self, action: int) -> int:
         """The diagnosis of a checked action (:func:`~amb_env.envs.scoring.check_action`)."""

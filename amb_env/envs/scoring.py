@@ -57,6 +57,15 @@ def _int_array(value: object) -> np.ndarray | None:
     return None
 
 
+def check_open(env: object, what: str, closed: bool) -> None:
+    """Raise ``RuntimeError`` for ``env.<what>()`` on a closed environment."""
+    if closed:
+        vector = hasattr(env, "num_envs")
+        raise RuntimeError(f"{type(env).__name__}.{what} after close(): a closed {'vector ' if vector else ''}"
+                           f"environment cannot be used again; make a new one with "
+                           f"{'gym.make_vec' if vector else 'gym.make'}")
+
+
 def check_actions(actions: object, num_envs: int) -> np.ndarray:
     """The vector envs' diagnoses as an int64 array of shape (num_envs,), each in 0..3.
 

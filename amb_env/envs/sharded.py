@@ -31,7 +31,7 @@ from gymnasium.vector.utils import batch_space
 
 from amb_env.envs.config import integer
 from amb_env.envs.process import exit_with_parent
-from amb_env.envs.scoring import add_diagnosis, check_actions, diagnosis_reward
+from amb_env.envs.scoring import add_diagnosis, check_actions, check_open, diagnosis_reward
 from amb_env.envs.vector import AMBPumpVectorEnv
 
 
@@ -154,13 +154,8 @@ class ShardedVectorEnv(gym.vector.VectorEnv):
                 raise exc
         return [value for _, value in answers]
 
-    def _check_open(self, what: str) -> None:
-        if self._closed:
-            raise RuntimeError(f"ShardedVectorEnv.{what} after close(): its workers are gone; make a new "
-                               "one with gym.make_vec")
-
     def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
-        self._check_open("reset")
+        check_open(self, "reset", self._closed)
         if isinstance(seed, list | tuple):
             if len(seed) != self.num_envs:
                 raise ValueError(f"reset: {len(seed)} seeds for num_envs = {self.num_envs}")
@@ -177,7 +172,7 @@ class ShardedVectorEnv(gym.vector.VectorEnv):
         return _concat_obs([p[0] for p in parts]), _concat_infos([p[1] for p in parts], self.sizes)
 
     def step(self, actions):
-        self._check_open("step")
+        check_open(self, "step", self._closed)
         if any(t is None for t in self._truth):
             raise RuntimeError("ShardedVectorEnv.step before reset: call reset() first")
         a = check_actions(actions, self.num_envs)

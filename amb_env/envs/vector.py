@@ -27,7 +27,7 @@ from amb_env.envs.core import PumpBatch
 from amb_env.envs.features import FeatureMap
 from amb_env.envs.process import tune_process
 from amb_env.envs.resources import load_resources
-from amb_env.envs.scoring import add_diagnosis, check_actions, diagnosis_reward
+from amb_env.envs.scoring import add_diagnosis, check_actions, check_open, diagnosis_reward
 
 SIGNALS = ("u_test", "x", "i")  # the block's signals in a batch step (the rest is ground truth)
 
@@ -55,13 +55,8 @@ class AMBPumpVectorEnv(gym.vector.VectorEnv):
         self._blocks = np.zeros(self.num_envs, dtype=np.int64)
         self._out: dict[str, np.ndarray] | None = None
 
-    def _check_open(self, what: str) -> None:
-        if self.closed:
-            raise RuntimeError(f"{type(self).__name__}.{what} after close(): a closed vector environment "
-                               "cannot be used again; make a new one with gym.make_vec")
-
     def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
-        self._check_open("reset")
+        check_open(self, "reset", self.closed)
         seeds = seed if isinstance(seed, list | tuple) else [None if seed is None else seed + i
                                                              for i in range(self.num_envs)]
         if len(seeds) != self.num_envs:
@@ -74,7 +69,7 @@ class AMBPumpVectorEnv(gym.vector.VectorEnv):
         return self._observe(out)
 
     def step(self, actions):
-        self._check_open("step")
+        check_open(self, "step", self.closed)
         if self._out is None:
             raise RuntimeError(f"{type(self).__name__}.step before reset: call reset() first")
         a = check_actions(actions, self.num_envs)
