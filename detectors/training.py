@@ -27,6 +27,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
+from detectors.defaults import FS_HZ
 from detectors.synchronous import SynchronousBank
 
 FloatArray = NDArray[np.float64]
@@ -34,7 +35,7 @@ STATES = ("reference", "dry_run", "wear", "loose_nut")
 
 
 def synchronous_features(
-    models: Sequence, balancing, u_period: FloatArray, freqs: Sequence[float], y: FloatArray,
+    models: Sequence, balancing, u_period: FloatArray, freqs: Sequence[float] | FloatArray, y: FloatArray,
     n_avg: int, speed_rpm: float, skip: int = 4,
 ) -> tuple[FloatArray, NDArray[np.complex128]]:
     """Per-block SynchronousBank features of one record (the environment's path).
@@ -74,7 +75,7 @@ def synchronous_features(
 
 
 def features_by_state(
-    models: Sequence, balancing, u_period: FloatArray, freqs: Sequence[float],
+    models: Sequence, balancing, u_period: FloatArray, freqs: Sequence[float] | FloatArray,
     records: Mapping[str, list[tuple[FloatArray, FloatArray]]], n_avg: int, speed_rpm: float,
 ) -> tuple[dict[str, FloatArray], dict[str, NDArray[np.complex128]]]:
     """:func:`synchronous_features` of every record, stacked per state."""
@@ -88,7 +89,7 @@ def features_by_state(
     return mm, tf
 
 
-def candidate_tones(u_period: FloatArray, speed_rpm: float, fs: float = 10_000.0,
+def candidate_tones(u_period: FloatArray, speed_rpm: float, fs: float = FS_HZ,
                     guard_hz: float = 25.0) -> FloatArray:
     """Excited tones of ``u_period`` away from the speed harmonics 1x..3x [Hz]."""
     f = np.fft.rfftfreq(len(u_period), 1 / fs)
