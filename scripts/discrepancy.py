@@ -20,10 +20,14 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from scripts._cli import CliError, as_option, int_range, main_guard, parser, readable_file, writable_dir  # noqa: E402
+
+if TYPE_CHECKING:
+    from amb_env.records import MeasurementRecord
 
 RECORD_SUFFIXES = (".npz", ".mat", ".csv")
 MAX_BYTES = 2 * 1024**3  # amb_env.records.MAX_BYTES (not imported: the parser stays light)
@@ -43,7 +47,7 @@ def parse_args(argv: list[str]):
     return ap.parse_args(argv)
 
 
-def validate(a) -> tuple[list[str], object]:
+def validate(a) -> tuple[list[str], MeasurementRecord]:
     """Check every option; returns the effect names and the record (read, not yet analysed)."""
     if a.measured.suffix.lower() not in RECORD_SUFFIXES:
         raise CliError("--measured", a.measured, f"extension {a.measured.suffix or '(none)'!r} is not a "

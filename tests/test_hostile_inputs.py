@@ -343,7 +343,7 @@ CASES = [
     Case("model-parameter-nan", _model(text=json.dumps({**GOOD_MODEL, "effects": _effect(
         parameters={"delay_s": NAN})})), ModelFileError, "found nan"),
     Case("model-parameter-refused", _model(effects=_effect(parameters={"delay_s": -5.0})), ModelFileError,
-         "extra_delay_s = -5.0"),
+         "parameter 'delay_s' = -5 s is outside its physical range"),
 ]
 
 

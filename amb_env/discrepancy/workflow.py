@@ -144,7 +144,7 @@ def run_workflow(rec: MeasurementRecord, rig_name: str, nominal_without: Sequenc
     return result
 
 
-def _write_set(out: Path, result: dict, rig_name: str, nominal_without: list[str],
+def _write_set(out: Path, result: dict, rig_name: str, nominal_without: Sequence[str],
                named: list[dict], speed: float) -> None:
     """Augmented model, report and plots into ``out``, swapped in as one set.
 

@@ -66,11 +66,11 @@ class AMBPumpActiveEnv(AMBPumpEnv):
         self._set_tones(0)
         return super().reset(seed=seed, options=options)
 
-    def _diagnosis(self, action: np.ndarray) -> int:
-        return int(action[0])
+    def _diagnosis(self, action: int | np.ndarray) -> int:
+        return int(np.asarray(action)[0])
 
-    def _apply_action(self, action: np.ndarray) -> None:
-        self._set_tones(int(action[1]))
+    def _apply_action(self, action: int | np.ndarray) -> None:
+        self._set_tones(int(np.asarray(action)[1]))
 
     def _observe(self, out):
         obs, info = super()._observe(out)

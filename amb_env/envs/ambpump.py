@@ -160,9 +160,9 @@ class AMBPumpEnv(gym.Env):
         truncated = self._blocks >= self.cfg.episode_blocks
         return obs, -float(cost[0]), False, truncated, info
 
-    def _diagnosis(self, action: int) -> int:
+    def _diagnosis(self, action: int | np.ndarray) -> int:
         """The diagnosis of a checked action (:func:`~amb_env.envs.scoring.check_action`)."""
-        return action
+        return int(action)
 
     def _apply_action(self, action) -> None:
         """Hook for the active variant (choose the next block's tones)."""

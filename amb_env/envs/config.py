@@ -49,7 +49,7 @@ def is_int(value: object) -> bool:
     return isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_)
 
 
-def number(name: str, value: object, lo: float = -math.inf, hi: float = math.inf, *, open_lo: bool = False,
+def number(name: str, value: Any, lo: float = -math.inf, hi: float = math.inf, *, open_lo: bool = False,
            unit: str = "") -> float:
     """``value`` as a float after checking it is a finite number in ``[lo, hi]`` (``(lo, hi]``)."""
     if hi == math.inf:
@@ -65,7 +65,7 @@ def number(name: str, value: object, lo: float = -math.inf, hi: float = math.inf
     return v
 
 
-def integer(name: str, value: object, lo: int, hi: float = math.inf) -> int:
+def integer(name: str, value: Any, lo: int, hi: float = math.inf) -> int:
     """``value`` as an int after checking it is an integer (not a bool) in ``[lo, hi]``."""
     rule = f"must be an integer >= {lo}" if hi == math.inf else f"must be an integer in [{lo}, {hi:g}]"
     if not is_int(value):
@@ -76,7 +76,7 @@ def integer(name: str, value: object, lo: int, hi: float = math.inf) -> int:
 
 
 def _pair(lo: float, hi: float, unit: str = "") -> Callable[[str, object], tuple[float, float]]:
-    def check(name: str, value: object) -> tuple[float, float]:
+    def check(name: str, value: Any) -> tuple[float, float]:
         rule = f"must be a (low, high) pair of finite numbers with {lo:g} <= low <= high <= {hi:g}{unit}"
         if isinstance(value, str | bytes) or not hasattr(value, "__len__") or len(value) != 2:
             raise _bad(name, value, rule)
@@ -198,7 +198,8 @@ class EnvConfig:
                 close = difflib.get_close_matches(k, known, n=1)
                 hint = f" (did you mean {close[0]!r}?)" if close else ""
                 raise TypeError(f"unknown environment kwarg {k!r}{hint}; known kwargs: {', '.join(known)}")
-        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in kwargs.items()})
+        values: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in kwargs.items()}
+        return cls(**values)
 
     def _check_grids(self) -> None:
         if self.severity_range[0] <= 0:

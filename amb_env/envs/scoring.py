@@ -9,6 +9,8 @@ diagnoses. Anything else raises ``ValueError`` naming the action space.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from gymnasium import spaces
 
@@ -26,7 +28,7 @@ def _describe(value: object) -> str:
     return f"{text if len(text) <= 80 else text[:77] + '...'} ({kind})"
 
 
-def check_action(action: object, space: spaces.Space) -> int | np.ndarray:
+def check_action(action: Any, space: spaces.Space) -> int | np.ndarray:
     """A single env's action checked against its ``Discrete`` or ``MultiDiscrete`` space.
 
     Returns
@@ -41,6 +43,8 @@ def check_action(action: object, space: spaces.Space) -> int | np.ndarray:
             return int(action)
         raise ValueError(f"action = {_describe(action)}: must be an integer in {space} "
                          f"({_MEANING}); not a bool, float, str or list")
+    if not isinstance(space, spaces.MultiDiscrete):
+        raise TypeError(f"check_action: unsupported action space {space}")
     a = _int_array(action)
     if a is None or a.shape != space.shape or np.any(a < 0) or np.any(a >= space.nvec):
         raise ValueError(f"action = {_describe(action)}: must be an integer vector in {space} "
