@@ -17,6 +17,7 @@ intact. ``--out`` must be new, empty or hold only a previous set.
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 from pathlib import Path
@@ -29,11 +30,14 @@ from scripts._cli import CliError, as_option, int_range, main_guard, parser, rea
 if TYPE_CHECKING:
     from amb_env.records import MeasurementRecord
 
+if TYPE_CHECKING:
+    from amb_env.records import MeasurementRecord
+
 RECORD_SUFFIXES = (".npz", ".mat", ".csv")
 MAX_BYTES = 2 * 1024**3  # amb_env.records.MAX_BYTES (not imported: the parser stays light)
 
 
-def parse_args(argv: list[str]):
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap = parser(__doc__.splitlines()[0])
     ap.add_argument("--measured", required=True, type=readable_file, help="record (.npz, .mat, .csv)")
     ap.add_argument("--rig", required=True, choices=("A", "B"))
