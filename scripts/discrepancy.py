@@ -30,9 +30,6 @@ from scripts._cli import CliError, as_option, int_range, main_guard, parser, rea
 if TYPE_CHECKING:
     from amb_env.records import MeasurementRecord
 
-if TYPE_CHECKING:
-    from amb_env.records import MeasurementRecord
-
 RECORD_SUFFIXES = (".npz", ".mat", ".csv")
 MAX_BYTES = 2 * 1024**3  # amb_env.records.MAX_BYTES (not imported: the parser stays light)
 
