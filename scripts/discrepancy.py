@@ -1,7 +1,13 @@
 """Model-measurement discrepancy workflow (issue 6): locate, name, add, show.
 
 Usage: python scripts/discrepancy.py --measured FILE --rig A [--nominal-without N1,N2]
-       --out DIR --json
+       --out DIR [--resample] [--max-bytes N] --json
+
+The record is checked against the rig before any work (sample rate, test signal on the
+20 Hz grid, amplitudes within the air gap and the bias current,
+:func:`amb_env.records.check_plausible`); ``--resample`` resamples a record taken at
+another rate to the rig's 10 kHz instead of refusing it. ``--max-bytes`` caps the size
+the record file may declare (default 2 GiB).
 
 ``--out`` receives the output set (``augmented_model.json``, ``report.json``,
 ``report.md``, ``frf.png``, ``zmap.png``, ``gap.png``) as a whole: it is built in a
@@ -19,12 +25,13 @@ from typing import TYPE_CHECKING
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from scripts._cli import CliError, as_option, main_guard, parser, readable_file, writable_dir  # noqa: E402
+from scripts._cli import CliError, as_option, int_range, main_guard, parser, readable_file, writable_dir  # noqa: E402
 
 if TYPE_CHECKING:
     from amb_env.records import MeasurementRecord
 
 RECORD_SUFFIXES = (".npz", ".mat", ".csv")
+MAX_BYTES = 2 * 1024**3  # amb_env.records.MAX_BYTES (not imported: the parser stays light)
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -34,6 +41,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--nominal-without", default="", help="effects off in the nominal model")
     ap.add_argument("--out", required=True, type=writable_dir, help="output directory")
     ap.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    ap.add_argument("--resample", action="store_true",
+                    help="resample a record at another sample rate to the rig's (scipy resample_poly)")
+    ap.add_argument("--max-bytes", type=int_range(1), default=MAX_BYTES,
+                    help=f"cap on the size the record declares [bytes] (default {MAX_BYTES})")
     return ap.parse_args(argv)
 
 
@@ -44,7 +55,8 @@ def validate(a) -> tuple[list[str], MeasurementRecord]:
                        "record format", f"give a {', '.join(RECORD_SUFFIXES)} file")
     from amb_env.discrepancy.report import check_output_dir
     from amb_env.model.effects import get_effect
-    from amb_env.records import RecordError, read_record
+    from amb_env.model.rigs import rig
+    from amb_env.records import RecordError, check_plausible, read_record
 
     names = [n.strip() for n in a.nominal_without.split(",") if n.strip()]
     for n in names:
@@ -59,7 +71,8 @@ def validate(a) -> tuple[list[str], MeasurementRecord]:
     # the new set is built in a sibling of --out, then renamed: its parent must take files
     as_option("--out", writable_dir, str(a.out.resolve().parent))
     try:
-        rec = read_record(a.measured)
+        rec = read_record(a.measured, max_bytes=a.max_bytes)
+        check_plausible(rec, rig(a.rig), source=a.measured, resample=a.resample)  # run_workflow repeats it
     except RecordError as exc:
         raise CliError("--measured", a.measured, str(exc)) from None
     return names, rec
@@ -74,16 +87,18 @@ def main(argv: list[str] | None = None) -> int:
     from amb_env.discrepancy.workflow import run_workflow
 
     try:
-        res = public(run_workflow(rec, a.rig, names, a.out))
+        res = public(run_workflow(rec, a.rig, names, a.out, resample=a.resample, source=a.measured))
     except ExcitationError as exc:
         raise CliError("--measured", a.measured, str(exc)) from None
     keys = ("disagreement", "named_effects", "unexplained", "gap_before", "gap_after",
-            "gap_reduction", "augmented_model")
+            "gap_reduction", "augmented_model", "frequencies_hz", "resampled_from_hz")
     if a.json:
         print(json.dumps({k: res[k] for k in keys}, allow_nan=False))
     else:
+        f = res["frequencies_hz"]
         print(f"gap {res['gap_before']:.3g} -> {res['gap_after']:.3g}; named "
-              f"{[e['name'] for e in res['named_effects']]}; unexplained {res['unexplained']}")
+              f"{[e['name'] for e in res['named_effects']]}; unexplained {res['unexplained']}; "
+              f"evaluated at {len(f)} frequencies {f[0]:g}..{f[-1]:g} Hz")
     return 0
 
 

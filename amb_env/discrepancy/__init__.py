@@ -12,7 +12,7 @@ augmented model (used by ``gym.make(..., model=FILE)``).
 
 from typing import Any
 
-_WORKFLOW = ("load_augmented", "run_workflow", "save_augmented")
+_WORKFLOW = ("ModelFileError", "load_augmented", "run_workflow", "save_augmented")
 
 
 def __getattr__(name: str) -> Any:
@@ -28,4 +28,4 @@ def __getattr__(name: str) -> Any:
     raise AttributeError(f"module 'amb_env.discrepancy' has no attribute {name!r}")
 
 
-__all__ = ["ExcitationError", "load_augmented", "run_workflow", "save_augmented"]
+__all__ = ["ExcitationError", "ModelFileError", "load_augmented", "run_workflow", "save_augmented"]
