@@ -10,16 +10,26 @@ signal names of :mod:`amb_env.channels`::
 
 Inputs: ``u_test_*`` [A], ``f_imp_x/y`` [N], ``n_sens_*`` [m]. Outputs: ``x_*`` [m],
 ``i_*`` [A].
+
+Two equivalent assemblies: :func:`closed_loop` joins the blocks with
+:func:`control.interconnect` (the reference path, kept for the nominal rigs so that their
+models stay bit-identical), :func:`closed_loop_direct` writes the same interconnection
+as matrices (:func:`connect`) and samples the plant with one matrix exponential: the same
+blocks, the same state order, about 10x faster; the two agree to rounding (checked in
+``tests/test_fleet.py``). Fleet units are built with the direct path.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
+
 import control as ct
 import numpy as np
+import scipy.linalg
 
 from amb_env.channels import AXES, INPUTS, OUTPUTS
 from amb_env.model.controller import controller_block, delay_block
-from amb_env.model.plant import plant
+from amb_env.model.plant import amplifier_block, eddy_block, plant, rotor_block, sensor_block
 from amb_env.model.rigs import OperatingPoint, RigParams
 
 
@@ -55,6 +65,89 @@ def closed_loop(p: RigParams, op: OperatingPoint, *, check: bool = True,
         [Pd, controller_block(p.controller), delay_block(p.controller), *meas, *ref],
         inputs=list(INPUTS), outputs=list(OUTPUTS), dt=dt, name=f"loop_{p.name}",
     )
+    if check:
+        check_stable(sys, p)
+    return sys
+
+
+def connect(blocks: Sequence[ct.StateSpace], wiring: Mapping[str, Sequence[str]], inputs: Sequence[str],
+            outputs: Mapping[str, Sequence[str]]) -> tuple[np.ndarray, ...]:
+    """Interconnect state-space blocks by signal name, as matrices ``(A, B, C, D)``.
+
+    Parameters
+    ----------
+    blocks : sequence of control.StateSpace
+        Blocks with labelled signals (all continuous or all of one sample time); the
+        states are stacked in block order, as :func:`control.interconnect` does.
+    wiring : mapping
+        Every block input name -> the signals summed into it (block outputs or ``inputs``).
+    inputs : sequence of str
+        External input names (columns of ``B``, ``D``).
+    outputs : mapping
+        External output name -> the signals summed into it (rows of ``C``, ``D``).
+
+    With block outputs ``y = C x + D u`` and block inputs ``u = F y + G w``, the loop is
+    solved once, ``y = (I - D F)^-1 (C x + D G w)`` (an algebraic loop raises
+    ``numpy.linalg.LinAlgError``).
+    """
+    A = scipy.linalg.block_diag(*[b.A for b in blocks])
+    B = scipy.linalg.block_diag(*[b.B for b in blocks])
+    C = scipy.linalg.block_diag(*[b.C for b in blocks])
+    D = scipy.linalg.block_diag(*[b.D for b in blocks])
+    y_idx = {name: k for k, name in enumerate(n for b in blocks for n in b.output_labels)}
+    w_idx = {name: k for k, name in enumerate(inputs)}
+    F, G = _routing([n for b in blocks for n in b.input_labels], wiring, y_idx, w_idx)
+    H, J = _routing(list(outputs), outputs, y_idx, w_idx)
+    L = np.linalg.solve(np.eye(len(y_idx)) - D @ F, np.hstack([C, D @ G]))
+    Ly_x, Ly_w = L[:, : A.shape[0]], L[:, A.shape[0]:]
+    return (A + B @ F @ Ly_x, B @ (F @ Ly_w + G), H @ Ly_x, H @ Ly_w + J)
+
+
+def _routing(names: Sequence[str], sources: Mapping[str, Sequence[str]], y_idx: Mapping[str, int],
+             w_idx: Mapping[str, int]) -> tuple[np.ndarray, np.ndarray]:
+    """0/1 matrices summing block outputs (``y_idx``) and inputs (``w_idx``) into ``names``."""
+    Fy, Fw = np.zeros((len(names), len(y_idx))), np.zeros((len(names), len(w_idx)))
+    for r, name in enumerate(names):
+        for src in sources[name]:
+            if src in y_idx:
+                Fy[r, y_idx[src]] += 1.0
+            elif src in w_idx:
+                Fw[r, w_idx[src]] += 1.0
+            else:
+                raise KeyError(f"connect: signal {src!r} (into {name!r}) is neither a block output nor an input")
+    return Fy, Fw
+
+
+def _zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Zero-order-hold sampling with one exponential of ``[[A, B], [0, 0]] dt``
+    (the method of :func:`scipy.signal.cont2discrete`)."""
+    n, m = B.shape
+    em = scipy.linalg.expm(np.block([[A, B], [np.zeros((m, n + m))]]) * dt)
+    return em[:n, :n], em[:n, n:]
+
+
+def closed_loop_direct(p: RigParams, op: OperatingPoint, *, check: bool = True,
+                       basis: np.ndarray | None = None) -> ct.StateSpace:
+    """:func:`closed_loop` assembled as matrices (same blocks, same state order).
+
+    The controller and delay blocks are cached per :class:`ControllerParams`, so a fleet
+    of units with one controller discretises it once.
+    """
+    dt = p.controller.dt
+    i_ref, i_ = [f"i_ref_{a}" for a in AXES], [f"i_{a}" for a in AXES]
+    blocks = [amplifier_block(p), eddy_block(p), rotor_block(p, op, basis), sensor_block(p)]
+    wiring = {n: [n] for b in blocks for n in b.input_labels}  # each block input from its namesake
+    p_in, p_out = [*i_ref, "f_imp_x", "f_imp_y"], {**{f"s_{a}": [f"s_{a}"] for a in AXES}, **{s: [s] for s in i_}}
+    Ac, Bc, Cc, Dc = connect(blocks, wiring, p_in, p_out)
+    Ad, Bd = _zoh(Ac, Bc, dt)
+    Pd = ct.ss(Ad, Bd, Cc, Dc, dt, inputs=p_in, outputs=list(p_out), name="plant_d")
+    loop_wiring = {**{f"i_ref_{a}": [f"u_d_{a}", f"u_test_{a}"] for a in AXES},
+                   "f_imp_x": ["f_imp_x"], "f_imp_y": ["f_imp_y"],
+                   **{f"x_{a}": [f"s_{a}", f"n_sens_{a}"] for a in AXES},
+                   **{f"u_c_{a}": [f"u_c_{a}"] for a in AXES}}
+    outs = {**{f"x_{a}": [f"s_{a}", f"n_sens_{a}"] for a in AXES}, **{s: [s] for s in i_}}
+    mats = connect([Pd, controller_block(p.controller), delay_block(p.controller)], loop_wiring, INPUTS, outs)
+    sys = ct.ss(*mats, dt, inputs=list(INPUTS), outputs=list(OUTPUTS), name=f"loop_{p.name}")
     if check:
         check_stable(sys, p)
     return sys

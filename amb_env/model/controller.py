@@ -10,6 +10,7 @@ Thiran all-pass for the fractional part.
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import control as ct
 import numpy as np
@@ -35,8 +36,13 @@ def pid_discrete(c: PIDParams, dt: float) -> ct.TransferFunction:
     return pid * tust(1 / (1 + s / wlp)) ** 2
 
 
+@lru_cache(maxsize=32)
 def controller_block(c: ControllerParams) -> ct.StateSpace:
-    """Discrete controller, inputs ``x_*`` (measured) -> outputs ``u_c_*`` (negative feedback)."""
+    """Discrete controller, inputs ``x_*`` (measured) -> outputs ``u_c_*`` (negative feedback).
+
+    Cached per parameter set (a pure function of ``c``): the units of a fleet share one
+    controller, which is discretised once. Do not modify the returned system.
+    """
     axes = []
     for axis in AXES:
         pid = c.plane1 if axis.endswith("1") else c.plane2
@@ -62,8 +68,9 @@ def delay_tf(c: ControllerParams) -> ct.TransferFunction:
     return ct.tf(num, den, c.dt)
 
 
+@lru_cache(maxsize=32)
 def delay_block(c: ControllerParams) -> ct.StateSpace:
-    """Delay of the controller output, ``u_c_* -> u_d_*``."""
+    """Delay of the controller output, ``u_c_* -> u_d_*`` (cached like :func:`controller_block`)."""
     one = ct.ss(delay_tf(c))
     sys = ct.append(*([one] * 4)) if one.nstates else ct.ss([], [], [], np.eye(4), dt=c.dt)
     return ct.ss(sys, inputs=[f"u_c_{a}" for a in AXES], outputs=[f"u_d_{a}" for a in AXES], name="delay")

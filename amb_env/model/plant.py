@@ -14,12 +14,15 @@ taken in the sensor planes, relative to the housing the sensors are mounted on.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
+from functools import lru_cache
 
 import control as ct
 import numpy as np
 
 from amb_env.channels import AXES
-from amb_env.model.rigs import OperatingPoint, RigParams
+from amb_env.model.rigs import REFERENCE_TEMPERATURE_C, OperatingPoint, RigParams
+from amb_env.model.water import water_ratios
 from amb_env.model.rotor import assemble, free_free_bending_hz, plane_indices
 
 
@@ -38,7 +41,7 @@ def mechanical_matrices(p: RigParams, op: OperatingPoint) -> dict[str, np.ndarra
     n = n_r + (1 if has_h else 0)
     M, K, D = np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n))
     M[:n_r, :n_r], K[:n_r, :n_r] = rm.M, rm.K
-    w1 = 2 * math.pi * free_free_bending_hz(p.elements, p.disks, n=1)[0]
+    w1 = 2 * math.pi * _first_bending_hz(p.elements, p.disks)
     D[:n_r, :n_r] = (2 * p.shaft_damping / w1) * rm.K
     if p.joint_damping > 0:
         Ke = p.elements[p.hub_element].planar_K()
@@ -80,42 +83,61 @@ def mechanical_matrices(p: RigParams, op: OperatingPoint) -> dict[str, np.ndarra
     return dict(M=M, D=D, K=K, B_bearing=B, B_imp=B_imp, C_sensor=C)
 
 
+@lru_cache(maxsize=256)
+def _first_bending_hz(elements: tuple, disks: tuple) -> float:
+    """First free-free bending frequency [Hz] (cached: the fault variants of a unit share it)."""
+    return float(free_free_bending_hz(elements, disks, n=1)[0])
+
+
 def _housing_direction(p: RigParams) -> tuple[float, float]:
     ang = math.radians(p.housing.direction_deg)
     return math.cos(ang), math.sin(ang)
 
 
 def _add_impeller(p: RigParams, op: OperatingPoint, M: np.ndarray, D: np.ndarray, K: np.ndarray) -> None:
-    """Seal forces (eq. 3) at the seal node and the fluid added mass at the impeller."""
-    sc = p.seal.coefficients(p.head_m(op), op.speed_rpm)
+    """Seal forces (eq. 3) at the seal node and the fluid added mass at the impeller.
+
+    Away from the reference water temperature the seal's ``rho``, ``nu`` and the added
+    mass follow :func:`~amb_env.model.water.water_ratios` (at the reference: untouched).
+    """
+    seal, added = p.seal, p.fluid_added_mass
+    if op.temperature_c != REFERENCE_TEMPERATURE_C:
+        rho_ratio, nu_ratio = water_ratios(op.temperature_c, REFERENCE_TEMPERATURE_C)
+        seal = replace(seal, rho=seal.rho * rho_ratio, nu=seal.nu * nu_ratio)
+        added = added * rho_ratio
+    sc = seal.coefficients(p.head_m(op), op.speed_rpm)
     s = 4 * p.node("seal")
     ix = [s, s + 1]
     K[np.ix_(ix, ix)] += np.array([[sc.K, sc.k], [-sc.k, sc.K]])
     D[np.ix_(ix, ix)] += np.array([[sc.C, sc.c], [-sc.c, sc.C]])
     M[np.ix_(ix, ix)] += sc.M * np.eye(2)
     imp = 4 * p.node("impeller")
-    M[imp, imp] += p.fluid_added_mass
-    M[imp + 1, imp + 1] += p.fluid_added_mass
+    M[imp, imp] += added
+    M[imp + 1, imp + 1] += added
 
 
 #: Mechanical modes up to this frequency are kept as states; the rest act quasi-statically.
 RITZ_CUTOFF_HZ = 10_000.0
 
 
+@lru_cache(maxsize=64)
 def ritz_basis(p: RigParams, cutoff_hz: float = RITZ_CUTOFF_HZ) -> np.ndarray:
     """Undamped modes of the rig's *reference* mechanics at 0 rpm below ``cutoff_hz``.
 
     Every fault variant and speed of a rig is projected on this one basis, so that all
     variants share the same physical coordinates (needed for continuous fault switching).
     Modes of the bearing-supported rotor (``K`` includes ``-ks``) are real; unstable
-    (negative ``omega^2``) ones are kept as well.
+    (negative ``omega^2``) ones are kept as well. Cached per parameter set (read-only
+    array), so the variants of a unit compute it once.
     """
     from scipy.linalg import eigh
 
     mm = mechanical_matrices(p, OperatingPoint(0.0, p.nominal.flow_m3h))
     w2, phi = eigh(mm["K"], mm["M"])
     keep = w2 < (2 * math.pi * cutoff_hz) ** 2
-    return phi[:, keep]
+    out = phi[:, keep]
+    out.flags.writeable = False
+    return out
 
 
 def rotor_block(p: RigParams, op: OperatingPoint, basis: np.ndarray | None = None) -> ct.StateSpace:

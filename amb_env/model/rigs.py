@@ -23,20 +23,36 @@ from amb_env.model.rotor import Disk, ShaftElement
 from amb_env.model.seal import SealParams
 
 RIGS = ("A", "B")
+#: Water temperature the seal's fluid constants (rho = 998 kg/m^3, nu = 1e-6 m^2/s) hold at [degC].
+REFERENCE_TEMPERATURE_C = 20.0
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class OperatingPoint:
-    """Pump operating point: shaft speed [rpm] and volume flow [m^3/h]."""
+    """Pump operating point: shaft speed [rpm], volume flow [m^3/h], water temperature [degC].
+
+    ``temperature_c`` (10..60 degC for the rigs' water) enters the seal's density and
+    viscosity and the impeller's added mass (:mod:`amb_env.model.water`); at
+    :data:`REFERENCE_TEMPERATURE_C` the model is exactly the one without temperature, and
+    the ``repr`` (hence every cache key) leaves the field out.
+    """
 
     speed_rpm: float
     flow_m3h: float
+    temperature_c: float = REFERENCE_TEMPERATURE_C
 
     def __post_init__(self) -> None:
         if not 0 <= self.speed_rpm <= 6000:
             raise ValueError(f"OperatingPoint.speed_rpm = {self.speed_rpm!r}: must be in [0, 6000]")
         if not self.flow_m3h >= 0:
             raise ValueError(f"OperatingPoint.flow_m3h = {self.flow_m3h!r}: must be >= 0")
+        if not 0 <= self.temperature_c <= 100:
+            raise ValueError(f"OperatingPoint.temperature_c = {self.temperature_c!r}: must be in [0, 100] degC "
+                             "(liquid water)")
+
+    def __repr__(self) -> str:
+        extra = "" if self.temperature_c == REFERENCE_TEMPERATURE_C else f", temperature_c={self.temperature_c!r}"
+        return f"OperatingPoint(speed_rpm={self.speed_rpm!r}, flow_m3h={self.flow_m3h!r}{extra})"
 
 
 @dataclass(frozen=True)
