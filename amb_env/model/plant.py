@@ -22,8 +22,8 @@ import numpy as np
 
 from amb_env.channels import AXES
 from amb_env.model.rigs import REFERENCE_TEMPERATURE_C, OperatingPoint, RigParams
-from amb_env.model.water import water_ratios
 from amb_env.model.rotor import assemble, free_free_bending_hz, plane_indices
+from amb_env.model.water import water_ratios
 
 
 def mechanical_matrices(p: RigParams, op: OperatingPoint) -> dict[str, np.ndarray]:

@@ -36,14 +36,15 @@ evaluation to the rounding of the phase argument (1.1e-13 relative over 20 000 s
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from functools import cache, lru_cache
 
 import numba
 import numpy as np
 import scipy.signal
 
-from amb_env.model.rigs import OperatingPoint, RigParams
+from amb_env.model.rigs import REFERENCE_TEMPERATURE_C, OperatingPoint, RigParams
+from amb_env.model.water import water_ratios
 from amb_env.sim._pcg64 import fill_standard_normal, get_state, set_state, standard_normal
 
 __all__ = ["DisturbanceConfig", "DisturbanceGenerator", "generate_batch", "hydraulic_rms",
@@ -53,7 +54,7 @@ N_DISTURBANCES = 6  # f_imp_x, f_imp_y, n_sens_x1, n_sens_y1, n_sens_x2, n_sens_
 ANCHOR = 500  # samples between exact evaluations of the rotating phasor
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class DisturbanceConfig:
     """Which disturbances act, and how strong (DESIGN.md section 2).
 
@@ -71,6 +72,11 @@ class DisturbanceConfig:
         Sensor noise RMS and 1x runout amplitude [m]; ``None`` takes ``rig.sensor``.
     runout_2x_ratio : float
         2x runout amplitude relative to 1x [-].
+    unbalance_phase_rad : float or None
+        Fixed unbalance phase [rad] (a fleet unit's); ``None``: drawn per run from the seed.
+    runout_phase_rad : tuple of 4 float or None
+        Fixed runout phases [rad], plane 1 and 2 at 1x, then at 2x; ``None``: per run.
+        (The per-run phases are drawn either way, so the noise streams do not change.)
     """
 
     unbalance: bool = True
@@ -83,6 +89,14 @@ class DisturbanceConfig:
     noise_rms_m: float | None = None
     runout_m: float | None = None
     runout_2x_ratio: float = 0.5
+    unbalance_phase_rad: float | None = None
+    runout_phase_rad: tuple[float, float, float, float] | None = None
+
+    def __repr__(self) -> str:
+        # the phase fields appear only when set, so cache keys of configs without them are unchanged
+        items = [(f.name, getattr(self, f.name)) for f in fields(self)]
+        items = [(k, v) for k, v in items if not (k in _OPTIONAL_FIELDS and v is None)]
+        return f"DisturbanceConfig({', '.join(f'{k}={v!r}' for k, v in items)})"
 
     def __post_init__(self) -> None:
         for name in ("balance_grade_mm_s", "hydraulic_rms_n", "runout_2x_ratio",
@@ -90,6 +104,12 @@ class DisturbanceConfig:
             value = getattr(self, name)
             if value is not None and not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"DisturbanceConfig.{name} = {value!r}: must be finite and >= 0")
+        if self.unbalance_phase_rad is not None and not np.isfinite(self.unbalance_phase_rad):
+            raise ValueError(f"DisturbanceConfig.unbalance_phase_rad = {self.unbalance_phase_rad!r}: must be finite")
+        if self.runout_phase_rad is not None and not (len(self.runout_phase_rad) == 4
+                                                      and np.all(np.isfinite(self.runout_phase_rad))):
+            raise ValueError(f"DisturbanceConfig.runout_phase_rad = {self.runout_phase_rad!r}: must be 4 finite "
+                             "phases [rad] (plane 1, plane 2 at 1x, then at 2x)")
         if not (np.isfinite(self.hydraulic_band_hz) and self.hydraulic_band_hz > 0):
             raise ValueError(f"DisturbanceConfig.hydraulic_band_hz = {self.hydraulic_band_hz!r}: "
                              "must be > 0 and below fs / 2")
@@ -100,6 +120,7 @@ class DisturbanceConfig:
         return cls(unbalance=False, hydraulic=False, sensor_noise=False, runout=False)
 
 
+_OPTIONAL_FIELDS = ("unbalance_phase_rad", "runout_phase_rad")
 _MASS: dict[int, tuple[RigParams, float]] = {}
 
 
@@ -122,11 +143,18 @@ def unbalance_force(params: RigParams, speed_rpm: float, grade_mm_s: float = 2.5
 def hydraulic_rms(params: RigParams, op: OperatingPoint, rms_nominal_n: float) -> float:
     """Hydraulic force RMS per direction at an operating point [N].
 
-    ``F_rms = F_n (n / n_n)^2 (1 + 2 (Q / Q_n - 1)^2)``.
+    ``F_rms = F_n (rho / rho_ref) (n / n_n)^2 (1 + 2 (Q / Q_n - 1)^2)``: the affinity law
+    (force ~ rho n^2 D^4) and a rise away from best-efficiency flow (recirculation at
+    part load, impeller-volute interaction at over-load; an estimate, +200 % at 0 and
+    2 Q_n); the density ratio of :mod:`amb_env.model.water` only away from the reference
+    water temperature.
     """
     nr = op.speed_rpm / params.nominal.speed_rpm
     qr = op.flow_m3h / params.nominal.flow_m3h
-    return rms_nominal_n * nr**2 * (1.0 + 2.0 * (qr - 1.0) ** 2)
+    rms = rms_nominal_n * nr**2 * (1.0 + 2.0 * (qr - 1.0) ** 2)
+    if op.temperature_c != REFERENCE_TEMPERATURE_C:
+        rms *= water_ratios(op.temperature_c, REFERENCE_TEMPERATURE_C)[0]
+    return rms
 
 
 @lru_cache(maxsize=64)
@@ -244,6 +272,10 @@ class DisturbanceGenerator:
         self._seq = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
         phase_seq, self._noise_seq = self._seq.spawn(2)  # children fixed once: rewind reuses them
         phases = np.random.default_rng(phase_seq).uniform(0, 2 * np.pi, 5)
+        if config.unbalance_phase_rad is not None:
+            phases[0] = config.unbalance_phase_rad
+        if config.runout_phase_rad is not None:
+            phases[1:] = config.runout_phase_rad
         self.omega = 2 * np.pi * op.speed_rpm / 60.0
         self.f_unbalance = unbalance_force(params, op.speed_rpm, config.balance_grade_mm_s)
         self.f_hydraulic_rms = hydraulic_rms(params, op, config.hydraulic_rms_n)
