@@ -23,8 +23,9 @@ distribution   spread                                      value
 
 Rows with ``scaled=False`` (the phases of unbalance and runout) are not scaled: a phase
 has no nominal, it is either fixed by the unit (any ``s > 0``) or drawn per run (the
-nominal model, ``s = 0``, unit 0; the table's nominal 0 then stands for "per run"). Every row consumes exactly one variate of the stream, in table
-order, whatever ``s`` is, so a unit's draw at two scales differs only by the scale.
+nominal model, ``s = 0``, unit 0; the table's nominal 0 then stands for "per run").
+Every row consumes exactly one variate of the stream, in table order, whatever ``s``
+is, so a unit's draw at two scales differs only by the scale.
 """
 
 from __future__ import annotations
