@@ -112,12 +112,26 @@ def _build_cached(base: RigParams, state: str, sev: float, op: OperatingPoint, n
             return _load(path, meta)
         except (OSError, ValueError, KeyError):
             path.unlink(missing_ok=True)
-    assemble = closed_loop if method == "interconnect" else closed_loop_direct
-    loop = assemble(params, op, basis=ritz_basis(base))
-    model = reduce_to_tolerance(loop.A, loop.B, loop.C, loop.D, loop.dt, n_min=n_states, meta=meta)
+    if method == "interconnect":
+        loop = closed_loop(params, op, basis=ritz_basis(base))
+        model = reduce_to_tolerance(loop.A, loop.B, loop.C, loop.D, loop.dt, n_min=n_states, meta=meta)
+    else:
+        model = _build_direct(base, params, op, n_states, meta)
     if use_disk:
         _save(path, model)
     return model
+
+
+def _build_direct(base: RigParams, params: RigParams, op: OperatingPoint, n_states: int,
+                  meta: dict) -> DiscreteModalModel:
+    """The direct path on one BLAS thread: its matrices are small (<= 100 states), where a
+    second thread only adds synchronisation (12x faster eigh on a loaded 2-core machine),
+    and the result does not depend on the machine's thread count."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(1, user_api="blas"):
+        loop = closed_loop_direct(params, op, basis=ritz_basis(base))
+        return reduce_to_tolerance(loop.A, loop.B, loop.C, loop.D, loop.dt, n_min=n_states, meta=meta)
 
 
 def full_loop(rig_or_params: str | RigParams = "A", state: str = "reference", severity: float = 1.0, *,
