@@ -14,6 +14,9 @@ Prints one JSON object (``--json``) or a short table:
   frequency and diagonal axes of the fault-induced change ``|dB(fault) - dB(reference)|``
   of the nominal unit, divided by ``fleet_frf_spread_db`` (< 1: a fault moves the response
   less than the unit-to-unit scatter does);
+* ``tolerance_sensitivity_db``: per model row of the table, the median |dB change| of the
+  nominal response with that parameter alone one standard deviation up (which tolerances
+  make the spread);
 * ``operating_spread_db``: the same spread as the fleet's, for unit 0 over flow
   0.5..1.3 Q_n and water temperature 10..60 degC;
 * ``new_unit_first_episode_s``: wall time to draw an uncached unit and build what its
@@ -93,6 +96,30 @@ def operating_responses(name: str) -> np.ndarray:
     return np.array([response_db(name, flow_m3h=q * q_n, temperature_c=t) for q, t in bar])
 
 
+def one_sigma_value(t) -> float:
+    """A row's value one standard deviation above nominal (discrete: the other value)."""
+    if t.distribution == "normal":
+        return t.nominal * (1 + t.spread)
+    if t.distribution == "lognormal":
+        return t.nominal * float(np.exp(t.spread))
+    if t.distribution == "uniform":
+        return t.nominal + (t.spread[1] - t.spread[0]) / np.sqrt(12)
+    return float(next(v for v, _ in t.spread if v != t.nominal))
+
+
+def tolerance_sensitivity(name: str) -> dict[str, float]:
+    """Median |dB change| of the nominal response for each model row at +1 sigma, largest first."""
+    from amb_env.model.tolerances import apply_values
+
+    ref = response_db(name)
+    rows = [t for t in tolerance_table(name) if not t.parameter.startswith("disturbance.")]
+    out = {}
+    for t in tqdm(rows, desc=f"one-at-a-time {name}", unit="row", file=sys.stderr, leave=False):
+        params, _ = apply_values(rig(name), {t.parameter: one_sigma_value(t)})
+        out[t.parameter] = float(np.median(np.abs(response_db(params) - ref)))
+    return dict(sorted(out.items(), key=lambda kv: -kv[1]))
+
+
 def _clear_memory_caches(controller: bool) -> None:
     from amb_env.model import build, plant
     from amb_env.model import controller as ctrl
@@ -169,6 +196,7 @@ def report(name: str, n_units: int, scale: float, plot_dir: Path | None) -> dict
         "fleet_frf_spread_db_per_axis": dict(zip(AXES, np.median(np.std(fleet, axis=0), axis=0).tolist(),
                                                  strict=True)),
         "fault_to_fleet_ratio": ratios,
+        "tolerance_sensitivity_db": tolerance_sensitivity(name),
         "operating_spread_db": spread_db(operating_responses(name)),
         "operating_grid": {"flow_rel": list(FLOWS_REL), "temperature_c": list(TEMPERATURES_C)},
         "new_unit_first_episode_s": timing["direct"][0],

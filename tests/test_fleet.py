@@ -176,3 +176,18 @@ def test_unit_disturbances_fix_the_phases():
     assert "phase" not in repr(DisturbanceConfig())
     with pytest.raises(ValueError, match="runout_phase_rad"):
         replace(cfg, runout_phase_rad=(0.0, 1.0))
+
+
+def test_unit_models_are_cached_on_disk(tmp_path, monkeypatch):
+    from amb_env.model import build
+
+    monkeypatch.setenv("AMB_ENV_CACHE", str(tmp_path))
+    params = unit_params("A", 13)
+    first = build_model(params, "wear", 0.4, speed_rpm=2000)
+    files = list(tmp_path.glob("model_*.npz"))
+    assert len(files) == 1
+    build._build_cached.cache_clear()
+    again = build_model(params, "wear", 0.4, speed_rpm=2000)
+    assert again is not first and np.array_equal(again.lam, first.lam) and np.array_equal(again.Cm, first.Cm)
+    with pytest.raises(ValueError, match="method"):
+        build_model(params, method="fastest")
