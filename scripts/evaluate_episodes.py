@@ -9,7 +9,9 @@ Usage::
 ``ci_multi_model``, ``ci_transfer_factor``, ``supervised``; fitted on
 ``--train-episodes`` training episodes) and ``PATH`` a saved ``*.agent`` file (SB3 agents
 from ``train_agent.py`` included); a saved agent is refused with a clear message if its
-observation space does not match the environment's. Prints the metrics (JSON with
+observation space does not match the environment's, and so is any file that would run code
+when loaded (exit status 2): pickle ``*.agent`` files of earlier versions load only with
+``--trust-pickle``. Prints the metrics (JSON with
 ``--json``); evaluation seeds are ``seed * 100000 + i`` (see :mod:`agents.episodes`).
 """
 
@@ -22,7 +24,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
 
-from agents import BASELINES, load_agent  # noqa: E402
+from agents import BASELINES, AgentFileError, IncompatibleSpaceError, load_agent  # noqa: E402
 from agents.benchmark import env_kwargs_for, fitted_baselines, records, score  # noqa: E402
 from agents.episodes import get_env  # noqa: E402
 from agents.report import public, table_text  # noqa: E402
@@ -43,6 +45,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--env-kwargs", type=json.loads, default=None,
                     help='extra gym.make kwargs as JSON, e.g. \'{"speed_range_rpm": [2500, 2500]}\'')
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--trust-pickle", action="store_true",
+                    help="also load *.agent pickle files of earlier versions: unpickling runs arbitrary code from "
+                         "the file, use only for files from a trusted source (then save them again)")
     return ap.parse_args(argv)
 
 
@@ -54,7 +59,12 @@ def main(argv: list[str] | None = None) -> int:
     if a.agent in BASELINES:
         agent = fitted_baselines(env_kw, a.train_episodes, a.seed, sweep, names=(a.agent,))[a.agent]
     elif Path(a.agent).exists():
-        agent = load_agent(a.agent)
+        try:
+            agent = load_agent(a.agent, trust_pickle=a.trust_pickle)
+            agent.check_space(get_env(env_kw).observation_space)
+        except (AgentFileError, IncompatibleSpaceError) as e:
+            print(f"--agent {a.agent}: {e}", file=sys.stderr)
+            return 2
     else:
         print(f"--agent {a.agent!r}: neither a baseline {BASELINES} nor an existing file", file=sys.stderr)
         return 2
