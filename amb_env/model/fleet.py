@@ -20,7 +20,13 @@ API for the environment::
     params = unit_params("A", 7, tolerance_scale=0.5)  # RigParams only
 
 :func:`~amb_env.model.build.build_model` takes a unit's parameters like any
-``RigParams`` (direct closed-loop assembly, memory and disk cache keyed on the parameters).
+``RigParams``: direct closed-loop assembly on one BLAS thread, the controller
+discretised once for all units, the Ritz basis once per unit, memory and disk cache
+(kind ``"model"``) keyed on the parameters. A new unit's first episode (reference + one
+fault at one severity) builds in ~0.1 s CPU, 0.5-0.8 s wall on the loaded 2-core
+machine (``scripts/fleet_report.py``, ``new_unit_first_episode_s``). Operating points
+carry the water temperature: pass ``temperature_c`` (``OperatingPoint.temperature_c``)
+to ``build_model`` wherever a model is built for one.
 Saved units are JSON (:meth:`Unit.save`, :func:`load_unit`): the identity and the drawn
 values; the parameters are re-derived from the rig on load.
 """

@@ -18,7 +18,8 @@ distribution   spread                                      value
                                                            nominal)``
 ``discrete``   ``((value, probability), ...)``              the value whose cumulative band
                                                            holds ``u``; the probabilities of
-                                                           the non-nominal values times ``s``
+                                                           the non-nominal values times
+                                                           ``min(s, 1)``
 =============  ==========================================  ==================================
 
 Rows with ``scaled=False`` (the phases of unbalance and runout) are not scaled: a phase
