@@ -50,8 +50,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from scipy.signal import freqz, lfilter, lfilter_zi
+
+from detectors.defaults import FS_HZ
 
 FloatArray = NDArray[np.float64]
 ComplexArray = NDArray[np.complex128]
@@ -73,7 +75,7 @@ class BalancingFilter:
 
     b: FloatArray
     a: FloatArray
-    fs: float = 10_000.0
+    fs: float = FS_HZ
     _zi_unit: FloatArray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -92,7 +94,7 @@ class BalancingFilter:
         """Number of axes."""
         return self.b.shape[0]
 
-    def response(self, f: FloatArray) -> ComplexArray:
+    def response(self, f: ArrayLike) -> ComplexArray:
         """Frequency response ``W_a(f)``, shape (n_f, n_ax)."""
         f = np.atleast_1d(np.asarray(f, float))
         w = 2 * np.pi * f / self.fs
@@ -146,12 +148,12 @@ def _min_phase(logmag_full: FloatArray) -> ComplexArray:
     return np.exp(np.fft.fft(fold))
 
 
-def _reflect(r: ComplexArray) -> ComplexArray:
+def _reflect(r: NDArray[np.inexact]) -> NDArray[np.inexact]:  # roots: complex, or real when all are
     return np.where(np.abs(r) > 0.999, 0.999 / np.conj(r), r)
 
 
 def fit_min_phase_iir(
-    w: FloatArray, target: ComplexArray, order: int, weight: FloatArray, n_iter: int = 5
+    w: NDArray[np.floating], target: ComplexArray, order: int, weight: FloatArray, n_iter: int = 5
 ) -> tuple[FloatArray, FloatArray]:
     """Stable, minimum-phase IIR ``b/a`` fitted to a complex response.
 
@@ -191,7 +193,7 @@ def fit_min_phase_iir(
 def design_balancing_filter(
     H: ComplexArray,
     f: FloatArray,
-    fs: float = 10_000.0,
+    fs: float = FS_HZ,
     band: tuple[float, float] = (20.0, 1000.0),
     order: int = 8,
     smooth_octaves: float = 1.0 / 3.0,
@@ -271,7 +273,7 @@ def band_flatness_db(
 
 def block_noise_spectrum(
     records: Sequence[FloatArray], u_period: FloatArray, speed_rpm: float,
-    fs: float = 10_000.0, skip: int = 4, guard_hz: float = 25.0,
+    fs: float = FS_HZ, skip: int = 4, guard_hz: float = 25.0,
 ) -> tuple[FloatArray, FloatArray]:
     """Noise amplitude of the block spectrum at the test tones, from monitoring records.
 
@@ -324,7 +326,7 @@ def block_noise_spectrum(
 
 def design_noise_balancing_filter(
     records: Sequence[FloatArray], u_period: FloatArray, speed_rpm: float,
-    fs: float = 10_000.0, band: tuple[float, float] = (20.0, 1000.0), order: int = 8,
+    fs: float = FS_HZ, band: tuple[float, float] = (20.0, 1000.0), order: int = 8,
     smooth_octaves: float = 1.0 / 6.0, rolloff: float = 1.0,
 ) -> BalancingFilter:
     """Balancing filter that whitens the residual noise over the band (module docstring).

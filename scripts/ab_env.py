@@ -23,8 +23,13 @@ import os
 import subprocess
 import sys
 from pathlib import Path
+from typing import IO
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
+
+from scripts._cli import CliError, int_range, main_guard, parser, positive_int  # noqa: E402
 
 SERVER = """
 import sys, time, numpy as np, gymnasium as gym, amb_env
@@ -46,51 +51,60 @@ v.close()
 """
 
 
+def pipes(proc: subprocess.Popen) -> tuple[IO[str], IO[str]]:
+    """``(stdin, stdout)`` of a server started by :func:`start`."""
+    if proc.stdin is None or proc.stdout is None:
+        raise RuntimeError(f"env server {proc.args!r} has no stdin/stdout pipes")
+    return proc.stdin, proc.stdout
+
+
 def start(path: Path, args: argparse.Namespace) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=str(path))
     proc = subprocess.Popen([sys.executable, "-c", SERVER, str(args.num_envs), str(args.num_workers), args.rig],
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, cwd=path, env=env)
-    if proc.stdout.readline().strip() != "ready":
+    if pipes(proc)[1].readline().strip() != "ready":
         raise RuntimeError(f"the env server of {path} did not start (see its error above)")
     return proc
 
 
+@main_guard
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = parser(__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--baseline", type=Path, required=True, help="checkout of the baseline commit")
-    ap.add_argument("--num-envs", type=int, default=64)
-    ap.add_argument("--num-workers", type=int, default=2)
+    ap.add_argument("--num-envs", type=int_range(1, 4096), default=64)
+    ap.add_argument("--num-workers", type=int_range(1, 64), default=2)
     ap.add_argument("--rig", choices=["A", "B"], default="A")
-    ap.add_argument("--rounds", type=int, default=20)
-    ap.add_argument("--steps", type=int, default=60, help="steps per round and checkout")
+    ap.add_argument("--rounds", type=positive_int, default=20)
+    ap.add_argument("--steps", type=positive_int, default=60, help="steps per round and checkout")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     if not (args.baseline / "amb_env" / "__init__.py").is_file():
-        ap.error(f"--baseline {args.baseline}: no amb_env package there; make one with "
-                 "`git worktree add DIR COMMIT`")
+        raise CliError("--baseline", args.baseline, "no amb_env package there",
+                       "make one with `git worktree add DIR COMMIT`")
     here = Path(__file__).resolve().parents[1]
     procs = {"candidate": start(here, args), "baseline": start(args.baseline.resolve(), args)}
     times: dict[str, list[float]] = {k: [] for k in procs}
     try:
         for r in range(args.rounds):
             for name in (("candidate", "baseline") if r % 2 == 0 else ("baseline", "candidate")):
-                p = procs[name]
-                p.stdin.write(f"{args.steps}\n")
-                p.stdin.flush()
-                times[name].append(float(p.stdout.readline()))
+                stdin, stdout = pipes(procs[name])
+                stdin.write(f"{args.steps}\n")
+                stdin.flush()
+                times[name].append(float(stdout.readline()))
             print(f"round {r + 1}/{args.rounds}", file=sys.stderr)
     finally:
         for p in procs.values():
-            p.stdin.close()
+            pipes(p)[0].close()
             p.wait(timeout=60)
-    out: dict[str, object] = {"num_envs": args.num_envs, "num_workers": args.num_workers, "rig": args.rig,
-                              "rounds": args.rounds, "steps": args.steps, "baseline": str(args.baseline)}
+    stats: dict[str, float] = {}
     for name, t in times.items():
-        out[f"{name}_step_ms_p25"] = float(np.percentile(t, 25))
-        out[f"{name}_step_ms_median"] = float(np.median(t))
-    out["ratio_p25"] = out["candidate_step_ms_p25"] / out["baseline_step_ms_p25"]
-    out["ratio_median"] = out["candidate_step_ms_median"] / out["baseline_step_ms_median"]
-    out["candidate_env_steps_per_s_p25"] = args.num_envs / out["candidate_step_ms_p25"] * 1e3
+        stats[f"{name}_step_ms_p25"] = float(np.percentile(t, 25))
+        stats[f"{name}_step_ms_median"] = float(np.median(t))
+    stats["ratio_p25"] = stats["candidate_step_ms_p25"] / stats["baseline_step_ms_p25"]
+    stats["ratio_median"] = stats["candidate_step_ms_median"] / stats["baseline_step_ms_median"]
+    stats["candidate_env_steps_per_s_p25"] = args.num_envs / stats["candidate_step_ms_p25"] * 1e3
+    out: dict[str, object] = {"num_envs": args.num_envs, "num_workers": args.num_workers, "rig": args.rig,
+                              "rounds": args.rounds, "steps": args.steps, "baseline": str(args.baseline), **stats}
     if args.json:
         print(json.dumps(out))
         return 0

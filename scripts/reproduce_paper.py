@@ -24,10 +24,26 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
 
+from scripts._cli import main_guard, parser, precheck, writable_dir  # noqa: E402
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """Command-line options (checked before the heavy imports below)."""
+    p = parser(__doc__.splitlines()[0])
+    p.add_argument("--rig", default="A", choices=("A", "B"))
+    p.add_argument("--json", action="store_true", help="only the JSON object on stdout")
+    p.add_argument("--plots", type=writable_dir, default=None, help="directory for the figures")
+    return p.parse_args(argv)
+
+
+if __name__ == "__main__":
+    precheck(parse_args)
+
+import numpy as np  # noqa: E402
+
+from amb_env._io import atomic_savefig  # noqa: E402
 from amb_env.envs.extractor import (  # noqa: E402
     known_modes,
     simulate_identification,
@@ -77,8 +93,10 @@ def switching_run(rig, schedule, seed: int, disturbances=None, spec: str = "mult
 def accuracy(ex: FeatureExtractor, test, n_avg: int) -> tuple[float, float, float]:
     """Block accuracy of both classifiers (unknown/ambiguous count as wrong), and of the
     multi-model one with overlaps resolved by the smallest Mahalanobis distance."""
-    res = dataclasses.replace(ex.mm_classifier, cfg=dataclasses.replace(
-        ex.mm_classifier.cfg, resolve_ambiguous=True))
+    clf = ex.mm_classifier
+    if clf is None:
+        raise ValueError("accuracy: the extractor has no multi-model classifier; fit it first")
+    res = dataclasses.replace(clf, cfg=dataclasses.replace(clf.cfg, resolve_ambiguous=True))
     hit_mm = hit_tf = hit_res = tot = 0
     for s, recs in test.items():
         for u, y in recs:
@@ -206,7 +224,7 @@ def plots(outdir: Path, ex: FeatureExtractor, rig, fig9, fig10, f: float) -> Non
         ax.axvline(fk, color="k", ls="--", lw=0.8)
     ax.set(xlabel="f [Hz]", ylabel="|x1/u1| [µm/A]", title="Fig. 7 analogue")
     ax.legend(fontsize=8)
-    fig.savefig(outdir / "fig7_frf.png", dpi=90)
+    atomic_savefig(fig, outdir / "fig7_frf.png", "png", dpi=90)
     mm, labels = fig9
     fig, ax = plt.subplots(figsize=(8, 4))
     per_model = mm.reshape(len(mm), -1, 4).mean(axis=2)
@@ -219,7 +237,7 @@ def plots(outdir: Path, ex: FeatureExtractor, rig, fig9, fig10, f: float) -> Non
     ax.set(xlabel="block (after averaging start)", ylabel="balanced residual std [µm]",
            title="Fig. 9: symptom run (SynchronousBank, n_avg = 4, balancing filter)")
     ax.legend()
-    fig.savefig(outdir / "fig9_multimodel.png", dpi=80)
+    atomic_savefig(fig, outdir / "fig9_multimodel.png", "png", dpi=80)
     g, lms, gm, lm, c, final = fig10
     k = np.arange(len(g)) - c
     fig, ax = plt.subplots(figsize=(8, 4))
@@ -235,7 +253,7 @@ def plots(outdir: Path, ex: FeatureExtractor, rig, fig9, fig10, f: float) -> Non
            ylabel=f"|T({f:.0f} Hz)| [µm/A]", title="Fig. 10: Goertzel vs LMS after a sudden change")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(outdir / "fig10_goertzel_lms.png", dpi=100)
+    atomic_savefig(fig, outdir / "fig10_goertzel_lms.png", "png", dpi=100)
 
 
 def frf_errors(ex: FeatureExtractor, rig) -> tuple[dict, dict]:
@@ -276,13 +294,8 @@ def n4sid_crosscheck(rig, ident, models, km) -> dict:
             "n4sid_frf_hinf_rel_error": hinf}
 
 
-def main(argv: list[str] | None = None) -> dict:
-    """Run everything and print the JSON result."""
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--rig", default="A")
-    p.add_argument("--json", action="store_true", help="only the JSON object on stdout")
-    p.add_argument("--plots", type=Path, default=None)
-    args = p.parse_args(argv)
+def run(args: argparse.Namespace) -> dict:
+    """Run everything; the JSON result."""
     t0 = time.perf_counter()
     rig = get_rig(args.rig)
     cfg = PipelineConfig()
@@ -350,9 +363,17 @@ def main(argv: list[str] | None = None) -> dict:
         mm, _ = ex.block_features(u, y, skip=0)
         plots(args.plots, ex, rig, (mm, labels[ex.config.n_avg - 1 :]), fig10, fl)
     out["runtime_s"] = time.perf_counter() - t0
-    print(json.dumps(out, indent=None if args.json else 2))
     return out
 
 
+@main_guard
+def main(argv: list[str] | None = None) -> int:
+    """Entry point: run everything and print the JSON result; returns the exit status."""
+    args = parse_args(argv)
+    out = run(args)
+    print(json.dumps(out, indent=None if args.json else 2))
+    return 0
+
+
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

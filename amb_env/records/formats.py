@@ -6,8 +6,9 @@ import io
 import json
 import os
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 import scipy.io
@@ -108,16 +109,24 @@ def write_record(path: str | os.PathLike, record: MeasurementRecord) -> Path:
     Path
         The written path.
     """
-    path = Path(path)
-    ext = _extension(path)
+    return atomic_write(path, record_writer(path, record))
+
+
+def record_writer(path: str | os.PathLike, record: MeasurementRecord) -> Callable[[BinaryIO], object]:
+    """``write(fh)`` of ``record`` in the format of ``path``'s extension (for :mod:`amb_env._io`).
+
+    The writer gets an open binary file, so the data lands under the exact name whatever
+    its case (``run.NPZ``): ``numpy.savez`` and ``scipy.io.savemat`` append an extension
+    only to a *name*.
+    """
+    ext = _extension(Path(path))
     if not isinstance(record, MeasurementRecord):
         raise TypeError(f"record must be a MeasurementRecord, got {type(record).__name__}")
     if ext == ".npz":
-        return atomic_write(path, lambda tmp: np.savez(tmp, **_npz_payload(record)))
+        return lambda fh: np.savez(fh, allow_pickle=False, **_npz_payload(record))
     if ext == ".mat":
-        return atomic_write(path, lambda tmp: scipy.io.savemat(tmp, _mat_payload(record),
-                                                               oned_as="column"))
-    return atomic_write(path, lambda tmp: Path(tmp).write_text(_csv_text(record), "utf-8"))
+        return lambda fh: scipy.io.savemat(fh, _mat_payload(record), oned_as="column")
+    return lambda fh: fh.write(_csv_text(record).encode("utf-8"))
 
 
 def _csv_header(src: str, lines: list[str]) -> tuple[dict[str, str], int]:
