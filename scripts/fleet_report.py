@@ -39,14 +39,34 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-from tqdm import tqdm
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
 
-from amb_env.channels import AXES, FAULT_STATES
-from amb_env.model.build import build_model
-from amb_env.model.fleet import unit
-from amb_env.model.rigs import rig
-from amb_env.model.tolerances import tolerance_table
+from scripts._cli import finite_float, int_range, main_guard, parser, precheck, writable_dir  # noqa: E402
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """Command-line options (checked before the heavy imports below)."""
+    ap = parser(__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--rig", choices=["A", "B"], default="A")
+    ap.add_argument("--units", type=int_range(1), default=50, help="fleet size: units 1..N (default 50)")
+    ap.add_argument("--tolerance-scale", type=finite_float(0.0), default=1.0,
+                    help="factor on every spread (0 = nominal, 1 = the table; default 1)")
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--plots", type=writable_dir, help="directory for the fleet-band plot")
+    return ap.parse_args(argv)
+
+
+if __name__ == "__main__":
+    precheck(parse_args)
+
+import numpy as np  # noqa: E402
+from tqdm import tqdm  # noqa: E402
+
+from amb_env.channels import AXES, FAULT_STATES  # noqa: E402
+from amb_env.model.build import build_model  # noqa: E402
+from amb_env.model.fleet import unit  # noqa: E402
+from amb_env.model.rigs import rig  # noqa: E402
+from amb_env.model.tolerances import tolerance_table  # noqa: E402
 
 F_HZ = np.geomspace(20.0, 1000.0, 120)
 SEVERITIES = (0.2, 0.5, 1.0)
@@ -210,30 +230,10 @@ def report(name: str, n_units: int, scale: float, plot_dir: Path | None) -> dict
     return out
 
 
-def _writable_dir(ap: argparse.ArgumentParser, path: Path) -> Path:
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=path, prefix=".write_test_"):
-            pass
-    except OSError as exc:
-        ap.error(f"--plots {path}: not a writable directory ({exc.strerror or exc}); pass a directory you can write")
-    return path
-
-
+@main_guard
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--rig", choices=["A", "B"], default="A")
-    ap.add_argument("--units", type=int, default=50, help="fleet size: units 1..N (default 50)")
-    ap.add_argument("--tolerance-scale", type=float, default=1.0, help="factor on every spread (default 1)")
-    ap.add_argument("--json", action="store_true", help="print one JSON object")
-    ap.add_argument("--plots", type=Path, help="directory for the fleet-band plot")
-    args = ap.parse_args(argv)
-    if args.units < 1:
-        ap.error(f"--units {args.units}: must be >= 1 (number of units drawn)")
-    if not (np.isfinite(args.tolerance_scale) and args.tolerance_scale >= 0):
-        ap.error(f"--tolerance-scale {args.tolerance_scale}: must be finite and >= 0 (0 = nominal, 1 = the table)")
-    plot_dir = _writable_dir(ap, args.plots) if args.plots is not None else None
-    r = report(args.rig, args.units, args.tolerance_scale, plot_dir)
+    args = parse_args(argv)
+    r = report(args.rig, args.units, args.tolerance_scale, args.plots)
     if args.json:
         print(json.dumps(r))
         return 0
