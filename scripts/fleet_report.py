@@ -97,7 +97,8 @@ def fleet_responses(name: str, n_units: int, scale: float) -> np.ndarray:
 def fault_ratios(name: str, spread: float) -> tuple[dict, dict]:
     """``{fault: {severity: ratio}}`` and the severity-1 responses of unit 0 (for the plots)."""
     ref = response_db(name)
-    ratios, curves = {}, {}
+    ratios: dict[str, dict[str, float]] = {}
+    curves: dict[str, np.ndarray] = {}
     for st in FAULT_STATES[1:]:
         ratios[st] = {}
         for sev in SEVERITIES:

@@ -163,7 +163,8 @@ def unit_ids(split: str, n: int, start: int = 0) -> list[int]:
         raise ValueError(f"n = {n!r}: must be an integer >= 0 (number of units)")
     if split == "test":
         return [TEST_EVERY * (k + 1) for k in range(start, start + n)]
-    ids, k = [], 1
+    ids: list[int] = []
+    k = 1
     while len(ids) < start + n:
         if k % TEST_EVERY:
             ids.append(k)

@@ -35,6 +35,7 @@ import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 from functools import cache
+from typing import Any
 
 import numpy as np
 
@@ -75,7 +76,7 @@ class Tolerance:
     parameter: str
     nominal: float
     distribution: str
-    spread: float | tuple
+    spread: Any  # float (normal, lognormal) or tuple (uniform, discrete): see above
     unit: str
     source: str
     scaled: bool = True
@@ -146,17 +147,16 @@ class UnitDisturbances:
     unbalance_phase_rad: float | None = None
     runout_phase_rad: tuple[float, float, float, float] | None = None
 
-    def config(self, base: object) -> object:
+    def config(self, base: Any) -> Any:
         """``base`` (a :class:`~amb_env.sim.disturbances.DisturbanceConfig`) with this unit's
         unbalance grade, runout amplitude and phases (``dataclasses.replace``)."""
         return replace(base, balance_grade_mm_s=self.balance_grade_mm_s, runout_m=self.runout_m,
                        unbalance_phase_rad=self.unbalance_phase_rad, runout_phase_rad=self.runout_phase_rad)
 
 
-def _rows(p: RigParams) -> list[tuple]:
+def _rows(p: RigParams) -> list[tuple[Any, ...]]:
     """``(parameter, nominal, distribution, spread, unit, source[, scaled])`` of rig ``p``."""
-    amp_bw = p.amplifier.bandwidth_hz
-    rows = []
+    rows: list[tuple[Any, ...]] = []
     for b in (1, 2):
         brg = getattr(p, f"bearing{b}")
         rows += [
@@ -172,9 +172,13 @@ def _rows(p: RigParams) -> list[tuple]:
     rows += [
         ("sensor.gain", p.sensor.gain, "normal", 0.025, "m/m",
          "+-5 % (2 sigma): scale-factor tolerance of an eddy-current probe system (API 670)"),
-        ("amplifier.bandwidth_hz", amp_bw, "uniform", (0.85 * amp_bw, 1.15 * amp_bw), "Hz",
-         "+-15 %: spread of the coil inductance (air gap, lamination stacking) that sets the "
-         "voltage-limited current bandwidth"),
+    ]
+    amp_bw = p.amplifier.bandwidth_hz
+    if amp_bw is not None:  # an ideal amplifier has no bandwidth to scatter
+        rows.append(("amplifier.bandwidth_hz", amp_bw, "uniform", (0.85 * amp_bw, 1.15 * amp_bw), "Hz",
+                     "+-15 %: spread of the coil inductance (air gap, lamination stacking) that sets the "
+                     "voltage-limited current bandwidth"))
+    rows += [
         ("controller.delay_samples", float(p.controller.delay_samples), "discrete", ((1.0, 0.8), (2.0, 0.2)),
          "samples", "computation delay: 1 sample, 2 when the controller's firmware/timing runs late (estimate)"),
         ("seal.clearance", p.seal.clearance, "normal", 0.05, "m",
@@ -288,12 +292,13 @@ def apply_values(params: RigParams, values: Mapping[str, float]) -> tuple[RigPar
             dist[name.split(".", 1)[1]] = float(v)
         else:
             params = _setter(name)(params, float(v))
-    phases = [dist.get(f"runout_phase_{h}x_plane{b}") for h in (1, 2) for b in (1, 2)]
+    keys = [f"runout_phase_{h}x_plane{b}" for h in (1, 2) for b in (1, 2)]
+    phases = (dist[keys[0]], dist[keys[1]], dist[keys[2]], dist[keys[3]]) if all(k in dist for k in keys) else None
     return params, UnitDisturbances(
         balance_grade_mm_s=dist.get("balance_grade_mm_s", NOMINAL_BALANCE_GRADE),
         runout_m=dist.get("runout_m"),
         unbalance_phase_rad=dist.get("unbalance_phase_rad"),
-        runout_phase_rad=None if None in phases else tuple(phases),
+        runout_phase_rad=phases,
     )
 
 
