@@ -67,8 +67,12 @@ class AMBPumpEnv(gym.Env):
     type (``fault_menu``), severity (grid of 0.1 in ``severity_range``), onset
     (``onset_range_s``) and course (ramped with probability ``p_incipient`` over
     ``ramp_range_s``). ``reset(options={"fault", "severity", "onset_s", "ramp_s",
-    "speed_rpm"})`` forces any of them. The rotor starts in the periodic steady state of
-    the test signal.
+    "speed_rpm"})`` forces any of them. In the fleet world (v1) it then draws the pump
+    unit (``unit="random"``: one of the first ``fleet_size`` units of ``fleet_split``), the
+    flow (grid 0.1 x nominal in ``flow_range_rel`` x nominal) and the water temperature
+    (grid of 10 degC in ``temperature_range_c``); ``options`` keys ``"unit"`` (id or unit
+    file), ``"flow_m3h"`` and ``"temperature_c"`` force them. The rotor starts in the
+    periodic steady state of the test signal.
 
     ## Episode End
 
@@ -87,6 +91,19 @@ class AMBPumpEnv(gym.Env):
     process-wide, default 1; ``None`` leaves it), ``malloc_tuning`` (default True: glibc
     keeps freed heap memory, process-wide, :func:`amb_env.envs.process.keep_heap`),
     ``render_mode`` ("rgb_array" | "ansi").
+
+    The plant's world (defaults: the ideal world of v0; v1 registers ``unit="random"``,
+    ``flow_range_rel=(0.5, 1.3)``, ``temperature_range_c=(10, 60)``): ``unit`` (``None``:
+    the nominal model, or the ``model`` file's; an id ``>= 0`` of
+    :func:`amb_env.model.fleet.unit`, 0 = nominal; ``"random"``: a unit per episode; or
+    the path of a unit JSON from ``Unit.save``), ``fleet_split`` ("train" | "test", disjoint
+    ids), ``fleet_size`` (default 8: more units generalise better, but every unit x
+    speed x flow x temperature is its own plant, so more of them means fewer cache hits
+    and more model builds, about 65 ms each, see :mod:`amb_env.envs.world`),
+    ``tolerance_scale`` (1.0; 0 = every unit nominal), ``flow_range_rel`` (x nominal flow),
+    ``temperature_range_c`` [degC], ``ideal`` (True: the v0 world whatever the fleet kwargs
+    say). The detectors stay built on the nominal model (or ``model``): in v1 the plant
+    differs from the model they know, as in a real fleet.
     ``gym.make_vec(..., vectorization_mode="vector_entry_point")`` also takes
     ``num_workers`` (default 1): the batch is split over that many worker processes, one
     per core, with the same trajectories (:mod:`amb_env.envs.sharded`).
@@ -94,11 +111,17 @@ class AMBPumpEnv(gym.Env):
     ``info`` holds the ground truth: ``state``, ``state_index``, ``severity``,
     ``fault_severity``, ``onset_s`` (-1 without fault), ``time_since_onset_s`` (-1 before
     the onset),
-    ``speed_rpm``, ``episode_fault``, ``time_s``, ``block``.
+    ``speed_rpm``, ``episode_fault``, ``time_s``, ``unit_id`` (0 for the nominal model; a
+    unit file's own id), ``flow_m3h``, ``temperature_c``, ``block``.
 
     ## Version History
 
-    * v0: initial version.
+    * v1: the fleet world: a pump unit per episode from the rig's tolerance table
+      (plant != the detectors' nominal model), flow 0.5-1.3 x nominal and water at
+      10-60 degC drawn per episode, unit disturbances (unbalance grade and phase,
+      runout). ``ideal=True`` gives v0's world exactly.
+    * v0: initial version: the ideal world (the plant is the nominal model at nominal
+      flow and 20 degC).
     """
 
     metadata = {"render_modes": ["rgb_array", "ansi"], "render_fps": 20}
@@ -183,7 +206,8 @@ def start_episodes(batch: PumpBatch, features: FeatureMap, runs: np.ndarray, rng
 
 
 #: ``info`` keys with a float value, taken as they are from a batch step's truth
-_FLOAT_INFO = ("severity", "fault_severity", "onset_s", "time_since_onset_s", "speed_rpm", "time_s")
+_FLOAT_INFO = ("severity", "fault_severity", "onset_s", "time_since_onset_s", "speed_rpm", "time_s",
+               "flow_m3h", "temperature_c")
 
 
 def truth_info(out: dict[str, np.ndarray], r: int, block: int) -> dict[str, Any]:
@@ -194,6 +218,7 @@ def truth_info(out: dict[str, np.ndarray], r: int, block: int) -> dict[str, Any]
         "state_index": s,
         **{k: float(out[k][r]) for k in _FLOAT_INFO},
         "episode_fault": FAULT_STATES[int(out["episode_fault"][r])],
+        "unit_id": int(out["unit_id"][r]),
         "block": int(block),
     }
 
@@ -208,6 +233,7 @@ def truth_infos(out: dict[str, np.ndarray], blocks: np.ndarray) -> dict[str, np.
         "state_index": s.copy(),
         **{k: np.array(out[k], dtype=float) for k in _FLOAT_INFO},
         "episode_fault": names[np.asarray(out["episode_fault"], dtype=np.int64)],
+        "unit_id": np.asarray(out["unit_id"], dtype=np.int64).copy(),
         "block": np.asarray(blocks, dtype=np.int64).copy(),
     }
 

@@ -9,13 +9,20 @@ import numpy as np
 
 from amb_env.channels import FAULT_STATES
 from amb_env.envs.costs import CostConfig
-from amb_env.model.rigs import RIGS
-from amb_env.model.variants import SEVERITY_GRID, SPEED_GRID_RPM
+from amb_env.model.fleet import SPLITS
+from amb_env.model.rigs import REFERENCE_TEMPERATURE_C, RIGS
+from amb_env.model.variants import FLOW_GRID_REL, SEVERITY_GRID, SPEED_GRID_RPM
 
 FAULTS = FAULT_STATES[1:]
 FEATURES = ("multi_model", "transfer_factor", "raw")
 #: The paper's periodic multi-model bank needs a test signal periodic in the block.
 TEST_SIGNALS = ("multisine",)
+#: Water temperatures an episode can draw [degC] (the plant is built per level).
+TEMPERATURE_GRID_C: tuple[float, ...] = tuple(float(t) for t in range(10, 61, 10))
+#: The realistic world of ``AMBPump-v1`` (kwargs on top of the defaults, the ideal world).
+FLEET_WORLD = dict(unit="random", flow_range_rel=(0.5, 1.3), temperature_range_c=(10.0, 60.0))
+IDEAL_WORLD = dict(unit=None, flow_range_rel=(1.0, 1.0),
+                   temperature_range_c=(REFERENCE_TEMPERATURE_C, REFERENCE_TEMPERATURE_C))
 
 
 def _bad(name: str, value: object, allowed: str) -> ValueError:
@@ -56,12 +63,20 @@ class EnvConfig:
     average_blocks: int = 4
     costs: CostConfig = field(default_factory=CostConfig)
     model: str | None = None
+    unit: int | str | None = None
+    fleet_split: str = "train"
+    fleet_size: int = 8
+    tolerance_scale: float = 1.0
+    flow_range_rel: tuple[float, float] = IDEAL_WORLD["flow_range_rel"]
+    temperature_range_c: tuple[float, float] = IDEAL_WORLD["temperature_range_c"]
+    ideal: bool = False
     blas_threads: int | None = 1
     malloc_tuning: bool = True
 
     def __post_init__(self) -> None:
         self._check_scenario()
         self._check_signals()
+        self._check_fleet()
         object.__setattr__(self, "costs", CostConfig.from_kwarg(self.costs))
 
     def _check_scenario(self) -> None:
@@ -109,6 +124,64 @@ class EnvConfig:
             raise _bad("malloc_tuning", self.malloc_tuning, "must be True or False")
         if self.raw_decimation not in (1, 2, 5, 10, 25, 50):
             raise _bad("raw_decimation", self.raw_decimation, "allowed values are (1, 2, 5, 10, 25, 50)")
+
+    def _check_fleet(self) -> None:
+        if not isinstance(self.ideal, bool | np.bool_):
+            raise _bad("ideal", self.ideal, "must be True (the nominal plant at the nominal operating point) or False")
+        if self.model == "nominal":
+            object.__setattr__(self, "model", None)
+        if self.model is not None and not isinstance(self.model, str):
+            raise _bad("model", self.model, "must be None or 'nominal' (detectors on the nominal model), or the "
+                       "path of an augmented model from scripts/discrepancy.py")
+        self._check_unit()
+        if self.fleet_split not in SPLITS:
+            raise _bad("fleet_split", self.fleet_split, f"allowed values are {SPLITS}")
+        n = self.fleet_size
+        if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
+            raise _bad("fleet_size", n, "must be an integer >= 1 (units of fleet_split drawn from)")
+        ts = self.tolerance_scale
+        if isinstance(ts, bool) or not isinstance(ts, int | float | np.floating) or not (np.isfinite(ts) and ts >= 0):
+            raise _bad("tolerance_scale", ts, "must be a finite number >= 0 (0 = nominal, 1 = the tolerance table)")
+        object.__setattr__(self, "tolerance_scale", float(ts))
+        flow = _range("flow_range_rel", self.flow_range_rel, FLOW_GRID_REL[0], FLOW_GRID_REL[-1])
+        temp = _range("temperature_range_c", self.temperature_range_c, TEMPERATURE_GRID_C[0], TEMPERATURE_GRID_C[-1])
+        object.__setattr__(self, "flow_range_rel", flow)
+        object.__setattr__(self, "temperature_range_c", temp)
+        if not self.flows_rel:
+            raise _bad("flow_range_rel", flow, f"contains no grid level of {FLOW_GRID_REL}")
+        if not self.temperatures_c:
+            raise _bad("temperature_range_c", temp, f"contains no grid level of {TEMPERATURE_GRID_C} degC")
+        if self.ideal:  # the nominal plant at the nominal point, whatever the fleet kwargs say
+            for name, value in IDEAL_WORLD.items():
+                object.__setattr__(self, name, value)
+
+    def _check_unit(self) -> None:
+        u = self.unit
+        if isinstance(u, bool) or not (u is None or isinstance(u, str | int | np.integer)) or (
+                isinstance(u, int | np.integer) and u < 0) or u == "":
+            raise _bad("unit", u, "must be None (the nominal model), a unit id >= 0, 'random' (a unit per "
+                       "episode from fleet_split) or the path of a unit JSON from Unit.save")
+        if isinstance(u, np.integer):
+            object.__setattr__(self, "unit", int(u))
+
+    @property
+    def fleet(self) -> bool:
+        """True when episodes leave the ideal world (a unit, another flow or temperature):
+        the plant variants are then built per episode (:class:`~amb_env.envs.core.PumpBatch`)."""
+        return not (self.unit is None and self.flows_rel == (1.0,)
+                    and self.temperatures_c == (REFERENCE_TEMPERATURE_C,))
+
+    @property
+    def flows_rel(self) -> tuple[float, ...]:
+        """Grid flows an episode can draw, relative to the nominal flow [-]."""
+        lo, hi = self.flow_range_rel
+        return tuple(g for g in FLOW_GRID_REL if lo - 1e-9 <= g <= hi + 1e-9)
+
+    @property
+    def temperatures_c(self) -> tuple[float, ...]:
+        """Grid water temperatures an episode can draw [degC]."""
+        lo, hi = self.temperature_range_c
+        return tuple(g for g in TEMPERATURE_GRID_C if lo - 1e-9 <= g <= hi + 1e-9)
 
     @staticmethod
     def severity_levels_for(rng: tuple[float, float]) -> tuple[float, ...]:

@@ -3,8 +3,11 @@
 One :class:`PumpBatch` holds ``n`` independent episodes. Every episode has its own
 random generator (the environment's ``np_random``), scenario, disturbance generator and
 fault schedule; the plant of all episodes is one :class:`~amb_env.sim.simulator.BlockSimulator`
-over a fixed set of variants (every fault state at every grid severity, at every grid
-speed of the configuration), built once and cached on disk. A run's result does not
+over the plant variants. In the ideal world (``AMBPump-v0``, ``ideal=True``) these are a
+fixed set (every fault state at every grid severity, at every grid speed of the
+configuration), built once and cached on disk; in a fleet world (``AMBPump-v1``) each
+episode's unit and operating point (:mod:`amb_env.envs.world`) get their variants when
+the episode starts, built on demand into a bounded cache. A run's result does not
 depend on the other runs in the batch, so episode ``i`` of a vector environment equals a
 single environment with the same seed, bit for bit.
 
@@ -27,6 +30,8 @@ from amb_env.channels import FAULT_STATES, IDX_CURR, IDX_DISP, INPUTS
 from amb_env.constants import BLOCK
 from amb_env.constants import FS_HZ as FS
 from amb_env.envs.config import EnvConfig
+from amb_env.envs.world import WORLD_OPTIONS, Fleet, VariantCache, World
+from amb_env.model.build import build_model
 from amb_env.model.modal import DiscreteModalModel
 from amb_env.model.rigs import OperatingPoint, RigParams
 from amb_env.model.variants import REFERENCE, build_variants, grid_keys
@@ -40,6 +45,13 @@ from amb_env.sim.simulator import BlockSimulator
 TEST_INPUTS = np.arange(4)  # u_test_* [A]
 DIST_INPUTS = np.arange(4, len(INPUTS))  # hydraulic forces [N], sensor noise and runout [m]
 NO_SWITCH = np.iinfo(np.int64).max  # next-switch sample of a run without switches ahead
+#: Padded width [modes] of a fleet batch's simulator (the variants of both rigs have 27-33
+#: modes): variants added later fit without widening, so a run's result does not depend on
+#: which variants the batch holds (a wider one widens every array, see ``add_models``).
+FLEET_MODE_WIDTH = 36
+#: Fewest variants a fleet batch keeps in memory (and at least 12 per run: an episode
+#: needs at most 11, the reference and ten ramp levels).
+FLEET_CACHE_VARIANTS = 256
 
 
 def _pick(rng: np.random.Generator, seq: tuple):
@@ -69,22 +81,22 @@ class PumpBatch:
         self._u_periods: dict[int, PeriodicInput] = {}  # test key -> full-input period
         self._u_test_views: dict[tuple[int, int], np.ndarray] = {}  # (runs, test key) -> view
         self.set_test_block(test_block)
-        states = ("reference", *cfg.fault_menu)
-        # every grid level up to the largest drawable severity: ramps step through them
-        self.keys = [k for k in grid_keys(states) if k == REFERENCE or k[1] <= max(cfg.severity_levels) + 1e-9]
         self.models: list[DiscreteModalModel] = []
         self.index: dict[tuple[float, tuple[str, float]], int] = {}
-        for speed in cfg.speeds_rpm:
-            op = OperatingPoint(speed, params.nominal.flow_m3h)
-            for key, m in zip(self.keys, build_variants(params, op, self.keys), strict=True):
-                self.index[speed, key] = len(self.models)
-                self.models.append(m)
+        self.fleet = Fleet(cfg, params) if cfg.fleet else None
+        if self.fleet is None:
+            self._build_grid()
+        else:
+            self.models.append(build_model(params, "reference"))
         # the currents feed only the raw feature: without it, simulate the displacements only
         self.with_currents = "raw" in cfg.features
         self.outputs = (np.arange(self.models[0].Cm.shape[0]) if self.with_currents
                         else np.arange(IDX_DISP.start, IDX_DISP.stop))
         self.sim = BlockSimulator([restrict_inputs(m, DIST_INPUTS) for m in self.models], self.n_runs,
-                                  outputs=self.outputs)
+                                  outputs=self.outputs, n_modes=None if self.fleet is None else FLEET_MODE_WIDTH)
+        if self.fleet is not None:
+            self.variants = VariantCache(self._add_models, max(FLEET_CACHE_VARIANTS, 12 * self.n_runs))
+            self.variants.register(World(("nominal",), 0, params.nominal), REFERENCE, 0)
         scale = cfg.noise_scale
         base = DisturbanceConfig()
         self.dist_cfg = DisturbanceConfig(
@@ -94,10 +106,36 @@ class PumpBatch:
         )
         self._events = np.zeros((self.n_runs, len(EVENT_COLUMNS)))  # one row per run, columns EVENT_COLUMNS
         self._speed = np.zeros(self.n_runs)
+        self._world = np.zeros((self.n_runs, 3))  # unit id, flow [m^3/h], temperature [degC] of each run
         self.episodes: list[EpisodeState | None] = [None] * self.n_runs
         self.position = np.zeros(self.n_runs, dtype=np.int64)
         self._dist = DisturbanceBatch(self.n_runs)  # row r: the disturbance stream of run r
         self._next_switch = np.full(self.n_runs, NO_SWITCH, dtype=np.int64)  # sample of each run's next switch
+
+    def _build_grid(self) -> None:
+        """The ideal world's variants: every grid variant at every grid speed, nominal flow."""
+        cfg, params = self.cfg, self.params
+        states = ("reference", *cfg.fault_menu)
+        # every grid level up to the largest drawable severity: ramps step through them
+        keys = [k for k in grid_keys(states) if k == REFERENCE or k[1] <= max(cfg.severity_levels) + 1e-9]
+        for speed in cfg.speeds_rpm:
+            op = OperatingPoint(speed, params.nominal.flow_m3h)
+            for key, m in zip(keys, build_variants(params, op, keys), strict=True):
+                self.index[speed, key] = len(self.models)
+                self.models.append(m)
+
+    def _add_models(self, models: list[DiscreteModalModel], slots: list[int] | None) -> np.ndarray:
+        """Put full-input variants into the simulator and :attr:`models` (append, or
+        overwrite ``slots`` and forget their steady states)."""
+        idx = self.sim.add_models([restrict_inputs(m, DIST_INPUTS) for m in models], slots)
+        for g, m in zip(idx.tolist(), models, strict=True):
+            if g < len(self.models):
+                self.models[g] = m
+                for key in [k for k in self._periodic if k[0] == g]:
+                    del self._periodic[key]
+            else:
+                self.models.append(m)
+        return idx
 
     def set_test_block(self, test_block: np.ndarray) -> None:
         """Use another periodic test signal, one period (500, 4) [A], from the next block.
@@ -138,7 +176,7 @@ class PumpBatch:
         ramp = float(opt.pop("ramp_s", ramp))
         if opt:
             raise ValueError(f"reset options: unknown keys {sorted(opt)}; allowed keys are "
-                             "('fault', 'severity', 'onset_s', 'ramp_s', 'speed_rpm')")
+                             f"('fault', 'severity', 'onset_s', 'ramp_s', 'speed_rpm', *{WORLD_OPTIONS})")
         if speed not in cfg.speeds_rpm:
             raise ValueError(f"reset options: speed_rpm = {speed!r}: allowed values are {cfg.speeds_rpm}")
         if faulty:
@@ -159,23 +197,45 @@ class PumpBatch:
         """
         runs = np.asarray(runs, dtype=np.int64)
         first = np.empty(runs.size, np.int64)
+        opt = dict(options or {})
+        world_opt = {k: opt.pop(k) for k in WORLD_OPTIONS if k in opt}
+        if world_opt and self.fleet is None:
+            raise ValueError(f"reset options: {sorted(world_opt)} need a fleet world; the ideal world "
+                             "(AMBPump-v0, ideal=True) has the nominal plant at nominal flow and temperature. "
+                             "Fix: use AMBPump-v1, or pass unit / flow_range_rel / temperature_range_c")
+        busy = self._busy(runs)
         for j, (r, rng) in enumerate(zip(runs, rngs, strict=True)):
-            sc = self.draw_scenario(rng, options)
-            op = OperatingPoint(sc.speed_rpm, self.params.nominal.flow_m3h)
+            sc = self.draw_scenario(rng, opt)
             sched = plant_schedule(sc, FS)
-            models = np.array([self.index[sc.speed_rpm, key] for _, key in sched], np.int64)
+            if self.fleet is None:
+                op = OperatingPoint(sc.speed_rpm, self.params.nominal.flow_m3h)
+                models = np.array([self.index[sc.speed_rpm, key] for _, key in sched], np.int64)
+                plant, dist_cfg, unit_id = self.params, self.dist_cfg, 0
+            else:
+                world = self.fleet.draw(rng, sc.speed_rpm, world_opt)
+                op, plant = world.op, self.fleet.plant(world).params
+                models = np.array(self.variants.indices(world, plant, [k for _, k in sched], busy), np.int64)
+                busy.update(models.tolist())
+                dist_cfg, unit_id = self.fleet.disturbances(world, self.dist_cfg, self.cfg.noise_scale), world.unit_id
             seed = int(rng.integers(2**63))
-            self._dist.load(r, DisturbanceGenerator(self.params, op, self.dist_cfg, seed, FS))
+            self._dist.load(r, DisturbanceGenerator(plant, op, dist_cfg, seed, FS))
             self.episodes[r] = EpisodeState(sc, op, [int(k) for k, _ in sched], models.tolist())
             e = sc.events[0] if sc.events else None
             row = EventRow(0, 0.0, 0.0, 0.0) if e is None else EventRow(FAULT_STATES.index(e.state), e.severity,
                                                                         e.onset_s, e.ramp_s)
             self._events[r] = row
             self._speed[r] = sc.speed_rpm
+            self._world[r] = (unit_id, op.flow_m3h, op.temperature_c)
             first[j] = models[0]
             self._next_switch[r] = int(sched[1][0]) if len(sched) > 1 else NO_SWITCH
         self.sim.reset(runs=runs, model_index=first)
         self.position[runs] = 0
+
+    def _busy(self, resetting: np.ndarray) -> set[int]:
+        """Variants the running episodes other than ``resetting`` are on or switch to."""
+        skip = set(resetting.tolist())
+        return {g for r, ep in enumerate(self.episodes) if ep is not None and r not in skip
+                for g in ep.switch_models}
 
     def _response(self, m: int, key: int | None = None) -> PeriodicResponse:
         """Periodic steady state of variant ``m`` under the test signal ``key`` (default:
@@ -240,9 +300,11 @@ class PumpBatch:
         state, episode_fault = np.empty(sel.size, np.int64), np.empty(sel.size, np.int64)
         real = np.empty((5, sel.size))  # severity, fault_severity, onset_s, time_since_onset_s, speed_rpm
         _truth_kernel(self._events, self._speed, sel, t_end, state, episode_fault, real)
+        world = self._world[sel]
         return dict(state=state, severity=real[0], fault_severity=real[1], onset_s=real[2],
                     time_since_onset_s=real[3], speed_rpm=real[4], episode_fault=episode_fault,
-                    time_s=t_end.copy())
+                    time_s=t_end.copy(), unit_id=world[:, 0].astype(np.int64), flow_m3h=world[:, 1],
+                    temperature_c=world[:, 2])
 
 
 class EventRow(NamedTuple):

@@ -79,37 +79,21 @@ class BlockSimulator:
         model_index: int | Sequence[int] | np.ndarray = 0,
         chunk_runs: int = 2,
         outputs: Sequence[int] | np.ndarray | None = None,
+        n_modes: int | None = None,
     ) -> None:
         _check_variants(models)
         self.models = tuple(models)
         self.n_runs = int(n_runs)
         self.chunk_runs = max(1, int(chunk_runs))
         self.n_in = models[0].Bm.shape[1]
-        self.n_out = models[0].Cm.shape[0]
+        n_full = models[0].Cm.shape[0]
+        self.outputs = np.arange(n_full) if outputs is None else np.asarray(outputs, dtype=np.int64)
+        if self.outputs.ndim != 1 or np.any((self.outputs < 0) | (self.outputs >= n_full)):
+            raise ValueError(f"outputs = {outputs!r}: must be indices in 0..{n_full - 1}")
+        self.n_out = self.outputs.size
         self.dt = float(models[0].dt)
-        n = max(m.lam.size for m in models)
-        self.n_modes = n
-        self._n = np.array([m.lam.size for m in models], dtype=np.int64)
-        self._lam = np.zeros((len(models), n), dtype=complex)
-        self._Bs = np.zeros((len(models), self.n_in, 2 * n + self.n_in))
-        self._Bs[:, :, 2 * n :] = np.eye(self.n_in)
-        self._Cs = np.zeros((len(models), 2 * n + self.n_in, self.n_out))
-        for g, m in enumerate(models):
-            k = m.lam.size
-            self._lam[g, :k] = m.lam
-            self._Bs[g, :, :k] = m.Bm.T.real
-            self._Bs[g, :, n : n + k] = m.Bm.T.imag
-            self._Cs[g, :k] = m.Cm.T.real
-            self._Cs[g, n : n + k] = -m.Cm.T.imag
-            self._Cs[g, 2 * n :] = np.asarray(m.D, dtype=float).T
-        if outputs is not None:
-            self.outputs = np.asarray(outputs, dtype=np.int64)
-            if self.outputs.ndim != 1 or np.any((self.outputs < 0) | (self.outputs >= self.n_out)):
-                raise ValueError(f"outputs = {outputs!r}: must be indices in 0..{self.n_out - 1}")
-            self._Cs = np.ascontiguousarray(self._Cs[:, :, self.outputs])
-            self.n_out = self.outputs.size
-        else:
-            self.outputs = np.arange(self.n_out)
+        n = max(max(m.lam.size for m in models), int(n_modes or 0))
+        self._allocate(n)
         self._maps: dict[tuple[int, int], np.ndarray] = {}
         self._x_re = np.zeros((self.n_runs, n))
         self._x_im = np.zeros((self.n_runs, n))
@@ -122,6 +106,98 @@ class BlockSimulator:
         self._stack_key = b""  # models of the runs behind the cached stacked matrices
         self._work = np.empty(0)  # chunk work buffer, see _work_buffer
         self._assign(np.arange(self.n_runs), model_index)
+
+    def _allocate(self, n: int) -> None:
+        """Per-variant arrays of every variant in ``self.models``, padded to ``n`` modes."""
+        self.n_modes, g_all = n, len(self.models)
+        self._n = np.array([m.lam.size for m in self.models], dtype=np.int64)
+        self._lam = np.zeros((g_all, n), dtype=complex)
+        self._Bs = np.zeros((g_all, self.n_in, 2 * n + self.n_in))
+        self._Bs[:, :, 2 * n :] = np.eye(self.n_in)
+        self._Cs = np.zeros((g_all, 2 * n + self.n_in, self.n_out))
+        for g, m in enumerate(self.models):
+            self._fill(g, m)
+
+    def _fill(self, g: int, m: DiscreteModalModel) -> None:
+        """Write variant ``m`` into row ``g`` of the per-variant arrays (zero padding)."""
+        n, k = self.n_modes, m.lam.size
+        self._lam[g] = 0.0
+        self._lam[g, :k] = m.lam
+        self._Bs[g, :, : 2 * n] = 0.0
+        self._Bs[g, :, :k] = m.Bm.T.real
+        self._Bs[g, :, n : n + k] = m.Bm.T.imag
+        full = np.zeros((2 * n + self.n_in, m.Cm.shape[0]))
+        full[:k] = m.Cm.T.real
+        full[n : n + k] = -m.Cm.T.imag
+        full[2 * n :] = np.asarray(m.D, dtype=float).T
+        self._Cs[g] = full[:, self.outputs]
+
+    def add_models(self, models: Sequence[DiscreteModalModel],
+                   slots: Sequence[int] | np.ndarray | None = None) -> np.ndarray:
+        """Take more variants after construction; returns their indices.
+
+        Parameters
+        ----------
+        models : sequence of DiscreteModalModel
+            New variants, with the inputs, outputs, physical state set and ``dt`` of the
+            existing ones.
+        slots : array_like of int, optional
+            Write the variants over these existing indices instead of appending (a bounded
+            cache reusing the slots of variants no run uses any more). The caller makes
+            sure no run is on, or has a pending switch to, such a slot.
+
+        Returns
+        -------
+        ndarray of int
+            Index of every new variant, for :meth:`reset` and :meth:`set_model`.
+
+        Notes
+        -----
+        Existing variants and runs keep their arrays and results bit for bit, unless a new
+        variant has more modes than the padded width (``n_modes``): then every array is
+        widened, which changes later results by rounding only.
+        """
+        models = list(models)
+        if not models:
+            return np.zeros(0, dtype=np.int64)
+        _check_variants([self.models[0], *models])
+        idx = (np.arange(len(self.models), len(self.models) + len(models)) if slots is None
+               else np.asarray(slots, dtype=np.int64))
+        if idx.shape != (len(models),) or (slots is not None and (idx.min() < 0 or idx.max() >= len(self.models))):
+            raise ValueError(f"slots = {slots!r}: need one existing index (0..{len(self.models) - 1}) per model")
+        width = max(m.lam.size for m in models)
+        all_models = list(self.models) + ([None] * len(models) if slots is None else [])
+        for g, m in zip(idx.tolist(), models, strict=True):
+            all_models[g] = m
+        self.models = tuple(all_models)
+        if width > self.n_modes:
+            self._widen(width)
+        else:
+            self._n = np.array([m.lam.size for m in self.models], dtype=np.int64)
+            extra = len(self.models) - self._lam.shape[0]
+            pad = np.zeros((extra, *self._Bs.shape[1:]))
+            pad[:, :, 2 * self.n_modes :] = np.eye(self.n_in)
+            self._lam = np.concatenate([self._lam, np.zeros((extra, self.n_modes), complex)])
+            self._Bs = np.concatenate([self._Bs, pad])
+            self._Cs = np.concatenate([self._Cs, np.zeros((extra, *self._Cs.shape[1:]))])
+            for g in idx.tolist():
+                self._fill(g, self.models[g])
+        replaced = set(idx.tolist())
+        self._maps = {k: v for k, v in self._maps.items() if not replaced.intersection(k)}
+        self._lam_re_of, self._lam_im_of = self._lam.real.copy(), self._lam.imag.copy()
+        self._stack_key = b""
+        return idx
+
+    def _widen(self, n: int) -> None:
+        """Pad every per-variant and per-run array to ``n`` modes (values kept)."""
+        old = self.n_modes
+        self._allocate(n)
+        for name in ("_x_re", "_x_im", "_lam_re", "_lam_im"):
+            a = np.zeros((self.n_runs, n))
+            a[:, :old] = getattr(self, name)
+            setattr(self, name, a)
+        self._lam_re[:] = self._lam.real[self._model]
+        self._lam_im[:] = self._lam.imag[self._model]
 
     @property
     def state(self) -> np.ndarray:

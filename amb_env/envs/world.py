@@ -1,0 +1,206 @@
+"""The plant of an episode outside the ideal world: a fleet unit at an operating point.
+
+``AMBPump-v1`` runs every episode on a :class:`World`: a pump unit of the rig's fleet
+(:mod:`amb_env.model.fleet`) at a speed, flow and water temperature drawn from the
+episode's own generator. :class:`Fleet` resolves the ``unit`` kwarg and draws the world;
+:class:`VariantCache` builds the plant variants an episode needs (reference plus its
+fault at its severity levels) when it starts, adds them to the batch's
+:class:`~amb_env.sim.simulator.BlockSimulator` and keeps at most ``capacity`` of them,
+reusing the slot of the least recently used variant no running episode needs. Models
+also stay in :func:`~amb_env.model.build.build_model`'s memory and disk caches, so a
+variant built once loads in milliseconds in a later process.
+"""
+
+from __future__ import annotations
+
+import os
+from collections import OrderedDict
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from amb_env.envs.config import EnvConfig
+from amb_env.model.build import build_model
+from amb_env.model.fleet import load_unit, unit, unit_ids
+from amb_env.model.modal import DiscreteModalModel
+from amb_env.model.rigs import OperatingPoint, RigParams
+from amb_env.model.tolerances import UnitDisturbances
+from amb_env.model.variants import VariantKey
+from amb_env.sim.disturbances import DisturbanceConfig
+
+#: reset options of the world (the other reset options are the scenario's)
+WORLD_OPTIONS = ("unit", "flow_m3h", "temperature_c")
+#: unit id reported for the nominal model (``unit=None``)
+NOMINAL_UNIT_ID = 0
+
+
+@dataclass(frozen=True)
+class World:
+    """The plant an episode runs on.
+
+    Attributes
+    ----------
+    unit_key : tuple
+        ``("nominal",)``, ``("id", unit_id)`` or ``("file", path)``: identifies the
+        parameter set.
+    unit_id : int
+        The unit's id (0 for the nominal model; a file unit's own id).
+    op : OperatingPoint
+        Speed [rpm], flow [m^3/h] and water temperature [degC].
+    """
+
+    unit_key: tuple
+    unit_id: int
+    op: OperatingPoint
+
+
+@dataclass(frozen=True)
+class Plant:
+    """Parameters and unit disturbances of one unit."""
+
+    params: RigParams
+    disturbances: UnitDisturbances
+    unit_id: int
+
+
+class Fleet:
+    """Resolves the ``unit`` kwarg and draws each episode's :class:`World`.
+
+    Parameters
+    ----------
+    cfg : EnvConfig
+        The configuration (``unit``, ``fleet_split``, ``fleet_size``, ``tolerance_scale``,
+        ``flow_range_rel``, ``temperature_range_c``).
+    params : RigParams
+        The plant of ``unit=None``: the nominal rig, or the augmented model (``model``).
+    """
+
+    def __init__(self, cfg: EnvConfig, params: RigParams) -> None:
+        self.cfg, self.nominal = cfg, params
+        self.q_nominal = params.nominal.flow_m3h
+        self.flows_m3h = tuple(round(r * self.q_nominal, 9) for r in cfg.flows_rel)
+        self.ids = tuple(unit_ids(cfg.fleet_split, cfg.fleet_size)) if cfg.unit == "random" else ()
+        self._plants: dict[tuple, Plant] = {("nominal",): Plant(params, UnitDisturbances(), NOMINAL_UNIT_ID)}
+        self.default_key = self._key(cfg.unit) if cfg.unit != "random" else None
+
+    def _key(self, value: object) -> tuple:
+        """Unit key of a unit kwarg or reset option (loads a file unit once)."""
+        if value is None:
+            return ("nominal",)
+        if isinstance(value, int | np.integer) and not isinstance(value, bool) and value >= 0:
+            key: tuple = ("id", int(value))
+            if key not in self._plants:
+                u = unit(self.cfg.rig, int(value), self.cfg.tolerance_scale)
+                self._plants[key] = Plant(u.params, u.disturbances, u.unit_id)
+            return key
+        if isinstance(value, str | os.PathLike) and value != "random":
+            key = ("file", str(Path(value)))
+            if key not in self._plants:
+                if not Path(value).is_file():
+                    raise ValueError(f"unit = {value!r}: no such file; pass a unit JSON written by Unit.save, "
+                                     "an id >= 0, 'random' or None")
+                u = load_unit(value)
+                if u.rig != self.cfg.rig:
+                    raise ValueError(f"unit = {value!r} is a unit of rig {u.rig!r}, but rig = {self.cfg.rig!r}; "
+                                     f"pass rig={u.rig!r}")
+                self._plants[key] = Plant(u.params, u.disturbances, u.unit_id)
+            return key
+        raise ValueError(f"unit = {value!r}: must be None (the nominal model), a unit id >= 0, or the path of a "
+                         "unit JSON from Unit.save")
+
+    def plant(self, world: World) -> Plant:
+        """The parameters and unit disturbances of ``world``'s unit."""
+        return self._plants[world.unit_key]
+
+    def draw(self, rng: np.random.Generator, speed_rpm: float, options: dict) -> World:
+        """Draw (or force, through ``options`` with keys :data:`WORLD_OPTIONS`) the world.
+
+        Draw order: unit (only when ``unit="random"``), flow, temperature.
+        """
+        cfg = self.cfg
+        key = self._key(self.ids[int(rng.integers(len(self.ids)))]) if self.ids else self.default_key
+        flow = self.flows_m3h[int(rng.integers(len(self.flows_m3h)))]
+        temp = cfg.temperatures_c[int(rng.integers(len(cfg.temperatures_c)))]
+        if "unit" in options:
+            key = self._key(options["unit"])
+        if "flow_m3h" in options:
+            flow = _on_grid("flow_m3h", options["flow_m3h"], self.flows_m3h, "m^3/h")
+        if "temperature_c" in options:
+            temp = _on_grid("temperature_c", options["temperature_c"], cfg.temperatures_c, "degC")
+        return World(key, self._plants[key].unit_id, OperatingPoint(speed_rpm, flow, temp))
+
+    def disturbances(self, world: World, base: DisturbanceConfig, noise_scale: float) -> DisturbanceConfig:
+        """``base`` with the unit's unbalance and runout (the runout scaled by ``noise_scale``
+        like the nominal one), and its sensor noise."""
+        plant = self.plant(world)
+        ud = plant.disturbances
+        runout = plant.params.sensor.runout if ud.runout_m is None else ud.runout_m
+        return replace(ud.config(base), runout_m=runout * noise_scale,
+                       noise_rms_m=plant.params.sensor.noise_rms * noise_scale)
+
+
+def _on_grid(name: str, value: object, grid: tuple[float, ...], unit_name: str) -> float:
+    try:
+        v = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        v = float("nan")
+    for g in grid:
+        if abs(v - g) <= 1e-9 * max(1.0, abs(g)):
+            return g
+    raise ValueError(f"reset options: {name} = {value!r}: allowed values are {grid} {unit_name} "
+                     "(the configuration's grid; widen flow_range_rel / temperature_range_c to allow more)")
+
+
+class VariantCache:
+    """Plant variants of fleet worlds in a simulator, built on demand (bounded LRU).
+
+    Parameters
+    ----------
+    add : callable
+        ``add(models, slots) -> indices``: put full-input models into the batch (its
+        simulator and model list); ``slots`` None appends, else overwrites those indices.
+    capacity : int
+        Most variants kept; beyond it the least recently used one that no running
+        episode needs is replaced.
+    """
+
+    def __init__(self, add: Callable[[list[DiscreteModalModel], list[int] | None], np.ndarray],
+                 capacity: int) -> None:
+        self._add, self.capacity = add, int(capacity)
+        self._slots: OrderedDict[tuple, int] = OrderedDict()  # (world, key) -> index, oldest first
+        self.builds = 0  # variants built (or loaded from the disk cache) so far
+        self.hits = 0  # variants found in memory
+
+    def register(self, world: World, key: VariantKey, index: int) -> None:
+        """Record an existing variant (e.g. the simulator's first one)."""
+        self._slots[world, key] = int(index)
+
+    def indices(self, world: World, plant: RigParams, keys: Iterable[VariantKey], busy: set[int]) -> list[int]:
+        """Indices of ``keys`` at ``world``, building the missing ones; ``busy``: indices a
+        running episode still needs (never replaced)."""
+        wanted = list(keys)
+        keys = list(dict.fromkeys(wanted))  # each once (a ramp's schedule repeats the reference)
+        missing = [k for k in keys if (world, k) not in self._slots]
+        self.hits += len(keys) - len(missing)
+        for k in keys:
+            if (world, k) in self._slots:
+                self._slots.move_to_end((world, k))
+        if missing:
+            op = world.op
+            models = [build_model(plant, s, sev if s != "reference" else 1.0, speed_rpm=op.speed_rpm,
+                                  flow_m3h=op.flow_m3h, temperature_c=op.temperature_c) for s, sev in missing]
+            self.builds += len(models)
+            keep = busy | {self._slots[world, k] for k in keys if (world, k) in self._slots}
+            victims = [(wk, g) for wk, g in self._slots.items() if g not in keep]  # oldest first
+            n_reuse = max(0, min(len(models), len(self._slots) + len(models) - self.capacity, len(victims)))
+            reuse = [g for _, g in victims[:n_reuse]]
+            for wk, _ in victims[:n_reuse]:
+                del self._slots[wk]
+            got = list(self._add(models[:n_reuse], reuse)) if reuse else []
+            if n_reuse < len(models):
+                got += list(self._add(models[n_reuse:], None))
+            for k, g in zip(missing, got, strict=True):
+                self._slots[world, k] = int(g)
+        return [self._slots[world, k] for k in wanted]
