@@ -37,9 +37,9 @@ class PendingSwitch(NamedTuple):
     shift: np.ndarray | None  # added to the mapped modal state, shape (n_modes of the new variant,)
 
 
-def _check_variants(models: Sequence[DiscreteModalModel]) -> None:
-    """Raise ``ValueError`` unless all variants share signal layout, n_phys and ``dt``."""
-    sigs = {(m.inputs, m.outputs, m.Bm.shape[1], m.Cm.shape[0], m.Vm.shape[0]) for m in models}
+def _check_variants(models: Sequence[DiscreteModalModel], same_phys: bool = True) -> None:
+    """Raise ``ValueError`` unless all variants share signal layout, n_phys (``same_phys``) and ``dt``."""
+    sigs = {(m.inputs, m.outputs, m.Bm.shape[1], m.Cm.shape[0], m.Vm.shape[0] if same_phys else 0) for m in models}
     dts = np.array([m.dt for m in models], dtype=float)
     if len(sigs) != 1 or not np.allclose(dts, dts[0], rtol=1e-12, atol=0.0):
         raise ValueError("need >= 1 model; variants must share inputs, outputs, n_phys, dt")
@@ -98,12 +98,10 @@ class BlockSimulator:
         self._x_re = np.zeros((self.n_runs, n))
         self._x_im = np.zeros((self.n_runs, n))
         self._model = np.zeros(self.n_runs, dtype=np.int64)
-        self._lam_re_of, self._lam_im_of = self._lam.real.copy(), self._lam.imag.copy()  # per variant
         self._lam_re = np.zeros((self.n_runs, n))  # per-run eigenvalues and active modes,
         self._lam_im = np.zeros((self.n_runs, n))  # rows kept in step with _model by _assign
         self._n_act = np.zeros(self.n_runs, dtype=np.int64)
         self._pending: list[PendingSwitch] = []
-        self._stack_key = b""  # models of the runs behind the cached stacked matrices
         self._work = np.empty(0)  # chunk work buffer, see _work_buffer
         self._assign(np.arange(self.n_runs), model_index)
 
@@ -117,6 +115,12 @@ class BlockSimulator:
         self._Cs = np.zeros((g_all, 2 * n + self.n_in, self.n_out))
         for g, m in enumerate(self.models):
             self._fill(g, m)
+        self._refresh()
+
+    def _refresh(self) -> None:
+        """Derived per-variant arrays, after a change of the variants."""
+        self._lam_re_of, self._lam_im_of = self._lam.real.copy(), self._lam.imag.copy()
+        self._stack_key = b""  # models of the runs behind the cached stacked matrices
 
     def _fill(self, g: int, m: DiscreteModalModel) -> None:
         """Write variant ``m`` into row ``g`` of the per-variant arrays (zero padding)."""
@@ -139,8 +143,9 @@ class BlockSimulator:
         Parameters
         ----------
         models : sequence of DiscreteModalModel
-            New variants, with the inputs, outputs, physical state set and ``dt`` of the
-            existing ones.
+            New variants, with the inputs, outputs and ``dt`` of the existing ones. Their
+            physical state set may differ (a fleet unit with an extra dynamic element);
+            :meth:`set_model` then maps only between variants of equal ``n_phys``.
         slots : array_like of int, optional
             Write the variants over these existing indices instead of appending (a bounded
             cache reusing the slots of variants no run uses any more). The caller makes
@@ -160,7 +165,7 @@ class BlockSimulator:
         models = list(models)
         if not models:
             return np.zeros(0, dtype=np.int64)
-        _check_variants([self.models[0], *models])
+        _check_variants([self.models[0], *models], same_phys=False)
         idx = (np.arange(len(self.models), len(self.models) + len(models)) if slots is None
                else np.asarray(slots, dtype=np.int64))
         if idx.shape != (len(models),) or (slots is not None and (idx.min() < 0 or idx.max() >= len(self.models))):
@@ -184,8 +189,7 @@ class BlockSimulator:
                 self._fill(g, self.models[g])
         replaced = set(idx.tolist())
         self._maps = {k: v for k, v in self._maps.items() if not replaced.intersection(k)}
-        self._lam_re_of, self._lam_im_of = self._lam.real.copy(), self._lam.imag.copy()
-        self._stack_key = b""
+        self._refresh()
         return idx
 
     def _widen(self, n: int) -> None:
@@ -305,6 +309,9 @@ class BlockSimulator:
         """Cached map ``[Re xi_old ; Im xi_old] -> xi_new``, shape (n_new, 2 n_old)."""
         if (new, old) not in self._maps:
             v_old, w_new = self.models[old].Vm, self.models[new].Wm
+            if v_old.shape[0] != w_new.shape[1]:
+                raise ValueError(f"variants {old} -> {new}: physical state sets differ ({v_old.shape[0]} vs "
+                                 f"{w_new.shape[1]} states); switch only between variants of one parameter set")
             self._maps[new, old] = w_new @ np.hstack([v_old.real, -v_old.imag])
         return self._maps[new, old]
 
