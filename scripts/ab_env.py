@@ -4,7 +4,13 @@ Usage::
 
     git worktree add /tmp/base <commit>
     python scripts/ab_env.py --baseline /tmp/base [--num-envs 64] [--num-workers 2]
-        [--rounds 20] [--steps 60] [--json]
+        [--rounds 20] [--steps 60] [--env-id ID] [--kwargs JSON] [--kwargs-b JSON] [--json]
+    python scripts/ab_env.py --compare-ideal [--num-envs 32] [--num-workers 1]
+
+``--kwargs`` are the candidate's env kwargs, ``--kwargs-b`` the baseline's (default: the
+candidate's); without ``--baseline`` both sides run this checkout, so the A/B compares
+two configurations. ``--compare-ideal`` is ``--env-id amb_env/AMBPump-v1 --kwargs-b
+'{"ideal": true}'``: the fleet world against the ideal world, lazy model builds included.
 
 The host's speed changes by phase (up to 2x on the project's VM), so two timings taken
 minutes apart do not compare. This script starts one server process per checkout (each
@@ -28,9 +34,10 @@ import numpy as np
 
 SERVER = """
 import sys, time, numpy as np, gymnasium as gym, amb_env
+import json
 n, w = int(sys.argv[1]), int(sys.argv[2])
-v = gym.make_vec("amb_env/AMBPump-v0", num_envs=n, vectorization_mode="vector_entry_point",
-                 rig=sys.argv[3], num_workers=w)
+v = gym.make_vec(sys.argv[4], num_envs=n, vectorization_mode="vector_entry_point",
+                 rig=sys.argv[3], num_workers=w, **json.loads(sys.argv[5]))
 v.reset(seed=0)
 a = np.zeros(n, dtype=np.int64)
 for _ in range(200):
@@ -46,9 +53,10 @@ v.close()
 """
 
 
-def start(path: Path, args: argparse.Namespace) -> subprocess.Popen:
+def start(path: Path, args: argparse.Namespace, kwargs: dict) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=str(path))
-    proc = subprocess.Popen([sys.executable, "-c", SERVER, str(args.num_envs), str(args.num_workers), args.rig],
+    proc = subprocess.Popen([sys.executable, "-c", SERVER, str(args.num_envs), str(args.num_workers), args.rig,
+                             args.env_id, json.dumps(kwargs)],
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, cwd=path, env=env)
     if proc.stdout.readline().strip() != "ready":
         raise RuntimeError(f"the env server of {path} did not start (see its error above)")
@@ -57,7 +65,12 @@ def start(path: Path, args: argparse.Namespace) -> subprocess.Popen:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--baseline", type=Path, required=True, help="checkout of the baseline commit")
+    ap.add_argument("--baseline", type=Path, help="checkout of the baseline commit (default: this checkout)")
+    ap.add_argument("--env-id", default="amb_env/AMBPump-v0", help="registered id (default amb_env/AMBPump-v0)")
+    ap.add_argument("--kwargs", type=json.loads, default={}, help="candidate env kwargs, a JSON object")
+    ap.add_argument("--kwargs-b", type=json.loads, default=None, help="baseline env kwargs (default: --kwargs)")
+    ap.add_argument("--compare-ideal", action="store_true",
+                    help="AMBPump-v1 against AMBPump-v1 with ideal=True, both in this checkout")
     ap.add_argument("--num-envs", type=int, default=64)
     ap.add_argument("--num-workers", type=int, default=2)
     ap.add_argument("--rig", choices=["A", "B"], default="A")
@@ -65,11 +78,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=60, help="steps per round and checkout")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
+    here = Path(__file__).resolve().parents[1]
+    if args.compare_ideal:
+        args.env_id, args.kwargs_b = "amb_env/AMBPump-v1", {**args.kwargs, "ideal": True}
+    if args.baseline is None and args.kwargs_b is None:
+        ap.error("--baseline DIR, --kwargs-b JSON or --compare-ideal is needed (else both sides are the same)")
+    args.baseline = here if args.baseline is None else args.baseline
+    for name in ("kwargs", "kwargs_b"):
+        if getattr(args, name) is not None and not isinstance(getattr(args, name), dict):
+            ap.error(f"--{name.replace('_', '-')} {getattr(args, name)!r}: must be a JSON object")
     if not (args.baseline / "amb_env" / "__init__.py").is_file():
         ap.error(f"--baseline {args.baseline}: no amb_env package there; make one with "
                  "`git worktree add DIR COMMIT`")
-    here = Path(__file__).resolve().parents[1]
-    procs = {"candidate": start(here, args), "baseline": start(args.baseline.resolve(), args)}
+    kw_b = args.kwargs if args.kwargs_b is None else args.kwargs_b
+    procs = {"candidate": start(here, args, args.kwargs), "baseline": start(args.baseline.resolve(), args, kw_b)}
     times: dict[str, list[float]] = {k: [] for k in procs}
     try:
         for r in range(args.rounds):
@@ -84,7 +106,8 @@ def main(argv: list[str] | None = None) -> int:
             p.stdin.close()
             p.wait(timeout=60)
     out: dict[str, object] = {"num_envs": args.num_envs, "num_workers": args.num_workers, "rig": args.rig,
-                              "rounds": args.rounds, "steps": args.steps, "baseline": str(args.baseline)}
+                              "rounds": args.rounds, "steps": args.steps, "baseline": str(args.baseline),
+                              "env_id": args.env_id, "kwargs": args.kwargs, "kwargs_b": kw_b}
     for name, t in times.items():
         out[f"{name}_step_ms_p25"] = float(np.percentile(t, 25))
         out[f"{name}_step_ms_median"] = float(np.median(t))

@@ -1,6 +1,6 @@
 """Benchmark the environments: single-env steps/s through ``gym.make`` and native vector env.
 
-Usage: ``python scripts/bench_env.py [--json] [--steps N] [--num-envs 64] [--rig A]``.
+Usage: ``python scripts/bench_env.py [--json] [--steps N] [--num-envs 64] [--rig A] [--new-unit-only]``.
 
 * ``env_steps_per_s``: ``gym.make("amb_env/AMBPump-v0")`` (with every wrapper ``make``
   adds: passive checker, order enforcing), random actions, autoreset by hand; median of
@@ -17,6 +17,11 @@ Usage: ``python scripts/bench_env.py [--json] [--steps N] [--num-envs 64] [--rig
   peer: what a user gets without the native vector env), and the same-run ratio.
 * ``construct_s``: time of the first ``gym.make`` in a fresh process, with an empty model
   cache (``cold``) and again with the cache it left (``warm``).
+* ``new_unit_first_episode_s``: ``AMBPump-v1``, the first episode (reset + 60 steps) of a
+  unit never built before, with an empty temporary ``AMB_ENV_CACHE``, in a fresh process
+  after ``gym.make`` (detectors built) and one warm-up episode of the cached nominal
+  model; median over 3 units (``..._max``: the slowest), each with a ramped fault, the
+  most variants an episode builds (reference + every grid level of the ramp).
 """
 
 from __future__ import annotations
@@ -81,6 +86,32 @@ def vector_rate(rig: str, num_envs: int, steps: int, mode: str, repeats: int = 5
     return float(np.median(rates))
 
 
+NEW_UNIT = """
+import json, os, sys, tempfile, time
+import gymnasium as gym, amb_env
+env = gym.make("amb_env/AMBPump-v1", rig=sys.argv[1])
+env.reset(seed=0, options=dict(unit=None))
+for _ in range(60):
+    env.step(0)
+os.environ["AMB_ENV_CACHE"] = tempfile.mkdtemp()  # build_model reads it per call
+out = []
+for k, uid in enumerate((9001, 9002, 9003)):
+    t = time.perf_counter()
+    env.reset(seed=k, options=dict(unit=uid, fault="wear", severity=0.6, ramp_s=0.5, onset_s=0.2))
+    for _ in range(60):
+        env.step(0)
+    out.append(time.perf_counter() - t)
+print(json.dumps(out))
+"""
+
+
+def new_unit_first_episode(rig: str) -> dict[str, float]:
+    """First episode of never-built units in a fresh process (module docstring)."""
+    proc = subprocess.run([sys.executable, "-c", NEW_UNIT, rig], capture_output=True, text=True, check=True)
+    t = json.loads(proc.stdout.strip().splitlines()[-1])
+    return {"new_unit_first_episode_s": float(np.median(t)), "new_unit_first_episode_s_max": float(max(t))}
+
+
 def vector_step_ms(rig: str, num_envs: int, num_workers: int, steps: int = 300, warmup: int = 30) -> dict:
     """Per-step wall time of the native vector env [ms]: percentiles over ``steps`` steps
     after ``warmup`` (shows the steady step apart from the periodic chunked noise
@@ -115,8 +146,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--num-workers", type=int, default=min(2, os.cpu_count() or 1),
                     help="worker processes of the native vector env (default: one per core, at most 2)")
     ap.add_argument("--no-construct", action="store_true", help="skip the cold/warm construction timing")
+    ap.add_argument("--new-unit-only", action="store_true", help="time only new_unit_first_episode_s")
     args = ap.parse_args(argv)
     import amb_env  # noqa: F401
+
+    print("timing the first episode of a new unit ...", file=sys.stderr)
+    new_unit = new_unit_first_episode(args.rig)
+    if args.new_unit_only:
+        print(json.dumps(new_unit) if args.json else "\n".join(f"{k:30s} {v}" for k, v in new_unit.items()))
+        return 0
 
     construct = {} if args.no_construct else construct_times(args.rig)
     print("timing single env ...", file=sys.stderr)
@@ -142,6 +180,7 @@ def main(argv: list[str] | None = None) -> int:
         "num_envs": args.num_envs,
         "samples_per_step": 500,
         "construct_s": construct,
+        **new_unit,
         "rig": args.rig,
     }
     if args.json:

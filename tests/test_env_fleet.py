@@ -179,33 +179,36 @@ def test_file_unit_loads_and_is_that_unit(tmp_path):
 def _models():
     from amb_env.model.build import build_model
 
-    return [build_model("A", s, 1.0, speed_rpm=2500.0) for s in ("reference", "wear", "loose_nut")]
+    # 29, 29 and 33 modes: the last one widens a simulator laid out for 29
+    return [build_model("A", s, 1.0, speed_rpm=1500.0) for s in ("reference", "wear", "dry_run")]
 
 
 def test_add_models_gives_the_results_of_a_simulator_built_with_them():
     from amb_env.sim.simulator import BlockSimulator
 
     m = _models()
+    assert m[0].lam.size == m[1].lam.size < m[2].lam.size
     u = np.random.default_rng(1).normal(size=(3, 500, m[0].Bm.shape[1]))
-    whole = BlockSimulator(m, 3, model_index=[0, 1, 2], n_modes=40)
+    whole = BlockSimulator(m[:2], 3, model_index=[0, 1, 1], n_modes=40)
     grown = BlockSimulator(m[:1], 3, n_modes=40)
-    assert grown.add_models(m[1:]).tolist() == [1, 2]
-    grown.reset(model_index=[0, 1, 2])
+    assert grown.add_models(m[1:2]).tolist() == [1]
+    grown.reset(model_index=[0, 1, 1])
     assert np.array_equal(whole.step(u), grown.step(u))
-    grown.set_model(0, 2, offset=100)
-    whole.set_model(0, 2, offset=100)
+    grown.set_model(0, 1, offset=100)
+    whole.set_model(0, 1, offset=100)
     assert np.array_equal(whole.step(u), grown.step(u))
-    # overwrite a slot, then widen past n_modes: still the same results up to rounding
-    assert grown.add_models([m[0]], slots=[1]).tolist() == [1]
-    whole.add_models([m[0]], slots=[1])
-    grown.reset(runs=[1], model_index=1)
-    whole.reset(runs=[1], model_index=1)
+    # overwrite a slot no run uses: the others run on, bit for bit
+    assert grown.add_models([m[0]], slots=[0]).tolist() == [0]
     assert np.array_equal(whole.step(u), grown.step(u))
-    wide = BlockSimulator([m[0], m[0], m[2]], 3, model_index=grown.model_index, n_modes=40)
-    wide.state = grown.state
-    grown._widen(48)
-    assert grown.n_modes == 48
-    assert np.allclose(wide.step(u), grown.step(u), rtol=1e-10, atol=1e-18)
+    # a wider variant widens every array: the same results up to rounding
+    narrow = BlockSimulator(m[:2], 3, model_index=[0, 1, 1])
+    wide = BlockSimulator(m, 3, model_index=[0, 1, 1])
+    assert narrow.n_modes == m[0].lam.size
+    assert narrow.add_models(m[2:]).tolist() == [2] and narrow.n_modes == m[2].lam.size
+    narrow.set_model([1], 2, offset=50)
+    wide.set_model([1], 2, offset=50)
+    for _ in range(2):
+        np.testing.assert_allclose(narrow.step(u), wide.step(u), rtol=1e-9, atol=1e-15)
     with pytest.raises(ValueError, match="slots"):
         grown.add_models([m[0]], slots=[7])
 

@@ -166,42 +166,37 @@ class BlockSimulator:
         if not models:
             return np.zeros(0, dtype=np.int64)
         _check_variants([self.models[0], *models], same_phys=False)
-        idx = (np.arange(len(self.models), len(self.models) + len(models)) if slots is None
-               else np.asarray(slots, dtype=np.int64))
-        if idx.shape != (len(models),) or (slots is not None and (idx.min() < 0 or idx.max() >= len(self.models))):
-            raise ValueError(f"slots = {slots!r}: need one existing index (0..{len(self.models) - 1}) per model")
-        width = max(m.lam.size for m in models)
+        g0 = len(self.models)
+        idx = np.arange(g0, g0 + len(models)) if slots is None else np.asarray(slots, dtype=np.int64)
+        if idx.shape != (len(models),) or (slots is not None and (idx.min() < 0 or idx.max() >= g0)):
+            raise ValueError(f"slots = {slots!r}: need one existing index (0..{g0 - 1}) per model")
         all_models = list(self.models) + ([None] * len(models) if slots is None else [])
         for g, m in zip(idx.tolist(), models, strict=True):
             all_models[g] = m
         self.models = tuple(all_models)
-        if width > self.n_modes:
-            self._widen(width)
-        else:
-            self._n = np.array([m.lam.size for m in self.models], dtype=np.int64)
-            extra = len(self.models) - self._lam.shape[0]
-            pad = np.zeros((extra, *self._Bs.shape[1:]))
-            pad[:, :, 2 * self.n_modes :] = np.eye(self.n_in)
-            self._lam = np.concatenate([self._lam, np.zeros((extra, self.n_modes), complex)])
-            self._Bs = np.concatenate([self._Bs, pad])
-            self._Cs = np.concatenate([self._Cs, np.zeros((extra, *self._Cs.shape[1:]))])
-            for g in idx.tolist():
-                self._fill(g, self.models[g])
         replaced = set(idx.tolist())
         self._maps = {k: v for k, v in self._maps.items() if not replaced.intersection(k)}
-        self._refresh()
+        n = max(self.n_modes, *(m.lam.size for m in models))
+        if n > self.n_modes or slots is None:
+            self._relayout(n)
+        else:
+            for g in idx.tolist():
+                self._fill(g, self.models[g])
+            self._refresh()
         return idx
 
-    def _widen(self, n: int) -> None:
-        """Pad every per-variant and per-run array to ``n`` modes (values kept)."""
+    def _relayout(self, n: int) -> None:
+        """Lay out every variant again, padded to ``n >= n_modes`` modes; the runs' state
+        and eigenvalue rows are padded to match (values kept)."""
         old = self.n_modes
         self._allocate(n)
-        for name in ("_x_re", "_x_im", "_lam_re", "_lam_im"):
+        for name in ("_x_re", "_x_im"):
             a = np.zeros((self.n_runs, n))
             a[:, :old] = getattr(self, name)
             setattr(self, name, a)
-        self._lam_re[:] = self._lam.real[self._model]
-        self._lam_im[:] = self._lam.imag[self._model]
+        self._lam_re = self._lam_re_of[self._model]
+        self._lam_im = self._lam_im_of[self._model]
+        self._work = np.empty(0)
 
     @property
     def state(self) -> np.ndarray:
