@@ -43,12 +43,15 @@ a = np.zeros(n, dtype=np.int64)
 for _ in range(200):
     v.step(a)
 print("ready", flush=True)
+cache = getattr(getattr(v, "_batch", None), "variants", None)  # fleet worlds: the lazy variant cache
 for line in sys.stdin:
     k = int(line)
+    b0, h0 = (cache.builds, cache.hits) if cache else (0, 0)
     t = time.perf_counter()
     for _ in range(k):
         v.step(a)
-    print((time.perf_counter() - t) / k * 1e3, flush=True)
+    dt = (time.perf_counter() - t) / k * 1e3
+    print(json.dumps([dt, cache.builds - b0 if cache else 0, cache.hits - h0 if cache else 0]), flush=True)
 v.close()
 """
 
@@ -93,13 +96,17 @@ def main(argv: list[str] | None = None) -> int:
     kw_b = args.kwargs if args.kwargs_b is None else args.kwargs_b
     procs = {"candidate": start(here, args, args.kwargs), "baseline": start(args.baseline.resolve(), args, kw_b)}
     times: dict[str, list[float]] = {k: [] for k in procs}
+    variants = {k: [0, 0] for k in procs}  # variants built and found in memory while timed (fleet worlds)
     try:
         for r in range(args.rounds):
             for name in (("candidate", "baseline") if r % 2 == 0 else ("baseline", "candidate")):
                 p = procs[name]
                 p.stdin.write(f"{args.steps}\n")
                 p.stdin.flush()
-                times[name].append(float(p.stdout.readline()))
+                ms, builds, hits = json.loads(p.stdout.readline())
+                times[name].append(ms)
+                variants[name][0] += builds
+                variants[name][1] += hits
             print(f"round {r + 1}/{args.rounds}", file=sys.stderr)
     finally:
         for p in procs.values():
@@ -111,6 +118,8 @@ def main(argv: list[str] | None = None) -> int:
     for name, t in times.items():
         out[f"{name}_step_ms_p25"] = float(np.percentile(t, 25))
         out[f"{name}_step_ms_median"] = float(np.median(t))
+        out[f"{name}_variant_builds_per_step"] = variants[name][0] / (args.rounds * args.steps)
+        out[f"{name}_variant_hit_rate"] = variants[name][1] / max(1, sum(variants[name]))
     out["ratio_p25"] = out["candidate_step_ms_p25"] / out["baseline_step_ms_p25"]
     out["ratio_median"] = out["candidate_step_ms_median"] / out["baseline_step_ms_median"]
     out["candidate_env_steps_per_s_p25"] = args.num_envs / out["candidate_step_ms_p25"] * 1e3

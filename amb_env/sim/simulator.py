@@ -177,12 +177,20 @@ class BlockSimulator:
         replaced = set(idx.tolist())
         self._maps = {k: v for k, v in self._maps.items() if not replaced.intersection(k)}
         n = max(self.n_modes, *(m.lam.size for m in models))
-        if n > self.n_modes or slots is None:
+        if n > self.n_modes:
             self._relayout(n)
-        else:
-            for g in idx.tolist():
-                self._fill(g, self.models[g])
-            self._refresh()
+            return idx
+        extra = len(self.models) - self._lam.shape[0]  # appended rows (the others are laid out)
+        if extra:
+            self._n = np.concatenate([self._n, np.zeros(extra, np.int64)])
+            self._lam = np.concatenate([self._lam, np.zeros((extra, n), complex)])
+            self._Bs = np.concatenate([self._Bs, np.zeros((extra, *self._Bs.shape[1:]))])
+            self._Bs[-extra:, :, 2 * n :] = np.eye(self.n_in)
+            self._Cs = np.concatenate([self._Cs, np.zeros((extra, *self._Cs.shape[1:]))])
+        for g in idx.tolist():
+            self._n[g] = self.models[g].lam.size
+            self._fill(g, self.models[g])
+        self._refresh()
         return idx
 
     def _relayout(self, n: int) -> None:
