@@ -174,8 +174,9 @@ class BlockSimulator:
         for g, m in zip(idx.tolist(), models, strict=True):
             all_models[g] = m
         self.models = tuple(all_models)
-        replaced = set(idx.tolist())
-        self._maps = {k: v for k, v in self._maps.items() if not replaced.intersection(k)}
+        if slots is not None:  # transitions from or to an overwritten variant are stale
+            replaced = set(idx.tolist())
+            self._maps = {k: v for k, v in self._maps.items() if not replaced.intersection(k)}
         n = max(self.n_modes, *(m.lam.size for m in models))
         if n > self.n_modes:
             self._relayout(n)
