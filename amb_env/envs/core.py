@@ -45,10 +45,11 @@ from amb_env.sim.simulator import BlockSimulator
 TEST_INPUTS = np.arange(4)  # u_test_* [A]
 DIST_INPUTS = np.arange(4, len(INPUTS))  # hydraulic forces [N], sensor noise and runout [m]
 NO_SWITCH = np.iinfo(np.int64).max  # next-switch sample of a run without switches ahead
-#: Padded width [modes] of a fleet batch's simulator (the variants of both rigs have 27-33
-#: modes): variants added later fit without widening, so a run's result does not depend on
-#: which variants the batch holds (a wider one widens every array, see ``add_models``).
-FLEET_MODE_WIDTH = 36
+#: Padded width [modes] of a fleet batch's simulator (nominal variants of both rigs have
+#: 27-33 modes, units up to 38 seen): variants added later fit without widening, so a run's
+#: result does not depend on which variants the batch holds (a wider one widens every
+#: array, see ``add_models``; results then agree with a single env to rounding only).
+FLEET_MODE_WIDTH = 40
 #: Fewest variants a fleet batch keeps in memory (and at least 12 per run: an episode
 #: needs at most 11, the reference and ten ramp levels).
 FLEET_CACHE_VARIANTS = 256
