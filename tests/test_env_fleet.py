@@ -240,3 +240,17 @@ def test_variant_cache_is_bounded_and_keeps_busy_variants(monkeypatch):
     assert c == [2] and len(store) == 4
     d = cache.indices(w[3], None, [ref], busy={0, 1, 2, 3})  # nothing free: grows past capacity
     assert d == [4] and cache.builds == 6
+
+
+def test_sharded_vector_env_equals_in_process_on_v1():
+    kw = dict(num_envs=4, vectorization_mode="vector_entry_point", **SMALL)
+    sharded, local = gym.make_vec(FLEET_ENV_ID, num_workers=2, **kw), gym.make_vec(FLEET_ENV_ID, **kw)
+    (oa, ia), (ob, ib) = sharded.reset(seed=3), local.reset(seed=3)
+    for _ in range(14):
+        assert all(np.array_equal(oa[k], ob[k]) for k in oa)
+        assert np.array_equal(ia["unit_id"], ib["unit_id"]) and np.array_equal(ia["flow_m3h"], ib["flow_m3h"])
+        oa, ra, _, _, ia = sharded.step(np.zeros(4, np.int64))
+        ob, rb, _, _, ib = local.step(np.zeros(4, np.int64))
+        assert np.array_equal(ra, rb)
+    sharded.close()
+    local.close()

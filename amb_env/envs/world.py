@@ -9,6 +9,15 @@ fault at its severity levels) when it starts, adds them to the batch's
 reusing the slot of the least recently used variant no running episode needs. Models
 also stay in :func:`~amb_env.model.build.build_model`'s memory and disk caches, so a
 variant built once loads in milliseconds in a later process.
+
+**Cost.** Every unit x speed x flow x temperature is its own plant. An episode needs
+about 2.9 variants on average (the reference; a fault level, or a ramp's levels), each
+about 65 ms to build cold (direct assembly), about 10 ms from the disk cache (about
+120 kB each), nothing from memory. The default world (8 units x 5 speeds x 9 flows x 6
+temperatures = 2160 worlds) rarely repeats a variant, so a vector env that resets 32
+episodes every 60 steps spends most of its time in builds until the disk cache is warm;
+a small world (fewer units, one flow, one temperature) runs at the ideal world's speed
+once its variants are in memory. ``scripts/ab_env.py --compare-ideal`` measures it.
 """
 
 from __future__ import annotations
