@@ -254,3 +254,21 @@ def test_sharded_vector_env_equals_in_process_on_v1():
         assert np.array_equal(ra, rb)
     sharded.close()
     local.close()
+
+
+def test_evicting_variants_does_not_change_episodes(monkeypatch, fleet_env):
+    """A batch that keeps only 12 variants (reusing slots all the time) runs the same
+    episodes as one that keeps them all."""
+    from amb_env.envs import core
+
+    monkeypatch.setattr(core, "FLEET_CACHE_VARIANTS", 1)  # capacity: 12 per run
+    small = gym.make(FLEET_ENV_ID, **SMALL)
+    assert small.unwrapped._batch.variants.capacity == 12
+    for seed in range(6):
+        opts = dict(fault="wear", severity=0.5, ramp_s=0.3, onset_s=0.1)  # 6 variants per episode
+        a = [small.reset(seed=seed, options=opts)[0]] + [small.step(0)[0] for _ in range(12)]
+        b = [fleet_env.reset(seed=seed, options=opts)[0]] + [fleet_env.step(0)[0] for _ in range(12)]
+        for oa, ob in zip(a, b, strict=True):
+            assert np.array_equal(oa["multi_model"], ob["multi_model"])
+    assert len(small.unwrapped._batch.models) <= 12
+    small.close()
