@@ -45,6 +45,8 @@ def test_ideal_v1_is_v0_bit_for_bit():
 
 
 def test_v0_and_ideal_config_keep_the_eager_grid():
+    assert amb_env.FLEET_KWARGS == FLEET_WORLD == gym.spec(FLEET_ENV_ID).kwargs
+    assert gym.spec(ENV_ID).kwargs == {}
     assert not EnvConfig().fleet
     assert not EnvConfig(**FLEET_WORLD, ideal=True).fleet
     cfg = EnvConfig(**FLEET_WORLD)
