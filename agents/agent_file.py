@@ -111,8 +111,8 @@ def write_agent_file(path: str | Path, meta: dict[str, Any], state: dict[str, An
     head = dict(meta, container=CONTAINER, format=FORMAT_VERSION, arrays=sorted(arrays), state=packed)
     text = json.dumps(head, indent=1)
 
-    def _write(tmp: str) -> None:
-        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zf:
+    def _write(out) -> None:  # an open binary file (amb_env._io.atomic_write)
+        with zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as zf:
             zf.writestr(META, text)
             for name, arr in arrays.items():
                 with zf.open(f"{name}.npy", "w", force_zip64=True) as fh:

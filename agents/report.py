@@ -5,23 +5,39 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from agents.episodes import FAULT_STATES
-from amb_env._io import atomic_write, atomic_write_text
+from amb_env._io import atomic_savefig, atomic_write_text
 
 TABLE_KEYS = ("accuracy", "macro_f1", "false_alarm_rate", "missed_detection_rate",
               "detection_delay_median_blocks", "detection_delay_p95_blocks",
               "detection_delay_median_s", "detection_delay_p95_s", "accuracy_severity_ge_0.5")
 
 
+def _finite(v: Any) -> Any:
+    """``v`` with every non-finite float (a metric without samples) as ``None`` (JSON ``null``)."""
+    if isinstance(v, dict):
+        return {k: _finite(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return type(v)(_finite(x) for x in v)
+    if isinstance(v, float | np.floating) and not math.isfinite(v):
+        return None
+    return v
+
+
 def public(result: dict[str, Any]) -> dict[str, Any]:
-    """The result without private (``_``-prefixed) metric entries, for JSON output."""
+    """The result without private (``_``-prefixed) metric entries, for JSON output.
+
+    A metric that has no samples (``NaN``, e.g. the accuracy at severity >= 0.5 on a set
+    without such episodes) becomes ``None``, so the JSON is valid (``allow_nan=False``).
+    """
     dets = {n: {k: v for k, v in m.items() if not k.startswith("_")} for n, m in result["detectors"].items()}
-    return {**result, "detectors": dets}
+    return _finite({**result, "detectors": dets})
 
 
 def _csv(rows: list[list[Any]]) -> str:
@@ -47,7 +63,7 @@ def table_text(result: dict[str, Any]) -> str:
 
 def write_tables(result: dict[str, Any], out: Path) -> None:
     """``results.json``, ``results.csv`` and ``breakdown.csv`` (per fault, severity, speed)."""
-    atomic_write_text(out / "results.json", json.dumps(public(result), indent=1) + "\n")
+    atomic_write_text(out / "results.json", json.dumps(public(result), indent=1, allow_nan=False) + "\n")
     rows = [["detector", *TABLE_KEYS]]
     rows += [[n, *(_fmt(m.get(k)) for k in TABLE_KEYS)] for n, m in result["detectors"].items()]
     atomic_write_text(out / "results.csv", _csv(rows))
@@ -61,7 +77,7 @@ def write_tables(result: dict[str, Any], out: Path) -> None:
 
 
 def _save(fig, path: Path) -> None:
-    atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=90))
+    atomic_savefig(fig, path, "png", dpi=90)
 
 
 def write_plots(result: dict[str, Any], out: Path) -> None:
@@ -99,7 +115,7 @@ def write_plots(result: dict[str, Any], out: Path) -> None:
     for name, m in dets.items():
         d = m.get("_delays_blocks") or []
         if d:
-            ax.hist(d, bins=np.arange(0, max(d) + 2) - 0.5, histtype="step", label=name)
+            ax.hist(d, bins=(np.arange(0, max(d) + 2) - 0.5).tolist(), histtype="step", label=name)
     ax.set_xlabel("detection delay after onset [blocks]")
     ax.set_ylabel("episodes")
     ax.legend(fontsize=7)

@@ -34,12 +34,14 @@ broadband inputs do.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import cast
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy import signal
 
 from detectors.balancing import BalancingFilter, design_balancing_filter
+from detectors.defaults import FS_HZ
 from detectors.statespace import DiscreteStateSpace
 from detectors.sysid import SipcaConfig, _hankel_svd, _observability
 
@@ -64,7 +66,7 @@ class BroadbandNoise:
     """
 
     def __init__(self, n: int = 65_536, rms_a: float = 0.25, f_lo: float = 2.0,
-                 f_hi: float = 1200.0, fs: float = 10_000.0, seed: int = 0) -> None:
+                 f_hi: float = 1200.0, fs: float = FS_HZ, seed: int = 0) -> None:
         rng = np.random.default_rng(seed)
         f = np.fft.rfftfreq(n, 1 / fs)
         k = (f >= f_lo) & (f <= f_hi)
@@ -195,10 +197,11 @@ def _identify_core(u: FloatArray, yh: FloatArray, fs: float, q: int, horizon: in
     info: dict = {"singular_values": S, "residual": {}}
     yv = yd.reshape(-1)
     first = np.arange(yv.size) < yv.size // 2
-    ad = {}
+    ad: dict[int, tuple[FloatArray, FloatArray]] = {}
     for n in orders:
         G = _observability(Us, n, horizon * m, horizon * l)
-        ad[n] = (np.linalg.lstsq(G[:-l], G[l:], rcond=None)[0], sy[:, None] * G[:l])
+        An = cast(FloatArray, np.linalg.lstsq(G[:-l], G[l:], rcond=None)[0])  # numpy stubs: floating[Any]
+        ad[n] = (An, sy[:, None] * G[:l])
         if len(orders) > 1:
             Ar, Cr = _real_modal(*ad[n], q / fs, min(f_max, 0.5 * fs / q))
             M = modal_regressors(Ar, Cr, ud)

@@ -49,6 +49,7 @@ from detectors.balancing import (
     design_noise_balancing_filter,
 )
 from detectors.classify import ClassifierConfig, ConfidenceClassifier, fit_classifier
+from detectors.defaults import BLOCK, FS_HZ
 from detectors.identification import identify_experiment
 from detectors.multimodel import residual_power
 from detectors.significant import select_frequencies
@@ -113,8 +114,8 @@ class PipelineConfig:
         both: ``docs/benchmarks.md``.
     """
 
-    fs: float = 10_000.0
-    block: int = 500
+    fs: float = FS_HZ
+    block: int = BLOCK
     decimate: int = 4
     horizon: int = 30
     orders: tuple[int, ...] = (40, 48)
@@ -229,7 +230,15 @@ class FeatureExtractor:
         -------
         mm_labels, tf_labels : list of str
             State names, ``"unknown"`` or ``"ambiguous"``, per block.
+
+        Raises
+        ------
+        ValueError
+            ``mm_classifier`` or ``tf_classifier`` is None (not fitted).
         """
+        if self.mm_classifier is None or self.tf_classifier is None:
+            raise ValueError("FeatureExtractor.classify: mm_classifier or tf_classifier is None; "
+                             "fit them with FeatureExtractor.fit or load a file that holds both")
         return (self.mm_classifier.predict(self.mm_classifier_features(mm)),
                 self.tf_classifier.predict(tf))
 
@@ -283,8 +292,8 @@ class FeatureExtractor:
         ex = cls(c, models, W, u_period, sig.freqs)
         ccfg = ClassifierConfig(level=c.level)
         mm, tf = {}, {}
-        for s, recs in monitoring.items():
-            f = [ex.block_features(u, y) for u, y in recs]
+        for s, records in monitoring.items():
+            f = [ex.block_features(u, y) for u, y in records]
             mm[s] = np.concatenate([a for a, _ in f])
             tf[s] = np.concatenate([b for _, b in f])
         ex.mm_classifier = fit_classifier(
@@ -294,7 +303,16 @@ class FeatureExtractor:
 
     # ---------------------------------------------------------------- persistence
     def save(self, path: str | os.PathLike) -> None:
-        """Write to ``path`` (.npz; config and names as JSON inside)."""
+        """Write to ``path`` (.npz; config and names as JSON inside).
+
+        Raises
+        ------
+        ValueError
+            ``balancing`` is None: the file format holds the balancing filter.
+        """
+        if self.balancing is None:
+            raise ValueError("FeatureExtractor.save: balancing is None, but the file stores the "
+                             "balancing filter (W_b, W_a); build the extractor with a BalancingFilter")
         arrs: dict[str, np.ndarray] = {"u_period": self.u_period, "freqs": np.array(self.freqs),
                                        "W_b": self.balancing.b, "W_a": self.balancing.a}
         for i, m in enumerate(self.models.values()):
@@ -306,11 +324,7 @@ class FeatureExtractor:
                     arrs[f"{tag}_{k}"] = getattr(clf, k)
         meta = {"config": dataclasses.asdict(self.config), "states": list(self.models),
                 "classifier_config": dataclasses.asdict(ClassifierConfig(level=self.config.level))}
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + f".{os.getpid()}.tmp.npz")
-        np.savez(tmp, meta=np.array(json.dumps(meta)), **arrs)
-        os.replace(tmp, path)
+        _atomic_npz(Path(path), meta=np.array(json.dumps(meta)), **arrs)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> FeatureExtractor:
@@ -320,17 +334,39 @@ class FeatureExtractor:
             # files from before these fields: log features, model-based filter
             c = {"mm_features": "log", "balancing": "model", "noise_records": "raw", **meta["config"]}
             cfg = PipelineConfig(**{**c, "band": tuple(c["band"]), "orders": tuple(c["orders"])})
-            models = {s: DiscreteStateSpace(*(z[f"m{i}_{k}"] for k in "ABCD"), 1 / cfg.fs)
+            models = {s: DiscreteStateSpace(z[f"m{i}_A"], z[f"m{i}_B"], z[f"m{i}_C"], z[f"m{i}_D"], 1 / cfg.fs)
                       for i, s in enumerate(meta["states"])}
             ccfg = ClassifierConfig(**meta["classifier_config"])
             clf = {}
             for tag in ("mm", "tf"):
                 if f"{tag}_means" in z:
-                    clf[tag] = ConfidenceClassifier(
-                        tuple(meta["states"]), *(z[f"{tag}_{k}"] for k in
-                                                 ("means", "inv_covs", "stds", "threshold")), ccfg)
+                    clf[tag] = ConfidenceClassifier(tuple(meta["states"]), z[f"{tag}_means"], z[f"{tag}_inv_covs"],
+                                                    z[f"{tag}_stds"], z[f"{tag}_threshold"], ccfg)
             W = BalancingFilter(z["W_b"], z["W_a"], cfg.fs)
             return cls(cfg, models, W, z["u_period"], z["freqs"], clf.get("mm"), clf.get("tf"))
+
+
+def _atomic_npz(path: Path, **arrays: np.ndarray) -> None:
+    """``np.savez`` to exactly ``path``, atomically (temporary sibling, fsync, rename).
+
+    Written through an open handle, so numpy appends no ``.npz`` to a name in another case
+    or without extension; an existing file survives any failure untouched. (``detectors``
+    does not import ``amb_env``, hence this small copy of :func:`amb_env._io.atomic_write`.)
+    """
+    import tempfile
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.savez(fh, allow_pickle=False, **arrays)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
 
 
 def relevant_modes(modes: Sequence[Mapping[str, float]], band: tuple[float, float] = (20.0, 1000.0),

@@ -121,7 +121,9 @@ def test_reset_options_force_unit_flow_temperature(fleet_env):
     (dict(temperature_c=70.0), "temperature_c"),
     (dict(unit=-1), "unit"),
     (dict(unit="/no/such/unit.json"), "no such file"),
-    (dict(colour="red"), "unknown keys"),
+    (dict(colour="red"), "unknown key 'colour'"),
+    (dict(unit="random"), "unit = 'random'"),
+    (dict(temperature_c=True), "temperature_c = True: must be a finite number"),
 ])
 def test_bad_reset_options_refused(fleet_env, options, match):
     with pytest.raises(ValueError, match=match):
@@ -130,9 +132,25 @@ def test_bad_reset_options_refused(fleet_env, options, match):
 
 def test_world_options_refused_in_the_ideal_world():
     env = gym.make(FLEET_ENV_ID, ideal=True, **SMALL)
-    with pytest.raises(ValueError, match="need a fleet world"):
+    with pytest.raises(ValueError, match="needs a fleet world"):
         env.reset(seed=0, options=dict(temperature_c=40.0))
     env.close()
+
+
+def test_refused_world_option_leaves_the_running_episode(tmp_path):
+    """The options are checked (a unit file read, its rig compared) before any draw or run change."""
+    path = unit("B", 3).save(tmp_path / "unit_B_3.json")
+    a, b = (gym.make(FLEET_ENV_ID, fleet_size=2, **SMALL) for _ in range(2))
+    for env in (a, b):
+        env.reset(seed=4)
+        env.step(1)
+    for bad in (dict(unit=str(path)), dict(fault="wear", flow_m3h=1.0), dict(speed_rpm=2500.0, temperature_c=15.0)):
+        with pytest.raises(ValueError, match="rig 'B'|flow_m3h = 1.0|temperature_c = 15.0"):
+            a.reset(seed=5, options=bad)
+    (oa, *_, ia), (ob, *_, ib) = a.step(2), b.step(2)
+    assert np.array_equal(oa["multi_model"], ob["multi_model"]) and ia == ib
+    for env in (a, b):
+        env.close()
 
 
 @pytest.mark.parametrize("kwargs, field", [
@@ -143,10 +161,11 @@ def test_world_options_refused_in_the_ideal_world():
     (dict(flow_range_rel=(1.2, 0.8)), "flow_range_rel"), (dict(flow_range_rel=(0.91, 0.99)), "flow_range_rel"),
     (dict(temperature_range_c=(0.0, 40.0)), "temperature_range_c"),
     (dict(temperature_range_c=(12.0, 18.0)), "temperature_range_c"), (dict(ideal="yes"), "ideal"),
-    (dict(model=3), "model"),
+    (dict(model=3), "model"), (dict(unit="no/such/unit.json"), "unit"), (dict(fleet_size=True), "fleet_size"),
+    (dict(temperature_range_c="20"), "temperature_range_c"), (dict(tolerance_scale="1"), "tolerance_scale"),
 ])
 def test_bad_kwargs_refused(kwargs, field):
-    with pytest.raises(ValueError, match=f"^{field} = "):
+    with pytest.raises(ValueError, match=rf"^{field}(\[\d\])? = "):
         EnvConfig(**kwargs)
 
 

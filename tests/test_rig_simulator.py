@@ -32,13 +32,14 @@ def test_same_seed_bit_identical_different_seed_differs(sig):
     a, ta = simulate_record("A", sc, 0.1, sig, seed=5)
     b, tb = simulate_record("A", sc, 0.1, sig, seed=5)
     c, _ = simulate_record("A", sc, 0.1, sig, seed=6)
-    for field in ("test_signal", "displacement", "current"):
+    for field in ("test_signal", "displacement", "current"):  # bitwise: the same path run twice
         assert np.array_equal(getattr(a, field), getattr(b, field))
     assert ta == tb
     assert np.array_equal(a.test_signal, c.test_signal)  # same excitation, other disturbances
     assert not np.allclose(a.displacement, c.displacement)
 
 
+@pytest.mark.numerics
 def test_run_independent_of_batch_and_speeds(sig):
     """A run gives the same output alone or in a batch with other speeds and faults."""
     scs = [Scenario((), 1500), Scenario((FaultEvent("dry_run", 1.0, 0.013),), 3000),
@@ -59,11 +60,15 @@ def _onset_run(sig, sc, n=6000):
     return rec.displacement, truth
 
 
+@pytest.mark.numerics
 def test_fault_onset_keeps_displacement_continuous(sig):
     k0 = 4123  # mid-block
     healthy, _ = _onset_run(sig, Scenario((), 2500))
     faulty, truth = _onset_run(sig, Scenario((FaultEvent("loose_nut", 1.0, k0 / FS),), 2500))
-    assert np.array_equal(healthy[:k0], faulty[:k0])
+    # Not bitwise: the faulty run pads every variant to 32 modes (loose_nut), the healthy one
+    # to 29, so the BLAS products differ in shape. Measured 0 on Haswell and Sandybridge;
+    # 1e-13 of the peak is ~350x the 2.8e-16 such reordering gives in test_simulator.
+    np.testing.assert_allclose(faulty[:k0], healthy[:k0], rtol=0, atol=1e-13 * np.abs(healthy).max())
     step = np.abs(np.diff(healthy[k0 - 500:k0 + 500], axis=0)).max(axis=0)
     jump = np.abs(faulty[k0] - faulty[k0 - 1])
     assert np.all(jump <= step)  # no jump beyond the noise-free sample-to-sample change
@@ -126,6 +131,7 @@ def test_faults_in_sequence_replace_each_other(sig):
     assert keys[-1] == "reference" and "dry_run" in keys and "wear" in keys
 
 
+@pytest.mark.numerics
 def test_block_size_does_not_change_output(sig):
     sc = [Scenario((FaultEvent("wear", 0.8, 0.0371),), 2500)]
     a = RigSimulator("A", 1, sig, seeds=[4])
@@ -137,6 +143,7 @@ def test_block_size_does_not_change_output(sig):
     np.testing.assert_allclose(xa, xb, rtol=0, atol=1e-12 * np.abs(xa).max())
 
 
+@pytest.mark.numerics
 @pytest.mark.parametrize("off", ["unbalance", "hydraulic", "sensor_noise", "runout"])
 def test_each_disturbance_switches_off(off):
     p, op = rig("A"), OperatingPoint(2500.0, 18.0)
@@ -152,6 +159,7 @@ def test_each_disturbance_switches_off(off):
     assert np.all(only[off][:, 2:] == 0) if cols == slice(0, 2) else np.all(only[off][:, :2] == 0)
 
 
+@pytest.mark.numerics
 def test_periodic_disturbances_match_scipy_and_direct_trig():
     """The one-pass kernel (anchored phasor, numba draws, SOS in the loop) against an
     independent build: numpy's own draws, scipy.signal.sosfilt and cos/sin per sample."""
@@ -168,13 +176,14 @@ def test_periodic_disturbances_match_scipy_and_direct_trig():
     assert np.all(np.abs(x - ref).max(axis=0) <= 2e-13 * np.abs(ref).max(axis=0))  # per channel
 
 
+@pytest.mark.numerics
 def test_disturbance_levels_and_block_continuity():
     p, op = rig("A"), OperatingPoint(2500.0, 18.0)
     gen = DisturbanceGenerator(p, op, DisturbanceConfig(unbalance=False, runout=False), 1)
     whole = gen.generate(20000, 0)
     parts = DisturbanceGenerator(p, op, DisturbanceConfig(unbalance=False, runout=False), 1)
     split = np.vstack([parts.generate(n) for n in (500, 1234, 18266)])
-    assert np.array_equal(whole, split)
+    assert np.array_equal(whole, split)  # bitwise: one per-sample numba recursion, values a function of k alone
     gens = [DisturbanceGenerator(p, OperatingPoint(v, 18.0), DisturbanceConfig(), int(v)) for v in (1500., 3000.)]
     batch = generate_batch(gens, 700, 300)
     for g, b in zip(gens, batch, strict=True):

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -15,6 +15,7 @@ from amb_env.envs.features import FeatureMap
 from amb_env.envs.process import tune_process
 from amb_env.envs.render import Renderer
 from amb_env.envs.resources import load_resources
+from amb_env.envs.scoring import check_action, check_open
 
 
 class AMBPumpEnv(gym.Env):
@@ -50,7 +51,10 @@ class AMBPumpEnv(gym.Env):
     ``Discrete(4)``: the diagnosis of the block, 0 reference, 1 dry_run, 2 wear,
     3 loose_nut. ``AMBPumpActive-v0`` uses ``MultiDiscrete([4, n_tone_sets])``: the
     diagnosis and the tone pair of the next block's test signal (see
-    :data:`amb_env.envs.active.TONE_SETS`).
+    :data:`amb_env.envs.active.TONE_SETS`). Only integers are actions: a Python or numpy
+    integer or a 0-d integer array (``Discrete``), an integer vector (``MultiDiscrete``);
+    bools, floats, strings and lists raise ``ValueError`` naming the space
+    (:func:`amb_env.envs.scoring.check_action`).
 
     ## Rewards
 
@@ -71,8 +75,10 @@ class AMBPumpEnv(gym.Env):
     unit (``unit="random"``: one of the first ``fleet_size`` units of ``fleet_split``), the
     flow (grid 0.1 x nominal in ``flow_range_rel`` x nominal) and the water temperature
     (grid of 10 degC in ``temperature_range_c``); ``options`` keys ``"unit"`` (id or unit
-    file), ``"flow_m3h"`` and ``"temperature_c"`` force them. The rotor starts in the
-    periodic steady state of the test signal.
+    file), ``"flow_m3h"`` and ``"temperature_c"`` force them (the ideal world refuses them).
+    Each key is checked before any draw (unknown keys, types, grid values raise
+    ``ValueError``, :meth:`EnvConfig.check_options`). The rotor starts in the periodic
+    steady state of the test signal.
 
     ## Episode End
 
@@ -90,7 +96,10 @@ class AMBPumpEnv(gym.Env):
     model from ``scripts/discrepancy.py``), ``blas_threads`` (cap on BLAS threads,
     process-wide, default 1; ``None`` leaves it), ``malloc_tuning`` (default True: glibc
     keeps freed heap memory, process-wide, :func:`amb_env.envs.process.keep_heap`),
-    ``render_mode`` ("rgb_array" | "ansi").
+    ``render_mode`` ("rgb_array" | "ansi"). Every kwarg is type- and range-checked
+    (:data:`amb_env.envs.config.FIELD_CHECKS`); a range must contain a point of the model
+    grid; an unknown kwarg raises ``TypeError`` naming the closest one. After ``close()``,
+    ``step`` and ``reset`` raise ``RuntimeError``.
 
     The plant's world (defaults: the ideal world of v0; v1 registers ``unit="random"``,
     ``flow_range_rel=(0.5, 1.3)``, ``temperature_range_c=(10, 60)``): ``unit`` (``None``:
@@ -129,7 +138,7 @@ class AMBPumpEnv(gym.Env):
     def __init__(self, render_mode: str | None = None, **kwargs: Any) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode = {render_mode!r}: allowed values are {self.metadata['render_modes']}")
-        self.cfg = EnvConfig(**_tuple_kwargs(kwargs))
+        self.cfg = EnvConfig.from_kwargs(kwargs)
         tune_process(self.cfg.blas_threads, self.cfg.malloc_tuning)
         self.render_mode = render_mode
         res = load_resources(self.cfg)
@@ -141,12 +150,14 @@ class AMBPumpEnv(gym.Env):
         self.action_space = self._make_action_space()
         self._renderer = Renderer(self.cfg) if render_mode else None
         self._last: dict[str, Any] | None = None
+        self._closed = False
 
     def _make_action_space(self) -> spaces.Space:
         return spaces.Discrete(len(FAULT_STATES))
 
     # ----------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        check_open(self, "reset", getattr(self, "_closed", False))
         super().reset(seed=seed)
         start_episodes(self._batch, self._features, np.array([0]), [self.np_random], options)
         self._blocks = 0
@@ -155,6 +166,10 @@ class AMBPumpEnv(gym.Env):
         return obs, info
 
     def step(self, action):
+        check_open(self, "step", getattr(self, "_closed", False))
+        if getattr(self, "_truth_now", None) is None:
+            raise RuntimeError(f"{type(self).__name__}.step before reset: call reset() first")
+        action = check_action(action, self.action_space)
         diagnosis = self._diagnosis(action)
         truth = self._truth_now
         cost = self.cfg.costs.cost(truth["state"], np.array([diagnosis]), truth["time_since_onset_s"])
@@ -169,11 +184,9 @@ class AMBPumpEnv(gym.Env):
         truncated = self._blocks >= self.cfg.episode_blocks
         return obs, -float(cost[0]), False, truncated, info
 
-    def _diagnosis(self, action) -> int:
-        a = int(np.asarray(action).reshape(-1)[0])
-        if not 0 <= a < len(FAULT_STATES):
-            raise ValueError(f"action = {action!r}: must be in {self.action_space}")
-        return a
+    def _diagnosis(self, action: int | np.ndarray) -> int:
+        """The diagnosis of a checked action (:func:`~amb_env.envs.scoring.check_action`)."""
+        return int(action)
 
     def _apply_action(self, action) -> None:
         """Hook for the active variant (choose the next block's tones)."""
@@ -181,9 +194,9 @@ class AMBPumpEnv(gym.Env):
     def _observe(self, out: dict[str, np.ndarray]):
         feats = self._features.compute(out["u_test"], out["x"], out.get("i"), np.array([0]))
         self._truth_now = out
-        obs = {k: v[0] for k, v in feats.items()}
-        if self.cfg.flatten:
-            obs = spaces.flatten(self._dict_space, obs).astype(np.float32)
+        obs: dict[str, np.ndarray] | np.ndarray = {k: v[0] for k, v in feats.items()}
+        if self.cfg.flatten:  # flatten of a Dict space is an ndarray (gymnasium types it as any space's)
+            obs = cast(np.ndarray, spaces.flatten(self._dict_space, obs)).astype(np.float32)
         info = truth_info(out, 0, self._blocks)
         return obs, info
 
@@ -195,8 +208,10 @@ class AMBPumpEnv(gym.Env):
         return self._renderer.render(self.render_mode)
 
     def close(self) -> None:
+        """Release the renderer; afterwards ``step`` and ``reset`` raise ``RuntimeError``."""
         if self._renderer is not None:
             self._renderer.close()
+        self._closed = True
 
 
 def start_episodes(batch: PumpBatch, features: FeatureMap, runs: np.ndarray, rngs: list, options) -> None:
@@ -236,11 +251,6 @@ def truth_infos(out: dict[str, np.ndarray], blocks: np.ndarray) -> dict[str, np.
         "unit_id": np.asarray(out["unit_id"], dtype=np.int64).copy(),
         "block": np.asarray(blocks, dtype=np.int64).copy(),
     }
-
-
-def _tuple_kwargs(kwargs: dict) -> dict:
-    """Lists (e.g. from JSON or YAML configs) to tuples for the frozen config."""
-    return {k: tuple(v) if isinstance(v, list) else v for k, v in kwargs.items()}
 
 
 __all__ = ["AMBPumpEnv", "BLOCK", "FS", "start_episodes", "truth_info", "truth_infos"]

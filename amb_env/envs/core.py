@@ -29,8 +29,8 @@ import numpy as np
 from amb_env.channels import FAULT_STATES, IDX_CURR, IDX_DISP, INPUTS
 from amb_env.constants import BLOCK
 from amb_env.constants import FS_HZ as FS
-from amb_env.envs.config import EnvConfig
-from amb_env.envs.world import WORLD_OPTIONS, Fleet, VariantCache, World
+from amb_env.envs.config import WORLD_OPTIONS, EnvConfig
+from amb_env.envs.world import Fleet, VariantCache, World
 from amb_env.model.build import build_model
 from amb_env.model.modal import DiscreteModalModel
 from amb_env.model.rigs import OperatingPoint, RigParams
@@ -160,33 +160,25 @@ class PumpBatch:
 
     # -- scenarios -------------------------------------------------------------------------
     def draw_scenario(self, rng: np.random.Generator, options: dict | None) -> Scenario:
-        """Draw (or force, through ``options``) one episode's scenario on the model grid."""
-        cfg, opt = self.cfg, dict(options or {})
+        """Draw (or force, through ``options``) one episode's scenario on the model grid.
+
+        ``options`` are checked by :meth:`EnvConfig.check_options` first; the draws are
+        made whatever is forced, so that a forced key does not shift the later draws.
+        """
+        cfg, opt = self.cfg, self.cfg.check_options(options)
         speed = float(_pick(rng, cfg.speeds_rpm))
         faulty = rng.random() >= cfg.p_no_fault
         state = str(_pick(rng, cfg.fault_menu))
         sev = float(_pick(rng, cfg.severity_levels))
         onset = float(rng.uniform(*cfg.onset_range_s))
         ramp = float(rng.uniform(*cfg.ramp_range_s)) if rng.random() < cfg.p_incipient else 0.0
-        speed = float(opt.pop("speed_rpm", speed))
+        speed = opt.get("speed_rpm", speed)
         if "fault" in opt:
-            state = str(opt.pop("fault"))
+            state = str(opt["fault"])
             faulty = state != "reference"
-        sev = float(opt.pop("severity", sev))
-        onset = float(opt.pop("onset_s", onset))
-        ramp = float(opt.pop("ramp_s", ramp))
-        if opt:
-            raise ValueError(f"reset options: unknown keys {sorted(opt)}; allowed keys are "
-                             f"('fault', 'severity', 'onset_s', 'ramp_s', 'speed_rpm', *{WORLD_OPTIONS})")
-        if speed not in cfg.speeds_rpm:
-            raise ValueError(f"reset options: speed_rpm = {speed!r}: allowed values are {cfg.speeds_rpm}")
         if faulty:
-            if state not in cfg.fault_menu:
-                raise ValueError(f"reset options: fault = {state!r}: allowed values are "
-                                 f"{('reference', *cfg.fault_menu)}")
-            if not any(abs(sev - g) < 1e-9 for g in cfg.severity_levels):
-                raise ValueError(f"reset options: severity = {sev!r}: allowed values are {cfg.severity_levels}")
-            return Scenario((FaultEvent(state, sev, onset, ramp),), speed, None)
+            event = FaultEvent(state, opt.get("severity", sev), opt.get("onset_s", onset), opt.get("ramp_s", ramp))
+            return Scenario((event,), speed, None)
         return Scenario((), speed, None)
 
     # -- episodes --------------------------------------------------------------------------
@@ -197,13 +189,11 @@ class PumpBatch:
         deviation (module docstring).
         """
         runs = np.asarray(runs, dtype=np.int64)
+        opt = self.cfg.check_options(options)  # before any draw or run change (refuses world keys in v0)
         first = np.empty(runs.size, np.int64)
-        opt = dict(options or {})
         world_opt = {k: opt.pop(k) for k in WORLD_OPTIONS if k in opt}
-        if world_opt and self.fleet is None:
-            raise ValueError(f"reset options: {sorted(world_opt)} need a fleet world; the ideal world "
-                             "(AMBPump-v0, ideal=True) has the nominal plant at nominal flow and temperature. "
-                             "Fix: use AMBPump-v1, or pass unit / flow_range_rel / temperature_range_c")
+        if self.fleet is not None and "unit" in world_opt:
+            self.fleet.unit_key(world_opt["unit"])  # a unit file is read (and its rig checked) before any draw
         busy = self._busy(runs)
         for j, (r, rng) in enumerate(zip(runs, rngs, strict=True)):
             sc = self.draw_scenario(rng, opt)
@@ -261,9 +251,11 @@ class PumpBatch:
         start = self.sim.models_of(sel)
         # switches of this block: (row, sample, variant before, variant after)
         switches: list[tuple[int, int, int, int]] = []
-        for j in (self._next_switch[sel] < self.position[sel] + BLOCK).nonzero()[0]:
+        for j in (self._next_switch[sel] < self.position[sel] + BLOCK).nonzero()[0].tolist():
             r = int(sel[j])
             ep, k0, cur = self.episodes[r], int(self.position[r]), int(start[j])
+            if ep is None:  # runs without an episode keep NO_SWITCH: never selected here
+                raise RuntimeError(f"PumpBatch.step: run {r} has a plant switch but no episode; call reset")
             i, samples = ep.next_switch, ep.switch_samples
             while i < len(samples) and samples[i] < k0 + BLOCK:
                 k, new = samples[i] - k0, ep.switch_models[i]

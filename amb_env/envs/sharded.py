@@ -29,8 +29,9 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
+from amb_env.envs.config import integer
 from amb_env.envs.process import exit_with_parent
-from amb_env.envs.scoring import add_diagnosis, check_actions, diagnosis_reward
+from amb_env.envs.scoring import add_diagnosis, check_actions, check_open, diagnosis_reward
 from amb_env.envs.vector import AMBPumpVectorEnv
 
 
@@ -105,17 +106,16 @@ class ShardedVectorEnv(gym.vector.VectorEnv):
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
 
     def __init__(self, num_envs: int, num_workers: int, depth: int = 2, **kwargs: Any) -> None:
-        if not (isinstance(num_workers, int) and 1 <= num_workers <= num_envs):
-            raise ValueError(f"num_workers = {num_workers!r}: must be an int in 1..num_envs ({num_envs})")
-        if not (isinstance(depth, int) and depth >= 1):
-            raise ValueError(f"depth = {depth!r}: must be an int >= 1")
+        num_envs = integer("num_envs", num_envs, 1)
+        num_workers = integer("num_workers", num_workers, 1, num_envs)
+        depth = integer("depth", depth, 1)
         kwargs.pop("render_mode", None)
-        self.num_envs, self.depth = int(num_envs), depth
+        self.num_envs, self.depth = num_envs, depth
         self.sizes = shard_sizes(self.num_envs, num_workers)
         self.offsets = np.cumsum([0, *self.sizes])
         # fork where there is one (as Gymnasium's AsyncVectorEnv): spawn would re-import the
         # user's main module, which breaks scripts without a ``__main__`` guard
-        ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+        ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context("spawn")
         self._conns, self._procs = [], []
         for size in self.sizes[1:]:
             parent, child = ctx.Pipe()
@@ -154,13 +154,15 @@ class ShardedVectorEnv(gym.vector.VectorEnv):
                 raise exc
         return [value for _, value in answers]
 
-    def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
+    def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
+        check_open(self, "reset", self._closed)
         if isinstance(seed, list | tuple):
             if len(seed) != self.num_envs:
                 raise ValueError(f"reset: {len(seed)} seeds for num_envs = {self.num_envs}")
-            seeds = list(seed)
+            seeds: list[int | None] = list(seed)
         else:
             seeds = [None if seed is None else seed + i for i in range(self.num_envs)]
+        self._local.cfg.check_options(options)  # refuse bad options here, before any shard resets
         self._epoch += 1
         for w, conn in enumerate(self._conns, start=1):
             conn.send(("reset", dict(seed=seeds[self.offsets[w] : self.offsets[w + 1]], options=options,
@@ -170,7 +172,9 @@ class ShardedVectorEnv(gym.vector.VectorEnv):
         return _concat_obs([p[0] for p in parts]), _concat_infos([p[1] for p in parts], self.sizes)
 
     def step(self, actions):
-        if any(t is None for t in self._truth):
+        check_open(self, "step", self._closed)
+        truths = [t for t in self._truth if t is not None]
+        if len(truths) < len(self._truth):
             raise RuntimeError("ShardedVectorEnv.step before reset: call reset() first")
         a = check_actions(actions, self.num_envs)
         for conn in self._conns:  # room for one more block ahead
@@ -178,7 +182,7 @@ class ShardedVectorEnv(gym.vector.VectorEnv):
         parts = [self._local.step(a[: self.offsets[1]])]
         for w, (obs, truncated, info) in enumerate(self._gather(), start=1):
             aw = a[self.offsets[w] : self.offsets[w + 1]]
-            reward = diagnosis_reward(self._local.cfg, self._truth[w - 1], aw)
+            reward = diagnosis_reward(self._local.cfg, truths[w - 1], aw)
             self._truth[w - 1] = info
             add_diagnosis(info, aw)
             parts.append((obs, reward, np.zeros(aw.size, bool), truncated, info))
@@ -190,7 +194,7 @@ class ShardedVectorEnv(gym.vector.VectorEnv):
         """Stop the workers (politely, unless ``terminate``)."""
         if getattr(self, "_closed", True):
             return
-        self._closed = True
+        self._closed = self.closed = True
         if getattr(self, "_local", None) is not None:
             self._local.close()
         for conn, proc in zip(self._conns, self._procs, strict=True):

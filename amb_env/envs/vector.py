@@ -21,13 +21,13 @@ from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
 from amb_env.channels import FAULT_STATES
-from amb_env.envs.ambpump import _tuple_kwargs, start_episodes, truth_infos
-from amb_env.envs.config import EnvConfig
+from amb_env.envs.ambpump import start_episodes, truth_infos
+from amb_env.envs.config import EnvConfig, integer
 from amb_env.envs.core import PumpBatch
 from amb_env.envs.features import FeatureMap
 from amb_env.envs.process import tune_process
 from amb_env.envs.resources import load_resources
-from amb_env.envs.scoring import add_diagnosis, check_actions, diagnosis_reward
+from amb_env.envs.scoring import add_diagnosis, check_actions, check_open, diagnosis_reward
 
 SIGNALS = ("u_test", "x", "i")  # the block's signals in a batch step (the rest is ground truth)
 
@@ -39,9 +39,9 @@ class AMBPumpVectorEnv(gym.vector.VectorEnv):
 
     def __init__(self, num_envs: int = 1, **kwargs: Any) -> None:
         kwargs.pop("render_mode", None)
-        self.cfg = EnvConfig(**_tuple_kwargs(kwargs))
+        self.num_envs = integer("num_envs", num_envs, 1)
+        self.cfg = EnvConfig.from_kwargs(kwargs)
         tune_process(self.cfg.blas_threads, self.cfg.malloc_tuning)
-        self.num_envs = int(num_envs)
         res = load_resources(self.cfg)
         self._batch = PumpBatch(self.cfg, res.params, self.num_envs, test_block=res.test_block)
         self._features = FeatureMap(self.cfg, res.extractor, res.test_block, n_runs=self.num_envs)
@@ -55,7 +55,8 @@ class AMBPumpVectorEnv(gym.vector.VectorEnv):
         self._blocks = np.zeros(self.num_envs, dtype=np.int64)
         self._out: dict[str, np.ndarray] | None = None
 
-    def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
+    def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
+        check_open(self, "reset", self.closed)
         seeds = seed if isinstance(seed, list | tuple) else [None if seed is None else seed + i
                                                              for i in range(self.num_envs)]
         if len(seeds) != self.num_envs:
@@ -68,6 +69,9 @@ class AMBPumpVectorEnv(gym.vector.VectorEnv):
         return self._observe(out)
 
     def step(self, actions):
+        check_open(self, "step", self.closed)
+        if self._out is None:
+            raise RuntimeError("AMBPumpVectorEnv.step before reset: call reset() first")
         a = check_actions(actions, self.num_envs)
         reward = diagnosis_reward(self.cfg, self._out, a)
         obs, truncated, infos = self.advance()
@@ -114,10 +118,12 @@ class AMBPumpVectorEnv(gym.vector.VectorEnv):
         truth = {k: v for k, v in out.items() if k not in SIGNALS}  # the last blocks' ground truth
         if runs is None:
             self._out = truth
+        elif self._out is None:  # runs are only given by the autoreset of step, after reset
+            raise RuntimeError("AMBPumpVectorEnv: partial observation before reset: call reset() first")
         else:
             for k in self._out:
                 self._out[k][runs] = truth[k]
-        obs = feats
+        obs: dict[str, np.ndarray] | np.ndarray = feats
         if self.cfg.flatten:
             # spaces.flatten of a Dict of Boxes, for the whole batch at once
             obs = np.concatenate([feats[k].reshape(sel.size, -1) for k in self._dict_space.spaces], axis=1)

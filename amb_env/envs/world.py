@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from amb_env.envs.config import EnvConfig
+from amb_env.envs.config import EnvConfig, flow_grid_m3h
 from amb_env.model.build import build_model
 from amb_env.model.fleet import load_unit, unit, unit_ids
 from amb_env.model.modal import DiscreteModalModel
@@ -39,8 +39,6 @@ from amb_env.model.tolerances import UnitDisturbances
 from amb_env.model.variants import VariantKey
 from amb_env.sim.disturbances import DisturbanceConfig
 
-#: reset options of the world (the other reset options are the scenario's)
-WORLD_OPTIONS = ("unit", "flow_m3h", "temperature_c")
 #: unit id reported for the nominal model (``unit=None``)
 NOMINAL_UNIT_ID = 0
 
@@ -89,13 +87,14 @@ class Fleet:
     def __init__(self, cfg: EnvConfig, params: RigParams) -> None:
         self.cfg, self.nominal = cfg, params
         self.q_nominal = params.nominal.flow_m3h
-        self.flows_m3h = tuple(round(r * self.q_nominal, 9) for r in cfg.flows_rel)
+        self.flows_m3h = flow_grid_m3h(self.q_nominal, cfg.flows_rel)
         self.ids = tuple(unit_ids(cfg.fleet_split, cfg.fleet_size)) if cfg.unit == "random" else ()
         self._plants: dict[tuple, Plant] = {("nominal",): Plant(params, UnitDisturbances(), NOMINAL_UNIT_ID)}
-        self.default_key = self._key(cfg.unit) if cfg.unit != "random" else None
+        self.default_key = self.unit_key(cfg.unit) if cfg.unit != "random" else None
 
-    def _key(self, value: object) -> tuple:
-        """Unit key of a unit kwarg or reset option (loads a file unit once)."""
+    def unit_key(self, value: object) -> tuple:
+        """Unit key of a unit kwarg or reset option (loads a file unit once; refuses a unit of
+        another rig)."""
         if value is None:
             return ("nominal",)
         if isinstance(value, int | np.integer) and not isinstance(value, bool) and value >= 0:
@@ -124,20 +123,20 @@ class Fleet:
         return self._plants[world.unit_key]
 
     def draw(self, rng: np.random.Generator, speed_rpm: float, options: dict) -> World:
-        """Draw (or force, through ``options`` with keys :data:`WORLD_OPTIONS`) the world.
+        """Draw (or force, through ``options``) the world.
 
-        Draw order: unit (only when ``unit="random"``), flow, temperature.
+        ``options``: world keys (:data:`~amb_env.envs.config.WORLD_OPTIONS`) as checked and
+        put on the grid by :meth:`EnvConfig.check_options`. Draw order: unit (only when
+        ``unit="random"``), flow, temperature; the draws are made whatever is forced.
         """
         cfg = self.cfg
-        key = self._key(self.ids[int(rng.integers(len(self.ids)))]) if self.ids else self.default_key
+        key = self.unit_key(self.ids[int(rng.integers(len(self.ids)))]) if self.ids else self.default_key
         flow = self.flows_m3h[int(rng.integers(len(self.flows_m3h)))]
         temp = cfg.temperatures_c[int(rng.integers(len(cfg.temperatures_c)))]
         if "unit" in options:
-            key = self._key(options["unit"])
-        if "flow_m3h" in options:
-            flow = _on_grid("flow_m3h", options["flow_m3h"], self.flows_m3h, "m^3/h")
-        if "temperature_c" in options:
-            temp = _on_grid("temperature_c", options["temperature_c"], cfg.temperatures_c, "degC")
+            key = self.unit_key(options["unit"])
+        flow = options.get("flow_m3h", flow)
+        temp = options.get("temperature_c", temp)
         return World(key, self._plants[key].unit_id, OperatingPoint(speed_rpm, flow, temp))
 
     def disturbances(self, world: World, base: DisturbanceConfig, noise_scale: float) -> DisturbanceConfig:
@@ -148,18 +147,6 @@ class Fleet:
         runout = plant.params.sensor.runout if ud.runout_m is None else ud.runout_m
         return replace(ud.config(base), runout_m=runout * noise_scale,
                        noise_rms_m=plant.params.sensor.noise_rms * noise_scale)
-
-
-def _on_grid(name: str, value: object, grid: tuple[float, ...], unit_name: str) -> float:
-    try:
-        v = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        v = float("nan")
-    for g in grid:
-        if abs(v - g) <= 1e-9 * max(1.0, abs(g)):
-            return g
-    raise ValueError(f"reset options: {name} = {value!r}: allowed values are {grid} {unit_name} "
-                     "(the configuration's grid; widen flow_range_rel / temperature_range_c to allow more)")
 
 
 class VariantCache:

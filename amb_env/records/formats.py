@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import difflib
 import io
 import json
 import os
+import warnings
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 import scipy.io
@@ -15,16 +18,21 @@ import scipy.io
 from amb_env._io import atomic_write
 from amb_env.channels import N_AXES
 from amb_env.records.schema import (
+    _REQUIRED,
     EXTENSIONS,
     GROUPS,
+    KNOWN_FIELDS,
+    MAX_BYTES,
     PREFIX,
     SCHEMA,
     MeasurementRecord,
     RecordError,
+    RecordWarning,
     _check_channels,
     _normalise,
     _short,
 )
+from amb_env.records.sizes import check_file_size, check_mat_sizes, check_npz_sizes
 
 
 def _extension(path: Path) -> str:
@@ -48,12 +56,13 @@ def _npz_payload(rec: MeasurementRecord) -> dict[str, np.ndarray]:
             GROUPS}, "speed_rpm": np.asarray(rec.speed_rpm), **text}
 
 
-def _read_npz(path: Path) -> dict[str, Any]:
+def _read_npz(path: Path, max_bytes: int) -> dict[str, Any]:
     with path.open("rb") as fh:
         magic = fh.read(4)
     if magic != b"PK\x03\x04":
         raise RecordError(path, "file", f"leading bytes {magic!r}", "expected an .npz (zip) "
                           "archive written by write_record or numpy.savez; re-export it")
+    check_npz_sizes(path, max_bytes)
     with np.load(path, allow_pickle=False) as data:
         raw = {k: data[k] for k in data.files}
     for key in ("channels", "units", "metadata"):
@@ -69,7 +78,8 @@ def _mat_payload(rec: MeasurementRecord) -> dict[str, Any]:
             "metadata_json": json.dumps(rec.metadata)}
 
 
-def _read_mat(path: Path) -> dict[str, Any]:
+def _read_mat(path: Path, max_bytes: int) -> dict[str, Any]:
+    check_mat_sizes(path, max_bytes)
     raw = {k: v for k, v in scipy.io.loadmat(path, simplify_cells=True).items()
            if not k.startswith("__")}
     for g in GROUPS:  # loadmat squeezes a single sample (1 x 4) to shape (4,)
@@ -108,16 +118,24 @@ def write_record(path: str | os.PathLike, record: MeasurementRecord) -> Path:
     Path
         The written path.
     """
-    path = Path(path)
-    ext = _extension(path)
+    return atomic_write(path, record_writer(path, record))
+
+
+def record_writer(path: str | os.PathLike, record: MeasurementRecord) -> Callable[[BinaryIO], object]:
+    """``write(fh)`` of ``record`` in the format of ``path``'s extension (for :mod:`amb_env._io`).
+
+    The writer gets an open binary file, so the data lands under the exact name whatever
+    its case (``run.NPZ``): ``numpy.savez`` and ``scipy.io.savemat`` append an extension
+    only to a *name*.
+    """
+    ext = _extension(Path(path))
     if not isinstance(record, MeasurementRecord):
         raise TypeError(f"record must be a MeasurementRecord, got {type(record).__name__}")
     if ext == ".npz":
-        return atomic_write(path, lambda tmp: np.savez(tmp, **_npz_payload(record)))
+        return lambda fh: np.savez(fh, allow_pickle=False, **_npz_payload(record))
     if ext == ".mat":
-        return atomic_write(path, lambda tmp: scipy.io.savemat(tmp, _mat_payload(record),
-                                                               oned_as="column"))
-    return atomic_write(path, lambda tmp: Path(tmp).write_text(_csv_text(record), "utf-8"))
+        return lambda fh: scipy.io.savemat(fh, _mat_payload(record), oned_as="column")
+    return lambda fh: fh.write(_csv_text(record).encode("utf-8"))
 
 
 def _csv_header(src: str, lines: list[str]) -> tuple[dict[str, str], int]:
@@ -152,8 +170,9 @@ def _csv_floats(src: str, rows: list[str], cols: list[str], first_line: int) -> 
     raise RecordError(src, "data", "unparseable rows", "expected comma-separated numbers")
 
 
-def _read_csv(path: Path) -> dict[str, Any]:
+def _read_csv(path: Path, max_bytes: int) -> dict[str, Any]:
     src = str(path)
+    check_file_size(path, max_bytes)
     try:
         lines = path.read_text(encoding="utf-8").splitlines()
     except UnicodeDecodeError:
@@ -186,10 +205,31 @@ def _read_csv(path: Path) -> dict[str, Any]:
     if per_sample:
         raw["speed_rpm"] = data[:, -1]
     raw["t_s"] = data[:, 0]  # checked against fs once fs is validated
+    raw.update({k: v for k, v in head.items() if k not in raw and k not in _CSV_HEADER})
     return raw
 
 
-def read_record(path: str | os.PathLike, *, convert_units: bool = False) -> MeasurementRecord:
+_CSV_HEADER = ("schema", "n_samples", "fs", "speed_rpm", "units", "channels", "metadata")
+
+
+def _check_fields(path: Path, raw: dict[str, Any]) -> None:
+    """Warn about unknown fields (naming the known ones); a missing required field that
+    looks misspelt is named in the error."""
+    unknown = sorted(set(raw) - set(KNOWN_FIELDS) - {"t_s"})
+    for key in _REQUIRED:
+        close = difflib.get_close_matches(key, unknown, n=1)
+        if key not in raw and close:
+            raise RecordError(path, key, f"nothing (missing), but an unknown field {close[0]!r}",
+                              f"rename {close[0]!r} to {key!r}; the schema requires {_REQUIRED}")
+    if unknown:
+        hints = [f"{u!r} (did you mean {m[0]!r}?)" if (m := difflib.get_close_matches(u, KNOWN_FIELDS, n=1))
+                 else repr(u) for u in unknown]
+        warnings.warn(f"{path}: unknown field(s) {', '.join(hints)} ignored; known fields: "
+                      f"{', '.join(KNOWN_FIELDS)}", RecordWarning, stacklevel=3)
+
+
+def read_record(path: str | os.PathLike, *, convert_units: bool = False,
+                max_bytes: int = MAX_BYTES) -> MeasurementRecord:
     """Read and validate a record (.npz, .mat or .csv).
 
     Parameters
@@ -199,6 +239,11 @@ def read_record(path: str | os.PathLike, *, convert_units: bool = False) -> Meas
     convert_units : bool
         Convert known non-SI units (see :data:`amb_env.records.schema.UNIT_FACTORS`, e.g. displacement in
         ``"um"``) instead of refusing them.
+    max_bytes : int
+        Cap on the bytes the file may declare [bytes] (default :data:`MAX_BYTES`, 2 GiB):
+        for .npz the members' uncompressed sizes and array headers, checked before
+        anything is decompressed; for .mat the file size and the variables' declared
+        (uncompressed) sizes from the element tags; for .csv the file size.
 
     Returns
     -------
@@ -207,15 +252,22 @@ def read_record(path: str | os.PathLike, *, convert_units: bool = False) -> Meas
     Raises
     ------
     RecordError
-        Missing/unreadable/corrupt file or any schema violation.
+        Missing/unreadable/corrupt/oversized file or any schema violation.
+
+    Warns
+    -----
+    RecordWarning
+        Unknown fields (ignored), named together with the known ones.
     """
     path = Path(path)
+    if isinstance(max_bytes, bool) or not isinstance(max_bytes, int | np.integer) or max_bytes < 1:
+        raise ValueError(f"max_bytes = {max_bytes!r}: must be an integer >= 1 [bytes]")
     ext = _extension(path)
     if not path.is_file():
         raise RecordError(path, "file", "no such file", "check the path")
     reader = {".npz": _read_npz, ".mat": _read_mat, ".csv": _read_csv}[ext]
     try:
-        raw = reader(path)
+        raw = reader(path, int(max_bytes))
     except RecordError:
         raise
     except (OSError, EOFError, zipfile.BadZipFile) as exc:
@@ -226,6 +278,7 @@ def read_record(path: str | os.PathLike, *, convert_units: bool = False) -> Meas
                           f"expected a valid {ext} record; re-export it") from exc
     if raw.get("schema", SCHEMA) != SCHEMA:
         raise RecordError(path, "schema", _short(raw["schema"]), f"expected {SCHEMA!r}")
+    _check_fields(path, raw)
     rec = MeasurementRecord(**_normalise(raw, str(path), convert_units))
     dt = np.diff(raw.get("t_s", rec.time_s))
     if not np.allclose(dt, 1.0 / rec.fs, rtol=1e-6, atol=0):

@@ -30,6 +30,10 @@ UNIT_FACTORS: dict[str, dict[str, float]] = {
 }
 EXTENSIONS = (".npz", ".mat", ".csv")
 _REQUIRED = ("fs", *GROUPS, "speed_rpm", "units")
+#: Every field a record file may hold (others are ignored with a :class:`RecordWarning`).
+KNOWN_FIELDS: tuple[str, ...] = ("schema", *_REQUIRED, "channels", "metadata")
+#: Default cap on the bytes a record file may declare (array sizes, decompressed) [bytes].
+MAX_BYTES = 2 * 1024**3
 
 
 class RecordError(ValueError):
@@ -41,6 +45,10 @@ class RecordError(ValueError):
     def __init__(self, source: object, field_name: str, found: object, fix: str) -> None:
         self.source, self.field = str(source), field_name
         super().__init__(f"{source}: field '{field_name}': found {found}; {fix}")
+
+
+class RecordWarning(UserWarning):
+    """A record file holds something the schema ignores (e.g. a misspelt optional field)."""
 
 
 def _default_channels() -> dict[str, tuple[str, ...]]:
@@ -128,6 +136,21 @@ def _check_speed(src: str, value: object, n: int, factor: float) -> float | np.n
     return float(arr.reshape(())) if arr.size == 1 and arr.ndim == 0 else arr
 
 
+def _check_metadata(src: str, metadata: object) -> dict[str, Any]:
+    """``metadata`` (``None``: empty) as a JSON-serialisable dict, else ``RecordError``
+    (a real check, not an ``assert``: it holds under ``python -O`` too)."""
+    fix = "expected a JSON-serialisable dict (str keys, finite numbers), e.g. {'operator': 'me'}"
+    if metadata is None:
+        return {}
+    if not isinstance(metadata, dict):
+        raise RecordError(src, "metadata", f"{type(metadata).__name__} {_short(metadata)}", fix)
+    try:
+        json.dumps(metadata, allow_nan=False)
+    except (TypeError, ValueError):
+        raise RecordError(src, "metadata", _short(metadata), fix) from None
+    return metadata
+
+
 def _normalise(raw: Mapping[str, Any], src: str, convert: bool = False) -> dict[str, Any]:
     """Validate raw fields (from a file or the constructor); return canonical kwargs."""
     for key in _REQUIRED:
@@ -146,13 +169,7 @@ def _normalise(raw: Mapping[str, Any], src: str, convert: bool = False) -> dict[
                               "like test_signal: all arrays must have the same length")
     if n < MIN_SAMPLES:
         raise RecordError(src, "test_signal", f"{n} samples", f"expected >= {MIN_SAMPLES}")
-    metadata = raw.get("metadata") or {}
-    try:
-        json.dumps(metadata, allow_nan=False)
-        assert isinstance(metadata, dict)
-    except (TypeError, ValueError, AssertionError):
-        raise RecordError(src, "metadata", _short(metadata),
-                          "expected a JSON-serialisable dict (str keys, finite numbers)") from None
+    metadata = _check_metadata(src, raw.get("metadata"))
     speed = _check_speed(src, raw["speed_rpm"], n, factors["speed"])
     return {"fs": fs, **arrays, "speed_rpm": speed, "channels": channels,
             "units": dict(UNITS), "metadata": metadata}
