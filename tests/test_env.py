@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import amb_env  # noqa: F401  (registers the ids)
-from amb_env import ACTIVE_ENV_ID, ENV_ID
+from amb_env import ACTIVE_ENV_ID, ENV_ID, FLEET_ACTIVE_ENV_ID, FLEET_ENV_ID
 
 SMALL = dict(speed_range_rpm=(2500.0, 2500.0), episode_blocks=12, onset_range_s=(0.1, 0.3))
 
@@ -217,7 +217,7 @@ def test_registration_resolves_and_is_idempotent():
     assert load_env_creator(active.entry_point) is AMBPumpActiveEnv and active.vector_entry_point is None
     assert spec.disable_env_checker is False
     ours = sorted(k for k in gym.registry if k.startswith("amb_env/"))
-    assert ours == sorted([ENV_ID, ACTIVE_ENV_ID])
+    assert ours == sorted([ENV_ID, ACTIVE_ENV_ID, FLEET_ENV_ID, FLEET_ACTIVE_ENV_ID])
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         amb_env._register()

@@ -28,9 +28,10 @@ import pytest
 import scipy.io
 
 import amb_env  # noqa: F401  (registers the ids)
-from amb_env import ACTIVE_ENV_ID, ENV_ID
+from amb_env import ACTIVE_ENV_ID, ENV_ID, FLEET_ENV_ID
 from amb_env.discrepancy import ModelFileError, load_augmented, run_workflow
 from amb_env.discrepancy.synth import synth_record
+from amb_env.model.fleet import unit
 from amb_env.model.rigs import rig
 from amb_env.records import RecordError, RecordWarning, check_plausible, read_record, read_truth, write_record
 from amb_env.records import formats as fmt
@@ -63,6 +64,14 @@ class Context:
         return env
 
     @cached_property
+    def fleet(self):
+        return gym.make(FLEET_ENV_ID, rig="A", fleet_size=2, **SMALL)
+
+    @cached_property
+    def unit_b(self) -> str:
+        return str(unit("B", 3).save(self.path("unit_B_3.json")))
+
+    @cached_property
     def venv(self):
         venv = gym.make_vec(ENV_ID, num_envs=2, vectorization_mode="vector_entry_point", **SMALL)
         venv.reset(seed=0)
@@ -76,7 +85,7 @@ class Context:
 def ctx(tmp_path_factory):
     c = Context(tmp_path_factory.mktemp("hostile"))
     yield c
-    for name in ("env", "active", "venv"):
+    for name in ("env", "active", "venv", "fleet"):
         if name in c.__dict__:
             c.__dict__[name].close()
 
@@ -283,6 +292,18 @@ CASES = [
     Case("kw-fault-menu", _make(fault_menu=("wear", "flood")), ValueError, "fault_menu"),
     Case("kw-unknown", _make(speed_rang_rpm=(2500, 2500)), TypeError, "did you mean 'speed_range_rpm'?"),
     Case("kw-model-missing-file", _make(model="no/such/model.json"), ValueError, "no such file"),
+    # fleet kwargs (the world of AMBPump-v1)
+    Case("kw-unit-negative", _make(unit=-1), ValueError, "unit = -1: must be an integer >= 0"),
+    Case("kw-unit-float", _make(unit=2.5), ValueError, "unit = 2.5: must be None (the nominal model)"),
+    Case("kw-unit-bool", _make(unit=True), ValueError, "unit = True"),
+    Case("kw-unit-missing-file", _make(unit="no/such/unit.json"), ValueError, "no such file"),
+    Case("kw-fleet-split", _make(fleet_split="validation"), ValueError, "allowed values are ('train', 'test')"),
+    Case("kw-fleet-size-float", _make(fleet_size=2.0), ValueError, "fleet_size = 2.0: must be an integer >= 1"),
+    Case("kw-tolerance-scale-nan", _make(tolerance_scale=NAN), ValueError, "tolerance_scale = nan"),
+    Case("kw-flow-range-outside", _make(flow_range_rel=(0.4, 1.0)), ValueError, "flow_range_rel[0] = 0.4"),
+    Case("kw-flow-range-off-grid", _make(flow_range_rel=(0.91, 0.99)), ValueError, "contains no level of the grid"),
+    Case("kw-temperature-range-str", _make(temperature_range_c="20"), ValueError, "temperature_range_c = '20'"),
+    Case("kw-ideal-str", _make(ideal="yes"), ValueError, "ideal = 'yes': must be True or False"),
     # reset options, key by key
     Case("opt-unknown-key", _reset({"faul": "wear"}), ValueError, "unknown key 'faul' (did you mean 'fault'?)"),
     Case("opt-not-a-dict", _reset([("fault", "wear")]), ValueError, "reset options = [('fault', 'wear')]"),
@@ -293,6 +314,16 @@ CASES = [
     Case("opt-onset-nan", _reset({"onset_s": NAN}), ValueError, "onset_s = nan"),
     Case("opt-ramp-negative", _reset({"ramp_s": -1.0}), ValueError, "ramp_s = -1.0"),
     Case("opt-speed-off-grid", _reset({"speed_rpm": 2600.0}), ValueError, "speed_rpm = 2600.0: allowed values"),
+    Case("opt-world-in-ideal", _reset({"temperature_c": 40.0}), ValueError, "needs a fleet world"),
+    Case("opt-unit-random", _reset({"unit": "random"}, "fleet"), ValueError, "unit = 'random'"),
+    Case("opt-unit-negative", _reset({"unit": -2}, "fleet"), ValueError, "unit = -2"),
+    Case("opt-unit-missing-file", _reset({"unit": "no/such.json"}, "fleet"), ValueError, "no such file"),
+    Case("opt-unit-other-rig", lambda c: c.fleet.reset(seed=1, options={"unit": c.unit_b}), ValueError,
+         "is a unit of rig 'B', but rig = 'A'"),
+    Case("opt-flow-off-grid", _reset({"flow_m3h": 13.5}, "fleet"), ValueError, "flow_m3h = 13.5: allowed values"),
+    Case("opt-flow-str", _reset({"flow_m3h": "18"}, "fleet"), ValueError, "flow_m3h = '18': must be a finite"),
+    Case("opt-temperature-off-grid", _reset({"temperature_c": 70.0}, "fleet"), ValueError, "temperature_c = 70.0"),
+    Case("opt-temperature-bool", _reset({"temperature_c": True}, "fleet"), ValueError, "temperature_c = True"),
     Case("opt-vector-severity-bool", _reset({"severity": True}, "venv"), ValueError, "severity = True"),
     # actions: integers only, in range, the space named
     *(Case(f"act-{name}", _step(a), ValueError, "must be an integer in Discrete(4)")
@@ -375,6 +406,8 @@ def test_valid_inputs_still_pass(ctx):
     for actions in (np.array([0, 3]), [1, 2], np.array([2, 2], dtype=np.int8)):
         ctx.venv.step(actions)
     ctx.env.reset(seed=2, options={"fault": "wear", "severity": np.float32(0.5), "onset_s": 0, "speed_rpm": 2500})
+    _, info = ctx.fleet.reset(seed=2, options={"unit": np.int64(1), "flow_m3h": 18, "temperature_c": np.float32(30)})
+    assert (info["unit_id"], info["flow_m3h"], info["temperature_c"]) == (1, 18.0, 30.0)
     assert _model()(ctx).controller.extra_delay_s == 4e-5
 
 

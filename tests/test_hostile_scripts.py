@@ -110,6 +110,13 @@ CASES = [
     ("bench_features", ["--repeats", "0"], "--repeats: 0"),
     ("bench_sim", ["--model", "C"], "invalid choice"),
     ("ab_env", ["--baseline", "{d}"], "no amb_env package there"),
+    ("ab_env", [], "both sides would run the same checkout and kwargs"),
+    ("ab_env", ["--kwargs", "{"], "--kwargs: {: not valid JSON"),
+    ("ab_env", ["--kwargs-b", "[1]"], "a JSON list, not an object"),
+    ("ab_env", ["--env-id", "amb_env/AMBPump-v9"], "--env-id: 'amb_env/AMBPump-v9': invalid choice"),
+    ("ab_env", ["--kwargs", '{"rig": "B"}', "--compare-ideal"], "sets 'rig', which the script sets"),
+    ("ab_env", ["--num-envs", "0", "--compare-ideal"], "--num-envs: 0"),
+    ("bench_env", ["--new-unit-only", "--num-workers", "0"], "--num-workers: 0"),
     ("calibrate_rotor", ["--rig", "C"], "invalid choice"),
     ("tune_controller", ["--maxfev", "0"], "--maxfev: 0"),
     ("mem_env", ["--num-envs", "0"], "--num-envs: 0"),
@@ -118,6 +125,9 @@ CASES = [
 #: Refused after the heavy imports (the environment's EnvConfig checks them), before any roll-out.
 HEAVY_CASES = [
     (EVAL, ["--agent", "always_reference", "--env-kwargs", '{"foo": 1}'], "unexpected keyword argument 'foo'"),
+    (EVAL, ["--agent", "always_reference", "--env-kwargs", '{"unit": -1}'], "unit = -1: must be an integer >= 0"),
+    ("ab_env", ["--kwargs", '{"fleet_size": 0}', "--compare-ideal"], "--kwargs: fleet_size = 0"),
+    ("ab_env", ["--kwargs-b", '{"unti": 3}'], "unexpected keyword argument 'unti'"),
 ]
 
 

@@ -13,7 +13,7 @@ pytestmark = pytest.mark.numerics  # a numba kernel against a numpy formula: too
 COMPUTED = ("severity", "time_since_onset_s")
 
 
-def _numpy_truth(events, speed, sel, t_end):
+def _numpy_truth(events, speed, world, sel, t_end):
     ev = events[sel]
     has = ev[:, 0] > 0
     after = has & (t_end >= ev[:, 2])
@@ -23,7 +23,8 @@ def _numpy_truth(events, speed, sel, t_end):
                 severity=np.where(after, ev[:, 1] * frac, 0.0),
                 fault_severity=np.where(has, ev[:, 1], 0.0), onset_s=np.where(has, ev[:, 2], -1.0),
                 time_since_onset_s=np.where(after, t_end - ev[:, 2], -1.0), speed_rpm=speed[sel].copy(),
-                episode_fault=ev[:, 0].astype(np.int64), time_s=t_end.copy())
+                episode_fault=ev[:, 0].astype(np.int64), time_s=t_end.copy(),
+                unit_id=world[sel, 0].astype(np.int64), flow_m3h=world[sel, 1], temperature_c=world[sel, 2])
 
 
 def test_truth_kernel_equals_the_numpy_formula():
@@ -35,11 +36,12 @@ def test_truth_kernel_equals_the_numpy_formula():
     ev[:, 1] = rng.choice(np.arange(0.2, 1.01, 0.1), n) * faulty
     ev[:, 2] = rng.uniform(0.25, 1.5, n) * faulty
     ev[:, 3] = np.where(rng.random(n) < 0.3, rng.uniform(0.5, 3.0, n), 0.0) * faulty
-    batch = types.SimpleNamespace(_events=ev, _speed=rng.choice([2000.0, 2500.0, 3000.0], n))
+    world = np.column_stack([rng.integers(0, 40, n), rng.choice([9.0, 18.0, 23.4], n), rng.choice([10.0, 60.0], n)])
+    batch = types.SimpleNamespace(_events=ev, _speed=rng.choice([2000.0, 2500.0, 3000.0], n), _world=world)
     sel = rng.permutation(n)[: n // 2]
     t = (rng.integers(1, 61, sel.size) * 500 - 1) / 1e4
     t[:40] = ev[sel[:40], 2]  # exactly at the onset: the fault counts
-    got, want = PumpBatch._truth(batch, sel, t), _numpy_truth(ev, batch._speed, sel, t)
+    got, want = PumpBatch._truth(batch, sel, t), _numpy_truth(ev, batch._speed, world, sel, t)
     assert sorted(got) == sorted(want)
     for k in want:
         assert got[k].dtype == want[k].dtype, k

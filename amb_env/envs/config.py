@@ -35,8 +35,8 @@ RAW_DECIMATIONS = (1, 2, 5, 10, 25, 50)
 #: Water temperatures an episode can draw [degC] (the plant is built per level).
 TEMPERATURE_GRID_C: tuple[float, ...] = tuple(float(t) for t in range(10, 61, 10))
 #: The realistic world of ``AMBPump-v1`` (kwargs on top of the defaults, the ideal world).
-FLEET_WORLD = dict(unit="random", flow_range_rel=(0.5, 1.3), temperature_range_c=(10.0, 60.0))
-IDEAL_WORLD = dict(unit=None, flow_range_rel=(1.0, 1.0),
+FLEET_WORLD: dict[str, Any] = dict(unit="random", flow_range_rel=(0.5, 1.3), temperature_range_c=(10.0, 60.0))
+IDEAL_WORLD: dict[str, Any] = dict(unit=None, flow_range_rel=(1.0, 1.0),
                    temperature_range_c=(REFERENCE_TEMPERATURE_C, REFERENCE_TEMPERATURE_C))
 #: ``reset(options=...)`` keys of the scenario.
 SCENARIO_OPTIONS = ("fault", "severity", "onset_s", "ramp_s", "speed_rpm")
@@ -148,7 +148,7 @@ def _unit(name: str, value: object, *, random_ok: bool = True) -> int | str | No
             "fleet_split) " if random_ok else "") + "or the path of a unit JSON written by Unit.save")
     value = _scalar(value)
     if value is None or (random_ok and value == "random"):
-        return value  # type: ignore[return-value]
+        return None if value is None else "random"
     if is_int(value):
         return integer(name, value, 0)
     if not isinstance(value, str | os.PathLike) or os.fspath(value) in ("", "random"):

@@ -90,7 +90,8 @@ class Fleet:
         self.flows_m3h = flow_grid_m3h(self.q_nominal, cfg.flows_rel)
         self.ids = tuple(unit_ids(cfg.fleet_split, cfg.fleet_size)) if cfg.unit == "random" else ()
         self._plants: dict[tuple, Plant] = {("nominal",): Plant(params, UnitDisturbances(), NOMINAL_UNIT_ID)}
-        self.default_key = self.unit_key(cfg.unit) if cfg.unit != "random" else None
+        if cfg.unit != "random":
+            self.unit_key(cfg.unit)  # a unit file is read (and its rig checked) now
 
     def unit_key(self, value: object) -> tuple:
         """Unit key of a unit kwarg or reset option (loads a file unit once; refuses a unit of
@@ -130,7 +131,7 @@ class Fleet:
         ``unit="random"``), flow, temperature; the draws are made whatever is forced.
         """
         cfg = self.cfg
-        key = self.unit_key(self.ids[int(rng.integers(len(self.ids)))]) if self.ids else self.default_key
+        key = self.unit_key(self.ids[int(rng.integers(len(self.ids)))] if self.ids else cfg.unit)
         flow = self.flows_m3h[int(rng.integers(len(self.flows_m3h)))]
         temp = cfg.temperatures_c[int(rng.integers(len(cfg.temperatures_c)))]
         if "unit" in options:

@@ -170,9 +170,12 @@ class BlockSimulator:
         idx = np.arange(g0, g0 + len(models)) if slots is None else np.asarray(slots, dtype=np.int64)
         if idx.shape != (len(models),) or (slots is not None and (idx.min() < 0 or idx.max() >= g0)):
             raise ValueError(f"slots = {slots!r}: need one existing index (0..{g0 - 1}) per model")
-        all_models = list(self.models) + ([None] * len(models) if slots is None else [])
-        for g, m in zip(idx.tolist(), models, strict=True):
-            all_models[g] = m
+        all_models = list(self.models)
+        if slots is None:
+            all_models += models  # at idx = g0, g0 + 1, ...
+        else:
+            for g, m in zip(idx.tolist(), models, strict=True):
+                all_models[g] = m
         self.models = tuple(all_models)
         if slots is not None:  # transitions from or to an overwritten variant are stale
             replaced = set(idx.tolist())
