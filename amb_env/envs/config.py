@@ -4,8 +4,10 @@ Every kwarg is checked by one entry of :data:`FIELD_CHECKS` (field -> checker): 
 checker refuses a wrong type (a bool where a number is expected, a string for a number,
 NaN or inf) or a value out of range with a ``ValueError`` naming the kwarg, the value and
 what is allowed, and returns the normalised value. Checks across fields (a range must
-contain a point of the model grid) follow in :meth:`EnvConfig._check_grids`. A new kwarg
-is a new dataclass field plus one table entry.
+contain a point of the model grid) follow in :meth:`EnvConfig._check_grids`; ``ideal=True``
+then sets the world kwargs to :data:`IDEAL_WORLD`. A new kwarg is a new dataclass field
+plus one table entry. ``reset(options=...)`` is checked key by key, before any draw, by
+:meth:`EnvConfig.check_options` (the world keys :data:`WORLD_OPTIONS` only in a fleet world).
 """
 
 from __future__ import annotations
@@ -277,18 +279,16 @@ class EnvConfig:
     @property
     def flows_rel(self) -> tuple[float, ...]:
         """Grid flows an episode can draw, relative to the nominal flow [-]."""
-        lo, hi = self.flow_range_rel
-        return tuple(g for g in FLOW_GRID_REL if lo - 1e-9 <= g <= hi + 1e-9)
+        return grid_in(FLOW_GRID_REL, self.flow_range_rel)
 
     @property
     def temperatures_c(self) -> tuple[float, ...]:
         """Grid water temperatures an episode can draw [degC]."""
-        lo, hi = self.temperature_range_c
-        return tuple(g for g in TEMPERATURE_GRID_C if lo - 1e-9 <= g <= hi + 1e-9)
+        return grid_in(TEMPERATURE_GRID_C, self.temperature_range_c)
 
     @staticmethod
     def severity_levels_for(rng: tuple[float, float]) -> tuple[float, ...]:
-        return tuple(g for g in SEVERITY_GRID if rng[0] - 1e-9 <= g <= rng[1] + 1e-9)
+        return grid_in(SEVERITY_GRID, rng)
 
     @cached_property
     def severity_levels(self) -> tuple[float, ...]:
@@ -298,8 +298,7 @@ class EnvConfig:
     @cached_property
     def speeds_rpm(self) -> tuple[float, ...]:
         """Grid speeds an episode can draw (at least one: checked at construction)."""
-        lo, hi = self.speed_range_rpm
-        return tuple(s for s in SPEED_GRID_RPM if lo - 1e-9 <= s <= hi + 1e-9)
+        return grid_in(SPEED_GRID_RPM, self.speed_range_rpm)
 
     @cached_property
     def flows_m3h(self) -> tuple[float, ...]:
@@ -360,6 +359,11 @@ class EnvConfig:
                 return g
         raise _bad(name, value, f"allowed values are {grid} {unit_name} (the configured grid; widen {kwarg} "
                    "to allow more)")
+
+
+def grid_in(grid: tuple[float, ...], rng: tuple[float, float]) -> tuple[float, ...]:
+    """The points of ``grid`` in the closed range ``rng`` = (low, high) (1e-9 slack)."""
+    return tuple(g for g in grid if rng[0] - 1e-9 <= g <= rng[1] + 1e-9)
 
 
 def flow_grid_m3h(q_nominal_m3h: float, flows_rel: tuple[float, ...]) -> tuple[float, ...]:
