@@ -4,8 +4,10 @@ Every kwarg is checked by one entry of :data:`FIELD_CHECKS` (field -> checker): 
 checker refuses a wrong type (a bool where a number is expected, a string for a number,
 NaN or inf) or a value out of range with a ``ValueError`` naming the kwarg, the value and
 what is allowed, and returns the normalised value. Checks across fields (a range must
-contain a point of the model grid) follow in :meth:`EnvConfig._check_grids`. A new kwarg
-is a new dataclass field plus one table entry.
+contain a point of the model grid) follow in :meth:`EnvConfig._check_grids`; ``ideal=True``
+then sets the world kwargs to :data:`IDEAL_WORLD`. A new kwarg is a new dataclass field
+plus one table entry. ``reset(options=...)`` is checked key by key, before any draw, by
+:meth:`EnvConfig.check_options` (the world keys :data:`WORLD_OPTIONS` only in a fleet world).
 """
 
 from __future__ import annotations
@@ -22,16 +24,28 @@ import numpy as np
 
 from amb_env.channels import FAULT_STATES
 from amb_env.envs.costs import CostConfig
-from amb_env.model.rigs import RIGS
-from amb_env.model.variants import SEVERITY_GRID, SPEED_GRID_RPM
+from amb_env.model.fleet import SPLITS
+from amb_env.model.rigs import REFERENCE_TEMPERATURE_C, RIGS
+from amb_env.model.rigs import rig as rig_params
+from amb_env.model.variants import FLOW_GRID_REL, SEVERITY_GRID, SPEED_GRID_RPM
 
 FAULTS = FAULT_STATES[1:]
 FEATURES = ("multi_model", "transfer_factor", "raw")
 #: The paper's periodic multi-model bank needs a test signal periodic in the block.
 TEST_SIGNALS = ("multisine",)
 RAW_DECIMATIONS = (1, 2, 5, 10, 25, 50)
+#: Water temperatures an episode can draw [degC] (the plant is built per level).
+TEMPERATURE_GRID_C: tuple[float, ...] = tuple(float(t) for t in range(10, 61, 10))
+#: The realistic world of ``AMBPump-v1`` (kwargs on top of the defaults, the ideal world).
+FLEET_WORLD: dict[str, Any] = dict(unit="random", flow_range_rel=(0.5, 1.3), temperature_range_c=(10.0, 60.0))
+IDEAL_WORLD: dict[str, Any] = dict(unit=None, flow_range_rel=(1.0, 1.0),
+                   temperature_range_c=(REFERENCE_TEMPERATURE_C, REFERENCE_TEMPERATURE_C))
+#: ``reset(options=...)`` keys of the scenario.
+SCENARIO_OPTIONS = ("fault", "severity", "onset_s", "ramp_s", "speed_rpm")
+#: ``reset(options=...)`` keys of the world (fleet worlds only: ``unit``, ``flow_range_rel``, ...).
+WORLD_OPTIONS = ("unit", "flow_m3h", "temperature_c")
 #: ``reset(options=...)`` keys.
-OPTION_KEYS = ("fault", "severity", "onset_s", "ramp_s", "speed_rpm")
+OPTION_KEYS = (*SCENARIO_OPTIONS, *WORLD_OPTIONS)
 
 
 def _bad(name: str, value: object, allowed: str) -> ValueError:
@@ -114,10 +128,11 @@ def _flag(name: str, value: object) -> bool:
 
 
 def _model(name: str, value: object) -> str | None:
-    if value is None:
+    if value is None or value == "nominal":
         return None
     if not isinstance(value, str | os.PathLike):
-        raise _bad(name, value, "must be the path (str) of an augmented model JSON, or None")
+        raise _bad(name, value, "must be None or 'nominal' (detectors on the nominal model), or the path (str) "
+                   "of an augmented model JSON")
     path = os.fspath(value)
     if not os.path.isfile(path):
         raise _bad(name, value, "no such file; pass the augmented_model.json written by "
@@ -127,6 +142,23 @@ def _model(name: str, value: object) -> str | None:
 
 def _blas(name: str, value: object) -> int | None:
     return None if value is None else integer(name, value, 1)
+
+
+def _unit(name: str, value: object, *, random_ok: bool = True) -> int | str | None:
+    """A ``unit`` kwarg (or reset option): None, an id >= 0, ``"random"`` or a unit file."""
+    rule = ("must be None (the nominal model), a unit id >= 0, " + ("'random' (a unit per episode from "
+            "fleet_split) " if random_ok else "") + "or the path of a unit JSON written by Unit.save")
+    value = _scalar(value)
+    if value is None or (random_ok and value == "random"):
+        return None if value is None else "random"
+    if is_int(value):
+        return integer(name, value, 0)
+    if not isinstance(value, str | os.PathLike) or os.fspath(value) in ("", "random"):
+        raise _bad(name, value, f"{rule}, not a {type(value).__name__}" if not isinstance(value, str) else rule)
+    path = os.fspath(value)
+    if not os.path.isfile(path):
+        raise _bad(name, value, f"no such file; {rule}")
+    return path
 
 
 #: One checker per kwarg: ``check(name, value) -> normalised value`` (raises ValueError).
@@ -151,6 +183,13 @@ FIELD_CHECKS: dict[str, Callable[[str, Any], Any]] = {
     "average_blocks": lambda n, v: integer(n, v, 1, 100),
     "costs": lambda n, v: CostConfig.from_kwarg(v),
     "model": _model,
+    "unit": _unit,
+    "fleet_split": _choice(SPLITS),
+    "fleet_size": lambda n, v: integer(n, v, 1),
+    "tolerance_scale": lambda n, v: number(n, v, 0.0),
+    "flow_range_rel": _pair(FLOW_GRID_REL[0], FLOW_GRID_REL[-1], " x nominal flow"),
+    "temperature_range_c": _pair(TEMPERATURE_GRID_C[0], TEMPERATURE_GRID_C[-1], " degC"),
+    "ideal": _flag,
     "blas_threads": _blas,
     "malloc_tuning": _flag,
 }
@@ -180,6 +219,13 @@ class EnvConfig:
     average_blocks: int = 4
     costs: CostConfig = field(default_factory=CostConfig)
     model: str | None = None
+    unit: int | str | None = None
+    fleet_split: str = "train"
+    fleet_size: int = 8
+    tolerance_scale: float = 1.0
+    flow_range_rel: tuple[float, float] = IDEAL_WORLD["flow_range_rel"]
+    temperature_range_c: tuple[float, float] = IDEAL_WORLD["temperature_range_c"]
+    ideal: bool = False
     blas_threads: int | None = 1
     malloc_tuning: bool = True
 
@@ -187,6 +233,9 @@ class EnvConfig:
         for f in fields(self):
             object.__setattr__(self, f.name, FIELD_CHECKS[f.name](f.name, getattr(self, f.name)))
         self._check_grids()
+        if self.ideal:  # the nominal plant at the nominal point, whatever the fleet kwargs say
+            for name, value in IDEAL_WORLD.items():
+                object.__setattr__(self, name, value)
 
     @classmethod
     def from_kwargs(cls, kwargs: Mapping[str, Any]) -> EnvConfig:
@@ -214,10 +263,32 @@ class EnvConfig:
             raise _bad("speed_range_rpm", self.speed_range_rpm, f"contains no speed of the model grid "
                        f"{SPEED_GRID_RPM} rpm (steps of {SPEED_GRID_RPM[1] - SPEED_GRID_RPM[0]:g} rpm); "
                        f"use e.g. ({below:g}, {above:g}), ({below:g}, {below:g}) or ({above:g}, {above:g})")
+        for name, grid, what in (("flow_range_rel", self.flows_rel, f"{FLOW_GRID_REL} x nominal flow"),
+                                 ("temperature_range_c", self.temperatures_c, f"{TEMPERATURE_GRID_C} degC")):
+            if not grid:
+                raise _bad(name, getattr(self, name), f"contains no level of the grid {what} (the plant is "
+                           "built on it); widen the range to include one")
+
+    @property
+    def fleet(self) -> bool:
+        """True when episodes leave the ideal world (a unit, another flow or temperature):
+        the plant variants are then built per episode (:class:`~amb_env.envs.core.PumpBatch`)."""
+        return not (self.unit is None and self.flows_rel == (1.0,)
+                    and self.temperatures_c == (REFERENCE_TEMPERATURE_C,))
+
+    @property
+    def flows_rel(self) -> tuple[float, ...]:
+        """Grid flows an episode can draw, relative to the nominal flow [-]."""
+        return grid_in(FLOW_GRID_REL, self.flow_range_rel)
+
+    @property
+    def temperatures_c(self) -> tuple[float, ...]:
+        """Grid water temperatures an episode can draw [degC]."""
+        return grid_in(TEMPERATURE_GRID_C, self.temperature_range_c)
 
     @staticmethod
     def severity_levels_for(rng: tuple[float, float]) -> tuple[float, ...]:
-        return tuple(g for g in SEVERITY_GRID if rng[0] - 1e-9 <= g <= rng[1] + 1e-9)
+        return grid_in(SEVERITY_GRID, rng)
 
     @cached_property
     def severity_levels(self) -> tuple[float, ...]:
@@ -227,8 +298,12 @@ class EnvConfig:
     @cached_property
     def speeds_rpm(self) -> tuple[float, ...]:
         """Grid speeds an episode can draw (at least one: checked at construction)."""
-        lo, hi = self.speed_range_rpm
-        return tuple(s for s in SPEED_GRID_RPM if lo - 1e-9 <= s <= hi + 1e-9)
+        return grid_in(SPEED_GRID_RPM, self.speed_range_rpm)
+
+    @cached_property
+    def flows_m3h(self) -> tuple[float, ...]:
+        """Grid flows an episode can draw [m^3/h] (:attr:`flows_rel` x the rig's nominal flow)."""
+        return flow_grid_m3h(rig_params(self.rig).nominal.flow_m3h, self.flows_rel)
 
     def check_options(self, options: object) -> dict[str, Any]:
         """``reset(options=...)`` checked key by key; returns the normalised options.
@@ -236,7 +311,10 @@ class EnvConfig:
         ``fault`` is ``"reference"`` or a fault of ``fault_menu``; ``severity`` a level of
         :attr:`severity_levels`; ``onset_s``, ``ramp_s`` finite >= 0 [s]; ``speed_rpm`` one
         of :attr:`speeds_rpm` [rpm]. With ``fault="reference"`` the severity, onset and
-        ramp are not used.
+        ramp are not used. In a fleet world (:attr:`fleet`) also ``unit`` (None, an id
+        >= 0 or a unit file), ``flow_m3h`` one of :attr:`flows_m3h` [m^3/h] and
+        ``temperature_c`` one of :attr:`temperatures_c` [degC] (returned as the grid value);
+        the ideal world refuses them.
         """
         if options is None:
             return {}
@@ -250,7 +328,9 @@ class EnvConfig:
         out: dict[str, Any] = {}
         for key, value in options.items():
             name = f"reset options: {key}"
-            if key == "fault":
+            if key in WORLD_OPTIONS:
+                out[key] = self._check_world_option(name, key, value)
+            elif key == "fault":
                 out[key] = _choice(("reference", *self.fault_menu))(name, value)
             elif key in ("severity", "speed_rpm"):
                 grid = self.severity_levels if key == "severity" else self.speeds_rpm
@@ -262,3 +342,30 @@ class EnvConfig:
             else:
                 out[key] = number(name, value, 0.0, unit=" s")
         return out
+
+    def _check_world_option(self, name: str, key: str, value: object) -> Any:
+        """One world option (``unit``, ``flow_m3h``, ``temperature_c``), normalised."""
+        if not self.fleet:
+            raise _bad(name, value, "needs a fleet world; the ideal world (AMBPump-v0, ideal=True) has the "
+                       "nominal plant at nominal flow and temperature. Fix: use AMBPump-v1, or pass unit / "
+                       "flow_range_rel / temperature_range_c")
+        if key == "unit":
+            return _unit(name, value, random_ok=False)
+        grid, unit_name, kwarg = ((self.flows_m3h, "m^3/h", "flow_range_rel") if key == "flow_m3h"
+                                  else (self.temperatures_c, "degC", "temperature_range_c"))
+        v = number(name, value, unit=f" {unit_name}")
+        for g in grid:
+            if abs(v - g) <= 1e-9 * max(1.0, abs(g)):
+                return g
+        raise _bad(name, value, f"allowed values are {grid} {unit_name} (the configured grid; widen {kwarg} "
+                   "to allow more)")
+
+
+def grid_in(grid: tuple[float, ...], rng: tuple[float, float]) -> tuple[float, ...]:
+    """The points of ``grid`` in the closed range ``rng`` = (low, high) (1e-9 slack)."""
+    return tuple(g for g in grid if rng[0] - 1e-9 <= g <= rng[1] + 1e-9)
+
+
+def flow_grid_m3h(q_nominal_m3h: float, flows_rel: tuple[float, ...]) -> tuple[float, ...]:
+    """Grid flows [m^3/h]: ``flows_rel`` [-] x the nominal flow ``q_nominal_m3h`` [m^3/h]."""
+    return tuple(round(r * q_nominal_m3h, 9) for r in flows_rel)

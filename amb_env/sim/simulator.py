@@ -37,9 +37,9 @@ class PendingSwitch(NamedTuple):
     shift: np.ndarray | None  # added to the mapped modal state, shape (n_modes of the new variant,)
 
 
-def _check_variants(models: Sequence[DiscreteModalModel]) -> None:
-    """Raise ``ValueError`` unless all variants share signal layout, n_phys and ``dt``."""
-    sigs = {(m.inputs, m.outputs, m.Bm.shape[1], m.Cm.shape[0], m.Vm.shape[0]) for m in models}
+def _check_variants(models: Sequence[DiscreteModalModel], same_phys: bool = True) -> None:
+    """Raise ``ValueError`` unless all variants share signal layout, n_phys (``same_phys``) and ``dt``."""
+    sigs = {(m.inputs, m.outputs, m.Bm.shape[1], m.Cm.shape[0], m.Vm.shape[0] if same_phys else 0) for m in models}
     dts = np.array([m.dt for m in models], dtype=float)
     if len(sigs) != 1 or not np.allclose(dts, dts[0], rtol=1e-12, atol=0.0):
         raise ValueError("need >= 1 model; variants must share inputs, outputs, n_phys, dt")
@@ -79,49 +79,136 @@ class BlockSimulator:
         model_index: int | Sequence[int] | np.ndarray = 0,
         chunk_runs: int = 2,
         outputs: Sequence[int] | np.ndarray | None = None,
+        n_modes: int | None = None,
     ) -> None:
         _check_variants(models)
         self.models = tuple(models)
         self.n_runs = int(n_runs)
         self.chunk_runs = max(1, int(chunk_runs))
         self.n_in = models[0].Bm.shape[1]
-        self.n_out = models[0].Cm.shape[0]
+        n_full = models[0].Cm.shape[0]
+        self.outputs = np.arange(n_full) if outputs is None else np.asarray(outputs, dtype=np.int64)
+        if self.outputs.ndim != 1 or np.any((self.outputs < 0) | (self.outputs >= n_full)):
+            raise ValueError(f"outputs = {outputs!r}: must be indices in 0..{n_full - 1}")
+        self.n_out = self.outputs.size
         self.dt = float(models[0].dt)
-        n = max(m.lam.size for m in models)
-        self.n_modes = n
-        self._n = np.array([m.lam.size for m in models], dtype=np.int64)
-        self._lam = np.zeros((len(models), n), dtype=complex)
-        self._Bs = np.zeros((len(models), self.n_in, 2 * n + self.n_in))
-        self._Bs[:, :, 2 * n :] = np.eye(self.n_in)
-        self._Cs = np.zeros((len(models), 2 * n + self.n_in, self.n_out))
-        for g, m in enumerate(models):
-            k = m.lam.size
-            self._lam[g, :k] = m.lam
-            self._Bs[g, :, :k] = m.Bm.T.real
-            self._Bs[g, :, n : n + k] = m.Bm.T.imag
-            self._Cs[g, :k] = m.Cm.T.real
-            self._Cs[g, n : n + k] = -m.Cm.T.imag
-            self._Cs[g, 2 * n :] = np.asarray(m.D, dtype=float).T
-        if outputs is not None:
-            self.outputs = np.asarray(outputs, dtype=np.int64)
-            if self.outputs.ndim != 1 or np.any((self.outputs < 0) | (self.outputs >= self.n_out)):
-                raise ValueError(f"outputs = {outputs!r}: must be indices in 0..{self.n_out - 1}")
-            self._Cs = np.ascontiguousarray(self._Cs[:, :, self.outputs])
-            self.n_out = self.outputs.size
-        else:
-            self.outputs = np.arange(self.n_out)
+        n = max(max(m.lam.size for m in models), int(n_modes or 0))
+        self._allocate(n)
         self._maps: dict[tuple[int, int], np.ndarray] = {}
         self._x_re = np.zeros((self.n_runs, n))
         self._x_im = np.zeros((self.n_runs, n))
         self._model = np.zeros(self.n_runs, dtype=np.int64)
-        self._lam_re_of, self._lam_im_of = self._lam.real.copy(), self._lam.imag.copy()  # per variant
         self._lam_re = np.zeros((self.n_runs, n))  # per-run eigenvalues and active modes,
         self._lam_im = np.zeros((self.n_runs, n))  # rows kept in step with _model by _assign
         self._n_act = np.zeros(self.n_runs, dtype=np.int64)
         self._pending: list[PendingSwitch] = []
-        self._stack_key = b""  # models of the runs behind the cached stacked matrices
         self._work = np.empty(0)  # chunk work buffer, see _work_buffer
         self._assign(np.arange(self.n_runs), model_index)
+
+    def _allocate(self, n: int) -> None:
+        """Per-variant arrays of every variant in ``self.models``, padded to ``n`` modes."""
+        self.n_modes, g_all = n, len(self.models)
+        self._n = np.array([m.lam.size for m in self.models], dtype=np.int64)
+        self._lam = np.zeros((g_all, n), dtype=complex)
+        self._Bs = np.zeros((g_all, self.n_in, 2 * n + self.n_in))
+        self._Bs[:, :, 2 * n :] = np.eye(self.n_in)
+        self._Cs = np.zeros((g_all, 2 * n + self.n_in, self.n_out))
+        for g, m in enumerate(self.models):
+            self._fill(g, m)
+        self._refresh()
+
+    def _refresh(self) -> None:
+        """Derived per-variant arrays, after a change of the variants."""
+        self._lam_re_of, self._lam_im_of = self._lam.real.copy(), self._lam.imag.copy()
+        self._stack_key = b""  # models of the runs behind the cached stacked matrices
+
+    def _fill(self, g: int, m: DiscreteModalModel) -> None:
+        """Write variant ``m`` into row ``g`` of the per-variant arrays (zero padding)."""
+        n, k = self.n_modes, m.lam.size
+        self._lam[g] = 0.0
+        self._lam[g, :k] = m.lam
+        self._Bs[g, :, : 2 * n] = 0.0
+        self._Bs[g, :, :k] = m.Bm.T.real
+        self._Bs[g, :, n : n + k] = m.Bm.T.imag
+        full = np.zeros((2 * n + self.n_in, m.Cm.shape[0]))
+        full[:k] = m.Cm.T.real
+        full[n : n + k] = -m.Cm.T.imag
+        full[2 * n :] = np.asarray(m.D, dtype=float).T
+        self._Cs[g] = full[:, self.outputs]
+
+    def add_models(self, models: Sequence[DiscreteModalModel],
+                   slots: Sequence[int] | np.ndarray | None = None) -> np.ndarray:
+        """Take more variants after construction; returns their indices.
+
+        Parameters
+        ----------
+        models : sequence of DiscreteModalModel
+            New variants, with the inputs, outputs and ``dt`` of the existing ones. Their
+            physical state set may differ (a fleet unit with an extra dynamic element);
+            :meth:`set_model` then maps only between variants of equal ``n_phys``.
+        slots : array_like of int, optional
+            Write the variants over these existing indices instead of appending (a bounded
+            cache reusing the slots of variants no run uses any more). The caller makes
+            sure no run is on, or has a pending switch to, such a slot.
+
+        Returns
+        -------
+        ndarray of int
+            Index of every new variant, for :meth:`reset` and :meth:`set_model`.
+
+        Notes
+        -----
+        Existing variants and runs keep their arrays and results bit for bit, unless a new
+        variant has more modes than the padded width (``n_modes``): then every array is
+        widened, which changes later results by rounding only.
+        """
+        models = list(models)
+        if not models:
+            return np.zeros(0, dtype=np.int64)
+        _check_variants([self.models[0], *models], same_phys=False)
+        g0 = len(self.models)
+        idx = np.arange(g0, g0 + len(models)) if slots is None else np.asarray(slots, dtype=np.int64)
+        if idx.shape != (len(models),) or (slots is not None and (idx.min() < 0 or idx.max() >= g0)):
+            raise ValueError(f"slots = {slots!r}: need one existing index (0..{g0 - 1}) per model")
+        all_models = list(self.models)
+        if slots is None:
+            all_models += models  # at idx = g0, g0 + 1, ...
+        else:
+            for g, m in zip(idx.tolist(), models, strict=True):
+                all_models[g] = m
+        self.models = tuple(all_models)
+        if slots is not None:  # transitions from or to an overwritten variant are stale
+            replaced = set(idx.tolist())
+            self._maps = {k: v for k, v in self._maps.items() if not replaced.intersection(k)}
+        n = max(self.n_modes, *(m.lam.size for m in models))
+        if n > self.n_modes:
+            self._relayout(n)
+            return idx
+        extra = len(self.models) - self._lam.shape[0]  # appended rows (the others are laid out)
+        if extra:
+            self._n = np.concatenate([self._n, np.zeros(extra, np.int64)])
+            self._lam = np.concatenate([self._lam, np.zeros((extra, n), complex)])
+            self._Bs = np.concatenate([self._Bs, np.zeros((extra, *self._Bs.shape[1:]))])
+            self._Bs[-extra:, :, 2 * n :] = np.eye(self.n_in)
+            self._Cs = np.concatenate([self._Cs, np.zeros((extra, *self._Cs.shape[1:]))])
+        for g in idx.tolist():
+            self._n[g] = self.models[g].lam.size
+            self._fill(g, self.models[g])
+        self._refresh()
+        return idx
+
+    def _relayout(self, n: int) -> None:
+        """Lay out every variant again, padded to ``n >= n_modes`` modes; the runs' state
+        and eigenvalue rows are padded to match (values kept)."""
+        old = self.n_modes
+        self._allocate(n)
+        for name in ("_x_re", "_x_im"):
+            a = np.zeros((self.n_runs, n))
+            a[:, :old] = getattr(self, name)
+            setattr(self, name, a)
+        self._lam_re = self._lam_re_of[self._model]
+        self._lam_im = self._lam_im_of[self._model]
+        self._work = np.empty(0)
 
     @property
     def state(self) -> np.ndarray:
@@ -229,6 +316,9 @@ class BlockSimulator:
         """Cached map ``[Re xi_old ; Im xi_old] -> xi_new``, shape (n_new, 2 n_old)."""
         if (new, old) not in self._maps:
             v_old, w_new = self.models[old].Vm, self.models[new].Wm
+            if v_old.shape[0] != w_new.shape[1]:
+                raise ValueError(f"variants {old} -> {new}: physical state sets differ ({v_old.shape[0]} vs "
+                                 f"{w_new.shape[1]} states); switch only between variants of one parameter set")
             self._maps[new, old] = w_new @ np.hstack([v_old.real, -v_old.imag])
         return self._maps[new, old]
 
