@@ -290,6 +290,16 @@ def as_option(option: str, type_fn: Callable[[str], object], value: str) -> obje
         raise CliError(option, "", str(exc)) from None
 
 
+def check_env_overrides(rig: str, episode_blocks: int | None, overrides: dict | None,
+                        option: str = "--env-kwargs") -> None:
+    """The ``--env-kwargs`` of a benchmark script with its ``--rig`` and ``--episode-blocks``,
+    checked in the precheck (before the agents and detectors are imported): ``EnvConfig``
+    only, no environment is built."""
+    if overrides:
+        kw = {"rig": rig, **({"episode_blocks": episode_blocks} if episode_blocks is not None else {}), **overrides}
+        check_env_kwargs(kw, option)
+
+
 def check_env_kwargs(env_kw: dict, option: str = "--env-kwargs") -> None:
     """Check environment kwargs with :class:`amb_env.envs.config.EnvConfig` (no env is built)."""
     from amb_env.envs.config import EnvConfig

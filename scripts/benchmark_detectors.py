@@ -63,6 +63,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
               "add --executor dask or drop --address")
     if a.out is None:
         a.out = cli.as_option("--out", cli.writable_dir, f"results/benchmark_rig{a.rig}")
+    cli.check_env_overrides(a.rig, a.episode_blocks, a.env_kwargs)
     return a
 
 

@@ -56,6 +56,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         cli.as_option("--agent", cli.readable_file, a.agent)
     cli.check(a.address is None or a.executor == "dask", "--address", a.address, "needs --executor dask",
               "add --executor dask or drop --address")
+    cli.check_env_overrides(a.rig, a.episode_blocks, a.env_kwargs)
     return a
 
 

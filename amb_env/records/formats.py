@@ -13,7 +13,6 @@ from pathlib import Path
 from typing import Any, BinaryIO
 
 import numpy as np
-import scipy.io
 
 from amb_env._io import atomic_write
 from amb_env.channels import N_AXES
@@ -79,6 +78,8 @@ def _mat_payload(rec: MeasurementRecord) -> dict[str, Any]:
 
 
 def _read_mat(path: Path, max_bytes: int) -> dict[str, Any]:
+    import scipy.io  # only for .mat files: scipy.io costs 0.25 s of every script's start
+
     check_mat_sizes(path, max_bytes)
     raw = {k: v for k, v in scipy.io.loadmat(path, simplify_cells=True).items()
            if not k.startswith("__")}
@@ -134,6 +135,8 @@ def record_writer(path: str | os.PathLike, record: MeasurementRecord) -> Callabl
     if ext == ".npz":
         return lambda fh: np.savez(fh, allow_pickle=False, **_npz_payload(record))
     if ext == ".mat":
+        import scipy.io
+
         return lambda fh: scipy.io.savemat(fh, _mat_payload(record), oned_as="column")
     return lambda fh: fh.write(_csv_text(record).encode("utf-8"))
 

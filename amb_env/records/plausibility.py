@@ -42,7 +42,6 @@ from fractions import Fraction
 from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.signal
 
 from amb_env.channels import AXES
 from amb_env.constants import BLOCK
@@ -142,6 +141,8 @@ def resample_record(record: MeasurementRecord, fs_new: float, source: object = "
     A per-sample speed is interpolated linearly. ``metadata["resampled_from_hz"]`` keeps
     the original rate.
     """
+    import scipy.signal  # here, not on import: a record check must not cost scipy.signal's 1.7 s
+
     ratio = Fraction(fs_new / record.fs).limit_denominator(_MAX_DENOMINATOR)
     if not math.isclose(float(ratio), fs_new / record.fs, rel_tol=1e-9):
         raise RecordError(source, "fs", f"{record.fs:g} Hz", f"the ratio to {fs_new:g} Hz is not a fraction "
