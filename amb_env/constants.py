@@ -12,6 +12,7 @@ from __future__ import annotations
 FS_HZ: float = 10_000.0
 #: Samples per environment step (50 ms), one period of the 20 Hz-grid test signal.
 BLOCK: int = 500
-#: On-disk cache schema per kind: ``model`` (reduced closed loops), ``extractor``
+#: On-disk cache schema per kind: ``model`` (reduced closed loops), ``opsens`` (their
+#: first-order operating-point derivatives), ``extractor``
 #: (fitted feature pipelines), ``episodes`` (benchmark episode records).
-CACHE_VERSIONS: dict[str, int] = {"model": 3, "extractor": 9, "episodes": 1}
+CACHE_VERSIONS: dict[str, int] = {"model": 3, "extractor": 9, "episodes": 1, "opsens": 1}

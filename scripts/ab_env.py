@@ -5,12 +5,15 @@ Usage::
     git worktree add /tmp/base <commit>
     python scripts/ab_env.py --baseline /tmp/base [--num-envs 64] [--num-workers 2]
         [--rounds 20] [--steps 60] [--env-id ID] [--kwargs JSON] [--kwargs-b JSON] [--json]
-    python scripts/ab_env.py --compare-ideal [--num-envs 32] [--num-workers 1]
+    python scripts/ab_env.py --compare-ideal [--prepare] [--num-envs 32] [--num-workers 1]
 
 ``--kwargs`` are the candidate's env kwargs, ``--kwargs-b`` the baseline's (default: the
 candidate's); without ``--baseline`` both sides run this checkout, so the A/B compares
 two configurations. ``--compare-ideal`` is ``--env-id amb_env/AMBPump-v1 --kwargs-b
 '{"ideal": true}'``: the fleet world against the ideal world, lazy model builds included.
+``--prepare`` first builds every variant a fleet world can draw
+(:func:`amb_env.envs.world.prepare_fleet`), so the rounds time its steady state, as a
+long training run sees it.
 
 The host's speed changes by phase (up to 2x on the project's VM), so two timings taken
 minutes apart do not compare. This script starts one server process per checkout (each
@@ -55,6 +58,18 @@ SERVER = """
 import sys, time, numpy as np, gymnasium as gym, amb_env
 import json
 n, w = int(sys.argv[1]), int(sys.argv[2])
+if sys.argv[6] == "1":  # --prepare: every variant of the fleet world in memory (and on disk) first
+    from amb_env.envs.config import EnvConfig
+    from amb_env.envs.resources import plant_params
+    try:
+        from amb_env.envs.world import prepare_fleet
+    except ImportError:  # a baseline checkout from before prepare_fleet
+        def prepare_fleet(cfg, params): return 0
+    kw = {**(amb_env.FLEET_KWARGS if sys.argv[4].endswith("-v1") else {}), **json.loads(sys.argv[5])}
+    cfg = EnvConfig(rig=sys.argv[3], **kw)
+    t = time.perf_counter()
+    print(f"prepared {prepare_fleet(cfg, plant_params(cfg))} variants in {time.perf_counter() - t:.1f} s",
+          file=sys.stderr)
 v = gym.make_vec(sys.argv[4], num_envs=n, vectorization_mode="vector_entry_point",
                  rig=sys.argv[3], num_workers=w, **json.loads(sys.argv[5]))
 v.reset(seed=0)
@@ -85,7 +100,7 @@ def pipes(proc: subprocess.Popen) -> tuple[IO[str], IO[str]]:
 def start(path: Path, args: argparse.Namespace, kwargs: dict) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=str(path))
     proc = subprocess.Popen([sys.executable, "-c", SERVER, str(args.num_envs), str(args.num_workers), args.rig,
-                             args.env_id, json.dumps(kwargs)],
+                             args.env_id, json.dumps(kwargs), "1" if args.prepare else "0"],
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, cwd=path, env=env)
     if pipes(proc)[1].readline().strip() != "ready":
         raise RuntimeError(f"the env server of {path} did not start (see its error above)")
@@ -131,6 +146,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--kwargs-b", type=json_object, default=None, help="baseline env kwargs (default: --kwargs)")
     ap.add_argument("--compare-ideal", action="store_true",
                     help="AMBPump-v1 against AMBPump-v1 with ideal=True, both in this checkout")
+    ap.add_argument("--prepare", action="store_true",
+                    help="build every variant of a fleet world before the warm-up (its steady state; "
+                         "amb_env.envs.world.prepare_fleet)")
     ap.add_argument("--num-envs", type=int_range(1, 4096), default=64)
     ap.add_argument("--num-workers", type=int_range(1, 64), default=2)
     ap.add_argument("--rig", choices=["A", "B"], default="A")

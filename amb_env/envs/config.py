@@ -161,6 +161,11 @@ def _unit(name: str, value: object, *, random_ok: bool = True) -> int | str | No
     return path
 
 
+#: How a fleet world's plant follows flow and temperature: ``"first_order"`` (one exact model
+#: per unit, variant and speed, then its first-order operating-point model,
+#: :mod:`amb_env.model.op_sensitivity`) or ``"exact"`` (an exact build per operating point).
+OPERATING_MODELS = ("first_order", "exact")
+
 #: One checker per kwarg: ``check(name, value) -> normalised value`` (raises ValueError).
 FIELD_CHECKS: dict[str, Callable[[str, Any], Any]] = {
     "rig": _choice(RIGS),
@@ -190,6 +195,7 @@ FIELD_CHECKS: dict[str, Callable[[str, Any], Any]] = {
     "flow_range_rel": _pair(FLOW_GRID_REL[0], FLOW_GRID_REL[-1], " x nominal flow"),
     "temperature_range_c": _pair(TEMPERATURE_GRID_C[0], TEMPERATURE_GRID_C[-1], " degC"),
     "ideal": _flag,
+    "operating_model": _choice(OPERATING_MODELS),
     "blas_threads": _blas,
     "malloc_tuning": _flag,
 }
@@ -226,6 +232,7 @@ class EnvConfig:
     flow_range_rel: tuple[float, float] = IDEAL_WORLD["flow_range_rel"]
     temperature_range_c: tuple[float, float] = IDEAL_WORLD["temperature_range_c"]
     ideal: bool = False
+    operating_model: str = "first_order"
     blas_threads: int | None = 1
     malloc_tuning: bool = True
 

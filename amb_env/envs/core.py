@@ -30,7 +30,7 @@ from amb_env.channels import FAULT_STATES, IDX_CURR, IDX_DISP, INPUTS
 from amb_env.constants import BLOCK
 from amb_env.constants import FS_HZ as FS
 from amb_env.envs.config import WORLD_OPTIONS, EnvConfig
-from amb_env.envs.world import Fleet, VariantCache, World
+from amb_env.envs.world import Fleet, VariantCache, World, fleet_variant_keys
 from amb_env.model.build import build_model
 from amb_env.model.modal import DiscreteModalModel
 from amb_env.model.rigs import OperatingPoint, RigParams
@@ -96,7 +96,8 @@ class PumpBatch:
         self.sim = BlockSimulator([restrict_inputs(m, DIST_INPUTS) for m in self.models], self.n_runs,
                                   outputs=self.outputs, n_modes=None if self.fleet is None else FLEET_MODE_WIDTH)
         if self.fleet is not None:
-            self.variants = VariantCache(self._add_models, max(FLEET_CACHE_VARIANTS, 12 * self.n_runs))
+            self.variants = VariantCache(self._add_models, max(FLEET_CACHE_VARIANTS, 12 * self.n_runs),
+                                         first_order=cfg.operating_model == "first_order")
             self.variants.register(World(("nominal",), 0, params.nominal), REFERENCE, 0)
         scale = cfg.noise_scale
         base = DisturbanceConfig()
@@ -116,9 +117,7 @@ class PumpBatch:
     def _build_grid(self) -> None:
         """The ideal world's variants: every grid variant at every grid speed, nominal flow."""
         cfg, params = self.cfg, self.params
-        states = ("reference", *cfg.fault_menu)
-        # every grid level up to the largest drawable severity: ramps step through them
-        keys = [k for k in grid_keys(states) if k == REFERENCE or k[1] <= max(cfg.severity_levels) + 1e-9]
+        keys = fleet_variant_keys(cfg)  # every grid level up to the largest drawable severity: ramps step through
         for speed in cfg.speeds_rpm:
             op = OperatingPoint(speed, params.nominal.flow_m3h)
             for key, m in zip(keys, build_variants(params, op, keys), strict=True):

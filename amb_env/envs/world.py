@@ -26,17 +26,21 @@ import os
 from collections import OrderedDict
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, replace
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
 
 from amb_env.envs.config import EnvConfig, flow_grid_m3h
 from amb_env.model.build import build_model
+from amb_env.model.faults import apply_fault
 from amb_env.model.fleet import load_unit, unit, unit_ids
 from amb_env.model.modal import DiscreteModalModel
+from amb_env.model.op_sensitivity import variant_sensitivity
+from amb_env.model.plant import impeller_coefficients
 from amb_env.model.rigs import OperatingPoint, RigParams
 from amb_env.model.tolerances import UnitDisturbances
-from amb_env.model.variants import VariantKey
+from amb_env.model.variants import REFERENCE, VariantKey, grid_keys
 from amb_env.sim.disturbances import DisturbanceConfig
 
 #: unit id reported for the nominal model (``unit=None``)
@@ -150,6 +154,37 @@ class Fleet:
                        noise_rms_m=plant.params.sensor.noise_rms * noise_scale)
 
 
+@lru_cache(maxsize=4096)
+def _faulted(plant: RigParams, state: str, severity: float) -> RigParams:
+    return apply_fault(plant, state, severity) if state != "reference" else plant
+
+
+def variant_model(plant: RigParams, key: VariantKey, op: OperatingPoint, first_order: bool = True) -> DiscreteModalModel:
+    """The model of variant ``key`` of unit ``plant`` at ``op``.
+
+    With ``first_order`` (the fleet world's default) it comes from the variant's
+    first-order operating-point model at ``op``'s speed
+    (:func:`~amb_env.model.op_sensitivity.variant_sensitivity`: one exact build and its
+    derivatives per unit, variant and speed, then microseconds per flow and temperature;
+    exact at the nominal flow and reference temperature); otherwise, or where the first
+    order is not trusted, it is built exactly (:func:`~amb_env.model.build.build_model`,
+    60-90 ms).
+    """
+    state, sev = key
+    sev = sev if state != "reference" else 1.0
+    if first_order:
+        sens = variant_sensitivity(plant, state, sev, op.speed_rpm)
+        if not sens.exact_only:
+            theta = impeller_coefficients(_faulted(plant, state, sev), op)
+            meta = dict(flow_m3h=op.flow_m3h, temperature_c=op.temperature_c, operating_model="first_order")
+            try:
+                return sens.at(theta, meta)
+            except ValueError:
+                pass  # a first-order pole on the unit circle: build it exactly
+    return build_model(plant, state, sev, speed_rpm=op.speed_rpm, flow_m3h=op.flow_m3h,
+                       temperature_c=op.temperature_c)
+
+
 class VariantCache:
     """Plant variants of fleet worlds in a simulator, built on demand (bounded LRU).
 
@@ -161,11 +196,14 @@ class VariantCache:
     capacity : int
         Most variants kept; beyond it the least recently used one that no running
         episode needs is replaced.
+    first_order : bool
+        Models away from the nominal flow and reference temperature from
+        :func:`variant_model`'s first-order path (default) instead of exact builds.
     """
 
     def __init__(self, add: Callable[[list[DiscreteModalModel], list[int] | None], np.ndarray],
-                 capacity: int) -> None:
-        self._add, self.capacity = add, int(capacity)
+                 capacity: int, first_order: bool = True) -> None:
+        self._add, self.capacity, self.first_order = add, int(capacity), bool(first_order)
         self._slots: OrderedDict[tuple, int] = OrderedDict()  # (world, key) -> index, oldest first
         self.builds = 0  # variants built (or loaded from the disk cache) so far
         self.hits = 0  # variants found in memory
@@ -186,8 +224,7 @@ class VariantCache:
                 self._slots.move_to_end((world, k))
         if missing:
             op = world.op
-            models = [build_model(plant, s, sev if s != "reference" else 1.0, speed_rpm=op.speed_rpm,
-                                  flow_m3h=op.flow_m3h, temperature_c=op.temperature_c) for s, sev in missing]
+            models = [variant_model(plant, k, op, self.first_order) for k in missing]
             self.builds += len(models)
             keep = busy | {self._slots[world, k] for k in keys if (world, k) in self._slots}
             victims = [(wk, g) for wk, g in self._slots.items() if g not in keep]  # oldest first
@@ -201,3 +238,35 @@ class VariantCache:
             for k, g in zip(missing, got, strict=True):
                 self._slots[world, k] = int(g)
         return [self._slots[world, k] for k in wanted]
+
+
+def fleet_variant_keys(cfg: EnvConfig) -> list[VariantKey]:
+    """Every variant an episode of ``cfg`` can need: the reference, and each fault of the menu
+    at every grid level up to the largest drawable severity (ramps pass the levels below)."""
+    states = ("reference", *cfg.fault_menu)
+    top = max(cfg.severity_levels) + 1e-9
+    return [k for k in grid_keys(states) if k == REFERENCE or k[1] <= top]
+
+
+def prepare_fleet(cfg: EnvConfig, params: RigParams, progress: bool | None = None) -> int:
+    """Build (or load from the disk cache) every first-order variant model ``cfg``'s world can draw.
+
+    A fleet world builds its variants lazily, one exact model and its derivatives per unit,
+    variant and speed (:func:`variant_model`); a long run reaches its steady state once all
+    of them are in memory. This does that up front, with a progress bar: for the default
+    world 8 units x 5 speeds x 31 variants = 1240 (about 0.25 s each cold, 10 ms each from
+    the disk cache). ``params``: the plant of ``unit=None`` (the nominal or augmented
+    model). Returns the number of variants. Nothing to do for ``operating_model="exact"``
+    (every operating point is its own model) or outside a fleet world.
+    """
+    if not cfg.fleet or cfg.operating_model != "first_order":
+        return 0
+    from tqdm import tqdm
+
+    fleet = Fleet(cfg, params)
+    plants = [fleet._plants[fleet.unit_key(u)].params for u in (fleet.ids or (cfg.unit,))]
+    jobs = [(p, k, s) for p in plants for s in cfg.speeds_rpm for k in fleet_variant_keys(cfg)]
+    for p, (state, sev), speed in tqdm(jobs, desc=f"fleet variants rig {cfg.rig}", unit="variant",
+                                       disable=progress is False, delay=0.5, leave=False):
+        variant_sensitivity(p, state, sev if state != "reference" else 1.0, speed)
+    return len(jobs)

@@ -127,15 +127,18 @@ def _zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarra
 
 
 def closed_loop_direct(p: RigParams, op: OperatingPoint, *, check: bool = True,
-                       basis: np.ndarray | None = None) -> ct.StateSpace:
+                       basis: np.ndarray | None = None, theta: np.ndarray | None = None) -> ct.StateSpace:
     """:func:`closed_loop` assembled as matrices (same blocks, same state order).
+
+    ``theta`` overrides the impeller coefficients of ``op``
+    (:func:`~amb_env.model.plant.impeller_coefficients`).
 
     The controller and delay blocks are cached per :class:`ControllerParams`, so a fleet
     of units with one controller discretises it once.
     """
     dt = p.controller.dt
     i_ref, i_ = [f"i_ref_{a}" for a in AXES], [f"i_{a}" for a in AXES]
-    blocks = [amplifier_block(p), eddy_block(p), rotor_block(p, op, basis), sensor_block(p)]
+    blocks = [amplifier_block(p), eddy_block(p), rotor_block(p, op, basis, theta), sensor_block(p)]
     wiring = {n: [n] for b in blocks for n in b.input_labels}  # each block input from its namesake
     p_in, p_out = [*i_ref, "f_imp_x", "f_imp_y"], {**{f"s_{a}": [f"s_{a}"] for a in AXES}, **{s: [s] for s in i_}}
     Ac, Bc, Cc, Dc = connect(blocks, wiring, p_in, p_out)

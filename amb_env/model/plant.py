@@ -26,8 +26,13 @@ from amb_env.model.rotor import assemble, free_free_bending_hz, plane_indices
 from amb_env.model.water import water_ratios
 
 
-def mechanical_matrices(p: RigParams, op: OperatingPoint) -> dict[str, np.ndarray]:
+def mechanical_matrices(p: RigParams, op: OperatingPoint,
+                        theta: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Second-order matrices ``M, D, K`` (speed terms included), and force/output maps.
+
+    ``theta`` overrides the impeller coefficients of ``op`` (:func:`impeller_coefficients`:
+    seal ``K, k, C, c, M`` and the fluid added mass), e.g. to differentiate the loop with
+    respect to them.
 
     Returns
     -------
@@ -51,7 +56,7 @@ def mechanical_matrices(p: RigParams, op: OperatingPoint) -> dict[str, np.ndarra
     omega = (op.speed_rpm if p.gyro_speed_rpm is None else p.gyro_speed_rpm) * 2 * math.pi / 60
     if p.gyroscopic:
         D[:n_r, :n_r] += omega * rm.G
-    _add_impeller(p, op, M, D, K)
+    _add_impeller(p, impeller_coefficients(p, op) if theta is None else np.asarray(theta, float), M, D, K)
     B = np.zeros((n, 4))
     C = np.zeros((4, n))
     for a, axis in enumerate(AXES):
@@ -94,11 +99,21 @@ def _housing_direction(p: RigParams) -> tuple[float, float]:
     return math.cos(ang), math.sin(ang)
 
 
-def _add_impeller(p: RigParams, op: OperatingPoint, M: np.ndarray, D: np.ndarray, K: np.ndarray) -> None:
-    """Seal forces (eq. 3) at the seal node and the fluid added mass at the impeller.
+#: The impeller coefficients of :func:`impeller_coefficients`, in order, and their units.
+IMPELLER_COEFFICIENTS: tuple[tuple[str, str], ...] = (
+    ("seal_K", "N/m"), ("seal_k", "N/m"), ("seal_C", "N s/m"), ("seal_c", "N s/m"), ("seal_M", "kg"),
+    ("added_mass", "kg"))
 
-    Away from the reference water temperature the seal's ``rho``, ``nu`` and the added
-    mass follow :func:`~amb_env.model.water.water_ratios` (at the reference: untouched).
+
+def impeller_coefficients(p: RigParams, op: OperatingPoint) -> np.ndarray:
+    """The operating point's only way into the mechanics: seal (eq. 3) and added mass.
+
+    Returns ``[K, k, C, c, M, m_a]``: the seal's direct and cross-coupled stiffness [N/m],
+    direct and cross-coupled damping [N s/m] and added mass [kg] at the seal node, and the
+    impeller's fluid added mass [kg] (:data:`IMPELLER_COEFFICIENTS`). Flow acts through the
+    head (seal pressure drop); away from the reference water temperature the seal's
+    ``rho``, ``nu`` and the added mass follow :func:`~amb_env.model.water.water_ratios`
+    (at the reference: untouched); speed also acts through the gyroscopic matrix.
     """
     seal, added = p.seal, p.fluid_added_mass
     if op.temperature_c != REFERENCE_TEMPERATURE_C:
@@ -106,11 +121,18 @@ def _add_impeller(p: RigParams, op: OperatingPoint, M: np.ndarray, D: np.ndarray
         seal = replace(seal, rho=seal.rho * rho_ratio, nu=seal.nu * nu_ratio)
         added = added * rho_ratio
     sc = seal.coefficients(p.head_m(op), op.speed_rpm)
+    return np.array([sc.K, sc.k, sc.C, sc.c, sc.M, added], dtype=float)
+
+
+def _add_impeller(p: RigParams, theta: np.ndarray, M: np.ndarray, D: np.ndarray, K: np.ndarray) -> None:
+    """Stamp the impeller coefficients ``theta`` (:func:`impeller_coefficients`): seal forces
+    at the seal node, fluid added mass at the impeller."""
+    sk, sk_x, sc, sc_x, sm, added = (float(v) for v in theta)
     s = 4 * p.node("seal")
     ix = [s, s + 1]
-    K[np.ix_(ix, ix)] += np.array([[sc.K, sc.k], [-sc.k, sc.K]])
-    D[np.ix_(ix, ix)] += np.array([[sc.C, sc.c], [-sc.c, sc.C]])
-    M[np.ix_(ix, ix)] += sc.M * np.eye(2)
+    K[np.ix_(ix, ix)] += np.array([[sk, sk_x], [-sk_x, sk]])
+    D[np.ix_(ix, ix)] += np.array([[sc, sc_x], [-sc_x, sc]])
+    M[np.ix_(ix, ix)] += sm * np.eye(2)
     imp = 4 * p.node("impeller")
     M[imp, imp] += added
     M[imp + 1, imp + 1] += added
@@ -140,14 +162,16 @@ def ritz_basis(p: RigParams, cutoff_hz: float = RITZ_CUTOFF_HZ) -> np.ndarray:
     return out
 
 
-def rotor_block(p: RigParams, op: OperatingPoint, basis: np.ndarray | None = None) -> ct.StateSpace:
+def rotor_block(p: RigParams, op: OperatingPoint, basis: np.ndarray | None = None,
+                theta: np.ndarray | None = None) -> ct.StateSpace:
     """Rotor with bearings' ``ks``, seal and housing: inputs ``i_eff_*``, ``f_imp_*``.
 
     The mechanics are projected on ``basis`` (default: :func:`ritz_basis`), and the
     modes left out enter as residual static flexibility, ``K^-1 - Phi K_r^-1 Phi^T``, a
-    direct feedthrough from force to displacement: exact at DC.
+    direct feedthrough from force to displacement: exact at DC. ``theta``: see
+    :func:`mechanical_matrices`.
     """
-    mm = mechanical_matrices(p, op)
+    mm = mechanical_matrices(p, op, theta)
     M, D, K = mm["M"], mm["D"], mm["K"]
     phi = ritz_basis(p) if basis is None else basis
     ki = np.array([(p.bearing1 if ax[1] == "1" else p.bearing2).ki for ax in AXES])

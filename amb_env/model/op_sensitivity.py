@@ -1,0 +1,264 @@
+"""First-order operating-point models: one exact model per unit variant, flow and temperature to first order.
+
+Flow and water temperature enter the mechanics only through six impeller coefficients
+``theta`` (:func:`~amb_env.model.plant.impeller_coefficients`: the seal's ``K, k, C, c,
+M`` and the fluid added mass), and the closed loop is smooth in them. For one plant
+variant (a unit, a fault at a severity, a speed) :func:`linearize` builds the exact
+reduced model at the base point ``op0`` and the derivative of its modal data with respect
+to ``theta``; :meth:`OperatingSensitivity.at` then gives the model at any other flow and
+temperature of that speed in microseconds instead of a 60-90 ms build:
+
+.. math::
+
+    \\lambda_i(\\theta) = \\lambda_i + \\sum_j \\Delta\\theta_j\\,\\partial_j\\lambda_i, \\quad
+    B_m(\\theta) = B_m + \\sum_j \\Delta\\theta_j\\,\\partial_j B_m, \\quad \\dots
+
+**The derivatives** are those of the eigen-decomposition of the full discrete loop
+``A = V \\Lambda W`` (all ``N`` modes, kept and residualised): with ``P = W (dA/d\\theta) V``,
+
+* eigenvalues ``d\\lambda_i = P_ii``;
+* modal inputs ``d(W B) = W dB - E (W B)`` and outputs ``d(C V) = dC V + (C V) E``, with
+  ``E_ik = P_ik / (\\lambda_k - \\lambda_i)`` (``i != k``, 0 on the diagonal), the
+  first-order eigenvector change;
+* the static residual of the truncated modes, ``D + Re sum_d c_d b_d / (1 - \\lambda_d)``,
+  differentiated term by term.
+
+Together they are the exact first derivative of the transfer function, ``C (zI - A)^-1
+dA (zI - A)^-1 B + ...`` (checked in ``tests/test_op_sensitivity.py``). The loop
+derivatives ``dA, dB, dC, dD`` are forward differences of :func:`closed_loop_direct` with a
+step of :data:`REL_STEP` of each coefficient (the loop is affine in the stiffness and
+damping coefficients before sampling, so the difference is accurate far below the
+linearisation error).
+
+**Error.** What is left is second order in the coefficient change. Over the fleet world's
+range (0.5-1.3 x nominal flow, 10-60 degC) the test -> displacement response differs from
+an exact build by far less than the operating point changes it (numbers in
+``docs/tolerances.md``, test in ``tests/test_op_sensitivity.py``). The physical-state maps
+``Vm``, ``Wm`` (used only when a run switches variants mid-episode) stay the base model's.
+
+**Near-degenerate modes.** ``E_ik`` grows when two eigenvalues nearly coincide; when the
+coupling over a stated coefficient change (:data:`MAX_COUPLING`) is not small, the first
+order is not trusted and :attr:`OperatingSensitivity.exact_only` is set: callers build
+exact models for that variant instead.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from amb_env._io import atomic_write, cache_dir, cache_key
+from amb_env.model.closed_loop import closed_loop_direct
+from amb_env.model.modal import DiscreteModalModel
+from amb_env.model.plant import IMPELLER_COEFFICIENTS, impeller_coefficients, ritz_basis
+from amb_env.model.rigs import OperatingPoint, RigParams
+
+__all__ = ["MAX_COUPLING", "OperatingSensitivity", "REL_STEP", "linearize", "variant_sensitivity"]
+
+#: Forward-difference step of each impeller coefficient, relative to its base value.
+REL_STEP = 1e-4
+#: Largest first-order eigenvector coupling ``|E_ik| |dtheta|`` accepted for a coefficient
+#: change of half its base value (a near-degenerate pair); above it the variant is built exactly.
+MAX_COUPLING = 0.5
+_N_THETA = len(IMPELLER_COEFFICIENTS)
+
+
+@dataclass(frozen=True, eq=False)
+class OperatingSensitivity:
+    """The exact model of one variant at ``theta0`` and its first derivatives in ``theta``.
+
+    Attributes
+    ----------
+    base : DiscreteModalModel
+        Exact reduced model at the base operating point.
+    theta0 : ndarray, shape (6,)
+        Impeller coefficients at the base point (:data:`~amb_env.model.plant.IMPELLER_COEFFICIENTS`).
+    dlam : ndarray, shape (6, n), complex
+    dBm : ndarray, shape (6, n, n_in), complex
+    dCm : ndarray, shape (6, n_out, n), complex
+    dD : ndarray, shape (6, n_out, n_in), float
+        Derivatives of the modal data per coefficient (per unit of the coefficient).
+    exact_only : bool
+        The first order is not trusted for this variant (near-degenerate modes).
+    """
+
+    base: DiscreteModalModel
+    theta0: np.ndarray
+    dlam: np.ndarray
+    dBm: np.ndarray
+    dCm: np.ndarray
+    dD: np.ndarray
+    exact_only: bool = False
+
+    def at(self, theta: np.ndarray, meta: dict | None = None) -> DiscreteModalModel:
+        """The first-order model at impeller coefficients ``theta`` (the base itself at ``theta0``).
+
+        Raises
+        ------
+        ValueError
+            If :attr:`exact_only`, or if a first-order eigenvalue leaves the unit circle.
+        """
+        d = np.asarray(theta, dtype=float) - self.theta0
+        if not d.any():
+            return self.base
+        if self.exact_only:
+            raise ValueError("OperatingSensitivity.at: the first order is not trusted for this variant "
+                             "(exact_only); build the model exactly")
+        b = self.base
+        lam = b.lam + np.tensordot(d, self.dlam, axes=1)
+        real = b.lam.imag == 0
+        lam = np.where(real, lam.real + 0j, lam)  # a real mode stays real (its derivative is real)
+        if np.any(np.abs(lam) >= 1.0):
+            raise ValueError(f"OperatingSensitivity.at: first-order eigenvalue |z| = {np.abs(lam).max():.6f} "
+                             ">= 1 at theta = {theta!r}; build the model exactly")
+        meta = dict(b.meta, **(meta or {}))
+        return DiscreteModalModel(lam=lam, Bm=b.Bm + np.tensordot(d, self.dBm, axes=1),
+                                  Cm=b.Cm + np.tensordot(d, self.dCm, axes=1),
+                                  D=np.asarray(b.D) + np.tensordot(d, self.dD, axes=1),
+                                  Vm=b.Vm, Wm=b.Wm, dt=b.dt, inputs=b.inputs, outputs=b.outputs, meta=meta)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The derivative arrays (for an ``.npz`` file; the base model is stored apart)."""
+        return dict(theta0=self.theta0, dlam=self.dlam, dBm=self.dBm, dCm=self.dCm, dD=self.dD,
+                    exact_only=np.array(self.exact_only))
+
+    @classmethod
+    def from_arrays(cls, base: DiscreteModalModel, z: dict) -> OperatingSensitivity:
+        """Inverse of :meth:`arrays`; checks the shapes against ``base``."""
+        n, (n_out, n_in) = base.lam.size, np.shape(base.D)
+        want = dict(theta0=(_N_THETA,), dlam=(_N_THETA, n), dBm=(_N_THETA, n, n_in), dCm=(_N_THETA, n_out, n),
+                    dD=(_N_THETA, n_out, n_in))
+        for k, shape in want.items():
+            if np.shape(z[k]) != shape:
+                raise ValueError(f"sensitivity array {k!r} has shape {np.shape(z[k])}, expected {shape}")
+        return cls(base, np.asarray(z["theta0"], float), np.asarray(z["dlam"]), np.asarray(z["dBm"]),
+                   np.asarray(z["dCm"]), np.asarray(z["dD"], float), bool(z["exact_only"]))
+
+
+def _match(lam_full: np.ndarray, lam_keep: np.ndarray) -> np.ndarray:
+    """Index in ``lam_full`` of every kept eigenvalue (the same matrix, so they coincide to rounding)."""
+    idx = np.array([int(np.argmin(np.abs(lam_full - z))) for z in lam_keep], dtype=np.int64)
+    err = np.abs(lam_full[idx] - lam_keep)
+    if np.any(err > 1e-7 * np.maximum(np.abs(1 - lam_keep), 1e-6)) or len(set(idx.tolist())) != idx.size:
+        raise ValueError("linearize: the reduced model's modes are not modes of the full loop "
+                         f"(largest mismatch {err.max():.3e}); was it built from these parameters?")
+    return idx
+
+
+def _dropped(lam: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    """Full-loop modes the reduced model residualises (neither kept nor a kept pair's partner)."""
+    partners = [int(np.argmin(np.abs(lam - np.conj(lam[j])))) for j in keep if lam[j].imag != 0]
+    return np.setdiff1d(np.arange(lam.size), np.concatenate([keep, np.array(partners, np.int64)]))
+
+
+def linearize(params: RigParams, op0: OperatingPoint, base: DiscreteModalModel, basis: np.ndarray,
+              h_scale: np.ndarray | None = None) -> OperatingSensitivity:
+    """Derivatives of ``base`` (the reduced model of ``params`` at ``op0``) in the impeller coefficients.
+
+    Parameters
+    ----------
+    params : RigParams
+        The variant's parameters (a unit with its fault applied).
+    op0 : OperatingPoint
+        Base operating point; ``base`` is the exact model there.
+    base : DiscreteModalModel
+        The exact reduced model (from :func:`~amb_env.model.build.build_model`).
+    basis : ndarray
+        The Ritz basis the model was projected on (the unit's reference basis).
+    h_scale : ndarray, shape (6,), optional
+        Scale of each coefficient for the difference step (default: ``|theta0|``; pass the
+        unfaulted unit's values so that a dry-run variant with no seal still gets a step).
+    """
+    theta0 = impeller_coefficients(params, op0)
+    scale = np.abs(theta0) if h_scale is None else np.abs(np.asarray(h_scale, float))
+    if np.any(scale <= 0):
+        scale = np.where(scale > 0, scale, np.max(scale) if np.max(scale) > 0 else 1.0)
+    loop0 = closed_loop_direct(params, op0, basis=basis, check=False, theta=theta0)
+    A, B, C, D = (np.asarray(m, dtype=float) for m in (loop0.A, loop0.B, loop0.C, loop0.D))
+    lam, V = np.linalg.eig(A)
+    W = np.linalg.inv(V)
+    Bt, Ct = W @ B, C @ V
+    keep = _match(lam, base.lam)
+    drop = _dropped(lam, keep)
+    fold = np.where(base.lam.imag != 0, 2.0, 1.0)
+    gap = lam[None, :] - lam[:, None]  # gap[i, k] = lam_k - lam_i
+    np.fill_diagonal(gap, 1.0)
+    n, n_out, n_in = base.lam.size, C.shape[0], B.shape[1]
+    out = dict(dlam=np.zeros((_N_THETA, n), complex), dBm=np.zeros((_N_THETA, n, n_in), complex),
+               dCm=np.zeros((_N_THETA, n_out, n), complex), dD=np.zeros((_N_THETA, n_out, n_in)))
+    coupling = 0.0
+    for j in range(_N_THETA):
+        h = REL_STEP * scale[j]
+        th = theta0.copy()
+        th[j] += h
+        lp = closed_loop_direct(params, op0, basis=basis, check=False, theta=th)
+        dA, dB, dC, dDm = ((np.asarray(m, float) - m0) / h for m, m0 in zip((lp.A, lp.B, lp.C, lp.D), (A, B, C, D),
+                                                                             strict=True))
+        P = W @ dA @ V
+        E = P / gap
+        np.fill_diagonal(E, 0.0)
+        coupling = max(coupling, float(max(np.abs(E[keep]).max(), np.abs(E[:, keep]).max()) * 0.5 * scale[j]))
+        dlam = np.diag(P)
+        dBt = W @ dB - E @ Bt
+        dCt = dC @ V + Ct @ E
+        out["dlam"][j] = np.where(base.lam.imag == 0, dlam[keep].real, dlam[keep])
+        out["dBm"][j] = dBt[keep]
+        out["dCm"][j] = dCt[:, keep] * fold
+        r = 1.0 / (1.0 - lam[drop])
+        out["dD"][j] = dDm + np.real((dCt[:, drop] * r) @ Bt[drop] + (Ct[:, drop] * r) @ dBt[drop]
+                                     + (Ct[:, drop] * (dlam[drop] * r * r)) @ Bt[drop])
+    return OperatingSensitivity(base, theta0, exact_only=coupling > MAX_COUPLING, **out)
+
+
+def _load_sensitivity(path, base: DiscreteModalModel) -> OperatingSensitivity | None:
+    try:
+        with np.load(path) as z:
+            return OperatingSensitivity.from_arrays(base, {k: z[k] for k in z.files})
+    except (OSError, ValueError, KeyError):
+        path.unlink(missing_ok=True)
+        return None
+
+
+def variant_sensitivity(unit_params: RigParams, state: str, severity: float, speed_rpm: float,
+                        use_disk_cache: bool = True) -> OperatingSensitivity:
+    """The first-order operating-point model of one variant of a unit at one speed.
+
+    The base point is the rig's nominal flow at the reference water temperature, where
+    :meth:`OperatingSensitivity.at` returns exactly
+    ``build_model(unit_params, state, severity, speed_rpm=speed_rpm)``. Cached in memory
+    (:func:`functools.lru_cache` of 2048 variants) and on disk (``opsens_*.npz`` beside the
+    models, keyed like them).
+    """
+    return _variant_sensitivity(unit_params, state, float(severity), float(speed_rpm), bool(use_disk_cache))
+
+
+@lru_cache(maxsize=2048)
+def _variant_sensitivity(unit_params: RigParams, state: str, severity: float, speed_rpm: float,
+                         use_disk: bool) -> OperatingSensitivity:
+    from amb_env.model.build import build_model, operating_point
+    from amb_env.model.faults import apply_fault
+
+    op0 = operating_point(unit_params, speed_rpm, None)
+    base = build_model(unit_params, state, severity, speed_rpm=speed_rpm, use_disk_cache=use_disk)
+    params = apply_fault(unit_params, state, severity) if state != "reference" else unit_params
+    from amb_env.constants import CACHE_VERSIONS
+
+    # the model schema is part of the key: a model-building change invalidates these too
+    path = cache_dir() / f"opsens_{cache_key('opsens', params, op0, base.lam.size, CACHE_VERSIONS['model'])}.npz"
+    if use_disk and path.exists():
+        got = _load_sensitivity(path, base)
+        if got is not None:
+            return got
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(1, user_api="blas"):  # small matrices: see amb_env.model.build._build_direct
+        sens = linearize(params, op0, base, ritz_basis(unit_params),
+                         h_scale=impeller_coefficients(unit_params, op0))
+    if use_disk:
+        try:
+            atomic_write(path, lambda fh: np.savez(fh, **sens.arrays()))
+        except OSError:
+            pass  # a read-only cache only costs speed
+    return sens
