@@ -304,6 +304,8 @@ CASES = [
     Case("kw-flow-range-off-grid", _make(flow_range_rel=(0.91, 0.99)), ValueError, "contains no level of the grid"),
     Case("kw-temperature-range-str", _make(temperature_range_c="20"), ValueError, "temperature_range_c = '20'"),
     Case("kw-ideal-str", _make(ideal="yes"), ValueError, "ideal = 'yes': must be True or False"),
+    Case("kw-operating-model", _make(operating_model="linear"), ValueError,
+         "operating_model = 'linear': allowed values are ('first_order', 'exact')"),
     # reset options, key by key
     Case("opt-unknown-key", _reset({"faul": "wear"}), ValueError, "unknown key 'faul' (did you mean 'fault'?)"),
     Case("opt-not-a-dict", _reset([("fault", "wear")]), ValueError, "reset options = [('fault', 'wear')]"),

@@ -166,21 +166,20 @@ def variant_model(plant: RigParams, key: VariantKey, op: OperatingPoint, first_o
     first-order operating-point model at ``op``'s speed
     (:func:`~amb_env.model.op_sensitivity.variant_sensitivity`: one exact build and its
     derivatives per unit, variant and speed, then microseconds per flow and temperature;
-    exact at the nominal flow and reference temperature); otherwise, or where the first
-    order is not trusted, it is built exactly (:func:`~amb_env.model.build.build_model`,
+    exact at the nominal flow and reference temperature); otherwise, or where a
+    first-order pole would leave the unit circle, it is built exactly (:func:`~amb_env.model.build.build_model`,
     60-90 ms).
     """
     state, sev = key
     sev = sev if state != "reference" else 1.0
     if first_order:
         sens = variant_sensitivity(plant, state, sev, op.speed_rpm)
-        if not sens.exact_only:
-            theta = impeller_coefficients(_faulted(plant, state, sev), op)
-            meta = dict(flow_m3h=op.flow_m3h, temperature_c=op.temperature_c, operating_model="first_order")
-            try:
-                return sens.at(theta, meta)
-            except ValueError:
-                pass  # a first-order pole on the unit circle: build it exactly
+        theta = impeller_coefficients(_faulted(plant, state, sev), op)
+        meta = dict(flow_m3h=op.flow_m3h, temperature_c=op.temperature_c, operating_model="first_order")
+        try:
+            return sens.at(theta, meta)
+        except ValueError:
+            pass  # a first-order pole on the unit circle: build it exactly
     return build_model(plant, state, sev, speed_rpm=op.speed_rpm, flow_m3h=op.flow_m3h,
                        temperature_c=op.temperature_c)
 

@@ -36,10 +36,12 @@ an exact build by far less than the operating point changes it (numbers in
 ``docs/tolerances.md``, test in ``tests/test_op_sensitivity.py``). The physical-state maps
 ``Vm``, ``Wm`` (used only when a run switches variants mid-episode) stay the base model's.
 
-**Near-degenerate modes.** ``E_ik`` grows when two eigenvalues nearly coincide; when the
-coupling over a stated coefficient change (:data:`MAX_COUPLING`) is not small, the first
-order is not trusted and :attr:`OperatingSensitivity.exact_only` is set: callers build
-exact models for that variant instead.
+**Near-degenerate modes.** ``E_ik`` grows when two eigenvalues nearly coincide (the x/y
+pairs of a bending mode); :attr:`OperatingSensitivity.coupling` reports the largest one.
+It is a diagnostic, not a gate: within such a pair the eigenvectors mix, but the pair's
+joint input-output contribution stays smooth, and the error over the operating box is
+what the tests bound. A first-order eigenvalue on or outside the unit circle makes
+:meth:`OperatingSensitivity.at` refuse, and callers build that model exactly.
 """
 
 from __future__ import annotations
@@ -55,13 +57,10 @@ from amb_env.model.modal import DiscreteModalModel
 from amb_env.model.plant import IMPELLER_COEFFICIENTS, impeller_coefficients, ritz_basis
 from amb_env.model.rigs import OperatingPoint, RigParams
 
-__all__ = ["MAX_COUPLING", "OperatingSensitivity", "REL_STEP", "linearize", "variant_sensitivity"]
+__all__ = ["OperatingSensitivity", "REL_STEP", "linearize", "variant_sensitivity"]
 
 #: Forward-difference step of each impeller coefficient, relative to its base value.
 REL_STEP = 1e-4
-#: Largest first-order eigenvector coupling ``|E_ik| |dtheta|`` accepted for a coefficient
-#: change of half its base value (a near-degenerate pair); above it the variant is built exactly.
-MAX_COUPLING = 0.5
 _N_THETA = len(IMPELLER_COEFFICIENTS)
 
 
@@ -80,8 +79,9 @@ class OperatingSensitivity:
     dCm : ndarray, shape (6, n_out, n), complex
     dD : ndarray, shape (6, n_out, n_in), float
         Derivatives of the modal data per coefficient (per unit of the coefficient).
-    exact_only : bool
-        The first order is not trusted for this variant (near-degenerate modes).
+    coupling : float
+        Largest first-order eigenvector coupling ``|E_ik|`` over a change of half of each
+        coefficient's base value [-] (a diagnostic, see the module docstring).
     """
 
     base: DiscreteModalModel
@@ -90,7 +90,7 @@ class OperatingSensitivity:
     dBm: np.ndarray
     dCm: np.ndarray
     dD: np.ndarray
-    exact_only: bool = False
+    coupling: float = 0.0
 
     def at(self, theta: np.ndarray, meta: dict | None = None) -> DiscreteModalModel:
         """The first-order model at impeller coefficients ``theta`` (the base itself at ``theta0``).
@@ -98,14 +98,11 @@ class OperatingSensitivity:
         Raises
         ------
         ValueError
-            If :attr:`exact_only`, or if a first-order eigenvalue leaves the unit circle.
+            If a first-order eigenvalue lies on or outside the unit circle.
         """
         d = np.asarray(theta, dtype=float) - self.theta0
         if not d.any():
             return self.base
-        if self.exact_only:
-            raise ValueError("OperatingSensitivity.at: the first order is not trusted for this variant "
-                             "(exact_only); build the model exactly")
         b = self.base
         lam = b.lam + np.tensordot(d, self.dlam, axes=1)
         real = b.lam.imag == 0
@@ -122,7 +119,7 @@ class OperatingSensitivity:
     def arrays(self) -> dict[str, np.ndarray]:
         """The derivative arrays (for an ``.npz`` file; the base model is stored apart)."""
         return dict(theta0=self.theta0, dlam=self.dlam, dBm=self.dBm, dCm=self.dCm, dD=self.dD,
-                    exact_only=np.array(self.exact_only))
+                    coupling=np.array(self.coupling))
 
     @classmethod
     def from_arrays(cls, base: DiscreteModalModel, z: dict) -> OperatingSensitivity:
@@ -134,7 +131,7 @@ class OperatingSensitivity:
             if np.shape(z[k]) != shape:
                 raise ValueError(f"sensitivity array {k!r} has shape {np.shape(z[k])}, expected {shape}")
         return cls(base, np.asarray(z["theta0"], float), np.asarray(z["dlam"]), np.asarray(z["dBm"]),
-                   np.asarray(z["dCm"]), np.asarray(z["dD"], float), bool(z["exact_only"]))
+                   np.asarray(z["dCm"]), np.asarray(z["dD"], float), float(z["coupling"]))
 
 
 def _match(lam_full: np.ndarray, lam_keep: np.ndarray) -> np.ndarray:
@@ -209,7 +206,7 @@ def linearize(params: RigParams, op0: OperatingPoint, base: DiscreteModalModel, 
         r = 1.0 / (1.0 - lam[drop])
         out["dD"][j] = dDm + np.real((dCt[:, drop] * r) @ Bt[drop] + (Ct[:, drop] * r) @ dBt[drop]
                                      + (Ct[:, drop] * (dlam[drop] * r * r)) @ Bt[drop])
-    return OperatingSensitivity(base, theta0, exact_only=coupling > MAX_COUPLING, **out)
+    return OperatingSensitivity(base, theta0, coupling=coupling, **out)
 
 
 def _load_sensitivity(path, base: DiscreteModalModel) -> OperatingSensitivity | None:

@@ -1,0 +1,117 @@
+"""First-order operating-point models (amb_env.model.op_sensitivity) against exact builds.
+
+The reference for every comparison is the *unreduced* discrete loop at the operating point
+(:func:`closed_loop_direct`), so the figures measure the first-order error plus the
+reduction error of the base model (about 1e-4 of the peak on test -> displacement).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from amb_env.envs.world import variant_model
+from amb_env.model.closed_loop import closed_loop_direct
+from amb_env.model.faults import apply_fault
+from amb_env.model.fleet import unit
+from amb_env.model.op_sensitivity import OperatingSensitivity, variant_sensitivity
+from amb_env.model.plant import impeller_coefficients, ritz_basis
+from amb_env.model.rigs import OperatingPoint
+
+F_HZ = np.geomspace(20.0, 1000.0, 50)
+SPEED = 3000.0
+
+
+def _full_frf(params, op, basis) -> np.ndarray:
+    """Test -> displacement response of the unreduced loop at ``op``, shape (f, 4, 4)."""
+    lp = closed_loop_direct(params, op, basis=basis, check=False)
+    A, B, C, D = (np.asarray(m) for m in (lp.A, lp.B, lp.C, lp.D))
+    n = A.shape[0]
+    return np.array([(C @ np.linalg.solve(np.exp(2j * np.pi * f * lp.dt) * np.eye(n) - A, B) + D)[:4, :4]
+                     for f in F_HZ])
+
+
+def _case(rig: str, uid: int, state: str, sev: float):
+    u = unit(rig, uid, 1.0)
+    params = apply_fault(u.params, state, sev) if state != "reference" else u.params
+    sens = variant_sensitivity(u.params, state, sev, SPEED, use_disk_cache=False)
+    return u.params, params, sens
+
+
+def test_base_point_returns_the_exact_model_itself():
+    base, params, sens = _case("A", 3, "wear", 0.6)
+    op0 = OperatingPoint(SPEED, base.nominal.flow_m3h)
+    assert sens.at(impeller_coefficients(params, op0)) is sens.base
+
+
+def test_derivative_is_the_derivative():
+    """A 2 % seal-stiffness step: the first-order change must match the exact change to
+    second order (a wrong sign or a missing eigenvector term leaves an O(1) ratio)."""
+    base, params, sens = _case("A", 3, "reference", 1.0)
+    op0 = OperatingPoint(SPEED, base.nominal.flow_m3h)
+    basis = ritz_basis(base)
+    th = sens.theta0.copy()
+    th[0] *= 1.02
+    lp = closed_loop_direct(params, op0, basis=basis, check=False, theta=th)
+    A, B, C, D = (np.asarray(m) for m in (lp.A, lp.B, lp.C, lp.D))
+    n = A.shape[0]
+    exact = np.array([(C @ np.linalg.solve(np.exp(2j * np.pi * f * lp.dt) * np.eye(n) - A, B) + D)[:4, :4]
+                      for f in F_HZ])
+    F0 = _full_frf(params, op0, basis)
+    lin = sens.at(th).frequency_response(F_HZ)[:, :4, :4]
+    H0 = sens.base.frequency_response(F_HZ)[:, :4, :4]
+    change = np.abs(exact - F0).max()
+    assert change > 1e-4 * np.abs(F0).max()  # the step does something
+    # the first-order change equals the exact one up to the base's reduction error
+    err = np.abs((lin - H0) - (exact - F0)).max()
+    assert err < 0.05 * change
+
+
+# worst corners of the fleet world's box (0.5-1.3 x nominal flow, 10-60 degC), measured
+# with this test's comparison: rig A <= 1.2e-3 of the peak, rig B <= 1.4e-2 (its lightly
+# coupled low modes move with the seal stiffness more than first order follows); the bound
+# is that with a margin, and the first order must remove most of the operating point's effect
+CORNERS = ((0.5, 60.0), (1.3, 10.0), (0.5, 10.0), (1.3, 60.0))
+
+
+@pytest.mark.parametrize("rig,uid,state,sev,bound,share", [
+    ("A", 3, "wear", 0.6, 2e-3, 0.1),
+    ("A", 2, "loose_nut", 1.0, 2e-3, 0.1),
+    ("B", 4, "reference", 1.0, 2e-2, 0.5),
+])
+def test_first_order_error_over_the_operating_box(rig, uid, state, sev, bound, share):
+    base, params, sens = _case(rig, uid, state, sev)
+    basis = ritz_basis(base)
+    qn = base.nominal.flow_m3h
+    F0 = _full_frf(params, OperatingPoint(SPEED, qn), basis)
+    for q, t in CORNERS:
+        op = OperatingPoint(SPEED, q * qn, t)
+        F = _full_frf(params, op, basis)
+        peak = np.abs(F).max()
+        lin = sens.at(impeller_coefficients(params, op)).frequency_response(F_HZ)[:, :4, :4]
+        err, effect = np.abs(lin - F).max() / peak, np.abs(F - F0).max() / peak
+        assert err <= bound, (q, t, err)
+        assert err <= share * effect, (q, t, err, effect)
+
+
+def test_sensitivity_arrays_round_trip_and_shape_check():
+    _, _, sens = _case("A", 5, "dry_run", 0.4)
+    back = OperatingSensitivity.from_arrays(sens.base, sens.arrays())
+    th = sens.theta0 * 1.05
+    a, b = sens.at(th), back.at(th)
+    for name in ("lam", "Bm", "Cm", "D"):
+        assert np.array_equal(getattr(a, name), getattr(b, name))
+    bad = dict(sens.arrays(), dBm=sens.dBm[:, :-1])
+    with pytest.raises(ValueError, match="sensitivity array 'dBm' has shape"):
+        OperatingSensitivity.from_arrays(sens.base, bad)
+
+
+def test_variant_model_first_order_and_exact_paths():
+    base = unit("A", 6, 1.0).params
+    op = OperatingPoint(2500.0, 0.7 * base.nominal.flow_m3h, 50.0)
+    lin = variant_model(base, ("wear", 0.5), op, first_order=True)
+    ex = variant_model(base, ("wear", 0.5), op, first_order=False)
+    assert lin.meta["operating_model"] == "first_order" and "operating_model" not in ex.meta
+    H_lin, H_ex = lin.frequency_response(F_HZ)[:, :4, :4], ex.frequency_response(F_HZ)[:, :4, :4]
+    # both within their errors of the same loop: first order (<= 2e-3 on rig A) + reduction (5e-3 tolerance)
+    assert np.abs(H_lin - H_ex).max() <= 6e-3 * np.abs(H_ex).max()
