@@ -19,6 +19,9 @@ from agents.evaluation import accuracy_at_severity, evaluate_agent, predict_epis
 from agents.sweep import run_episodes
 
 AGENT_SUFFIX = ".agent"
+#: Evaluation kwargs of ``world="fleet"``: ``AMBPump-v1``'s world (as ``amb_env.FLEET_KWARGS``).
+FLEET_WORLD: dict[str, Any] = {"unit": "random", "flow_range_rel": (0.5, 1.3), "temperature_range_c": (10.0, 60.0)}
+WORLDS = ("ideal", "fleet")
 
 
 def env_kwargs_for(rig: str, episode_blocks: int | None = None,
@@ -104,8 +107,15 @@ def run_benchmark(rig: str = "A", episodes: int = 40, seed: int = 0, train_episo
                   executor: str = "local", workers: int = 2, address: str | None = None,
                   episode_blocks: int | None = None, progress: bool = True,
                   env_overrides: dict[str, Any] | None = None,
-                  supervised_train_episodes: int | None = None, trust_pickle: bool = False) -> dict[str, Any]:
+                  supervised_train_episodes: int | None = None, trust_pickle: bool = False,
+                  world: str = "ideal") -> dict[str, Any]:
     """Run the benchmark; returns ``{"detectors": {name: metrics}, ...}`` (see the script).
+
+    ``world``: where the evaluation episodes run. ``"ideal"``: the plant is the nominal
+    model the detectors are built and trained on (``AMBPump-v0``'s world); ``"fleet"``:
+    ``AMBPump-v1``'s world (:data:`FLEET_WORLD`: a random unit of the training split, flow
+    and temperature per episode), while the detectors stay built and trained on the
+    nominal model, so the result is what a nominal-model diagnosis does on real units.
 
     ``supervised_train_episodes``: see :func:`fitted_baselines`. The saved ``agents`` are
     loaded (and space-checked) first, so a refused file stops the run before any roll-out;
@@ -125,7 +135,8 @@ def run_benchmark(rig: str = "A", episodes: int = 40, seed: int = 0, train_episo
     for a in loaded:
         if a.name not in dets:  # e.g. the fitted baselines saved in an earlier out dir
             dets[a.name] = a
-    batch = records(env_kw, episodes, seed, False, sweep)
+    eval_kw = {**env_kw, **(FLEET_WORLD if world == "fleet" else {})}
+    batch = records(eval_kw, episodes, seed, False, sweep)
     results = score(dets, batch, space)
     if out_dir is not None:
         for name in BASELINES:
@@ -133,7 +144,8 @@ def run_benchmark(rig: str = "A", episodes: int = 40, seed: int = 0, train_episo
     return {
         "rig": rig, "episodes": int(episodes), "seed": int(seed), "train_episodes": int(train_episodes),
         "supervised_train_episodes": n_sup, "episode_blocks": int(env_kw["episode_blocks"]),
-        "env_kwargs": {k: v for k, v in env_kw.items()},
+        "env_kwargs": {k: v for k, v in env_kw.items()}, "world": world,
+        "eval_env_kwargs": {k: v for k, v in eval_kw.items()},
         "executor": executor, "workers": int(workers), "wall_time_s": time.perf_counter() - t0,
         "detectors": results,
     }

@@ -49,6 +49,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                     help="output directory (default results/benchmark_rig<R>)")
     ap.add_argument("--env-kwargs", type=cli.json_object, default=None,
                     help='extra gym.make kwargs as JSON, e.g. \'{"speed_range_rpm": [2500, 2500]}\'')
+    ap.add_argument("--world", default="ideal", choices=("ideal", "fleet"),
+                    help="evaluation world: 'ideal' (plant = the nominal model) or 'fleet' (AMBPump-v1's world: "
+                         "a random unit, flow and temperature per episode); the detectors are always built and "
+                         "trained on the nominal model")
     ap.add_argument("--json", action="store_true", help="print only the JSON object on stdout")
     ap.add_argument("--no-progress", action="store_true")
     ap.add_argument("--trust-pickle", action="store_true",
@@ -64,6 +68,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     if a.out is None:
         a.out = cli.as_option("--out", cli.writable_dir, f"results/benchmark_rig{a.rig}")
     cli.check_env_overrides(a.rig, a.episode_blocks, a.env_kwargs)
+    cli.check(a.world == "ideal" or not (a.env_kwargs or {}).get("ideal"), "--world", a.world,
+              "the --env-kwargs set ideal=true, which would turn the fleet world back into the ideal one",
+              "drop ideal from --env-kwargs, or use --world ideal")
     return a
 
 
@@ -85,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
                             agents=a.agents, out_dir=out, executor=a.executor, workers=a.workers,
                             address=a.address, episode_blocks=a.episode_blocks, progress=not a.no_progress,
                             env_overrides=a.env_kwargs, supervised_train_episodes=a.supervised_train_episodes,
-                            trust_pickle=a.trust_pickle)
+                            trust_pickle=a.trust_pickle, world=a.world)
     except (AgentFileError, IncompatibleSpaceError) as e:
         print(f"--agents: {e}", file=sys.stderr)
         return 2

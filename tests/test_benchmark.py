@@ -76,3 +76,16 @@ def test_killed_sweep_resumes_to_identical_results(tmp_path, group_gone):
     for f in ("results.json", "results.csv", "breakdown.csv", "confusion.png", "accuracy_vs_severity.png",
               "delay_hist.png"):
         assert (out / f).stat().st_size > 0
+
+
+def test_fleet_world_evaluates_on_units_with_detectors_trained_on_the_nominal_model(tmp_path):
+    import amb_env
+    from agents.benchmark import FLEET_WORLD
+
+    assert FLEET_WORLD == amb_env.FLEET_KWARGS  # the benchmark's fleet world is AMBPump-v1's
+    ovr = {**OVR, "fleet_size": 2, "severity_range": [1.0, 1.0]}
+    res = run_benchmark(**dict(ARGS, env_overrides=ovr, episodes=3), out_dir=tmp_path,
+                        workers=0, progress=False, world="fleet")
+    assert res["world"] == "fleet" and res["eval_env_kwargs"]["unit"] == "random"
+    assert "unit" not in res["env_kwargs"]  # training (and the bank) stay on the nominal model
+    assert set(res["detectors"]) >= {"ci_transfer_factor", "supervised"}

@@ -99,6 +99,8 @@ CASES = [
     (BENCH, ["--agents", "{d}/missing.agent"], "no such file or directory"),
     (BENCH, ["--address", "tcp://127.0.0.1:1"], "needs --executor dask"),
     (BENCH, ["--out", "{file}"], "not a directory"),
+    (BENCH, ["--world", "real"], "--world: 'real': invalid choice"),
+    (BENCH, ["--world", "fleet", "--env-kwargs", '{"ideal": true}'], "would turn the fleet world back"),
     # the rest of scripts/
     ("reproduce_paper", ["--rig", "C"], "invalid choice"),
     ("reproduce_paper", ["--plots", "{file}"], "not a directory"),
