@@ -19,11 +19,16 @@ Prints one JSON object (``--json``) or a short table:
   make the spread);
 * ``operating_spread_db``: the same spread as the fleet's, for unit 0 over flow
   0.5..1.3 Q_n and water temperature 10..60 degC;
+* ``first_order_error``: the fleet world's first-order operating-point models
+  (:mod:`amb_env.model.op_sensitivity`) against the unreduced loop at the corners of the
+  operating box, units 1-3, every state at s = 1: largest and median error and largest
+  operating-point effect, each relative to the peak test -> displacement response;
 * ``new_unit_first_episode_s``: wall time to draw an uncached unit and build what its
-  first episode needs (reference + one fault at one severity, one operating point) with
-  an empty temporary ``AMB_ENV_CACHE`` (``..._cpu_s``: its CPU time, which a loaded
-  machine does not inflate); ``..._interconnect_s`` the same with the interconnect
-  assembly and no cached controller (the build before the direct path), in the same run.
+  first episode needs in the fleet world (reference + one fault at one severity: the
+  exact models and their first-order derivatives) with an empty temporary
+  ``AMB_ENV_CACHE`` (``..._cpu_s``: its CPU time, which a loaded machine does not
+  inflate); ``..._exact_s`` the exact models alone (direct assembly), ``..._interconnect_s``
+  the same with the interconnect assembly and no cached controller, in the same run.
 
 ``--plots DIR`` writes ``fleet_band_rig{A,B}.png``: the fleet's 5..95 % band of the
 reference response per axis, the nominal response and each fault (severity 1) on top.
@@ -65,6 +70,7 @@ from tqdm import tqdm  # noqa: E402
 from amb_env.channels import AXES, FAULT_STATES  # noqa: E402
 from amb_env.model.build import build_model  # noqa: E402
 from amb_env.model.fleet import unit  # noqa: E402
+from amb_env.model.op_sensitivity import first_order_error, variant_sensitivity  # noqa: E402
 from amb_env.model.rigs import rig  # noqa: E402
 from amb_env.model.tolerances import tolerance_table  # noqa: E402
 
@@ -117,6 +123,15 @@ def operating_responses(name: str) -> np.ndarray:
     return np.array([response_db(name, flow_m3h=q * q_n, temperature_c=t) for q, t in bar])
 
 
+def first_order_errors(name: str) -> dict[str, float]:
+    """Largest first-order operating-point error and effect (:func:`first_order_error`) over
+    units 1-3 x (reference, each fault at s = 1) x the operating box's corners, nominal speed."""
+    rows = [c for uid in (1, 2, 3) for st in FAULT_STATES
+            for c in first_order_error(unit(name, uid).params, st, 1.0, rig(name).nominal.speed_rpm, F_HZ)]
+    return {"max_error": max(c["error"] for c in rows), "median_error": float(np.median([c["error"] for c in rows])),
+            "max_effect": max(c["effect"] for c in rows), "cases": len(rows)}
+
+
 def one_sigma_value(t) -> float:
     """A row's value one standard deviation above nominal (discrete: the other value)."""
     if t.distribution == "normal":
@@ -145,7 +160,10 @@ def _clear_memory_caches(controller: bool) -> None:
     from amb_env.model import build, plant
     from amb_env.model import controller as ctrl
 
+    from amb_env.model import op_sensitivity
+
     build._build_cached.cache_clear()
+    op_sensitivity._variant_sensitivity.cache_clear()
     plant.ritz_basis.cache_clear()
     plant._first_bending_hz.cache_clear()
     if controller:
@@ -165,7 +183,10 @@ def first_episode_s(name: str, unit_id: int, method: str) -> tuple[float, float]
             t0, c0 = time.perf_counter(), time.process_time()
             params = unit(name, unit_id).params
             for state, sev in FIRST_EPISODE:
-                build_model(params, state, sev, method=method)
+                if method == "first_order":  # the fleet world's path: exact model + its derivatives
+                    variant_sensitivity(params, state, sev, params.nominal.speed_rpm)
+                else:
+                    build_model(params, state, sev, method=method)
             return time.perf_counter() - t0, time.process_time() - c0
         finally:
             if old is None:
@@ -203,7 +224,8 @@ def plots(name: str, fleet: np.ndarray, nominal: np.ndarray, curves: dict, outdi
 def report(name: str, n_units: int, scale: float, plot_dir: Path | None) -> dict:
     """The report's JSON object (see the module docstring)."""
     build_model(name)  # warm: imports and the nominal model, as in an environment
-    timing = {m: first_episode_s(name, TIMING_UNIT_BASE + k, m) for k, m in enumerate(("interconnect", "direct"))}
+    timing = {m: first_episode_s(name, TIMING_UNIT_BASE + k, m)
+              for k, m in enumerate(("interconnect", "direct", "first_order"))}
     fleet = fleet_responses(name, n_units, scale)
     spread = spread_db(fleet)
     ratios, curves = fault_ratios(name, spread)
@@ -219,9 +241,12 @@ def report(name: str, n_units: int, scale: float, plot_dir: Path | None) -> dict
         "fault_to_fleet_ratio": ratios,
         "tolerance_sensitivity_db": tolerance_sensitivity(name),
         "operating_spread_db": spread_db(operating_responses(name)),
+        "first_order_error": first_order_errors(name),
         "operating_grid": {"flow_rel": list(FLOWS_REL), "temperature_c": list(TEMPERATURES_C)},
-        "new_unit_first_episode_s": timing["direct"][0],
-        "new_unit_first_episode_cpu_s": timing["direct"][1],
+        "new_unit_first_episode_s": timing["first_order"][0],
+        "new_unit_first_episode_cpu_s": timing["first_order"][1],
+        "new_unit_first_episode_exact_s": timing["direct"][0],
+        "new_unit_first_episode_exact_cpu_s": timing["direct"][1],
         "new_unit_first_episode_interconnect_s": timing["interconnect"][0],
         "new_unit_first_episode_interconnect_cpu_s": timing["interconnect"][1],
         "first_episode_models": [list(k) for k in FIRST_EPISODE],
@@ -243,8 +268,12 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  operating spread (flow x temperature)       {r['operating_spread_db']:.2f} dB")
     for st, by_sev in r["fault_to_fleet_ratio"].items():
         print(f"  fault/fleet {st:10s} " + "  ".join(f"s={s}: {v:.2f}" for s, v in by_sev.items()))
+    fo = r["first_order_error"]
+    print(f"  first-order operating-point error: max {fo['max_error']:.1e}, median {fo['median_error']:.1e} "
+          f"(largest operating-point effect {fo['max_effect']:.1e}; relative to the peak)")
     print(f"  new unit, first episode: {r['new_unit_first_episode_s']:.2f} s wall, "
-          f"{r['new_unit_first_episode_cpu_s']:.2f} s CPU (interconnect path "
+          f"{r['new_unit_first_episode_cpu_s']:.2f} s CPU (exact models only "
+          f"{r['new_unit_first_episode_exact_s']:.2f} s; interconnect path "
           f"{r['new_unit_first_episode_interconnect_s']:.2f} s, "
           f"{r['new_unit_first_episode_interconnect_cpu_s']:.2f} s)")
     return 0

@@ -14,7 +14,7 @@ from amb_env.envs.world import variant_model
 from amb_env.model.closed_loop import closed_loop_direct
 from amb_env.model.faults import apply_fault
 from amb_env.model.fleet import unit
-from amb_env.model.op_sensitivity import OperatingSensitivity, variant_sensitivity
+from amb_env.model.op_sensitivity import OperatingSensitivity, first_order_error, variant_sensitivity
 from amb_env.model.plant import impeller_coefficients, ritz_basis
 from amb_env.model.rigs import OperatingPoint
 
@@ -68,30 +68,18 @@ def test_derivative_is_the_derivative():
 
 
 # worst corners of the fleet world's box (0.5-1.3 x nominal flow, 10-60 degC), measured
-# with this test's comparison: rig A <= 1.2e-3 of the peak, rig B <= 1.4e-2 (its lightly
-# coupled low modes move with the seal stiffness more than first order follows); the bound
-# is that with a margin, and the first order must remove most of the operating point's effect
-CORNERS = ((0.5, 60.0), (1.3, 10.0), (0.5, 10.0), (1.3, 60.0))
-
-
+# with this comparison: rig A <= 1.2e-3 of the peak, rig B <= 1.4e-2 (its low, strongly
+# damped modes move with the seal stiffness more than first order follows); the bound is
+# that with a margin, and the first order must remove most of the operating point's effect
 @pytest.mark.parametrize("rig,uid,state,sev,bound,share", [
     ("A", 3, "wear", 0.6, 2e-3, 0.1),
     ("A", 2, "loose_nut", 1.0, 2e-3, 0.1),
     ("B", 4, "reference", 1.0, 2e-2, 0.5),
 ])
 def test_first_order_error_over_the_operating_box(rig, uid, state, sev, bound, share):
-    base, params, sens = _case(rig, uid, state, sev)
-    basis = ritz_basis(base)
-    qn = base.nominal.flow_m3h
-    F0 = _full_frf(params, OperatingPoint(SPEED, qn), basis)
-    for q, t in CORNERS:
-        op = OperatingPoint(SPEED, q * qn, t)
-        F = _full_frf(params, op, basis)
-        peak = np.abs(F).max()
-        lin = sens.at(impeller_coefficients(params, op)).frequency_response(F_HZ)[:, :4, :4]
-        err, effect = np.abs(lin - F).max() / peak, np.abs(F - F0).max() / peak
-        assert err <= bound, (q, t, err)
-        assert err <= share * effect, (q, t, err, effect)
+    for c in first_order_error(unit(rig, uid, 1.0).params, state, sev, SPEED, F_HZ):
+        assert c["error"] <= bound, c
+        assert c["error"] <= share * c["effect"], c
 
 
 def test_sensitivity_arrays_round_trip_and_shape_check():

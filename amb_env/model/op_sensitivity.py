@@ -57,7 +57,7 @@ from amb_env.model.modal import DiscreteModalModel
 from amb_env.model.plant import IMPELLER_COEFFICIENTS, impeller_coefficients, ritz_basis
 from amb_env.model.rigs import OperatingPoint, RigParams
 
-__all__ = ["OperatingSensitivity", "REL_STEP", "linearize", "variant_sensitivity"]
+__all__ = ["BOX_CORNERS", "OperatingSensitivity", "REL_STEP", "first_order_error", "linearize", "variant_sensitivity"]
 
 #: Forward-difference step of each impeller coefficient, relative to its base value.
 REL_STEP = 1e-4
@@ -259,3 +259,41 @@ def _variant_sensitivity(unit_params: RigParams, state: str, severity: float, sp
         except OSError:
             pass  # a read-only cache only costs speed
     return sens
+
+
+#: Corners of the fleet world's operating box (flow / nominal flow [-], temperature [degC]).
+BOX_CORNERS: tuple[tuple[float, float], ...] = ((0.5, 10.0), (0.5, 60.0), (1.3, 10.0), (1.3, 60.0))
+
+
+def _loop_frf(params: RigParams, op: OperatingPoint, basis: np.ndarray, f_hz: np.ndarray) -> np.ndarray:
+    """Test -> displacement response of the unreduced loop, shape (n_f, 4, 4)."""
+    lp = closed_loop_direct(params, op, basis=basis, check=False)
+    A, B, C, D = (np.asarray(m) for m in (lp.A, lp.B, lp.C, lp.D))
+    eye = np.eye(A.shape[0])
+    return np.array([(C @ np.linalg.solve(np.exp(2j * np.pi * f * lp.dt) * eye - A, B) + D)[:4, :4]
+                     for f in f_hz])
+
+
+def first_order_error(unit_params: RigParams, state: str, severity: float, speed_rpm: float,
+                      f_hz: np.ndarray, corners: tuple[tuple[float, float], ...] = BOX_CORNERS) -> list[dict]:
+    """First-order model against the unreduced loop at each operating point of ``corners``.
+
+    Returns, per corner, ``error`` = max over ``f_hz`` and the test -> displacement block of
+    ``|H_first_order - H_loop|`` and ``effect`` = ``|H_loop(op) - H_loop(op0)|``, both divided
+    by the peak ``|H_loop(op)|`` [-] (``error`` includes the base model's reduction error).
+    """
+    from amb_env.model.faults import apply_fault
+
+    params = apply_fault(unit_params, state, severity) if state != "reference" else unit_params
+    sens = variant_sensitivity(unit_params, state, severity, speed_rpm)
+    basis, qn = ritz_basis(unit_params), unit_params.nominal.flow_m3h
+    ref = _loop_frf(params, OperatingPoint(speed_rpm, qn), basis, f_hz)
+    out = []
+    for q, t in corners:
+        op = OperatingPoint(speed_rpm, q * qn, t)
+        exact = _loop_frf(params, op, basis, f_hz)
+        lin = sens.at(impeller_coefficients(params, op)).frequency_response(f_hz)[:, :4, :4]
+        peak = float(np.abs(exact).max())
+        out.append(dict(flow_rel=q, temperature_c=t, error=float(np.abs(lin - exact).max()) / peak,
+                        effect=float(np.abs(exact - ref).max()) / peak))
+    return out
