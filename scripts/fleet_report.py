@@ -166,6 +166,7 @@ def _clear_memory_caches(controller: bool) -> None:
     op_sensitivity._variant_sensitivity.cache_clear()
     plant.ritz_basis.cache_clear()
     plant._first_bending_hz.cache_clear()
+    plant._rotor_matrices.cache_clear()
     if controller:
         ctrl.controller_block.cache_clear()
         ctrl.delay_block.cache_clear()

@@ -90,10 +90,10 @@ def connect(blocks: Sequence[ct.StateSpace], wiring: Mapping[str, Sequence[str]]
     solved once, ``y = (I - D F)^-1 (C x + D G w)`` (an algebraic loop raises
     ``numpy.linalg.LinAlgError``).
     """
-    A = scipy.linalg.block_diag(*[b.A for b in blocks])
-    B = scipy.linalg.block_diag(*[b.B for b in blocks])
-    C = scipy.linalg.block_diag(*[b.C for b in blocks])
-    D = scipy.linalg.block_diag(*[b.D for b in blocks])
+    A = _block_diag([b.A for b in blocks])
+    B = _block_diag([b.B for b in blocks])
+    C = _block_diag([b.C for b in blocks])
+    D = _block_diag([b.D for b in blocks])
     y_idx = {name: k for k, name in enumerate(n for b in blocks for n in b.output_labels)}
     w_idx = {name: k for k, name in enumerate(inputs)}
     F, G = _routing([n for b in blocks for n in b.input_labels], wiring, y_idx, w_idx)
@@ -101,6 +101,18 @@ def connect(blocks: Sequence[ct.StateSpace], wiring: Mapping[str, Sequence[str]]
     L = np.linalg.solve(np.eye(len(y_idx)) - D @ F, np.hstack([C, D @ G]))
     Ly_x, Ly_w = L[:, : A.shape[0]], L[:, A.shape[0]:]
     return (A + B @ F @ Ly_x, B @ (F @ Ly_w + G), H @ Ly_x, H @ Ly_w + J)
+
+
+def _block_diag(mats: Sequence[np.ndarray]) -> np.ndarray:
+    """Block-diagonal matrix of ``mats`` (2-D, empty dimensions allowed), like
+    :func:`scipy.linalg.block_diag` but several times faster for a few small blocks."""
+    mats = [np.atleast_2d(np.asarray(m, dtype=float)) for m in mats]
+    out = np.zeros((sum(m.shape[0] for m in mats), sum(m.shape[1] for m in mats)))
+    r = c = 0
+    for m in mats:
+        out[r:r + m.shape[0], c:c + m.shape[1]] = m
+        r, c = r + m.shape[0], c + m.shape[1]
+    return out
 
 
 def _routing(names: Sequence[str], sources: Mapping[str, Sequence[str]], y_idx: Mapping[str, int],

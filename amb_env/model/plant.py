@@ -40,7 +40,7 @@ def mechanical_matrices(p: RigParams, op: OperatingPoint,
         ``M, D, K`` (n, n); ``B_bearing`` (n, 4) per N of axis force; ``B_imp`` (n, 2);
         ``C_sensor`` (4, n) sensor-plane displacement relative to the housing.
     """
-    rm = assemble(p.elements, p.disks)
+    rm = _rotor_matrices(p.elements, p.disks)
     n_r = rm.n_dof
     has_h = p.housing.enabled
     n = n_r + (1 if has_h else 0)
@@ -86,6 +86,16 @@ def mechanical_matrices(p: RigParams, op: OperatingPoint,
     imp = p.node("impeller")
     B_imp[4 * imp, 0] = B_imp[4 * imp + 1, 1] = 1.0
     return dict(M=M, D=D, K=K, B_bearing=B, B_imp=B_imp, C_sensor=C)
+
+
+@lru_cache(maxsize=64)
+def _rotor_matrices(elements: tuple, disks: tuple):
+    """The free-free rotor FE (:func:`assemble`), cached: the fault variants, speeds and operating
+    points of a unit share it (read-only arrays; callers copy them into their matrices)."""
+    rm = assemble(elements, disks)
+    for a in (rm.M, rm.K, rm.G):
+        a.flags.writeable = False
+    return rm
 
 
 @lru_cache(maxsize=256)
