@@ -238,7 +238,7 @@ def test_variant_cache_is_bounded_and_keeps_busy_variants(monkeypatch):
     from amb_env.envs import world as world_mod
     from amb_env.model.rigs import OperatingPoint
 
-    monkeypatch.setattr(world_mod, "build_model", lambda *a, **k: object())
+    monkeypatch.setattr(world_mod, "variant_model", lambda *a, **k: object())
     store: list = []
 
     def add(models, slots):

@@ -26,7 +26,6 @@ import os
 from collections import OrderedDict
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, replace
-from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -154,9 +153,24 @@ class Fleet:
                        noise_rms_m=plant.params.sensor.noise_rms * noise_scale)
 
 
-@lru_cache(maxsize=4096)
-def _faulted(plant: RigParams, state: str, severity: float) -> RigParams:
-    return apply_fault(plant, state, severity) if state != "reference" else plant
+_THETA: dict[tuple, np.ndarray] = {}  # (id(unit params), state, severity, op) -> impeller coefficients
+_ALIVE: dict[int, RigParams] = {}  # the units behind _THETA's ids, so that no id is reused while cached
+
+
+def _theta(plant: RigParams, state: str, severity: float, op: OperatingPoint) -> np.ndarray:
+    """Impeller coefficients of the faulted unit at ``op``, memoised on the unit's identity
+    (hashing a RigParams costs more than the coefficients; the fleet keeps its units alive,
+    and the memo holds a reference so an id is never reused while it is cached)."""
+    key = (id(plant), state, severity, op.speed_rpm, op.flow_m3h, op.temperature_c)
+    got = _THETA.get(key)
+    if got is None:
+        if len(_THETA) > 100_000:
+            _THETA.clear()
+            _ALIVE.clear()
+        params = apply_fault(plant, state, severity) if state != "reference" else plant
+        got = _THETA[key] = impeller_coefficients(params, op)
+        _ALIVE[id(plant)] = plant
+    return got
 
 
 def variant_model(plant: RigParams, key: VariantKey, op: OperatingPoint, first_order: bool = True) -> DiscreteModalModel:
@@ -174,7 +188,7 @@ def variant_model(plant: RigParams, key: VariantKey, op: OperatingPoint, first_o
     sev = sev if state != "reference" else 1.0
     if first_order:
         sens = variant_sensitivity(plant, state, sev, op.speed_rpm)
-        theta = impeller_coefficients(_faulted(plant, state, sev), op)
+        theta = _theta(plant, state, sev, op)
         meta = dict(flow_m3h=op.flow_m3h, temperature_c=op.temperature_c, operating_model="first_order")
         try:
             return sens.at(theta, meta)
@@ -207,36 +221,48 @@ class VariantCache:
         self.builds = 0  # variants built (or loaded from the disk cache) so far
         self.hits = 0  # variants found in memory
 
+    @staticmethod
+    def _key(world: World, key: VariantKey) -> tuple:
+        # flat tuple of primitives: hashing the nested frozen dataclasses costs more than a model
+        op = world.op
+        return (*world.unit_key, op.speed_rpm, op.flow_m3h, op.temperature_c, *key)
+
     def register(self, world: World, key: VariantKey, index: int) -> None:
         """Record an existing variant (e.g. the simulator's first one)."""
-        self._slots[world, key] = int(index)
+        self._slots[self._key(world, key)] = int(index)
 
     def indices(self, world: World, plant: RigParams, keys: Iterable[VariantKey], busy: set[int]) -> list[int]:
         """Indices of ``keys`` at ``world``, building the missing ones; ``busy``: indices a
         running episode still needs (never replaced)."""
-        wanted = list(keys)
-        keys = list(dict.fromkeys(wanted))  # each once (a ramp's schedule repeats the reference)
-        missing = [k for k in keys if (world, k) not in self._slots]
-        self.hits += len(keys) - len(missing)
-        for k in keys:
-            if (world, k) in self._slots:
-                self._slots.move_to_end((world, k))
+        wanted = [self._key(world, k) for k in keys]
+        by_key = dict(zip(wanted, keys, strict=True))  # each once (a ramp's schedule repeats the reference)
+        slots = self._slots
+        missing = [wk for wk in by_key if wk not in slots]
+        self.hits += len(by_key) - len(missing)
+        for wk in by_key:
+            if wk in slots:
+                slots.move_to_end(wk)
         if missing:
-            op = world.op
-            models = [variant_model(plant, k, op, self.first_order) for k in missing]
+            models = [variant_model(plant, by_key[wk], world.op, self.first_order) for wk in missing]
             self.builds += len(models)
-            keep = busy | {self._slots[world, k] for k in keys if (world, k) in self._slots}
-            victims = [(wk, g) for wk, g in self._slots.items() if g not in keep]  # oldest first
-            n_reuse = max(0, min(len(models), len(self._slots) + len(models) - self.capacity, len(victims)))
-            reuse = [g for _, g in victims[:n_reuse]]
-            for wk, _ in victims[:n_reuse]:
-                del self._slots[wk]
+            keep = busy | {slots[wk] for wk in by_key if wk in slots}
+            n_reuse = max(0, min(len(models), len(slots) + len(models) - self.capacity))
+            victims: list[tuple] = []
+            for wk, g in slots.items():  # oldest first; stop at the first n_reuse free ones
+                if len(victims) >= n_reuse:
+                    break
+                if g not in keep:
+                    victims.append((wk, g))
+            reuse = [g for _, g in victims]
+            for wk, _ in victims:
+                del slots[wk]
+            n_reuse = len(reuse)
             got = list(self._add(models[:n_reuse], reuse)) if reuse else []
             if n_reuse < len(models):
                 got += list(self._add(models[n_reuse:], None))
-            for k, g in zip(missing, got, strict=True):
-                self._slots[world, k] = int(g)
-        return [self._slots[world, k] for k in wanted]
+            for wk, g in zip(missing, got, strict=True):
+                slots[wk] = int(g)
+        return [slots[wk] for wk in wanted]
 
 
 def fleet_variant_keys(cfg: EnvConfig) -> list[VariantKey]:

@@ -104,17 +104,20 @@ class OperatingSensitivity:
         if not d.any():
             return self.base
         b = self.base
-        lam = b.lam + np.tensordot(d, self.dlam, axes=1)
+        lam = b.lam + d @ self.dlam
         real = b.lam.imag == 0
         lam = np.where(real, lam.real + 0j, lam)  # a real mode stays real (its derivative is real)
         if np.any(np.abs(lam) >= 1.0):
             raise ValueError(f"OperatingSensitivity.at: first-order eigenvalue |z| = {np.abs(lam).max():.6f} "
                              ">= 1 at theta = {theta!r}; build the model exactly")
         meta = dict(b.meta, **(meta or {}))
-        return DiscreteModalModel(lam=lam, Bm=b.Bm + np.tensordot(d, self.dBm, axes=1),
-                                  Cm=b.Cm + np.tensordot(d, self.dCm, axes=1),
-                                  D=np.asarray(b.D) + np.tensordot(d, self.dD, axes=1),
-                                  Vm=b.Vm, Wm=b.Wm, dt=b.dt, inputs=b.inputs, outputs=b.outputs, meta=meta)
+
+        def step(x: np.ndarray, dx: np.ndarray) -> np.ndarray:
+            return x + (d @ dx.reshape(dx.shape[0], -1)).reshape(x.shape)
+
+        return DiscreteModalModel(lam=lam, Bm=step(b.Bm, self.dBm), Cm=step(b.Cm, self.dCm),
+                                  D=step(np.asarray(b.D, float), self.dD), Vm=b.Vm, Wm=b.Wm, dt=b.dt,
+                                  inputs=b.inputs, outputs=b.outputs, meta=meta)
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The derivative arrays (for an ``.npz`` file; the base model is stored apart)."""

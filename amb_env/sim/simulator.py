@@ -40,8 +40,8 @@ class PendingSwitch(NamedTuple):
 def _check_variants(models: Sequence[DiscreteModalModel], same_phys: bool = True) -> None:
     """Raise ``ValueError`` unless all variants share signal layout, n_phys (``same_phys``) and ``dt``."""
     sigs = {(m.inputs, m.outputs, m.Bm.shape[1], m.Cm.shape[0], m.Vm.shape[0] if same_phys else 0) for m in models}
-    dts = np.array([m.dt for m in models], dtype=float)
-    if len(sigs) != 1 or not np.allclose(dts, dts[0], rtol=1e-12, atol=0.0):
+    dt0 = float(models[0].dt) if models else 0.0
+    if len(sigs) != 1 or any(abs(float(m.dt) - dt0) > 1e-12 * abs(dt0) for m in models):
         raise ValueError("need >= 1 model; variants must share inputs, outputs, n_phys, dt")
 
 
