@@ -157,10 +157,8 @@ def tolerance_sensitivity(name: str) -> dict[str, float]:
 
 
 def _clear_memory_caches(controller: bool) -> None:
-    from amb_env.model import build, plant
+    from amb_env.model import build, op_sensitivity, plant
     from amb_env.model import controller as ctrl
-
-    from amb_env.model import op_sensitivity
 
     build._build_cached.cache_clear()
     op_sensitivity._variant_sensitivity.cache_clear()

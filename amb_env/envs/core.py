@@ -34,7 +34,7 @@ from amb_env.envs.world import Fleet, VariantCache, World, fleet_variant_keys
 from amb_env.model.build import build_model
 from amb_env.model.modal import DiscreteModalModel
 from amb_env.model.rigs import OperatingPoint, RigParams
-from amb_env.model.variants import REFERENCE, build_variants, grid_keys
+from amb_env.model.variants import REFERENCE, build_variants
 from amb_env.sim.disturbance_batch import DisturbanceBatch
 from amb_env.sim.disturbances import DisturbanceConfig, DisturbanceGenerator
 from amb_env.sim.periodic import PeriodicInput, PeriodicResponse, restrict_inputs

@@ -46,7 +46,7 @@ what the tests bound. A first-order eigenvalue on or outside the unit circle mak
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 
 import numpy as np
@@ -57,10 +57,16 @@ from amb_env.model.modal import DiscreteModalModel
 from amb_env.model.plant import IMPELLER_COEFFICIENTS, impeller_coefficients, ritz_basis
 from amb_env.model.rigs import OperatingPoint, RigParams
 
-__all__ = ["BOX_CORNERS", "OperatingSensitivity", "REL_STEP", "first_order_error", "linearize", "variant_sensitivity"]
+__all__ = ["ACCEPT_ABS", "ACCEPT_REL", "BOX_CORNERS", "OperatingSensitivity", "REL_STEP", "corner_errors",
+           "first_order_error", "linearize", "variant_sensitivity"]
 
 #: Forward-difference step of each impeller coefficient, relative to its base value.
 REL_STEP = 1e-4
+#: A variant's first order is accepted when, at every corner of the operating box, its error
+#: is at most ACCEPT_ABS of the peak response or ACCEPT_REL x the operating point's effect.
+ACCEPT_ABS, ACCEPT_REL = 2e-3, 0.3
+#: Frequencies of that check [Hz].
+CHECK_F_HZ = np.geomspace(20.0, 1000.0, 40)
 _N_THETA = len(IMPELLER_COEFFICIENTS)
 
 
@@ -82,6 +88,12 @@ class OperatingSensitivity:
     coupling : float
         Largest first-order eigenvector coupling ``|E_ik|`` over a change of half of each
         coefficient's base value [-] (a diagnostic, see the module docstring).
+    check_error : float
+        Largest error of the first order at the corners of the operating box
+        (:data:`BOX_CORNERS`), relative to the peak response (:func:`corner_errors`).
+    exact_only : bool
+        The check failed (error above :data:`ACCEPT_ABS` and above :data:`ACCEPT_REL` x the
+        operating point's own effect): callers build this variant's models exactly.
     """
 
     base: DiscreteModalModel
@@ -91,6 +103,8 @@ class OperatingSensitivity:
     dCm: np.ndarray
     dD: np.ndarray
     coupling: float = 0.0
+    check_error: float = 0.0
+    exact_only: bool = False
 
     def at(self, theta: np.ndarray, meta: dict | None = None) -> DiscreteModalModel:
         """The first-order model at impeller coefficients ``theta`` (the base itself at ``theta0``).
@@ -122,7 +136,8 @@ class OperatingSensitivity:
     def arrays(self) -> dict[str, np.ndarray]:
         """The derivative arrays (for an ``.npz`` file; the base model is stored apart)."""
         return dict(theta0=self.theta0, dlam=self.dlam, dBm=self.dBm, dCm=self.dCm, dD=self.dD,
-                    coupling=np.array(self.coupling))
+                    coupling=np.array(self.coupling), check_error=np.array(self.check_error),
+                    exact_only=np.array(self.exact_only))
 
     @classmethod
     def from_arrays(cls, base: DiscreteModalModel, z: dict) -> OperatingSensitivity:
@@ -134,7 +149,8 @@ class OperatingSensitivity:
             if np.shape(z[k]) != shape:
                 raise ValueError(f"sensitivity array {k!r} has shape {np.shape(z[k])}, expected {shape}")
         return cls(base, np.asarray(z["theta0"], float), np.asarray(z["dlam"]), np.asarray(z["dBm"]),
-                   np.asarray(z["dCm"]), np.asarray(z["dD"], float), float(z["coupling"]))
+                   np.asarray(z["dCm"]), np.asarray(z["dD"], float), float(z["coupling"]),
+                   float(z["check_error"]), bool(z["exact_only"]))
 
 
 def _match(lam_full: np.ndarray, lam_keep: np.ndarray) -> np.ndarray:
@@ -188,7 +204,7 @@ def linearize(params: RigParams, op0: OperatingPoint, base: DiscreteModalModel, 
     n, n_out, n_in = base.lam.size, C.shape[0], B.shape[1]
     out = dict(dlam=np.zeros((_N_THETA, n), complex), dBm=np.zeros((_N_THETA, n, n_in), complex),
                dCm=np.zeros((_N_THETA, n_out, n), complex), dD=np.zeros((_N_THETA, n_out, n_in)))
-    coupling = 0.0
+    Ps, dBs, dCs, dDs = [], [], [], []
     for j in range(_N_THETA):
         h = REL_STEP * scale[j]
         th = theta0.copy()
@@ -196,19 +212,25 @@ def linearize(params: RigParams, op0: OperatingPoint, base: DiscreteModalModel, 
         lp = closed_loop_direct(params, op0, basis=basis, check=False, theta=th)
         dA, dB, dC, dDm = ((np.asarray(m, float) - m0) / h for m, m0 in zip((lp.A, lp.B, lp.C, lp.D), (A, B, C, D),
                                                                              strict=True))
-        P = W @ dA @ V
+        Ps.append(W @ dA @ V)
+        dBs.append(dB)
+        dCs.append(dC)
+        dDs.append(dDm)
+    coupling = 0.0
+    for j in range(_N_THETA):
+        P = Ps[j]
         E = P / gap
         np.fill_diagonal(E, 0.0)
         coupling = max(coupling, float(max(np.abs(E[keep]).max(), np.abs(E[:, keep]).max()) * 0.5 * scale[j]))
         dlam = np.diag(P)
-        dBt = W @ dB - E @ Bt
-        dCt = dC @ V + Ct @ E
+        dBt = W @ dBs[j] - E @ Bt
+        dCt = dCs[j] @ V + Ct @ E
         out["dlam"][j] = np.where(base.lam.imag == 0, dlam[keep].real, dlam[keep])
         out["dBm"][j] = dBt[keep]
         out["dCm"][j] = dCt[:, keep] * fold
         r = 1.0 / (1.0 - lam[drop])
-        out["dD"][j] = dDm + np.real((dCt[:, drop] * r) @ Bt[drop] + (Ct[:, drop] * r) @ dBt[drop]
-                                     + (Ct[:, drop] * (dlam[drop] * r * r)) @ Bt[drop])
+        out["dD"][j] = dDs[j] + np.real((dCt[:, drop] * r) @ Bt[drop] + (Ct[:, drop] * r) @ dBt[drop]
+                                        + (Ct[:, drop] * (dlam[drop] * r * r)) @ Bt[drop])
     return OperatingSensitivity(base, theta0, coupling=coupling, **out)
 
 
@@ -256,6 +278,9 @@ def _variant_sensitivity(unit_params: RigParams, state: str, severity: float, sp
     with threadpool_limits(1, user_api="blas"):  # small matrices: see amb_env.model.build._build_direct
         sens = linearize(params, op0, base, ritz_basis(unit_params),
                          h_scale=impeller_coefficients(unit_params, op0))
+        rows = corner_errors(sens, params, ritz_basis(unit_params), CHECK_F_HZ)
+        ok = all(r["error"] <= max(ACCEPT_ABS, ACCEPT_REL * r["effect"]) for r in rows)
+        sens = replace(sens, check_error=max((r["error"] for r in rows), default=0.0), exact_only=not ok)
     if use_disk:
         try:
             atomic_write(path, lambda fh: np.savez(fh, **sens.arrays()))
@@ -277,26 +302,39 @@ def _loop_frf(params: RigParams, op: OperatingPoint, basis: np.ndarray, f_hz: np
                      for f in f_hz])
 
 
-def first_order_error(unit_params: RigParams, state: str, severity: float, speed_rpm: float,
-                      f_hz: np.ndarray, corners: tuple[tuple[float, float], ...] = BOX_CORNERS) -> list[dict]:
-    """First-order model against the unreduced loop at each operating point of ``corners``.
+def corner_errors(sens: OperatingSensitivity, params: RigParams, basis: np.ndarray, f_hz: np.ndarray,
+                  corners: tuple[tuple[float, float], ...] = BOX_CORNERS) -> list[dict]:
+    """First-order model ``sens`` of ``params`` against the unreduced loop at each of ``corners``.
 
     Returns, per corner, ``error`` = max over ``f_hz`` and the test -> displacement block of
     ``|H_first_order - H_loop|`` and ``effect`` = ``|H_loop(op) - H_loop(op0)|``, both divided
     by the peak ``|H_loop(op)|`` [-] (``error`` includes the base model's reduction error).
     """
+    speed, qn = float(sens.base.meta.get("speed_rpm", params.nominal.speed_rpm)), params.nominal.flow_m3h
+    ref = _loop_frf(params, OperatingPoint(speed, qn), basis, f_hz)
+    out = []
+    for q, t in corners:
+        op = OperatingPoint(speed, q * qn, t)
+        theta = impeller_coefficients(params, op)
+        if not np.any(theta != sens.theta0):
+            out.append(dict(flow_rel=q, temperature_c=t, error=0.0, effect=0.0))
+            continue
+        exact = _loop_frf(params, op, basis, f_hz)
+        try:
+            lin = sens.at(theta).frequency_response(f_hz)[:, :4, :4]
+            err = float(np.abs(lin - exact).max())
+        except ValueError:  # a first-order pole on the unit circle
+            err = float("inf")
+        peak = float(np.abs(exact).max())
+        out.append(dict(flow_rel=q, temperature_c=t, error=err / peak, effect=float(np.abs(exact - ref).max()) / peak))
+    return out
+
+
+def first_order_error(unit_params: RigParams, state: str, severity: float, speed_rpm: float,
+                      f_hz: np.ndarray, corners: tuple[tuple[float, float], ...] = BOX_CORNERS) -> list[dict]:
+    """:func:`corner_errors` of the variant's first-order model (:func:`variant_sensitivity`)."""
     from amb_env.model.faults import apply_fault
 
     params = apply_fault(unit_params, state, severity) if state != "reference" else unit_params
     sens = variant_sensitivity(unit_params, state, severity, speed_rpm)
-    basis, qn = ritz_basis(unit_params), unit_params.nominal.flow_m3h
-    ref = _loop_frf(params, OperatingPoint(speed_rpm, qn), basis, f_hz)
-    out = []
-    for q, t in corners:
-        op = OperatingPoint(speed_rpm, q * qn, t)
-        exact = _loop_frf(params, op, basis, f_hz)
-        lin = sens.at(impeller_coefficients(params, op)).frequency_response(f_hz)[:, :4, :4]
-        peak = float(np.abs(exact).max())
-        out.append(dict(flow_rel=q, temperature_c=t, error=float(np.abs(lin - exact).max()) / peak,
-                        effect=float(np.abs(exact - ref).max()) / peak))
-    return out
+    return corner_errors(sens, params, ritz_basis(unit_params), f_hz, corners)
