@@ -14,7 +14,13 @@ from amb_env.envs.world import variant_model
 from amb_env.model.closed_loop import closed_loop_direct
 from amb_env.model.faults import apply_fault
 from amb_env.model.fleet import unit
-from amb_env.model.op_sensitivity import OperatingSensitivity, first_order_error, variant_sensitivity
+from amb_env.model.op_sensitivity import (
+    ACCEPT_ABS,
+    ACCEPT_REL,
+    OperatingSensitivity,
+    first_order_error,
+    variant_sensitivity,
+)
 from amb_env.model.plant import impeller_coefficients, ritz_basis
 from amb_env.model.rigs import OperatingPoint
 
@@ -67,19 +73,28 @@ def test_derivative_is_the_derivative():
     assert err < 0.05 * change
 
 
-# worst corners of the fleet world's box (0.5-1.3 x nominal flow, 10-60 degC), measured
-# with this comparison: rig A <= 1.2e-3 of the peak, rig B <= 1.4e-2 (its low, strongly
-# damped modes move with the seal stiffness more than first order follows); the bound is
-# that with a margin, and the first order must remove most of the operating point's effect
-@pytest.mark.parametrize("rig,uid,state,sev,bound,share", [
-    ("A", 3, "wear", 0.6, 2e-3, 0.1),
-    ("A", 2, "loose_nut", 1.0, 2e-3, 0.1),
-    ("B", 4, "reference", 1.0, 2e-2, 0.5),
+# The check at the corners of the operating box (0.5-1.3 x nominal flow, 10-60 degC):
+# measured on this machine, rig A passes 46 of 48 (unit, state, speed) variants with an error
+# <= 1.7e-3 of the peak; unit 3 at 2500 rpm has a nearly critically damped pair (|z| = 0.9975,
+# imaginary part 3e-7) whose eigenvectors the first order cannot follow: 0.099, flagged.
+@pytest.mark.parametrize("rig,uid,state,sev,speed,flagged", [
+    ("A", 3, "wear", 0.6, 3000.0, False),
+    ("A", 2, "loose_nut", 1.0, 3000.0, False),
+    ("A", 3, "reference", 1.0, 2500.0, True),
 ])
-def test_first_order_error_over_the_operating_box(rig, uid, state, sev, bound, share):
-    for c in first_order_error(unit(rig, uid, 1.0).params, state, sev, SPEED, F_HZ):
-        assert c["error"] <= bound, c
-        assert c["error"] <= share * c["effect"], c
+def test_first_order_check_over_the_operating_box(rig, uid, state, sev, speed, flagged):
+    base = unit(rig, uid, 1.0).params
+    sens = variant_sensitivity(base, state, sev, speed, use_disk_cache=False)
+    assert sens.exact_only is flagged
+    rows = first_order_error(base, state, sev, speed, F_HZ)
+    if not flagged:  # on a finer grid than the check's, the accepted first order holds its bound
+        for c in rows:
+            assert c["error"] <= max(ACCEPT_ABS, ACCEPT_REL * c["effect"]) * 1.2, c
+            assert c["error"] <= 0.1 * c["effect"], c  # and removes most of the operating point's effect
+    else:
+        assert max(c["error"] for c in rows) > ACCEPT_ABS
+        op = OperatingPoint(speed, 0.5 * base.nominal.flow_m3h, 60.0)
+        assert "operating_model" not in variant_model(base, (state, sev), op).meta  # built exactly
 
 
 def test_sensitivity_arrays_round_trip_and_shape_check():
@@ -89,6 +104,7 @@ def test_sensitivity_arrays_round_trip_and_shape_check():
     a, b = sens.at(th), back.at(th)
     for name in ("lam", "Bm", "Cm", "D"):
         assert np.array_equal(getattr(a, name), getattr(b, name))
+    assert (back.exact_only, back.check_error) == (sens.exact_only, sens.check_error)
     bad = dict(sens.arrays(), dBm=sens.dBm[:, :-1])
     with pytest.raises(ValueError, match="sensitivity array 'dBm' has shape"):
         OperatingSensitivity.from_arrays(sens.base, bad)
