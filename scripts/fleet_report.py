@@ -19,10 +19,11 @@ Prints one JSON object (``--json``) or a short table:
   make the spread);
 * ``operating_spread_db``: the same spread as the fleet's, for unit 0 over flow
   0.5..1.3 Q_n and water temperature 10..60 degC;
-* ``first_order_error``: the fleet world's first-order operating-point models
+* ``first_order_check``: the fleet world's first-order operating-point models
   (:mod:`amb_env.model.op_sensitivity`) against the unreduced loop at the corners of the
-  operating box, units 1-3, every state at s = 1: largest and median error and largest
-  operating-point effect, each relative to the peak test -> displacement response;
+  operating box, units 1-4 x 4 states x 3 speeds: variants accepted (the rest are built
+  exactly), the largest accepted error and the largest operating-point effect, each
+  relative to the peak test -> displacement response, and the flagged variants;
 * ``new_unit_first_episode_s``: wall time to draw an uncached unit and build what its
   first episode needs in the fleet world (reference + one fault at one severity: the
   exact models and their first-order derivatives) with an empty temporary
@@ -70,7 +71,7 @@ from tqdm import tqdm  # noqa: E402
 from amb_env.channels import AXES, FAULT_STATES  # noqa: E402
 from amb_env.model.build import build_model  # noqa: E402
 from amb_env.model.fleet import unit  # noqa: E402
-from amb_env.model.op_sensitivity import first_order_error, variant_sensitivity  # noqa: E402
+from amb_env.model.op_sensitivity import CHECK_F_HZ, first_order_error, variant_sensitivity  # noqa: E402
 from amb_env.model.rigs import rig  # noqa: E402
 from amb_env.model.tolerances import tolerance_table  # noqa: E402
 
@@ -123,13 +124,29 @@ def operating_responses(name: str) -> np.ndarray:
     return np.array([response_db(name, flow_m3h=q * q_n, temperature_c=t) for q, t in bar])
 
 
-def first_order_errors(name: str) -> dict[str, float]:
-    """Largest first-order operating-point error and effect (:func:`first_order_error`) over
-    units 1-3 x (reference, each fault at s = 1) x the operating box's corners, nominal speed."""
-    rows = [c for uid in (1, 2, 3) for st in FAULT_STATES
-            for c in first_order_error(unit(name, uid).params, st, 1.0, rig(name).nominal.speed_rpm, F_HZ)]
-    return {"max_error": max(c["error"] for c in rows), "median_error": float(np.median([c["error"] for c in rows])),
-            "max_effect": max(c["effect"] for c in rows), "cases": len(rows)}
+#: Variants of the first-order check in the report: units x states (severity) x speeds [rpm].
+CHECK_UNITS, CHECK_SPEEDS_RPM = (1, 2, 3, 4), (2000.0, 2500.0, 3000.0)
+CHECK_STATES = (("reference", 1.0), ("dry_run", 0.5), ("wear", 1.0), ("loose_nut", 1.0))
+
+
+def first_order_check(name: str) -> dict:
+    """The fleet world's first-order check (:mod:`amb_env.model.op_sensitivity`) over
+    :data:`CHECK_UNITS` x :data:`CHECK_STATES` x :data:`CHECK_SPEEDS_RPM`: how many variants
+    pass, the largest error of those that do and of the operating point's effect (each
+    relative to the peak test -> displacement response), and the flagged ones."""
+    acc, eff, flagged = [], [], []
+    for uid in CHECK_UNITS:
+        params = unit(name, uid).params
+        for st, sev in CHECK_STATES:
+            for speed in CHECK_SPEEDS_RPM:
+                rows = first_order_error(params, st, sev, speed, CHECK_F_HZ)
+                eff.append(max(r["effect"] for r in rows))
+                if variant_sensitivity(params, st, sev, speed).exact_only:
+                    flagged.append(f"unit {uid} {st} {speed:.0f} rpm")
+                else:
+                    acc.append(max(r["error"] for r in rows))
+    return {"variants": len(eff), "accepted": len(acc), "max_accepted_error": max(acc, default=0.0),
+            "max_effect": max(eff), "flagged": flagged}
 
 
 def one_sigma_value(t) -> float:
@@ -240,7 +257,7 @@ def report(name: str, n_units: int, scale: float, plot_dir: Path | None) -> dict
         "fault_to_fleet_ratio": ratios,
         "tolerance_sensitivity_db": tolerance_sensitivity(name),
         "operating_spread_db": spread_db(operating_responses(name)),
-        "first_order_error": first_order_errors(name),
+        "first_order_check": first_order_check(name),
         "operating_grid": {"flow_rel": list(FLOWS_REL), "temperature_c": list(TEMPERATURES_C)},
         "new_unit_first_episode_s": timing["first_order"][0],
         "new_unit_first_episode_cpu_s": timing["first_order"][1],
@@ -267,9 +284,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  operating spread (flow x temperature)       {r['operating_spread_db']:.2f} dB")
     for st, by_sev in r["fault_to_fleet_ratio"].items():
         print(f"  fault/fleet {st:10s} " + "  ".join(f"s={s}: {v:.2f}" for s, v in by_sev.items()))
-    fo = r["first_order_error"]
-    print(f"  first-order operating-point error: max {fo['max_error']:.1e}, median {fo['median_error']:.1e} "
-          f"(largest operating-point effect {fo['max_effect']:.1e}; relative to the peak)")
+    fo = r["first_order_check"]
+    print(f"  first-order operating-point models: {fo['accepted']}/{fo['variants']} variants accepted, error "
+          f"<= {fo['max_accepted_error']:.1e} of the peak (operating effect up to {fo['max_effect']:.1e})")
     print(f"  new unit, first episode: {r['new_unit_first_episode_s']:.2f} s wall, "
           f"{r['new_unit_first_episode_cpu_s']:.2f} s CPU (exact models only "
           f"{r['new_unit_first_episode_exact_s']:.2f} s; interconnect path "
