@@ -57,6 +57,8 @@ def test_periodic_response_is_the_periodic_solution(variants, kind) -> None:
     resp = PeriodicResponse.of(m, pin, np.arange(N_OUT))
     y = simulate_dlsim(m, np.vstack([u, u[:1]]), resp.x0)
     assert _rel(resp.y, y[:N]) < 1e-9
+    fast = PeriodicResponse.of(m, pin, np.arange(N_OUT), fast=True)  # the fleet world's inverse-FFT path
+    assert _rel(fast.y, resp.y) < 1e-12 and np.array_equal(fast.Xi, resp.Xi)
     assert _rel(y[N], y[0]) < 1e-9  # periodic: after one period the output repeats
     for k in (0, 1, 137, N - 1):
         nxt = m.lam * resp.state(k) + m.Bm @ u[k]

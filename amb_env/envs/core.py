@@ -232,7 +232,8 @@ class PumpBatch:
         the current one), cached."""
         key = self._test_key if key is None else key
         if (m, key) not in self._periodic:
-            self._periodic[m, key] = PeriodicResponse.of(self.models[m], self._u_periods[key], self.outputs)
+            self._periodic[m, key] = PeriodicResponse.of(self.models[m], self._u_periods[key], self.outputs,
+                                                         fast=self.fleet is not None)
         return self._periodic[m, key]
 
     def _switch_shift(self, old: int, new: int, k: int) -> np.ndarray:

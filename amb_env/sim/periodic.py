@@ -87,12 +87,23 @@ class PeriodicResponse:
     y: np.ndarray
 
     @classmethod
-    def of(cls, model: DiscreteModalModel, u: PeriodicInput, outputs: np.ndarray) -> PeriodicResponse:
-        """Steady state of ``model`` under the periodic input ``u``, outputs ``outputs``."""
+    def of(cls, model: DiscreteModalModel, u: PeriodicInput, outputs: np.ndarray,
+           fast: bool = False) -> PeriodicResponse:
+        """Steady state of ``model`` under the periodic input ``u``, outputs ``outputs``.
+
+        ``fast``: the outputs over the period by one inverse FFT instead of the sum over the
+        bins' phasors (``N log N`` instead of ``N x n_bins`` per output; equal to rounding,
+        ``tests/test_periodic.py``). The ideal world keeps the phasor sum, bit for bit.
+        """
         n = u.u.shape[0]
         Xi = (u.U @ model.Bm.T) / (n * (np.exp(1j * u.theta)[:, None] - model.lam[None, :]))
         C, D = model.Cm[outputs], np.asarray(model.D, dtype=float)[outputs]
-        y = (u.phasors @ (Xi @ C.T)).real + u.u @ D.T
+        if fast:
+            spec = np.zeros((n, len(outputs)), dtype=complex)
+            spec[u.bins] = Xi @ C.T
+            y = np.fft.ifft(spec, axis=0).real * n + u.u @ D.T
+        else:
+            y = (u.phasors @ (Xi @ C.T)).real + u.u @ D.T
         return cls(u.theta, Xi, Xi.sum(axis=0), np.ascontiguousarray(y))
 
     def state(self, k: int) -> np.ndarray:

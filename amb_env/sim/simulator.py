@@ -179,7 +179,7 @@ class BlockSimulator:
         self.models = tuple(all_models)
         if slots is not None:  # transitions from or to an overwritten variant are stale
             replaced = set(idx.tolist())
-            self._maps = {k: v for k, v in self._maps.items() if not replaced.intersection(k)}
+            self._maps = {k: v for k, v in self._maps.items() if replaced.isdisjoint(k)}
         n = max(self.n_modes, *(m.lam.size for m in models))
         if n > self.n_modes:
             self._relayout(n)
