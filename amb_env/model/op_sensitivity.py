@@ -48,6 +48,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 
@@ -231,7 +232,7 @@ def linearize(params: RigParams, op0: OperatingPoint, base: DiscreteModalModel, 
         r = 1.0 / (1.0 - lam[drop])
         out["dD"][j] = dDs[j] + np.real((dCt[:, drop] * r) @ Bt[drop] + (Ct[:, drop] * r) @ dBt[drop]
                                         + (Ct[:, drop] * (dlam[drop] * r * r)) @ Bt[drop])
-    return OperatingSensitivity(base, theta0, coupling=coupling, **out)
+    return OperatingSensitivity(base, theta0, out["dlam"], out["dBm"], out["dCm"], out["dD"], coupling=coupling)
 
 
 def _load_sensitivity(path, base: DiscreteModalModel) -> OperatingSensitivity | None:
@@ -283,7 +284,8 @@ def _variant_sensitivity(unit_params: RigParams, state: str, severity: float, sp
         sens = replace(sens, check_error=max((r["error"] for r in rows), default=0.0), exact_only=not ok)
     if use_disk:
         try:
-            atomic_write(path, lambda fh: np.savez(fh, **sens.arrays()))
+            arrays: dict[str, Any] = sens.arrays()
+            atomic_write(path, lambda fh: np.savez(fh, **arrays))
         except OSError:
             pass  # a read-only cache only costs speed
     return sens
