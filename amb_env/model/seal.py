@@ -1,23 +1,30 @@
 """Annular seal (wear ring) at the impeller: Lomakin forces, short-seal theory (eq. 3).
 
-Black-Jenssen / Childs short-seal solution (Childs, *Turbomachinery Rotordynamics*,
-Wiley 1993, ch. 4), inlet swirl 0.5 and the rotation term of the friction factor
-neglected:
+Childs' short-seal solution on Hirs' turbulent lubrication equations (Childs, "Dynamic
+analysis of turbulent annular seals based on Hirs' lubrication equation", J. Lubr. Tech.
+105 (1983) 429-436; Childs, *Turbomachinery Rotordynamics*, Wiley 1993, ch. 4), inlet
+swirl 0.5 (the swirl terms of the finite-length solution vanish):
 
+* Hirs' friction factor on the combined axial and circumferential bulk velocity,
+  ``lambda = n0 Ra^m0 (1 + 1 / (4 b^2))^((1 + m0) / 2)`` with ``Ra = 2 V C / nu`` and
+  ``b = V / (R w)`` (``b -> inf`` at standstill gives Blasius, ``n0 Ra^m0``);
 * axial flow from ``dP = (1 + xi + 2 sigma) rho V^2 / 2`` with ``sigma = lambda L / C``
-  and the Blasius friction factor ``lambda = n0 Ra^m0``, ``Ra = 2 V C / nu``;
-* transit time ``T = L / V``, ``E = (1 + xi) / (2 (1 + xi + 2 sigma))``;
+  (``lambda`` depends on ``V`` and ``w``: solved by fixed-point iteration);
+* ``beta = 1 / (1 + 4 b^2)``, ``B = 1 + 4 b^2 beta (1 + m0)``, transit time ``T = L / V``,
+  ``E = (1 + xi) / (2 (1 + xi + B sigma))``;
 * ``mu0 = 2 sigma^2 E (1 - m0) / (1 + xi + 2 sigma)``,
-  ``mu1 = 2 sigma^2 / (1 + xi + 2 sigma) (E / sigma + (1/6 + E) / 2)``,
-  ``mu2 = sigma (1/6 + E) / (1 + xi + 2 sigma)``, ``mu3 = pi R dP / lambda_L`` with
-  ``lambda_L = sigma C / L``;
+  ``mu1 = 2 sigma^2 / (1 + xi + 2 sigma) (E / sigma + B (1/6 + E) / 2)``,
+  ``mu2 = sigma (1/6 + E) / (1 + xi + 2 sigma)``, ``mu3 = pi R dP / lambda``;
 * ``K = mu3 (mu0 - mu2 (w T)^2 / 4)``, ``k = mu3 mu1 w T / 2``, ``C = mu3 mu1 T``,
   ``c = mu3 mu2 w T^2``, ``M = mu3 mu2 T^2``.
 
-The direct stiffness ``mu3 mu0`` is the Lomakin effect; for ``m0 = 0`` it equals the
-first-principles result ``pi R L dP (1 + xi) sigma / (C (1 + xi + 2 sigma)^2)``, which
-the tests check independently. The force on the rotor is ``-[K k; -k K] q - [C c; -c C]
-q' - M q''``.
+``n0 = 0.079``, ``m0 = -0.25`` are Blasius' smooth-pipe constants with the hydraulic
+diameter ``2 C`` (Childs fits ``n0 = 0.066`` to Yamada's seal data; the 17 % difference
+is inside the seal's stated +-30 % model uncertainty). The direct stiffness ``mu3 mu0``
+is the Lomakin effect; for ``m0 = 0`` at standstill it equals the first-principles
+result ``pi R L dP (1 + xi) sigma / (C (1 + xi + 2 sigma)^2)``, which the tests check
+independently, as they check all five coefficients against a separate hand calculation.
+The force on the rotor is ``-[K k; -k K] q - [C c; -c C] q' - M q''``.
 """
 
 from __future__ import annotations
@@ -96,16 +103,17 @@ class SealParams:
         dP = self.head_fraction * self.rho * 9.81 * max(head_m, 0.0)
         if dP <= 0 or self.fill == 0:
             return SealCoefficients(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-        V, sigma = self._axial_flow(dP)
+        w = speed_rpm * 2 * math.pi / 60
+        V, sigma = self._axial_flow(dP, w)
         xi, m0 = self.entrance_loss, M0_BLASIUS
         den = 1 + xi + 2 * sigma
-        E = (1 + xi) / (2 * den)
+        B = 1 + (1 + m0) * _axial_share(self.radius * w / V)  # 4 b^2 beta = 4 b^2 / (1 + 4 b^2)
+        E = (1 + xi) / (2 * (1 + xi + B * sigma))
         mu0 = 2 * sigma**2 * E * (1 - m0) / den
-        mu1 = 2 * sigma**2 / den * (E / sigma + (1 / 6 + E) / 2)
+        mu1 = 2 * sigma**2 / den * (E / sigma + B * (1 / 6 + E) / 2)
         mu2 = sigma * (1 / 6 + E) / den
         mu3 = math.pi * self.radius * dP * self.length / (sigma * self.clearance)
         T = self.length / V
-        w = speed_rpm * 2 * math.pi / 60
         f = self.fill
         cc = self.cross_coupling_scale if self.cross_coupling else 0.0
         return SealCoefficients(
@@ -118,15 +126,25 @@ class SealParams:
             axial_velocity=V,
         )
 
-    def _axial_flow(self, dP: float) -> tuple[float, float]:
-        """Solve ``dP = (1 + xi + 2 sigma(V)) rho V^2 / 2`` by fixed-point iteration."""
+    def friction_factor(self, V: float, w: float) -> float:
+        """Hirs' friction factor [-] at axial velocity ``V`` [m/s] and shaft speed ``w`` [rad/s]."""
+        Ra = 2 * V * self.clearance / self.nu
+        x = self.radius * w / V  # 1 / b: circumferential (rotor surface) over axial velocity
+        return N0_BLASIUS * Ra**M0_BLASIUS * (1 + x * x / 4) ** ((1 + M0_BLASIUS) / 2)
+
+    def _axial_flow(self, dP: float, w: float) -> tuple[float, float]:
+        """Solve ``dP = (1 + xi + 2 sigma(V, w)) rho V^2 / 2`` by fixed-point iteration."""
         V = math.sqrt(2 * dP / (self.rho * (1 + self.entrance_loss)))
         sigma = 0.0
-        for _ in range(100):
-            Ra = 2 * V * self.clearance / self.nu
-            sigma = N0_BLASIUS * Ra**M0_BLASIUS * self.length / self.clearance
+        for _ in range(200):
+            sigma = self.friction_factor(V, w) * self.length / self.clearance
             V_new = math.sqrt(2 * dP / (self.rho * (1 + self.entrance_loss + 2 * sigma)))
             if abs(V_new - V) < 1e-12 * V:
                 break
             V = 0.5 * (V + V_new)
         return V, sigma
+
+
+def _axial_share(x: float) -> float:
+    """``4 b^2 / (1 + 4 b^2)`` with ``b = 1 / x`` (``x = R w / V``), finite at standstill."""
+    return 1.0 / (1.0 + x * x / 4)

@@ -46,8 +46,10 @@ __all__ = ["DISTRIBUTIONS", "Tolerance", "UnitDisturbances", "apply_values", "dr
 
 DISTRIBUTIONS = ("normal", "uniform", "lognormal", "discrete")
 Z_CLIP = 3.0  # normal and lognormal draws are clipped at this many standard deviations
-NOMINAL_BALANCE_GRADE = 2.5  # [mm/s], DisturbanceConfig's default (G2.5)
+NOMINAL_BALANCE_GRADE = 6.3  # [mm/s], DisturbanceConfig's default (G6.3, ISO 21940-11 pump impellers)
 BAND_PHASE = (0.0, 2 * math.pi)
+#: sigma of ln(grade): the neighbouring grades G2.5 and G16 at 2 sigma
+BALANCE_GRADE_SIGMA_LN = math.log(6.3 / 2.5) / 2
 
 
 @dataclass(frozen=True)
@@ -200,8 +202,10 @@ def _rows(p: RigParams) -> list[tuple[Any, ...]]:
          "+-30 % (2 sigma, log): joint damping of the bolted housing scatters widely; log keeps it > 0"),
         ("housing.modal_mass", p.housing.modal_mass, "normal", 0.05, "kg",
          "+-10 % (2 sigma): with the housing frequency (installation)"),
-        ("disturbance.balance_grade_mm_s", NOMINAL_BALANCE_GRADE, "uniform", (2.5, 6.3), "mm/s",
-         "residual unbalance between G2.5 and G6.3 (ISO 1940-1 / ISO 21940-11, pump impellers)"),
+        ("disturbance.balance_grade_mm_s", NOMINAL_BALANCE_GRADE, "lognormal", BALANCE_GRADE_SIGMA_LN, "mm/s",
+         "residual unbalance about G6.3 (ISO 1940-1 / ISO 21940-11, pump impellers); 2 sigma band = the "
+         "neighbouring grades G2.5 and G16 (grades step by a factor 2.5; the standard allows the next finer or "
+         "coarser grade by application)"),
         ("disturbance.unbalance_phase_rad", 0.0, "uniform", BAND_PHASE, "rad",
          "angular position of the residual unbalance: random", False),
         ("disturbance.runout_m", p.sensor.runout, "uniform", (2.0e-6, 12.0e-6), "m",

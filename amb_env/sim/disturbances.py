@@ -8,9 +8,9 @@ Every default is an estimate (reasoning in ``docs/physics_parameters.md``, secti
 ==========================  ====================================================  ===============
 component                   model                                                 default
 ==========================  ====================================================  ===============
-unbalance (1x)              ``F = m U_g Omega`` rotating (``x cos, y sin``) at    G2.5: ``U_g =
-                            the impeller, ``m`` = total rotor mass, i.e.          2.5 mm/s``
-                            ``e = U_g / Omega`` (ISO 21940-11 grade)          (~15 N, rig A)
+unbalance (1x)              ``F = m U_g Omega`` rotating (``x cos, y sin``) at    G6.3: ``U_g =
+                            the impeller, ``m`` = total rotor mass, i.e.          6.3 mm/s``
+                            ``e = U_g / Omega`` (ISO 21940-11 grade)          (~38 N, rig A)
 hydraulic (broadband)       white noise through a 4th-order Butterworth low-pass  3 N RMS at the
                             (``hydraulic_band_hz``), scaled ``(n / n_n)^2 (1 +    nominal point
                             2 (Q / Q_n - 1)^2)`` (affinity law; grows away from
@@ -63,8 +63,9 @@ class DisturbanceConfig:
     unbalance, hydraulic, sensor_noise, runout : bool
         Switch each component on or off (off gives exactly zero).
     balance_grade_mm_s : float
-        Balance grade ``U_g = e Omega`` [mm/s] (ISO 1940-1 / ISO 21940-11; their guidance
-        for pumps is G6.3, the default G2.5 is the next finer grade).
+        Balance grade ``U_g = e Omega`` [mm/s]. Default G6.3, the grade ISO 1940-1 /
+        ISO 21940-11 (table of rotor types) give for pump impellers; API 610's finer limit
+        (G2.5 or ``4 W / n``) is for heavy-duty petroleum pumps, which the rigs are not.
     hydraulic_rms_n : float
         RMS of the broadband hydraulic force per direction at the nominal point [N].
     hydraulic_band_hz : float
@@ -84,7 +85,7 @@ class DisturbanceConfig:
     hydraulic: bool = True
     sensor_noise: bool = True
     runout: bool = True
-    balance_grade_mm_s: float = 2.5
+    balance_grade_mm_s: float = 6.3
     hydraulic_rms_n: float = 3.0
     hydraulic_band_hz: float = 500.0
     noise_rms_m: float | None = None
@@ -135,7 +136,7 @@ def rotor_mass(params: RigParams) -> float:
     return hit[1]
 
 
-def unbalance_force(params: RigParams, speed_rpm: float, grade_mm_s: float = 2.5) -> float:
+def unbalance_force(params: RigParams, speed_rpm: float, grade_mm_s: float = 6.3) -> float:
     """Amplitude of the 1x unbalance force ``m e Omega^2 = m U_g Omega`` [N]."""
     omega = 2 * np.pi * speed_rpm / 60.0
     return rotor_mass(params) * grade_mm_s * 1e-3 * omega
