@@ -9,7 +9,10 @@ Usage::
 replacing the previous one). ``--effect NAME[:k=v,...]`` (repeatable) adds hidden effects
 to the truth plant through :func:`amb_env.model.effects.apply_effects`; they are recorded only
 in the truth sidecar (``extra["effects"]``). The record's metadata names neither faults
-nor effects. Progress and a summary go to stderr.
+nor effects; it holds the actuator margins (``coil_current_margin``, ``voltage_margin``,
+``actuator_in_range``, :mod:`amb_env.sim.limits`). A record that leaves the coil-current
+or voltage range is written, marked ``actuator_in_range = false``, with a warning on
+stderr. Progress and a summary go to stderr.
 """
 
 from __future__ import annotations
@@ -159,6 +162,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"wrote {out} ({record.n_samples} samples, {record.n_samples / record.fs:g} s, "
           f"rig {args.rig}, {record.speed_rpm:g} rpm) and truth {truth_out} "
           f"({len(truth.segments)} segments)", file=sys.stderr)
+    meta = record.metadata
+    print(f"actuator margins: coil current {meta['coil_current_margin']:.3f}, voltage {meta['voltage_margin']:.3f}"
+          + ("" if meta["actuator_in_range"] else " -- OUT OF THE LINEAR RANGE (metadata actuator_in_range = "
+             "false): lower --amplitude-a"), file=sys.stderr)
     return 0
 
 

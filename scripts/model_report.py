@@ -1,5 +1,9 @@
 """Model report of a rig: bending modes, reduction error, sensitivity, stability, fault FRFs.
 
+``linear_range`` gives per fault state (s = 1, nominal point, default disturbances,
+seed 0) the largest multisine amplitude [A] that keeps the coils and amplifiers in range
+(:func:`amb_env.sim.linear_range.linear_range`).
+
 Usage::
 
     python scripts/model_report.py --rig A [--json] [--geometry] [--plots DIR]
@@ -51,6 +55,7 @@ from amb_env.model.build import build_model, full_loop  # noqa: E402
 from amb_env.model.reduction import hinf_rel_error  # noqa: E402
 from amb_env.model.rigs import rig  # noqa: E402
 from amb_env.model.rotor import free_free_bending_hz  # noqa: E402
+from amb_env.sim.linear_range import linear_range  # noqa: E402
 
 F_BAND = np.geomspace(1.0, 1000.0, 200)
 F_PLOT = np.geomspace(10.0, 3000.0, 500)
@@ -96,6 +101,9 @@ def report(name: str, geometry: bool) -> dict:
         "states": {st: modes(full_loop(name, st, 1.0)) for st in FAULT_STATES},
         "fault_frf_max_rel_difference_100_1000hz": fault_differences(name, F_PLOT),
         "seal_coefficients": asdict(p.seal.coefficients(p.head_m(p.nominal), p.nominal.speed_rpm)),
+        # per state at s = 1, nominal point, default disturbances (seed 0): the largest multisine amplitude
+        "linear_range": {st: linear_range(p, st, 1.0, "multisine") for st in FAULT_STATES},
+        "actuator": asdict(p.actuator),
     }
     if geometry:
         out["geometry"] = {
@@ -171,6 +179,9 @@ def print_table(r: dict) -> None:
         print(f"  {st:10s} " + "  ".join(f"{m['f_hz']:.0f} Hz/{m['damping']:.3f}" for m in ms))
     for st, d in r["fault_frf_max_rel_difference_100_1000hz"].items():
         print(f"  max |dH|/|H| 100-1000 Hz, {st}: {d:.2f}")
+    for st, lr in r["linear_range"].items():
+        print(f"  linear up to a multisine of {lr['amplitude_a']:.2f} A, {st} (current {lr['current_limited_a']:.2f} A,"
+              f" voltage {lr['voltage_limited_a']:.2f} A)")
 
 
 @main_guard

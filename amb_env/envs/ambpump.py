@@ -121,7 +121,12 @@ class AMBPumpEnv(gym.Env):
     ``fault_severity``, ``onset_s`` (-1 without fault), ``time_since_onset_s`` (-1 before
     the onset),
     ``speed_rpm``, ``episode_fault``, ``time_s``, ``unit_id`` (0 for the nominal model; a
-    unit file's own id), ``flow_m3h``, ``temperature_c``, ``block``.
+    unit file's own id), ``flow_m3h``, ``temperature_c``, ``block``, and the block's
+    actuator margins (:mod:`amb_env.sim.limits`): ``coil_current_margin`` (``1 - max |i| /
+    i_lim``, both coils of each push-pull pair in ``[0, i_max]``), ``voltage_margin``
+    (``1 - max |R i + L di/dt| / u_max``) and ``actuator_in_range`` (both ``>= 0``; an
+    episode that leaves the range also warns once, ``ActuatorLimitWarning``: the signals
+    are then a linear extrapolation).
 
     ## Version History
 
@@ -222,7 +227,7 @@ def start_episodes(batch: PumpBatch, features: FeatureMap, runs: np.ndarray, rng
 
 #: ``info`` keys with a float value, taken as they are from a batch step's truth
 _FLOAT_INFO = ("severity", "fault_severity", "onset_s", "time_since_onset_s", "speed_rpm", "time_s",
-               "flow_m3h", "temperature_c")
+               "flow_m3h", "temperature_c", "coil_current_margin", "voltage_margin")
 
 
 def truth_info(out: dict[str, np.ndarray], r: int, block: int) -> dict[str, Any]:
@@ -234,6 +239,7 @@ def truth_info(out: dict[str, np.ndarray], r: int, block: int) -> dict[str, Any]
         **{k: float(out[k][r]) for k in _FLOAT_INFO},
         "episode_fault": FAULT_STATES[int(out["episode_fault"][r])],
         "unit_id": int(out["unit_id"][r]),
+        "actuator_in_range": bool(out["actuator_in_range"][r]),
         "block": int(block),
     }
 
@@ -249,6 +255,7 @@ def truth_infos(out: dict[str, np.ndarray], blocks: np.ndarray) -> dict[str, np.
         **{k: np.array(out[k], dtype=float) for k in _FLOAT_INFO},
         "episode_fault": names[np.asarray(out["episode_fault"], dtype=np.int64)],
         "unit_id": np.asarray(out["unit_id"], dtype=np.int64).copy(),
+        "actuator_in_range": np.asarray(out["actuator_in_range"], dtype=bool).copy(),
         "block": np.asarray(blocks, dtype=np.int64).copy(),
     }
 

@@ -16,10 +16,16 @@ from the signal's DFT), so there is no start-up transient in the first blocks. B
 (:mod:`amb_env.sim.periodic`) the simulator carries only the deviation from that steady
 state, driven by the six disturbance inputs; the steady-state output of the current
 variant, the same in every block, is added to it.
+
+Every block's control currents are checked against the plant's actuator limits
+(:mod:`amb_env.sim.limits`): the currents are always simulated (the ``raw`` feature only
+decides whether they are returned), their margins go into the truth (and so ``info``),
+and an episode that leaves the range warns once (:class:`~amb_env.sim.limits.ActuatorLimitWarning`).
 """
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -37,6 +43,7 @@ from amb_env.model.rigs import OperatingPoint, RigParams
 from amb_env.model.variants import REFERENCE, build_variants, grid_keys
 from amb_env.sim.disturbance_batch import DisturbanceBatch
 from amb_env.sim.disturbances import DisturbanceConfig, DisturbanceGenerator
+from amb_env.sim.limits import ActuatorLimitWarning, axis_limits, block_margins
 from amb_env.sim.periodic import PeriodicInput, PeriodicResponse, restrict_inputs
 from amb_env.sim.rig_simulator import plant_schedule
 from amb_env.sim.scenario import FaultEvent, Scenario
@@ -89,10 +96,10 @@ class PumpBatch:
             self._build_grid()
         else:
             self.models.append(build_model(params, "reference"))
-        # the currents feed only the raw feature: without it, simulate the displacements only
+        # the currents are returned for the raw feature only, but always simulated: every
+        # block is checked against the actuator limits
         self.with_currents = "raw" in cfg.features
-        self.outputs = (np.arange(self.models[0].Cm.shape[0]) if self.with_currents
-                        else np.arange(IDX_DISP.start, IDX_DISP.stop))
+        self.outputs = np.arange(self.models[0].Cm.shape[0])
         self.sim = BlockSimulator([restrict_inputs(m, DIST_INPUTS) for m in self.models], self.n_runs,
                                   outputs=self.outputs, n_modes=None if self.fleet is None else FLEET_MODE_WIDTH)
         if self.fleet is not None:
@@ -112,6 +119,9 @@ class PumpBatch:
         self.position = np.zeros(self.n_runs, dtype=np.int64)
         self._dist = DisturbanceBatch(self.n_runs)  # row r: the disturbance stream of run r
         self._next_switch = np.full(self.n_runs, NO_SWITCH, dtype=np.int64)  # sample of each run's next switch
+        self._limits = np.broadcast_to(axis_limits(params), (self.n_runs, 5, 4)).copy()  # each run's plant's
+        self._i_last = np.full((self.n_runs, 4), np.nan)  # last control current of each run [A]
+        self._warned = np.zeros(self.n_runs, dtype=bool)  # episode has warned of leaving the range
 
     def _build_grid(self) -> None:
         """The ideal world's variants: every grid variant at every grid speed, nominal flow."""
@@ -217,10 +227,13 @@ class PumpBatch:
             self._events[r] = row
             self._speed[r] = sc.speed_rpm
             self._world[r] = (unit_id, op.flow_m3h, op.temperature_c)
+            self._limits[r] = axis_limits(plant)
             first[j] = models[0]
             self._next_switch[r] = int(sched[1][0]) if len(sched) > 1 else NO_SWITCH
         self.sim.reset(runs=runs, model_index=first)
         self.position[runs] = 0
+        self._i_last[runs] = np.nan
+        self._warned[runs] = False
 
     def _busy(self, resetting: np.ndarray) -> set[int]:
         """Variants the running episodes other than ``resetting`` are on or switch to."""
@@ -275,7 +288,24 @@ class PumpBatch:
         signals = dict(u_test=self._u_test(sel.size), x=y[:, :, IDX_DISP])
         if self.with_currents:
             signals["i"] = y[:, :, IDX_CURR]
-        return dict(**signals, **truth)
+        return dict(**signals, **truth, **self._margins(sel, y[:, :, IDX_CURR]))
+
+    def _margins(self, sel: np.ndarray, current: np.ndarray) -> dict[str, np.ndarray]:
+        """Actuator margins of the block (:func:`~amb_env.sim.limits.block_margins`); warns
+        once per episode that leaves the range."""
+        last = self._i_last[sel]
+        cur, volt = block_margins(current, self._limits[sel], last, 1.0 / FS)
+        self._i_last[sel] = last
+        ok = (cur >= 0) & (volt >= 0)
+        new = sel[~ok & ~self._warned[sel]]
+        if new.size:
+            self._warned[new] = True
+            j = int(np.flatnonzero(~ok)[0])
+            warnings.warn(f"AMBPump: run(s) {new.tolist()} left the actuator's linear range (run {int(sel[j])}: "
+                          f"coil current margin {cur[j]:.3f}, voltage margin {volt[j]:.3f}; < 0 is out of range): "
+                          "the signals are a linear extrapolation (info['actuator_in_range'] is False); lower "
+                          "the test amplitude", ActuatorLimitWarning, stacklevel=3)
+        return dict(coil_current_margin=cur, voltage_margin=volt, actuator_in_range=ok)
 
     def _u_test(self, n: int) -> np.ndarray:
         """The test signal of ``n`` runs' blocks (a read-only broadcast view, cached)."""

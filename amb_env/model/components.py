@@ -95,6 +95,42 @@ class AmplifierParams:
 
 
 @dataclass(frozen=True)
+class ActuatorLimits:
+    """Limits of one electromagnet's coil and its amplifier (the same on every axis).
+
+    Each axis is a push-pull pair: the two coils carry ``i0 + i`` and ``i0 - i`` for a
+    control current ``i``, and stay in range while both are in ``[0, i_max]``, i.e.
+    ``|i| <= min(i0, i_max - i0)``. The amplifier drives each coil with at most
+    ``u_max``: ``|R i_coil + L di_coil/dt| <= u_max`` (the motion-induced voltage, below
+    1 V at the rigs' vibration levels, is neglected). Outside either range the force is no
+    longer the linear ``ki i - ks x`` of the model.
+
+    Parameters
+    ----------
+    i_max : float
+        Largest coil current [A] (amplifier current limit).
+    resistance : float
+        Coil resistance [Ohm].
+    inductance : float
+        Coil inductance at the nominal gap [H].
+    u_max : float
+        Amplifier supply (largest coil voltage) [V].
+    """
+
+    i_max: float = 7.0
+    resistance: float = 0.25
+    inductance: float = 17.7e-3
+    u_max: float = 150.0
+
+    def __post_init__(self) -> None:
+        _check_positive(self, "i_max", "resistance", "inductance", "u_max")
+
+    def control_range(self, i0: float) -> float:
+        """Largest control current ``min(i0, i_max - i0)`` [A] that keeps both coils in ``[0, i_max]``."""
+        return min(i0, self.i_max - i0)
+
+
+@dataclass(frozen=True)
 class SensorParams:
     """Eddy-current displacement sensor, one per axis, in its own plane.
 

@@ -12,6 +12,7 @@ from functools import cache
 
 from amb_env.model.calibration import load_geometry
 from amb_env.model.components import (
+    ActuatorLimits,
     AmplifierParams,
     BearingParams,
     ControllerParams,
@@ -90,6 +91,9 @@ class RigParams:
         Pump head at the nominal point [m] (Table 1).
     radial_force_n : float
         Radial bearing force of Table 1 [N].
+    actuator : ActuatorLimits
+        Coil current and amplifier voltage limits of every axis (checked on every
+        simulated block, :mod:`amb_env.sim.limits`; they do not enter the linear model).
     """
 
     name: str
@@ -112,6 +116,7 @@ class RigParams:
     gyroscopic: bool = True
     gyro_speed_rpm: float | None = None
     hub_element: int = 0
+    actuator: ActuatorLimits = field(default_factory=ActuatorLimits)
     extra: tuple = field(default=())  # user-defined effects: tuple of (name, params) pairs
 
     def node(self, name: str) -> int:
@@ -157,6 +162,8 @@ def rig(name: str) -> RigParams:
             seal=SealParams(radius=0.040, length=0.020, clearance=0.20e-3),
             controller=ctrl, fluid_added_mass=0.4, nominal=OperatingPoint(2500.0, 18.0),
             head_nominal_m=21.0, radial_force_n=800.0, hub_element=hub,
+            # estimates (docs/physics_parameters.md sec. 4): i_max = 2 i0; L = mu0 N^2 A / (2 g0)
+            actuator=ActuatorLimits(i_max=7.0, resistance=0.25, inductance=17.7e-3, u_max=150.0),
         )
     bearing = BearingParams(g0=0.6e-3, i0=4.0, turns=110, pole_area=1.6e-3)
     ctrl = ControllerParams(
@@ -171,4 +178,5 @@ def rig(name: str) -> RigParams:
         seal=SealParams(radius=0.075, length=0.030, clearance=0.30e-3),
         controller=ctrl, fluid_added_mass=1.2, nominal=OperatingPoint(2500.0, 105.0),
         head_nominal_m=59.0, radial_force_n=1000.0, hub_element=hub,
+        actuator=ActuatorLimits(i_max=8.0, resistance=0.25, inductance=20.3e-3, u_max=150.0),
     )

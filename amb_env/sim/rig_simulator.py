@@ -16,6 +16,7 @@ severity follows them to within the staircase of :data:`~amb_env.model.variants.
 from __future__ import annotations
 
 import sys
+import warnings
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -28,6 +29,7 @@ from amb_env.model.rigs import OperatingPoint, RigParams
 from amb_env.model.variants import REFERENCE, VariantKey, build_variants, plant_levels, snap_operating_point
 from amb_env.records import MeasurementRecord, RecordTruth
 from amb_env.sim.disturbances import DisturbanceConfig, DisturbanceGenerator, generate_batch
+from amb_env.sim.limits import ActuatorLimitWarning, margin_summary
 from amb_env.sim.scenario import FaultEvent, Scenario
 from amb_env.sim.signals import ExcitationSignal
 from amb_env.sim.simulator import BlockSimulator
@@ -245,7 +247,16 @@ def simulate_record(rig_or_params: str | RigParams, scenario: Scenario, duration
     Returns
     -------
     MeasurementRecord
-        Record; its metadata names the rig, flow and test signal, never faults.
+        Record; its metadata names the rig, flow and test signal, never faults, and the
+        actuator margins of :mod:`amb_env.sim.limits` (``coil_current_margin``,
+        ``voltage_margin``, ``actuator_in_range``).
+
+    Warns
+    -----
+    ActuatorLimitWarning
+        The record leaves the coil-current or voltage range; it is still returned, marked
+        ``actuator_in_range = False`` (a record that says so can still serve, e.g. to test
+        how a detector reacts, and the mark travels with the file).
     RecordTruth
         Labels per sample and ``extra`` (seed, scenario, snapped operating point).
     """
@@ -261,9 +272,17 @@ def simulate_record(rig_or_params: str | RigParams, scenario: Scenario, duration
         rec = sim.step(min(sim.block, n - k))
         out[:, k:k + rec.x.shape[1]] = rec.u_test[0], rec.x[0], rec.i[0]
     op = sim.ops[0]
+    limits = margin_summary(out[2], sim.params, 1.0 / sim.fs)
     meta = {"source": "amb_env simulation", "rig": sim.params.name, "flow_m3h": op.flow_m3h,
             "test_signal": type(test_signal).__name__,
-            "test_amplitude_a": [float(a) for a in np.atleast_1d(test_signal.amplitude_a)]}
+            "test_amplitude_a": [float(a) for a in np.atleast_1d(test_signal.amplitude_a)],
+            "coil_current_margin": limits["coil_current_margin"], "voltage_margin": limits["voltage_margin"],
+            "actuator_in_range": limits["in_range"]}
+    if not limits["in_range"]:
+        warnings.warn(f"simulate_record: the record leaves the actuator's linear range (coil current margin "
+                      f"{limits['coil_current_margin']:.3f}, voltage margin {limits['voltage_margin']:.3f}; < 0 is "
+                      f"out of range): its signals are a linear extrapolation, marked in metadata "
+                      f"['actuator_in_range'] = False; lower the test amplitude", ActuatorLimitWarning, stacklevel=2)
     record = MeasurementRecord(fs=sim.fs, test_signal=out[0], displacement=out[1], current=out[2],
                                speed_rpm=op.speed_rpm, metadata=meta)
     extra = {"seed": int(seed), "speed_rpm": op.speed_rpm, "flow_m3h": op.flow_m3h,
