@@ -48,31 +48,28 @@ def axis_limits(params: RigParams) -> AxisLimits:
 
 
 @njit(cache=True, nogil=True)
-def _margins_kernel(i, lim, prev, dt, cur, volt) -> None:
-    """Fill ``cur[r]``, ``volt[r]`` (smallest margins of run ``r``) and ``prev[r]`` (last sample)."""
+def _margins_kernel(i, lim, prev, inv_dt, cur, volt) -> None:
+    """Fill ``cur[r]``, ``volt[r]`` (smallest margins of run ``r``) and ``prev[r]`` (last sample).
+
+    Per axis it needs only ``max |i|`` and ``max |s|`` with ``s = R i + L di/dt``: the two
+    coils' voltages are ``R i0 + s`` and ``R i0 - s``, so ``max |u| = R i0 + max |s|``
+    (``R i0 >= 0``). ``i`` may be a strided view (read in place).
+    """
     n_runs, n, n_ax = i.shape
     for r in range(n_runs):
         worst_i, worst_u = 0.0, 0.0
         for a in range(n_ax):
-            i0, rng, res, ind = lim[r, 0, a], lim[r, 1, a], lim[r, 2, a], lim[r, 3, a]
-            last = prev[r, a]
-            umax = 0.0
+            res, ind = lim[r, 2, a], lim[r, 3, a] * inv_dt
+            last = i[r, 0, a] if np.isnan(prev[r, a]) else prev[r, a]  # no previous sample: di = 0
+            mi, ms = 0.0, 0.0
             for k in range(n):
                 v = i[r, k, a]
-                m = abs(v) / rng
-                if m > worst_i:
-                    worst_i = m
-                di = 0.0 if np.isnan(last) else (v - last) / dt
-                up = abs(res * (i0 + v) + ind * di)
-                dn = abs(res * (i0 - v) - ind * di)
-                u = up if up > dn else dn
-                if u > umax:
-                    umax = u
+                mi = max(mi, abs(v))
+                ms = max(ms, abs(res * v + ind * (v - last)))
                 last = v
             prev[r, a] = last
-            q = umax / lim[r, 4, a]
-            if q > worst_u:
-                worst_u = q
+            worst_i = max(worst_i, mi / lim[r, 1, a])
+            worst_u = max(worst_u, (res * lim[r, 0, a] + ms) / lim[r, 4, a])
         cur[r] = 1.0 - worst_i
         volt[r] = 1.0 - worst_u
 
@@ -83,7 +80,8 @@ def block_margins(i: np.ndarray, limits: np.ndarray, prev: np.ndarray, dt: float
     Parameters
     ----------
     i : ndarray, shape (runs, N, 4)
-        Control currents [A].
+        Control currents [A] (float64; a strided view, e.g. the current columns of the
+        simulator's output, is read in place).
     limits : ndarray, shape (runs, 5, 4) or (5, 4)
         :func:`axis_limits` of each run's plant (or one for all).
     prev : ndarray, shape (runs, 4)
@@ -97,14 +95,16 @@ def block_margins(i: np.ndarray, limits: np.ndarray, prev: np.ndarray, dt: float
     current_margin, voltage_margin : ndarray, shape (runs,)
         Smallest margins over the block (module docstring); ``>= 0`` is in range.
     """
-    i = np.ascontiguousarray(i, dtype=np.float64)
-    if i.ndim != 3 or i.shape[2] != 4:
-        raise ValueError(f"block_margins: i has shape {i.shape}; need (runs, N, 4) currents [A]")
-    lim = np.broadcast_to(np.asarray(limits, dtype=np.float64), (i.shape[0], 5, 4))
+    i = np.asarray(i, dtype=np.float64)
+    if i.ndim != 3 or i.shape[2] != 4 or i.shape[1] < 1:
+        raise ValueError(f"block_margins: i has shape {i.shape}; need (runs, N >= 1, 4) currents [A]")
     if prev.shape != (i.shape[0], 4):
         raise ValueError(f"block_margins: prev has shape {prev.shape}; need {(i.shape[0], 4)}")
+    lim = np.asarray(limits, dtype=np.float64)
+    if lim.ndim == 2:
+        lim = np.ascontiguousarray(np.broadcast_to(lim, (i.shape[0], 5, 4)))
     cur, volt = np.empty(i.shape[0]), np.empty(i.shape[0])
-    _margins_kernel(i, np.ascontiguousarray(lim), prev, float(dt), cur, volt)
+    _margins_kernel(i, lim, prev, 1.0 / float(dt), cur, volt)
     return cur, volt
 
 
