@@ -214,6 +214,14 @@ def _rows(p: RigParams) -> list[tuple[Any, ...]]:
     ]
     rows += [(f"disturbance.runout_phase_{h}x_plane{b}", 0.0, "uniform", BAND_PHASE, "rad",
               "angular position of the runout pattern: random", False) for h in (1, 2) for b in (1, 2)]
+    rows += [  # last: rows added here leave every earlier row's draw of a unit unchanged
+        ("actuator.resistance", p.actuator.resistance, "normal", 0.05, "Ohm",
+         "+-10 % (2 sigma): wire cross-section tolerance and copper temperature (20-45 degC is +10 %); "
+         "enters only the voltage margin"),
+        ("actuator.inductance", p.actuator.inductance, "normal", 0.075, "H",
+         "+-15 % (2 sigma): air gap, lamination stacking and leakage flux, as the amplifier bandwidth row; "
+         "enters only the voltage margin"),
+    ]
     return rows
 
 
