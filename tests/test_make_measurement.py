@@ -85,3 +85,18 @@ def test_effects_go_only_into_truth(tmp_path):
     rec = read_record(out)
     assert "delay" not in json.dumps(rec.metadata) and "effect" not in json.dumps(rec.metadata)
     assert not np.allclose(rec.current, read_record(plain).current)
+
+
+def test_record_out_of_the_actuator_range_is_written_marked(tmp_path, capsys):
+    from amb_env.sim.limits import ActuatorLimitWarning
+
+    ok, big = tmp_path / "ok.npz", tmp_path / "big.npz"
+    assert mm.main(["--duration", "0.2", "--out", str(ok)]) == 0
+    err = capsys.readouterr().err
+    assert "actuator margins: coil current 0." in err and "OUT OF" not in err  # default 0.25 A: in range
+    with pytest.warns(ActuatorLimitWarning):
+        assert mm.main(["--duration", "0.2", "--amplitude-a", "4", "--out", str(big)]) == 0
+    assert "OUT OF THE LINEAR RANGE" in capsys.readouterr().err
+    assert read_record(ok).metadata["actuator_in_range"] is True
+    meta = read_record(big).metadata
+    assert meta["actuator_in_range"] is False and meta["coil_current_margin"] < 0

@@ -193,7 +193,8 @@ def test_disturbance_levels_and_block_continuity():
     np.testing.assert_allclose(whole[:, 2:].std(0), p.sensor.noise_rms, rtol=0.05)
     off_bep = DisturbanceGenerator(p, OperatingPoint(2500.0, 9.0), DisturbanceConfig(), 1)
     assert off_bep.f_hydraulic_rms == pytest.approx(3.0 * 1.5)
-    assert DisturbanceGenerator(p, op, DisturbanceConfig(), 1).f_unbalance == pytest.approx(15.24, 0.01)
+    # G6.3 (the default): m U_g Omega = 23.29 kg * 6.3e-3 m/s * 261.8 rad/s (15.24 N at the earlier G2.5)
+    assert DisturbanceGenerator(p, op, DisturbanceConfig(), 1).f_unbalance == pytest.approx(38.41, 0.01)
 
 
 def test_scenario_validation_and_parsing():
