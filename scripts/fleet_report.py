@@ -20,10 +20,11 @@ Prints one JSON object (``--json``) or a short table:
 * ``operating_spread_db``: the same spread as the fleet's, for unit 0 over flow
   0.5..1.3 Q_n and water temperature 10..60 degC;
 * ``first_order_check``: the fleet world's first-order operating-point models
-  (:mod:`amb_env.model.op_sensitivity`) against the unreduced loop at the corners of the
-  operating box, units 1-4 x 4 states x 3 speeds: variants accepted (the rest are built
-  exactly), the largest accepted error and the largest operating-point effect, each
-  relative to the peak test -> displacement response, and the flagged variants;
+  (:mod:`amb_env.model.op_sensitivity`), units 1-4 x 4 states x 3 speeds: pieces per
+  variant after refinement, the share of the operating box built exactly, and against the
+  unreduced loop at the box's corners and three inner points the largest error and the
+  largest operating-point effect from the anchors, each relative to the peak test ->
+  displacement response;
 * ``new_unit_first_episode_s``: wall time to draw an uncached unit and build what its
   first episode needs in the fleet world (reference + one fault at one severity: the
   exact models and their first-order derivatives) with an empty temporary
@@ -129,24 +130,31 @@ CHECK_UNITS, CHECK_SPEEDS_RPM = (1, 2, 3, 4), (2000.0, 2500.0, 3000.0)
 CHECK_STATES = (("reference", 1.0), ("dry_run", 0.5), ("wear", 1.0), ("loose_nut", 1.0))
 
 
+#: Operating points of the report's check: the box's corners and three inside it.
+CHECK_POINTS = ((0.5, 10.0), (0.5, 60.0), (1.3, 10.0), (1.3, 60.0), (0.7, 30.0), (1.0, 20.0), (1.2, 50.0))
+
+
 def first_order_check(name: str) -> dict:
-    """The fleet world's first-order check (:mod:`amb_env.model.op_sensitivity`) over
-    :data:`CHECK_UNITS` x :data:`CHECK_STATES` x :data:`CHECK_SPEEDS_RPM`: how many variants
-    pass, the largest error of those that do and of the operating point's effect (each
-    relative to the peak test -> displacement response), and the flagged ones."""
-    acc, eff, flagged = [], [], []
+    """The fleet world's first-order models (:mod:`amb_env.model.op_sensitivity`) over
+    :data:`CHECK_UNITS` x :data:`CHECK_STATES` x :data:`CHECK_SPEEDS_RPM`: the pieces the
+    refinement needed, the share of the operating box built exactly, and at
+    :data:`CHECK_POINTS` the largest error of the first-order models and of the operating
+    point's effect from their anchors (each relative to the peak test -> displacement
+    response)."""
+    pieces, exact, err, eff = [], [], [0.0], [0.0]
     for uid in CHECK_UNITS:
         params = unit(name, uid).params
         for st, sev in CHECK_STATES:
             for speed in CHECK_SPEEDS_RPM:
-                rows = first_order_error(params, st, sev, speed, CHECK_F_HZ)
-                eff.append(max(r["effect"] for r in rows))
-                if variant_sensitivity(params, st, sev, speed).exact_only:
-                    flagged.append(f"unit {uid} {st} {speed:.0f} rpm")
-                else:
-                    acc.append(max(r["error"] for r in rows))
-    return {"variants": len(eff), "accepted": len(acc), "max_accepted_error": max(acc, default=0.0),
-            "max_effect": max(eff), "flagged": flagged}
+                pw = variant_sensitivity(params, st, sev, speed)
+                pieces.append(len(pw.pieces))
+                exact.append(pw.exact_share)
+                rows = [r for r in first_order_error(params, st, sev, speed, CHECK_F_HZ, CHECK_POINTS)
+                        if not r["exact"]]
+                err += [r["error"] for r in rows]
+                eff += [r["effect"] for r in rows]
+    return {"variants": len(pieces), "pieces_median": float(np.median(pieces)), "pieces_max": int(max(pieces)),
+            "exact_share": float(np.mean(exact)), "max_error": max(err), "max_effect_from_anchor": max(eff)}
 
 
 def one_sigma_value(t) -> float:
@@ -285,8 +293,9 @@ def main(argv: list[str] | None = None) -> int:
     for st, by_sev in r["fault_to_fleet_ratio"].items():
         print(f"  fault/fleet {st:10s} " + "  ".join(f"s={s}: {v:.2f}" for s, v in by_sev.items()))
     fo = r["first_order_check"]
-    print(f"  first-order operating-point models: {fo['accepted']}/{fo['variants']} variants accepted, error "
-          f"<= {fo['max_accepted_error']:.1e} of the peak (operating effect up to {fo['max_effect']:.1e})")
+    print(f"  first-order operating-point models: {fo['pieces_median']:.0f} piece(s) per variant (max "
+          f"{fo['pieces_max']}), {100 * fo['exact_share']:.1f} % of the box exact, error <= {fo['max_error']:.1e} "
+          f"of the peak")
     print(f"  new unit, first episode: {r['new_unit_first_episode_s']:.2f} s wall, "
           f"{r['new_unit_first_episode_cpu_s']:.2f} s CPU (exact models only "
           f"{r['new_unit_first_episode_exact_s']:.2f} s; interconnect path "

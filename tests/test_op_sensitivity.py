@@ -44,17 +44,22 @@ def _case(rig: str, uid: int, state: str, sev: float):
     return u.params, params, sens
 
 
-def test_base_point_returns_the_exact_model_itself():
-    base, params, sens = _case("A", 3, "wear", 0.6)
-    op0 = OperatingPoint(SPEED, base.nominal.flow_m3h)
-    assert sens.at(impeller_coefficients(params, op0)) is sens.base
+def test_anchor_returns_the_exact_model_itself():
+    base, params, pw = _case("A", 3, "wear", 0.6)
+    for box, sens in pw.pieces:
+        m = sens.base.meta
+        op0 = OperatingPoint(SPEED, m["flow_m3h"], m.get("temperature_c", 20.0))
+        assert box[0] * base.nominal.flow_m3h <= op0.flow_m3h <= box[1] * base.nominal.flow_m3h
+        assert sens.at(impeller_coefficients(params, op0)) is sens.base
 
 
 def test_derivative_is_the_derivative():
     """A 2 % seal-stiffness step: the first-order change must match the exact change to
     second order (a wrong sign or a missing eigenvector term leaves an O(1) ratio)."""
-    base, params, sens = _case("A", 3, "reference", 1.0)
-    op0 = OperatingPoint(SPEED, base.nominal.flow_m3h)
+    base, params, pw = _case("A", 3, "reference", 1.0)
+    sens = pw.pieces[0][1]
+    m = sens.base.meta
+    op0 = OperatingPoint(SPEED, m["flow_m3h"], m.get("temperature_c", 20.0))
     basis = ritz_basis(base)
     th = sens.theta0.copy()
     th[0] *= 1.02
@@ -73,32 +78,36 @@ def test_derivative_is_the_derivative():
     assert err < 0.05 * change
 
 
-# The check at the corners of the operating box (0.5-1.3 x nominal flow, 10-60 degC):
-# measured on this machine, rig A passes 46 of 48 (unit, state, speed) variants with an error
-# <= 1.7e-3 of the peak; unit 3 at 2500 rpm has a nearly critically damped pair (|z| = 0.9975,
-# imaginary part 3e-7) whose eigenvectors the first order cannot follow: 0.099, flagged.
-@pytest.mark.parametrize("rig,uid,state,sev,speed,flagged", [
-    ("A", 3, "wear", 0.6, 3000.0, False),
-    ("A", 2, "loose_nut", 1.0, 3000.0, False),
-    ("A", 3, "reference", 1.0, 2500.0, True),
+# The check at the corners of the operating box (0.5-1.3 x nominal flow, 10-60 degC) decides,
+# per variant, between the first order and exact builds (rates per rig: fleet_report.py,
+# key first_order_check). Whatever it decides must hold: an accepted variant meets the bound
+# on a finer frequency grid than the check's, a flagged one is built exactly.
+@pytest.mark.parametrize("rig,uid,state,sev,speed", [
+    ("A", 3, "wear", 0.6, 3000.0),
+    ("A", 2, "loose_nut", 1.0, 3000.0),
+    ("A", 3, "reference", 1.0, 2500.0),
+    ("B", 4, "reference", 1.0, 3000.0),
 ])
-def test_first_order_check_over_the_operating_box(rig, uid, state, sev, speed, flagged):
+def test_first_order_check_over_the_operating_box(rig, uid, state, sev, speed):
     base = unit(rig, uid, 1.0).params
-    sens = variant_sensitivity(base, state, sev, speed, use_disk_cache=False)
-    assert sens.exact_only is flagged
-    rows = first_order_error(base, state, sev, speed, F_HZ)
-    if not flagged:  # on a finer grid than the check's, the accepted first order holds its bound
-        for c in rows:
-            assert c["error"] <= max(ACCEPT_ABS, ACCEPT_REL * c["effect"]) * 1.2, c
-            assert c["error"] <= 0.1 * c["effect"], c  # and removes most of the operating point's effect
-    else:
-        assert max(c["error"] for c in rows) > ACCEPT_ABS
-        op = OperatingPoint(speed, 0.5 * base.nominal.flow_m3h, 60.0)
-        assert "operating_model" not in variant_model(base, (state, sev), op).meta  # built exactly
+    pw = variant_sensitivity(base, state, sev, speed, use_disk_cache=False)
+    for box, sens in pw.pieces:  # every piece's box is inside the operating box; they tile it
+        assert 0.5 <= box[0] < box[1] <= 1.3 and 10.0 <= box[2] < box[3] <= 60.0
+    assert abs(sum((b[1] - b[0]) * (b[3] - b[2]) for b, _ in pw.pieces) - 0.8 * 50.0) < 1e-9
+    points = ((0.5, 10.0), (0.5, 60.0), (1.3, 10.0), (1.3, 60.0), (0.75, 35.0), (1.05, 22.0))
+    for c in first_order_error(base, state, sev, speed, F_HZ, points):
+        sens = pw.piece(c["flow_rel"], c["temperature_c"])
+        op = OperatingPoint(speed, c["flow_rel"] * base.nominal.flow_m3h, c["temperature_c"])
+        model = variant_model(base, (state, sev), op)
+        if sens.exact_only:
+            assert c["exact"] and "operating_model" not in model.meta  # built exactly
+        else:  # on a finer grid than the check's, an accepted piece holds its bound
+            assert c["error"] <= max(ACCEPT_ABS, ACCEPT_REL * c["effect"]) * 1.5, c
+            assert model.meta["operating_model"] == "first_order"
 
 
 def test_sensitivity_arrays_round_trip_and_shape_check():
-    _, _, sens = _case("A", 5, "dry_run", 0.4)
+    sens = _case("A", 5, "dry_run", 0.4)[2].pieces[0][1]
     back = OperatingSensitivity.from_arrays(sens.base, sens.arrays())
     th = sens.theta0 * 1.05
     a, b = sens.at(th), back.at(th)

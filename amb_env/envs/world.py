@@ -178,19 +178,19 @@ def variant_model(plant: RigParams, key: VariantKey, op: OperatingPoint,
     """The model of variant ``key`` of unit ``plant`` at ``op``.
 
     With ``first_order`` (the fleet world's default) it comes from the variant's
-    first-order operating-point model at ``op``'s speed
-    (:func:`~amb_env.model.op_sensitivity.variant_sensitivity`: one exact build and its
-    derivatives per unit, variant and speed, then microseconds per flow and temperature;
-    exact at the nominal flow and reference temperature); otherwise, where the variant's
-    first order failed its check at the corners of the operating box
-    (``sens.exact_only``), or where a first-order pole would leave the unit circle, it is
-    built exactly (:func:`~amb_env.model.build.build_model`,
+    first-order operating-point models at ``op``'s speed
+    (:func:`~amb_env.model.op_sensitivity.variant_sensitivity`: exact builds and their
+    derivatives per unit, variant, speed and part of the operating box, then microseconds
+    per flow and temperature); otherwise, where a part's first order failed its check at the
+    part's corners even after refinement (``exact_only``), or where a first-order pole would
+    leave the unit circle, it is built exactly (:func:`~amb_env.model.build.build_model`,
     60-90 ms).
     """
     state, sev = key
     sev = sev if state != "reference" else 1.0
     if first_order:
-        sens = variant_sensitivity(plant, state, sev, op.speed_rpm)
+        sens = variant_sensitivity(plant, state, sev, op.speed_rpm).piece(op.flow_m3h / plant.nominal.flow_m3h,
+                                                                          op.temperature_c)
         if not sens.exact_only:
             theta = _theta(plant, state, sev, op)
             meta = dict(flow_m3h=op.flow_m3h, temperature_c=op.temperature_c, operating_model="first_order")

@@ -58,7 +58,8 @@ from amb_env.model.modal import DiscreteModalModel
 from amb_env.model.plant import IMPELLER_COEFFICIENTS, impeller_coefficients, ritz_basis
 from amb_env.model.rigs import OperatingPoint, RigParams
 
-__all__ = ["ACCEPT_ABS", "ACCEPT_REL", "BOX_CORNERS", "OperatingSensitivity", "REL_STEP", "corner_errors",
+__all__ = ["ACCEPT_ABS", "ACCEPT_REL", "BOX_CORNERS", "OperatingSensitivity", "PiecewiseSensitivity", "REL_STEP",
+           "corner_errors",
            "first_order_error", "linearize", "variant_sensitivity"]
 
 #: Forward-difference step of each impeller coefficient, relative to its base value.
@@ -244,32 +245,87 @@ def _load_sensitivity(path, base: DiscreteModalModel) -> OperatingSensitivity | 
         return None
 
 
-def variant_sensitivity(unit_params: RigParams, state: str, severity: float, speed_rpm: float,
-                        use_disk_cache: bool = True) -> OperatingSensitivity:
-    """The first-order operating-point model of one variant of a unit at one speed.
+#: The fleet world's operating box: flow / nominal flow [-] and water temperature [degC].
+FLOW_BOX_REL, TEMPERATURE_BOX_C = (0.5, 1.3), (10.0, 60.0)
+#: Refinements of a failing box: split in flow, flow, then temperature, then flow again.
+SPLITS = ("flow", "flow", "temperature", "flow")
 
-    The base point is the rig's nominal flow at the reference water temperature, where
-    :meth:`OperatingSensitivity.at` returns exactly
-    ``build_model(unit_params, state, severity, speed_rpm=speed_rpm)``. Cached in memory
-    (:func:`functools.lru_cache` of 2048 variants) and on disk (``opsens_*.npz`` beside the
-    models, keyed like them).
+Box = tuple[float, float, float, float]  # flow_lo, flow_hi [-], temperature_lo, temperature_hi [degC]
+
+
+@dataclass(frozen=True, eq=False)
+class PiecewiseSensitivity:
+    """A variant's first-order models over the operating box, refined where one is not enough.
+
+    ``pieces``: ``(box, sensitivity)`` pairs covering the box; each sensitivity is anchored at
+    its box's centre and passed its check at the box's corners, or is ``exact_only`` (the
+    refinement ran out: that part of the box is built exactly).
+    """
+
+    pieces: tuple[tuple[Box, OperatingSensitivity], ...]
+
+    def piece(self, flow_rel: float, temperature_c: float) -> OperatingSensitivity:
+        """The piece whose box holds the operating point (the nearest box outside the range)."""
+        def dist(b: Box) -> float:
+            return (max(b[0] - flow_rel, 0.0, flow_rel - b[1]) / 0.1
+                    + max(b[2] - temperature_c, 0.0, temperature_c - b[3]) / 10.0)
+        return min(self.pieces, key=lambda p: dist(p[0]))[1]
+
+    @property
+    def exact_share(self) -> float:
+        """Fraction of the box's area built exactly [-]."""
+        area = [(b[1] - b[0]) * (b[3] - b[2]) for b, _ in self.pieces]
+        return sum(a for a, (_, s) in zip(area, self.pieces, strict=True) if s.exact_only) / sum(area)
+
+
+def variant_sensitivity(unit_params: RigParams, state: str, severity: float, speed_rpm: float,
+                        use_disk_cache: bool = True) -> PiecewiseSensitivity:
+    """The first-order operating-point models of one variant of a unit at one speed.
+
+    One model anchored at the centre of the operating box (:data:`FLOW_BOX_REL` x
+    :data:`TEMPERATURE_BOX_C`), checked at the box's corners; a box that fails is split
+    (:data:`SPLITS`) and each half gets its own anchored, checked model, down to the last
+    split, after which a failing box is ``exact_only``. Cached in memory
+    (:func:`functools.lru_cache` of 4096 variants) and each piece on disk (``opsens_*.npz``
+    beside the models, keyed like them and on the box).
     """
     return _variant_sensitivity(unit_params, state, float(severity), float(speed_rpm), bool(use_disk_cache))
 
 
-@lru_cache(maxsize=2048)
+@lru_cache(maxsize=4096)
 def _variant_sensitivity(unit_params: RigParams, state: str, severity: float, speed_rpm: float,
-                         use_disk: bool) -> OperatingSensitivity:
-    from amb_env.model.build import build_model, operating_point
+                         use_disk: bool) -> PiecewiseSensitivity:
+    def refine(box: Box, depth: int) -> list[tuple[Box, OperatingSensitivity]]:
+        sens = _piece(unit_params, state, severity, speed_rpm, box, use_disk)
+        if not sens.exact_only or depth == len(SPLITS):
+            return [(box, sens)]
+        q0, q1, t0, t1 = box
+        if SPLITS[depth] == "flow":
+            qm = round(0.5 * (q0 + q1), 6)
+            halves: tuple[Box, Box] = ((q0, qm, t0, t1), (qm, q1, t0, t1))
+        else:
+            tm = round(0.5 * (t0 + t1), 6)
+            halves = ((q0, q1, t0, tm), (q0, q1, tm, t1))
+        return refine(halves[0], depth + 1) + refine(halves[1], depth + 1)
+
+    return PiecewiseSensitivity(tuple(refine((*FLOW_BOX_REL, *TEMPERATURE_BOX_C), 0)))
+
+
+def _piece(unit_params: RigParams, state: str, severity: float, speed_rpm: float, box: Box,
+           use_disk: bool) -> OperatingSensitivity:
+    """One anchored, checked first-order model of ``box`` (disk cached)."""
+    from amb_env.constants import CACHE_VERSIONS
+    from amb_env.model.build import build_model
     from amb_env.model.faults import apply_fault
 
-    op0 = operating_point(unit_params, speed_rpm, None)
-    base = build_model(unit_params, state, severity, speed_rpm=speed_rpm, use_disk_cache=use_disk)
+    q_n = unit_params.nominal.flow_m3h
+    op0 = OperatingPoint(speed_rpm, round(0.5 * (box[0] + box[1]) * q_n, 9), 0.5 * (box[2] + box[3]))
+    base = build_model(unit_params, state, severity, speed_rpm=speed_rpm, flow_m3h=op0.flow_m3h,
+                       temperature_c=op0.temperature_c, use_disk_cache=use_disk)
     params = apply_fault(unit_params, state, severity) if state != "reference" else unit_params
-    from amb_env.constants import CACHE_VERSIONS
-
     # the model schema is part of the key: a model-building change invalidates these too
-    path = cache_dir() / f"opsens_{cache_key('opsens', params, op0, base.lam.size, CACHE_VERSIONS['model'])}.npz"
+    key = cache_key("opsens", params, op0, box, base.lam.size, CACHE_VERSIONS["model"])
+    path = cache_dir() / f"opsens_{key}.npz"
     if use_disk and path.exists():
         got = _load_sensitivity(path, base)
         if got is not None:
@@ -279,7 +335,8 @@ def _variant_sensitivity(unit_params: RigParams, state: str, severity: float, sp
     with threadpool_limits(1, user_api="blas"):  # small matrices: see amb_env.model.build._build_direct
         sens = linearize(params, op0, base, ritz_basis(unit_params),
                          h_scale=impeller_coefficients(unit_params, op0))
-        rows = corner_errors(sens, params, ritz_basis(unit_params), CHECK_F_HZ)
+        corners = tuple((q, t) for q in box[:2] for t in box[2:])
+        rows = corner_errors(sens, params, ritz_basis(unit_params), CHECK_F_HZ, corners)
         ok = all(r["error"] <= max(ACCEPT_ABS, ACCEPT_REL * r["effect"]) for r in rows)
         sens = replace(sens, check_error=max((r["error"] for r in rows), default=0.0), exact_only=not ok)
     if use_disk:
@@ -309,11 +366,14 @@ def corner_errors(sens: OperatingSensitivity, params: RigParams, basis: np.ndarr
     """First-order model ``sens`` of ``params`` against the unreduced loop at each of ``corners``.
 
     Returns, per corner, ``error`` = max over ``f_hz`` and the test -> displacement block of
-    ``|H_first_order - H_loop|`` and ``effect`` = ``|H_loop(op) - H_loop(op0)|``, both divided
-    by the peak ``|H_loop(op)|`` [-] (``error`` includes the base model's reduction error).
+    ``|H_first_order - H_loop|`` and ``effect`` = ``|H_loop(op) - H_loop(op0)|`` (``op0``: the
+    model's anchor), both divided by the peak ``|H_loop(op)|`` [-] (``error`` includes the base
+    model's reduction error).
     """
-    speed, qn = float(sens.base.meta.get("speed_rpm", params.nominal.speed_rpm)), params.nominal.flow_m3h
-    ref = _loop_frf(params, OperatingPoint(speed, qn), basis, f_hz)
+    meta = sens.base.meta
+    speed, qn = float(meta.get("speed_rpm", params.nominal.speed_rpm)), params.nominal.flow_m3h
+    op0 = OperatingPoint(speed, float(meta.get("flow_m3h", qn)), float(meta.get("temperature_c", 20.0)))
+    ref = _loop_frf(params, op0, basis, f_hz)
     out = []
     for q, t in corners:
         op = OperatingPoint(speed, q * qn, t)
@@ -334,9 +394,18 @@ def corner_errors(sens: OperatingSensitivity, params: RigParams, basis: np.ndarr
 
 def first_order_error(unit_params: RigParams, state: str, severity: float, speed_rpm: float,
                       f_hz: np.ndarray, corners: tuple[tuple[float, float], ...] = BOX_CORNERS) -> list[dict]:
-    """:func:`corner_errors` of the variant's first-order model (:func:`variant_sensitivity`)."""
+    """:func:`corner_errors` of the variant's first-order models (:func:`variant_sensitivity`)
+    at each operating point of ``corners``, each from the piece that holds it (``exact``: the
+    piece is built exactly, its error is the reduction error only and is not evaluated)."""
     from amb_env.model.faults import apply_fault
 
     params = apply_fault(unit_params, state, severity) if state != "reference" else unit_params
-    sens = variant_sensitivity(unit_params, state, severity, speed_rpm)
-    return corner_errors(sens, params, ritz_basis(unit_params), f_hz, corners)
+    pw = variant_sensitivity(unit_params, state, severity, speed_rpm)
+    out = []
+    for q, t in corners:
+        sens = pw.piece(q, t)
+        if sens.exact_only:
+            out.append(dict(flow_rel=q, temperature_c=t, error=0.0, effect=0.0, exact=True))
+        else:
+            out += [dict(r, exact=False) for r in corner_errors(sens, params, ritz_basis(unit_params), f_hz, ((q, t),))]
+    return out
