@@ -91,7 +91,7 @@ def test_derivative_is_the_derivative():
 def test_first_order_check_over_the_operating_box(rig, uid, state, sev, speed):
     base = unit(rig, uid, 1.0).params
     pw = variant_sensitivity(base, state, sev, speed, use_disk_cache=False)
-    for box, sens in pw.pieces:  # every piece's box is inside the operating box; they tile it
+    for box, _ in pw.pieces:  # every piece's box is inside the operating box; they tile it
         assert 0.5 <= box[0] < box[1] <= 1.3 and 10.0 <= box[2] < box[3] <= 60.0
     assert abs(sum((b[1] - b[0]) * (b[3] - b[2]) for b, _ in pw.pieces) - 0.8 * 50.0) < 1e-9
     points = ((0.5, 10.0), (0.5, 60.0), (1.3, 10.0), (1.3, 60.0), (0.75, 35.0), (1.05, 22.0))
