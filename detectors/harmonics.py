@@ -1,5 +1,13 @@
 """Speed harmonics (1x, 2x, 3x of the shaft speed) in block records: least-squares fit.
 
+**Other lines.** The same fit takes further speed orders (the blade-pass order ``z``,
+through ``harmonics``) and lines at fixed frequencies (the mains pickup at 50 Hz and its
+harmonics, ``lines_hz``): each off-grid line is one more sinusoid pair with a phase
+continuous over the window (50 and 150 Hz change sign from one 50 ms block to the next,
+so they are well separated from the block-periodic part); on-grid lines (100, 200, 300 Hz
+on the 20 Hz grid) are periodic in the block, so their excited bins are left out, like
+an on-grid speed harmonic. Coinciding lines are fitted once.
+
 The unbalance and runout lines at 1x, 2x, 3x of the shaft speed
 are not on the block's DFT grid (e.g. 41.67 Hz at 2500 rpm, 20 Hz grid): their
 rectangular-window leakage reaches every test bin, and their phase moves by
@@ -45,9 +53,9 @@ ComplexArray = NDArray[np.complex128]
 HARMONICS: tuple[int, ...] = (1, 2, 3)
 
 
-def harmonic_frequencies(speed_rpm: float, n: int, fs: float,
-                         harmonics: Sequence[int] = HARMONICS) -> tuple[FloatArray, FloatArray]:
-    """Speed harmonics that can be fitted, and those on the block's DFT grid.
+def harmonic_frequencies(speed_rpm: float, n: int, fs: float, harmonics: Sequence[int] = HARMONICS,
+                         lines_hz: Sequence[float] = ()) -> tuple[FloatArray, FloatArray]:
+    """Speed harmonics and fixed lines that can be fitted, and those on the block's DFT grid.
 
     Parameters
     ----------
@@ -58,18 +66,25 @@ def harmonic_frequencies(speed_rpm: float, n: int, fs: float,
     fs : float
         Sample rate [Hz].
     harmonics : sequence of int
-        Harmonic orders.
+        Harmonic orders (e.g. 1, 2, 3 and the blade-pass order ``z``).
+    lines_hz : sequence of float
+        Lines at fixed frequencies [Hz], independent of the speed (e.g. the mains
+        pickup at 50 Hz and its harmonics).
 
     Returns
     -------
     fitted : ndarray
-        ``h f_1`` strictly between 0 and ``fs/2`` and off the grid ``fs/n`` [Hz].
+        Frequencies strictly between 0 and ``fs/2`` and off the grid ``fs/n`` [Hz],
+        sorted; a line that coincides with another (within 1e-6 Hz, e.g. 1x at 3000 rpm
+        and the 50 Hz mains) is fitted once.
     on_grid : ndarray
-        ``h f_1`` on the grid (periodic in the block: not separable from the test
-        response) [Hz].
+        Those on the grid (periodic in the block: not separable from the test
+        response; the bank leaves their excited bins out) [Hz].
     """
-    f = np.array([h * speed_rpm / 60.0 for h in harmonics], float)
-    f = f[(f > 0) & (f < fs / 2)]
+    f = np.array([h * speed_rpm / 60.0 for h in harmonics] + [float(x) for x in lines_hz], float)
+    f = np.sort(f[(f > 0) & (f < fs / 2)])
+    if f.size:
+        f = f[np.r_[True, np.diff(f) > 1e-6]]
     frac = f * n / fs
     grid = np.abs(frac - np.round(frac)) < 1e-6
     return f[~grid], f[grid]
@@ -114,7 +129,8 @@ class _LSPlan:
 
 
 def _plan(speed_rpm: float, n: int, fs: float, bins: np.ndarray, n_avg: int,
-          goertzel: GoertzelBank, harmonics: Sequence[int], max_inflation: float) -> _LSPlan | None:
+          goertzel: GoertzelBank, harmonics: Sequence[int], max_inflation: float,
+          lines_hz: Sequence[float] = ()) -> _LSPlan | None:
     """Window least squares at ``speed_rpm`` for window fills 1..``n_avg``.
 
     With ``S`` the block-local regressor, ``z_l = S^T y_l``, ``P_E`` the projection on the
@@ -124,7 +140,7 @@ def _plan(speed_rpm: float, n: int, fs: float, bins: np.ndarray, n_avg: int,
     spectrum ``X_avg - Dx Rbar θ``. ``None``: nothing to fit, or the full window is ill
     conditioned (the bank falls back to the plain average).
     """
-    fh, on_grid = harmonic_frequencies(speed_rpm, n, fs, harmonics)
+    fh, on_grid = harmonic_frequencies(speed_rpm, n, fs, harmonics, lines_hz)
     if fh.size == 0 or n_avg < 2:
         return None
     t = np.arange(n)
@@ -196,7 +212,8 @@ _PLAN_CACHE: dict[tuple, _LSPlan | None] = {}
 
 
 def harmonic_ls(blocks: FloatArray, u_period: FloatArray, speed_rpm: float, fs: float = FS_HZ,
-                harmonics: Sequence[int] = HARMONICS) -> tuple[ComplexArray, FloatArray]:
+                harmonics: Sequence[int] = HARMONICS, lines_hz: Sequence[float] = ()
+                ) -> tuple[ComplexArray, FloatArray]:
     """Reference window least squares with :func:`numpy.linalg.lstsq` (tests, checks).
 
     Fits the ``k`` consecutive blocks by a block-periodic part on the excited bins plus
@@ -214,6 +231,8 @@ def harmonic_ls(blocks: FloatArray, u_period: FloatArray, speed_rpm: float, fs: 
         Sample rate [Hz].
     harmonics : sequence of int
         Harmonic orders.
+    lines_hz : sequence of float
+        Fixed lines [Hz] (:func:`harmonic_frequencies`).
 
     Returns
     -------
@@ -234,7 +253,7 @@ def harmonic_ls(blocks: FloatArray, u_period: FloatArray, speed_rpm: float, fs: 
         if 0 < fb < fs / 2:
             cols.append(np.sin(2 * np.pi * fb * t / fs))
     E = np.tile(np.array(cols).T, (k, 1))
-    fh, _ = harmonic_frequencies(speed_rpm, n, fs, harmonics)
+    fh, _ = harmonic_frequencies(speed_rpm, n, fs, harmonics, lines_hz)
     tw = np.arange(k * n) - (k - 1) * n                                  # newest block: 0..N-1
     S = np.hstack([np.cos(2 * np.pi * np.outer(tw, fh) / fs), np.sin(2 * np.pi * np.outer(tw, fh) / fs)])
     A = np.hstack([E, S])
@@ -248,7 +267,7 @@ def harmonic_ls(blocks: FloatArray, u_period: FloatArray, speed_rpm: float, fs: 
 
 
 def remove_speed_harmonics(y: FloatArray, n: int, speed_rpm: float, fs: float = FS_HZ,
-                           harmonics: Sequence[int] = HARMONICS) -> FloatArray:
+                           harmonics: Sequence[int] = HARMONICS, lines_hz: Sequence[float] = ()) -> FloatArray:
     """Record minus its off-grid speed harmonics, fitted over the whole record.
 
     Least squares of the record on ``h f_1`` sinusoids (continuous phase) jointly with
@@ -262,7 +281,7 @@ def remove_speed_harmonics(y: FloatArray, n: int, speed_rpm: float, fs: float = 
         Record [m], block aligned.
     n : int
         Block length [samples].
-    speed_rpm, fs, harmonics :
+    speed_rpm, fs, harmonics, lines_hz :
         As :func:`harmonic_frequencies`.
 
     Returns
@@ -271,7 +290,7 @@ def remove_speed_harmonics(y: FloatArray, n: int, speed_rpm: float, fs: float = 
     """
     y = np.asarray(y, float)
     nb = len(y) // n
-    fh, _ = harmonic_frequencies(speed_rpm, n, fs, harmonics)
+    fh, _ = harmonic_frequencies(speed_rpm, n, fs, harmonics, lines_hz)
     if fh.size == 0 or nb < 2 or not np.isfinite(speed_rpm):
         return y.copy()
     t = np.arange(nb * n)

@@ -96,11 +96,15 @@ def _modal_setup(A: np.ndarray, C: np.ndarray, u: np.ndarray, skip: int, stride:
     return lam, np.linalg.inv(V), C @ V, keep, wt, np.arange(skip, u.shape[0], stride)
 
 
-def remove_harmonics(y: FloatArray, f0: float, fs: float, harmonics: Sequence[int] = (1, 2, 3)
-                     ) -> FloatArray:
-    """Subtract least-squares sines at ``h f0`` and the mean from every column of ``y``."""
+def remove_harmonics(y: FloatArray, f0: float, fs: float, harmonics: Sequence[int] = (1, 2, 3),
+                     lines_hz: Sequence[float] = ()) -> FloatArray:
+    """Subtract least-squares sines at ``h f0`` and at the fixed ``lines_hz`` [Hz], and the
+    mean, from every column of ``y`` (coinciding lines are fitted once)."""
     t = np.arange(len(y)) / fs
-    R = np.column_stack([g(2 * np.pi * h * f0 * t) for h in harmonics for g in (np.cos, np.sin)]
+    f = np.array([h * f0 for h in harmonics] + [float(x) for x in lines_hz])
+    f = np.sort(f[(f > 0) & (f < fs / 2)])
+    f = f[np.r_[True, np.diff(f) > 1e-6]] if f.size else f
+    R = np.column_stack([g(2 * np.pi * fh * t) for fh in f for g in (np.cos, np.sin)]
                         + [np.ones(len(y))])
     c, *_ = np.linalg.lstsq(R, y, rcond=None)
     return y - R @ c
@@ -228,7 +232,8 @@ def identify_experiment(
     decimate: int = 4, horizon: int = 30, orders: Sequence[int] = (40, 48),
     f_max: float = 1250.0, skip: int = 1000, stride: int = 2,
     band: tuple[float, float] = (20.0, 1000.0), weighted: bool = True,
-    balancing: BalancingFilter | None = None,
+    balancing: BalancingFilter | None = None, harmonics: Sequence[int] = (1, 2, 3),
+    lines_hz: Sequence[float] = (),
 ) -> tuple[DiscreteStateSpace, dict]:
     """Identify ``test signal → displacement`` from an identification record.
 
@@ -244,6 +249,8 @@ def identify_experiment(
         Shaft speed [rpm] (for the harmonic removal).
     decimate, horizon : int
         Decimation factor and SIPCA past = future horizon at the decimated rate.
+    harmonics, lines_hz :
+        Speed orders and fixed lines [Hz] removed first (:func:`remove_harmonics`).
     orders : sequence of int
         Candidate orders (around the known model's relevant states); with several, the
         one with the smallest held-out output error is kept (costs one least squares
@@ -273,7 +280,7 @@ def identify_experiment(
         ``balancing`` (the weighting filter, or ``None``).
     """
     u, y = np.asarray(u, float), np.asarray(y, float)
-    yh = np.vstack([y[:skip], remove_harmonics(y[skip:], speed_rpm / 60.0, fs)])
+    yh = np.vstack([y[:skip], remove_harmonics(y[skip:], speed_rpm / 60.0, fs, harmonics, lines_hz)])
     need_bd = not weighted or balancing is None
     model, info = _identify_core(u, yh, fs, int(decimate), horizon, tuple(orders), f_max, skip,
                                  stride, need_bd)

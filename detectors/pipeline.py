@@ -112,6 +112,14 @@ class PipelineConfig:
         the bank sees after its own harmonic least squares (the consistent design), or
         ``"raw"`` (leakage of the speed harmonics included). Measured accuracies of
         both: ``docs/benchmarks.md``.
+    harmonics : tuple of int
+        Speed orders fitted and removed by least squares (1x, 2x, 3x and, for a pump,
+        the blade-pass order ``z``; :mod:`detectors.harmonics`).
+    lines_hz : tuple of float
+        Lines at fixed frequencies removed with them [Hz] (e.g. the mains pickup at
+        50 Hz and its harmonics): fitted where off the block grid; on-grid ones (e.g.
+        100, 200, 300 Hz on the 20 Hz grid) are dropped from the residual bins and from
+        the candidate transfer-factor tones.
     """
 
     fs: float = FS_HZ
@@ -127,6 +135,8 @@ class PipelineConfig:
     mm_features: str = "power"
     balancing: str = "noise"
     noise_records: str = "harmonic_free"
+    harmonics: tuple[int, ...] = (1, 2, 3)
+    lines_hz: tuple[float, ...] = ()
 
     def key(self) -> str:
         """Stable JSON of the settings."""
@@ -199,7 +209,7 @@ class FeatureExtractor:
         W = self.balancing if isinstance(balancing, str) else balancing
         mm, T = synchronous_features(list(self.models.values()), W, self.u_period, self.freqs,
                                      np.asarray(y, float), n_avg or c.n_avg,
-                                     speed_rpm or c.speed_rpm, skip)
+                                     speed_rpm or c.speed_rpm, skip, lines=(c.harmonics, c.lines_hz))
         return mm, tf_features(T, self.tf_scale)
 
     def mm_classifier_features(self, mm: FloatArray) -> FloatArray:
@@ -266,14 +276,15 @@ class FeatureExtractor:
             for s, (u, y) in identification.items():
                 models[s], info = identify_experiment(
                     u, y, c.fs, c.speed_rpm, decimate=c.decimate, horizon=c.horizon,
-                    orders=c.orders, band=c.band, balancing=W)
+                    orders=c.orders, band=c.band, balancing=W, harmonics=c.harmonics, lines_hz=c.lines_hz)
                 W = info["balancing"] if W is None else W
         models = dict(models)
         u_period = next(iter(monitoring.values()))[0][0][: c.block]
         if c.balancing == "noise":  # the identification keeps its model-based weighting
             recs = [y for rs in monitoring.values() for _, y in rs]
             if c.noise_records == "harmonic_free":  # what the bank's residual keeps
-                recs = [remove_speed_harmonics(y, c.block, c.speed_rpm, c.fs) for y in recs]
+                recs = [remove_speed_harmonics(y, c.block, c.speed_rpm, c.fs, c.harmonics, c.lines_hz)
+                        for y in recs]
             elif c.noise_records != "raw":
                 raise ValueError(f"PipelineConfig.noise_records must be 'harmonic_free' or 'raw', "
                                  f"got {c.noise_records!r}")
@@ -285,9 +296,9 @@ class FeatureExtractor:
             ref = next(iter(models.values()))
             fd = np.linspace(5.0, 2000.0, 800)
             W = design_balancing_filter(ref.frequency_response(fd), fd, c.fs, c.band)
-        cand = candidate_tones(u_period, c.speed_rpm, c.fs)
+        cand = candidate_tones(u_period, c.speed_rpm, c.fs, exclude_hz=c.lines_hz)
         _, T = features_by_state(list(models.values()), W, u_period, cand, monitoring, c.n_avg,
-                                 c.speed_rpm)
+                                 c.speed_rpm, lines=(c.harmonics, c.lines_hz))
         sig = select_frequencies(T, cand, k=c.n_significant)
         ex = cls(c, models, W, u_period, sig.freqs)
         ccfg = ClassifierConfig(level=c.level)
@@ -333,7 +344,9 @@ class FeatureExtractor:
             meta = json.loads(str(z["meta"]))
             # files from before these fields: log features, model-based filter
             c = {"mm_features": "log", "balancing": "model", "noise_records": "raw", **meta["config"]}
-            cfg = PipelineConfig(**{**c, "band": tuple(c["band"]), "orders": tuple(c["orders"])})
+            cfg = PipelineConfig(**{**c, "band": tuple(c["band"]), "orders": tuple(c["orders"]),
+                                    "harmonics": tuple(c.get("harmonics", (1, 2, 3))),
+                                    "lines_hz": tuple(c.get("lines_hz", ()))})
             models = {s: DiscreteStateSpace(z[f"m{i}_A"], z[f"m{i}_B"], z[f"m{i}_C"], z[f"m{i}_D"], 1 / cfg.fs)
                       for i, s in enumerate(meta["states"])}
             ccfg = ClassifierConfig(**meta["classifier_config"])

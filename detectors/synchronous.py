@@ -98,15 +98,24 @@ class SynchronousBank:
     ls_guard_hz : float or None
         Half width of the band around 1x, 2x, 3x left out with the least squares [Hz]
         (``None``: ``guard_hz``; 0: only the ``max_inflation`` criterion).
+    lines_hz : sequence of float
+        Lines at fixed frequencies fitted with the speed harmonics [Hz] (e.g. mains
+        pickup 50, 100, ..., 300 Hz; :func:`detectors.harmonics.harmonic_frequencies`).
+        Off-grid lines are fitted, the excited bins of on-grid ones left out; the
+        further orders in ``harmonics`` (e.g. the blade pass) and these lines get no
+        ``guard_hz`` band (only the ``max_inflation`` criterion).
     """
 
     def __init__(self, models: Sequence, balancing, u_period: FloatArray, freqs: Sequence[float] | FloatArray,
                  n_runs: int = 1, n_avg: int = 4, fs: float = FS_HZ, guard_hz: float = 25.0,
                  remove_harmonics: bool = True, harmonics: Sequence[int] = HARMONICS,
-                 max_inflation: float = 1.5, ls_guard_hz: float | None = None) -> None:
+                 max_inflation: float = 1.5, ls_guard_hz: float | None = None,
+                 lines_hz: Sequence[float] = ()) -> None:
         self.n, self.fs, self.guard_hz, self.n_avg = len(u_period), float(fs), float(guard_hz), int(n_avg)
         self.remove_harmonics = bool(remove_harmonics)
         self.harmonics = tuple(int(h) for h in harmonics)
+        self.lines_hz = tuple(float(f) for f in lines_hz)
+        self._n_lines = len(self.harmonics) + len(self.lines_hz)  # most fitted lines of any speed
         self.max_inflation = float(max_inflation)
         self.ls_guard_hz = self.guard_hz if ls_guard_hz is None else float(ls_guard_hz)
         self.f = np.fft.rfftfreq(self.n, 1 / self.fs)
@@ -141,7 +150,7 @@ class SynchronousBank:
         self._hist_G = np.zeros((self.n_runs, self.n_avg, len(self.freqs), 4), complex)
         self._plans: dict[float, _LSPlan | None] = {}
         self._plan_of: list[_LSPlan | None] = [None] * self.n_runs
-        self._hist_Z = np.zeros((self.n_runs, self.n_avg, 2 * len(self.harmonics), 4))
+        self._hist_Z = np.zeros((self.n_runs, self.n_avg, 2 * self._n_lines, 4))
         self._count[:] = 0
         self._weights = np.zeros((self.n_runs, self.bins.size))
         self.set_speed(np.arange(self.n_runs), self._speed.copy())
@@ -152,12 +161,12 @@ class SynchronousBank:
         key = float(speed_rpm)
         if key not in self._plans:
             shared = (key, self.n, self.fs, self.bins.tobytes(), self.n_avg, self.freqs,
-                      self.harmonics, self.max_inflation)
+                      self.harmonics, self.max_inflation, self.lines_hz)
             if shared not in _PLAN_CACHE:
                 if len(_PLAN_CACHE) >= 256:
                     _PLAN_CACHE.clear()
                 _PLAN_CACHE[shared] = _plan(key, self.n, self.fs, self.bins, self.n_avg,
-                                            self.goertzel, self.harmonics, self.max_inflation)
+                                            self.goertzel, self.harmonics, self.max_inflation, self.lines_hz)
             self._plans[key] = _PLAN_CACHE[shared]
         return self._plans[key]
 
@@ -192,8 +201,8 @@ class SynchronousBank:
 
     def _stack(self, runs: np.ndarray) -> None:
         """Per-run operators of the plans of ``runs``, zero-padded to
-        ``2 len(harmonics)`` (runs without a plan: zeros, i.e. no correction)."""
-        m, K = 2 * len(self.harmonics), self.n_avg
+        ``2 (len(harmonics) + len(lines_hz))`` (runs without a plan: zeros, i.e. no correction)."""
+        m, K = 2 * self._n_lines, self.n_avg
         nb, nf = self.bins.size, len(self.freqs)
         fg = getattr(self, "_Fg", None)
         if fg is None or fg.shape != (self.n_runs, K, nf, m) or self._F.shape[2] != nb:
@@ -220,13 +229,13 @@ class SynchronousBank:
 
     def _padded(self, plan: _LSPlan | None) -> tuple[np.ndarray, ...]:
         """One run's ``(ST, A, Re B, Im B, F, Fg)`` of ``plan``, zero-padded to
-        ``2 len(harmonics)`` columns (all zeros without a plan: no correction); cached."""
+        ``2 (len(harmonics) + len(lines_hz))`` columns (all zeros without a plan: no correction); cached."""
         arrays = (self._ST, self._A, self._Bre, self._Bim, self._F, self._Fg)
         key = (id(plan), tuple(a.shape for a in arrays))
         cache = self._padded_cache
         if key in cache and cache[key][0] is plan:
             return cache[key][1]
-        m, K = 2 * len(self.harmonics), self.n_avg
+        m, K = 2 * self._n_lines, self.n_avg
         out = tuple(np.zeros(a.shape[1:], a.dtype) for a in arrays)
         if plan is not None:
             ST, A, Bre, Bim, F, Fg = out

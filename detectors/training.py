@@ -37,6 +37,7 @@ STATES = ("reference", "dry_run", "wear", "loose_nut")
 def synchronous_features(
     models: Sequence, balancing, u_period: FloatArray, freqs: Sequence[float] | FloatArray, y: FloatArray,
     n_avg: int, speed_rpm: float, skip: int = 4,
+    lines: tuple[Sequence[int], Sequence[float]] = ((1, 2, 3), ()),
 ) -> tuple[FloatArray, NDArray[np.complex128]]:
     """Per-block SynchronousBank features of one record (the environment's path).
 
@@ -52,6 +53,9 @@ def synchronous_features(
     skip : int
         Leading blocks dropped (start-up transient); the first ``n_avg - 1`` blocks after
         them (partial averages) are dropped too.
+    lines : (sequence of int, sequence of float)
+        Speed orders and fixed lines [Hz] the bank removes (``harmonics``, ``lines_hz``
+        of :class:`~detectors.synchronous.SynchronousBank`).
 
     Returns
     -------
@@ -60,7 +64,8 @@ def synchronous_features(
     T : ndarray, complex, shape (n, n_freq, 4)
         Goertzel transfer factors [m/A].
     """
-    bank = SynchronousBank(models, balancing, u_period, freqs, n_runs=1, n_avg=n_avg)
+    bank = SynchronousBank(models, balancing, u_period, freqs, n_runs=1, n_avg=n_avg, harmonics=lines[0],
+                           lines_hz=lines[1])
     bank.set_speed(np.array([0]), np.array([speed_rpm]))
     n = len(u_period)
     nb = len(y) // n
@@ -77,12 +82,13 @@ def synchronous_features(
 def features_by_state(
     models: Sequence, balancing, u_period: FloatArray, freqs: Sequence[float] | FloatArray,
     records: Mapping[str, list[tuple[FloatArray, FloatArray]]], n_avg: int, speed_rpm: float,
+    lines: tuple[Sequence[int], Sequence[float]] = ((1, 2, 3), ()),
 ) -> tuple[dict[str, FloatArray], dict[str, NDArray[np.complex128]]]:
     """:func:`synchronous_features` of every record, stacked per state."""
     mm: dict[str, FloatArray] = {}
     tf: dict[str, NDArray[np.complex128]] = {}
     for s, recs in records.items():
-        f = [synchronous_features(models, balancing, u_period, freqs, y, n_avg, speed_rpm)
+        f = [synchronous_features(models, balancing, u_period, freqs, y, n_avg, speed_rpm, lines=lines)
              for _, y in recs]
         mm[s] = np.concatenate([a for a, _ in f])
         tf[s] = np.concatenate([b for _, b in f])
@@ -90,13 +96,17 @@ def features_by_state(
 
 
 def candidate_tones(u_period: FloatArray, speed_rpm: float, fs: float = FS_HZ,
-                    guard_hz: float = 25.0) -> FloatArray:
-    """Excited tones of ``u_period`` away from the speed harmonics 1x..3x [Hz]."""
+                    guard_hz: float = 25.0, exclude_hz: Sequence[float] = ()) -> FloatArray:
+    """Excited tones of ``u_period`` away from the speed harmonics 1x..3x, and not on a
+    line of ``exclude_hz`` (e.g. a mains harmonic on the test grid: the tone and the
+    pickup cannot be told apart) [Hz]."""
     f = np.fft.rfftfreq(len(u_period), 1 / fs)
     amp = np.abs(np.fft.rfft(u_period, axis=0)).min(axis=1)
     keep = (amp > 1e-6 * amp.max()) & (f > 0)
     for h in (1, 2, 3):
         keep &= np.abs(f - h * speed_rpm / 60.0) > guard_hz
+    for f0 in exclude_hz:
+        keep &= np.abs(f - f0) > 1e-6
     return f[keep]
 
 

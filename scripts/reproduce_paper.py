@@ -46,6 +46,7 @@ import numpy as np  # noqa: E402
 from amb_env._io import atomic_savefig  # noqa: E402
 from amb_env.envs.extractor import (  # noqa: E402
     known_modes,
+    pipeline_config,
     simulate_identification,
     simulate_monitoring,
     simulate_runs,
@@ -298,7 +299,7 @@ def run(args: argparse.Namespace) -> dict:
     """Run everything; the JSON result."""
     t0 = time.perf_counter()
     rig = get_rig(args.rig)
-    cfg = PipelineConfig()
+    cfg = pipeline_config(rig)  # blade-pass order and mains lines removed with the speed harmonics
     out: dict = {"rig": args.rig}
     _log("identification experiments ...")
     ident = simulate_identification(rig)

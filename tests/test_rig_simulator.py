@@ -144,17 +144,17 @@ def test_block_size_does_not_change_output(sig):
 
 
 @pytest.mark.numerics
-@pytest.mark.parametrize("off", ["unbalance", "hydraulic", "sensor_noise", "runout"])
+@pytest.mark.parametrize("off", ["unbalance", "hydraulic", "sensor_noise", "runout", "blade_pass", "mains"])
 def test_each_disturbance_switches_off(off):
     p, op = rig("A"), OperatingPoint(2500.0, 18.0)
-    names = ("unbalance", "hydraulic", "sensor_noise", "runout")
+    names = ("unbalance", "hydraulic", "sensor_noise", "runout", "blade_pass", "mains")
     only = {n: DisturbanceGenerator(p, op, DisturbanceConfig(**{m: m == n for m in names}), 9)
             .generate(2000) for n in names}
     full = DisturbanceGenerator(p, op, DisturbanceConfig(), 9).generate(2000)
     without = DisturbanceGenerator(p, op, DisturbanceConfig(**{off: False}), 9).generate(2000)
     np.testing.assert_allclose(full, sum(only.values()), rtol=0, atol=1e-12 * np.abs(full).max())
     np.testing.assert_allclose(without, full - only[off], rtol=0, atol=1e-12 * np.abs(full).max())
-    cols = slice(0, 2) if off in ("unbalance", "hydraulic") else slice(2, 6)
+    cols = slice(0, 2) if off in ("unbalance", "hydraulic", "blade_pass") else slice(2, 6)
     assert np.all(only[off][:, cols] != 0)
     assert np.all(only[off][:, 2:] == 0) if cols == slice(0, 2) else np.all(only[off][:, :2] == 0)
 
@@ -171,8 +171,9 @@ def test_periodic_disturbances_match_scipy_and_direct_trig():
     w = g.rng.standard_normal((20000, 6))
     w[:, :2] = scipy.signal.sosfilt(g.sos, w[:, :2], axis=0)
     th = g.omega * np.arange(20000) / g.fs
-    c, s = np.cos(th), np.sin(th)
-    ref = w * g.gain + np.stack([c, s, c * c - s * s, 2 * c * s], axis=1) @ g.periodic_coefficients
+    z = p.blade_count
+    trig = [np.cos(th), np.sin(th), np.cos(2 * th), np.sin(2 * th), np.cos(z * th), np.sin(z * th)]
+    ref = w * g.gain + np.stack(trig, axis=1) @ g.periodic_coefficients + g.mains[np.arange(20000) % 200]
     assert np.all(np.abs(x - ref).max(axis=0) <= 2e-13 * np.abs(ref).max(axis=0))  # per channel
 
 
@@ -189,8 +190,10 @@ def test_disturbance_levels_and_block_continuity():
     for g, b in zip(gens, batch, strict=True):
         g.rewind()
         np.testing.assert_allclose(g.generate(700, 300), b, rtol=1e-13, atol=1e-18)
-    np.testing.assert_allclose(whole[:, :2].std(0), 3.0, rtol=0.1)
-    np.testing.assert_allclose(whole[:, 2:].std(0), p.sensor.noise_rms, rtol=0.05)
+    # broadband 3 N RMS plus the 2 N blade-pass line (RMS 2 / sqrt 2); noise 0.3 um plus the mains lines
+    np.testing.assert_allclose(whole[:, :2].std(0), np.hypot(3.0, 2.0 / np.sqrt(2)), rtol=0.1)
+    mains_rms = np.sqrt(np.sum(np.square(DisturbanceConfig().mains_sensor_m)) / 2)
+    np.testing.assert_allclose(whole[:, 2:].std(0), np.hypot(p.sensor.noise_rms, mains_rms), rtol=0.05)
     off_bep = DisturbanceGenerator(p, OperatingPoint(2500.0, 9.0), DisturbanceConfig(), 1)
     assert off_bep.f_hydraulic_rms == pytest.approx(3.0 * 1.5)
     assert DisturbanceGenerator(p, op, DisturbanceConfig(), 1).f_unbalance == pytest.approx(15.24, 0.01)

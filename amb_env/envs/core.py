@@ -98,13 +98,8 @@ class PumpBatch:
         if self.fleet is not None:
             self.variants = VariantCache(self._add_models, max(FLEET_CACHE_VARIANTS, 12 * self.n_runs))
             self.variants.register(World(("nominal",), 0, params.nominal), REFERENCE, 0)
-        scale = cfg.noise_scale
-        base = DisturbanceConfig()
-        self.dist_cfg = DisturbanceConfig(
-            unbalance=scale > 0, hydraulic=scale > 0, sensor_noise=scale > 0, runout=scale > 0,
-            hydraulic_rms_n=base.hydraulic_rms_n * scale,
-            noise_rms_m=params.sensor.noise_rms * scale, runout_m=params.sensor.runout * scale,
-        )
+        # every component's strength times noise_scale (tones included; off at 0)
+        self.dist_cfg = DisturbanceConfig().scaled(cfg.noise_scale, params.sensor.noise_rms, params.sensor.runout)
         self._events = np.zeros((self.n_runs, len(EVENT_COLUMNS)))  # one row per run, columns EVENT_COLUMNS
         self._speed = np.zeros(self.n_runs)
         self._world = np.zeros((self.n_runs, 3))  # unit id, flow [m^3/h], temperature [degC] of each run
@@ -209,7 +204,7 @@ class PumpBatch:
                 busy.update(models.tolist())
                 dist_cfg, unit_id = self.fleet.disturbances(world, self.dist_cfg, self.cfg.noise_scale), world.unit_id
             seed = int(rng.integers(2**63))
-            self._dist.load(r, DisturbanceGenerator(plant, op, dist_cfg, seed, FS))
+            self._dist.load(r, DisturbanceGenerator(plant, op, dist_cfg, seed, FS, schedule=sched))
             self.episodes[r] = EpisodeState(sc, op, [int(k) for k, _ in sched], models.tolist())
             e = sc.events[0] if sc.events else None
             row = EventRow(0, 0.0, 0.0, 0.0) if e is None else EventRow(FAULT_STATES.index(e.state), e.severity,
@@ -270,11 +265,11 @@ class PumpBatch:
             y[j] += self._response(m).y
         for j, k, old, new in switches:  # in sample order per run: from k on, the new variant's
             y[j, k:] += self._response(new).y[k:] - self._response(old).y[k:]
+        signals = dict(u_test=self._u_test(sel.size), x=y[:, :, IDX_DISP])
+        if self.with_currents:  # plus the mains pickup of the current measurement
+            signals["i"] = y[:, :, IDX_CURR] + self._dist.current_pickup(sel, self.position[sel], BLOCK)
         self.position[sel] += BLOCK
         truth = self._truth(sel, (self.position[sel] - 1) / FS)
-        signals = dict(u_test=self._u_test(sel.size), x=y[:, :, IDX_DISP])
-        if self.with_currents:
-            signals["i"] = y[:, :, IDX_CURR]
         return dict(**signals, **truth)
 
     def _u_test(self, n: int) -> np.ndarray:

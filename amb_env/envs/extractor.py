@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from amb_env._io import cache_dir, cache_key
-from amb_env.constants import BLOCK
+from amb_env.constants import BLOCK, FS_HZ
 from amb_env.model.analysis import modes
 from amb_env.model.build import full_loop
 from amb_env.model.rigs import RigParams
@@ -31,6 +31,7 @@ from amb_env.model.rigs import rig as get_rig
 from amb_env.sim.rig_simulator import DEFAULT_DISTURBANCES, RigSimulator
 from amb_env.sim.scenario import FaultEvent, Scenario
 from amb_env.sim.signals import make_test_signal
+from amb_env.sim.tones import mains_hz
 from detectors.identification import BroadbandNoise
 from detectors.pipeline import STATES, FeatureExtractor, PipelineConfig, relevant_modes
 
@@ -130,6 +131,16 @@ def known_modes(rig: str | RigParams, states: Sequence[str] = STATES) -> dict[st
     return {s: relevant_modes(modes(full_loop(rig, s, 1.0), 1000.0)) for s in states}
 
 
+def pipeline_config(rig: str | RigParams, **overrides) -> PipelineConfig:
+    """The rig's :class:`~detectors.pipeline.PipelineConfig`: the speed orders 1x, 2x, 3x and
+    the blade-pass order ``z`` (``RigParams.blade_count``), and the mains lines of the default
+    disturbances (50 Hz and harmonics), removed by the detectors' least squares; ``overrides``
+    replace any field."""
+    params = get_rig(rig) if isinstance(rig, str) else rig
+    fields = dict(harmonics=(1, 2, 3, params.blade_count), lines_hz=tuple(mains_hz(DEFAULT_DISTURBANCES, FS_HZ)))
+    return PipelineConfig(**{**fields, **overrides})
+
+
 def build_default_extractor(rig: str | RigParams, config: PipelineConfig | None = None,
                             n_blocks: int = 20, seeds: Sequence[int] = tuple(range(24)),
                             use_cache: bool = True) -> FeatureExtractor:
@@ -144,12 +155,13 @@ def build_default_extractor(rig: str | RigParams, config: PipelineConfig | None 
     ----------
     rig : str or RigParams
     config : PipelineConfig, optional
+        Default :func:`pipeline_config` of the rig.
     n_blocks : int
     seeds : sequence of int
     use_cache : bool
     """
     params = get_rig(rig) if isinstance(rig, str) else rig
-    cfg = PipelineConfig() if config is None else config
+    cfg = pipeline_config(params) if config is None else config
     path = cache_dir() / f"extractor_{cache_key('extractor', params, cfg.key(), n_blocks, tuple(seeds))}.npz"
     if use_cache and path.exists():
         try:
@@ -167,5 +179,5 @@ def build_default_extractor(rig: str | RigParams, config: PipelineConfig | None 
 
 
 
-__all__ = ["build_default_extractor", "known_modes", "simulate_identification", "simulate_monitoring",
-           "simulate_states"]
+__all__ = ["build_default_extractor", "known_modes", "pipeline_config", "simulate_identification",
+           "simulate_monitoring", "simulate_states"]

@@ -12,7 +12,11 @@ Both paper features are computed on the *synchronous average* of the last
 coherently while unbalance, hydraulic forces and noise average down), and on the DFT
 bins of the test signal away from the speed harmonics (1x, 2x, 3x +- 25 Hz: the bank
 models predict the test response only, so the unbalance and runout lines would mask
-every model difference). The average is per episode and restarts at reset.
+every model difference). The blade-pass line ``z n`` and the mains lines (50 Hz and
+harmonics) are fitted and removed with the speed harmonics, and the test bins on a mains
+harmonic (100, 200, 300 Hz) are left out (:mod:`detectors.harmonics`,
+:func:`amb_env.envs.extractor.pipeline_config`). The average is per episode and restarts
+at reset.
 
 * ``multi_model`` (16,): for bank model ``i`` (reference, dry_run, wear, loose_nut) and
   axis ``a``, the std of the balanced residual ``W (y - yhat_i)``, with ``yhat_i`` the
@@ -57,8 +61,10 @@ class FeatureMap:
 
     def __init__(self, cfg: EnvConfig, extractor, test_block: np.ndarray, n_runs: int) -> None:
         self.cfg = cfg
+        c = extractor.config  # the speed orders (blade pass included) and mains lines it was fitted with
         self.bank = SynchronousBank(list(extractor.models.values()), extractor.balancing, test_block,
-                                    extractor.freqs, n_runs=n_runs, n_avg=cfg.average_blocks)
+                                    extractor.freqs, n_runs=n_runs, n_avg=cfg.average_blocks,
+                                    harmonics=c.harmonics, lines_hz=c.lines_hz)
         self.n_models = len(self.bank.models)
         self.n_raw = BLOCK // cfg.raw_decimation
         self.set_test_block(test_block, extractor.freqs)

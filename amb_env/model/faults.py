@@ -1,20 +1,22 @@
 """The fault states as multiplicative parameter changes with a severity ``s`` in (0, 1].
 
-=============  ==============================================================  =======================
-state          parameter change at severity ``s``                              reasoning
-=============  ==============================================================  =======================
-``reference``  none                                                            healthy pump
-``dry_run``    seal fill ``1 - s``; impeller fluid added mass ``x (1 - s)``     no liquid in the gap: no
-                                                                               Lomakin forces, no
-                                                                               entrained fluid
-``wear``       seal clearance ``x (1 + 1.5 s)`` (2.5x at ``s = 1``)             worn wear ring; Lomakin
-                                                                               stiffness and damping
-                                                                               fall, leakage rises
-``loose_nut``  hub element stiffness ``x (1 - 0.6 s)``; hub damping factor      the clamped impeller
-               ``+ 4e-5 s`` [s] (stiffness-proportional)                       hub loses bending/tilt
-                                                                               stiffness and gains
-                                                                               friction damping
-=============  ==============================================================  =======================
+=============  =============================================================  =======================
+state          parameter change at severity ``s``                             reasoning
+=============  =============================================================  =======================
+``reference``  none                                                           healthy pump
+``dry_run``    seal fill ``1 - s``; impeller fluid added mass ``x (1 - s)``;  no liquid in the gap: no
+               developed head, broadband and blade-pass force ``x (1 - s)``   Lomakin forces, no
+               (:mod:`amb_env.model.hydraulics`)                              entrained fluid, no
+                                                                              liquid-borne forcing
+``wear``       seal clearance ``x (1 + 1.5 s)`` (2.5x at ``s = 1``); the      worn wear ring; Lomakin
+               impeller delivers flow + leakage: head, seal ``dP`` and the    stiffness and damping
+               hydraulic excitation follow the pump curve                     fall, leakage rises
+               (:mod:`amb_env.model.hydraulics`)
+``loose_nut``  hub element stiffness ``x (1 - 0.6 s)``; hub damping factor    the clamped impeller
+               ``+ 4e-5 s`` [s] (stiffness-proportional)                      hub loses bending/tilt
+                                                                              stiffness and gains
+                                                                              friction damping
+=============  =============================================================  =======================
 """
 
 from __future__ import annotations
@@ -50,9 +52,10 @@ def apply_fault(params: RigParams, state: str, severity: float = 1.0) -> RigPara
             fluid_added_mass=params.fluid_added_mass * (1 - s),
         )
     if state == "wear":
-        return replace(
-            params, seal=replace(params.seal, clearance=params.seal.clearance * (1 + WEAR_CLEARANCE_GAIN * s))
-        )
+        seal = params.seal
+        design = seal.clearance if seal.design_clearance is None else seal.design_clearance
+        return replace(params, seal=replace(seal, clearance=seal.clearance * (1 + WEAR_CLEARANCE_GAIN * s),
+                                            design_clearance=design))
     hub = params.hub_element
     el = params.elements[hub]
     elements = list(params.elements)

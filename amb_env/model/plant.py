@@ -14,13 +14,13 @@ taken in the sensor planes, relative to the housing the sensors are mounted on.
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 from functools import lru_cache
 
 import control as ct
 import numpy as np
 
 from amb_env.channels import AXES
+from amb_env.model.hydraulics import pump_point
 from amb_env.model.rigs import REFERENCE_TEMPERATURE_C, OperatingPoint, RigParams
 from amb_env.model.rotor import assemble, free_free_bending_hz, plane_indices
 from amb_env.model.water import water_ratios
@@ -97,15 +97,16 @@ def _housing_direction(p: RigParams) -> tuple[float, float]:
 def _add_impeller(p: RigParams, op: OperatingPoint, M: np.ndarray, D: np.ndarray, K: np.ndarray) -> None:
     """Seal forces (eq. 3) at the seal node and the fluid added mass at the impeller.
 
-    Away from the reference water temperature the seal's ``rho``, ``nu`` and the added
-    mass follow :func:`~amb_env.model.water.water_ratios` (at the reference: untouched).
+    The seal sees the liquid head of :func:`~amb_env.model.hydraulics.pump_point` (the
+    pump curve's head, moved out on the curve by a worn seal's extra leakage). Away from
+    the reference water temperature the seal's ``rho``, ``nu`` and the added mass follow
+    :func:`~amb_env.model.water.water_ratios` (at the reference: untouched).
     """
-    seal, added = p.seal, p.fluid_added_mass
+    point = pump_point(p, op)
+    seal, added = point.seal, p.fluid_added_mass
     if op.temperature_c != REFERENCE_TEMPERATURE_C:
-        rho_ratio, nu_ratio = water_ratios(op.temperature_c, REFERENCE_TEMPERATURE_C)
-        seal = replace(seal, rho=seal.rho * rho_ratio, nu=seal.nu * nu_ratio)
-        added = added * rho_ratio
-    sc = seal.coefficients(p.head_m(op), op.speed_rpm)
+        added = added * water_ratios(op.temperature_c, REFERENCE_TEMPERATURE_C)[0]
+    sc = seal.coefficients(point.liquid_head_m, op.speed_rpm)
     s = 4 * p.node("seal")
     ix = [s, s + 1]
     K[np.ix_(ix, ix)] += np.array([[sc.K, sc.k], [-sc.k, sc.K]])

@@ -90,6 +90,11 @@ class RigParams:
         Pump head at the nominal point [m] (Table 1).
     radial_force_n : float
         Radial bearing force of Table 1 [N].
+    blade_count : int
+        Impeller blades ``z`` [-]: the blade-pass line at ``z n``. An estimate (the paper
+        gives none): 5 for rig A, 7 for rig B, within the 5-7 that Gülich, *Centrifugal
+        Pumps* (3rd ed. 2014, sec. 7.2), gives for specific speeds ``n_q`` of 10-50
+        (rig A ``n_q`` = 18, rig B 20).
     """
 
     name: str
@@ -112,6 +117,7 @@ class RigParams:
     gyroscopic: bool = True
     gyro_speed_rpm: float | None = None
     hub_element: int = 0
+    blade_count: int = 5
     extra: tuple = field(default=())  # user-defined effects: tuple of (name, params) pairs
 
     def node(self, name: str) -> int:
@@ -170,5 +176,5 @@ def rig(name: str) -> RigParams:
         housing=HousingParams(f0_hz=420.0, damping=0.03, modal_mass=60.0, plane=1),
         seal=SealParams(radius=0.075, length=0.030, clearance=0.30e-3),
         controller=ctrl, fluid_added_mass=1.2, nominal=OperatingPoint(2500.0, 105.0),
-        head_nominal_m=59.0, radial_force_n=1000.0, hub_element=hub,
+        head_nominal_m=59.0, radial_force_n=1000.0, hub_element=hub, blade_count=7,
     )

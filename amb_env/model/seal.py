@@ -23,7 +23,7 @@ q' - M q''``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from amb_env.model.components import _check_positive
 
@@ -70,6 +70,12 @@ class SealParams:
         uncertainty of the swirl; effect catalog).
     damping_scale : float
         Factor on the direct damping ``C`` [-].
+    design_clearance : float or None
+        Clearance the pump curve holds for [m] (set by the wear fault; ``None``: the
+        clearance itself). A larger clearance leaks more and moves the impeller's
+        operating point (:mod:`amb_env.model.hydraulics`). Left out of the ``repr``
+        (cache keys): it is set only from a base parameter set, whose key is part of
+        every variant's key.
     """
 
     radius: float = 0.040
@@ -83,11 +89,14 @@ class SealParams:
     cross_coupling: bool = True
     cross_coupling_scale: float = 1.0
     damping_scale: float = 1.0
+    design_clearance: float | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         _check_positive(self, "radius", "length", "clearance", "rho", "nu", "head_fraction")
         _check_positive(self, "cross_coupling_scale", "damping_scale", allow_zero=True)
         _check_positive(self, "entrance_loss", "fill", allow_zero=True)
+        if self.design_clearance is not None and not self.design_clearance > 0:
+            raise ValueError(f"SealParams.design_clearance = {self.design_clearance!r}: must be > 0 [m] or None")
         if self.fill > 1:
             raise ValueError(f"SealParams.fill = {self.fill!r}: must be in [0, 1]")
 

@@ -50,7 +50,7 @@ class BlockRecord:
     x : ndarray, shape (runs, N, 4)
         Measured displacement [m].
     i : ndarray, shape (runs, N, 4)
-        Control current [A].
+        Control current [A], as measured (with the mains pickup of :mod:`amb_env.sim.tones`).
     state_index : ndarray of int64, shape (runs,)
         Index into :data:`~amb_env.channels.FAULT_STATES`.
     severity : ndarray, shape (runs,)
@@ -168,8 +168,9 @@ class RigSimulator:
         self._switch_models = [np.array([index[op, key] for _, key in sc], np.int64)
                                for op, sc in zip(self.ops, scheds, strict=True)]
         self._sim = BlockSimulator(self._models, self.n_runs, [m[0] for m in self._switch_models])
-        self._gens = [DisturbanceGenerator(self.params, op, self.disturbances, seed, self.fs)
-                      for op, seed in zip(self.ops, seeds, strict=True)]
+        # the plant schedule sets the fault-dependent disturbance levels (the same as the env's)
+        self._gens = [DisturbanceGenerator(self.params, op, self.disturbances, seed, self.fs, schedule=sc)
+                      for op, seed, sc in zip(self.ops, seeds, scheds, strict=True)]
         self._speed = np.array([op.speed_rpm for op in self.ops])
         self.position = 0
 
@@ -202,11 +203,12 @@ class RigSimulator:
                 self._sim.set_model(r, int(self._switch_models[r][j]), offset=int(samples[j] - k0))
         u = self._inputs(n)
         y = self._sim.step(u)
+        current = y[:, :, IDX_CURR] + np.stack([g.current_pickup(n, k0) for g in self._gens])  # mains pickup
         self.position += n
         t_end = (self.position - 1) / self.fs
         sc = self.scenarios
         return BlockRecord(
-            start_sample=k0, u_test=u[:, :, :4], x=y[:, :, IDX_DISP], i=y[:, :, IDX_CURR],
+            start_sample=k0, u_test=u[:, :, :4], x=y[:, :, IDX_DISP], i=current,
             state_index=np.array([int(s.state_at(t_end)) for s in sc], np.int64),
             severity=np.array([float(s.severity_at(t_end)) for s in sc]),
             time_since_onset_s=np.array([float(s.time_since_onset_at(t_end)) for s in sc]),
