@@ -96,6 +96,7 @@ def report(name: str, geometry: bool) -> dict:
         "states": {st: modes(full_loop(name, st, 1.0)) for st in FAULT_STATES},
         "fault_frf_max_rel_difference_100_1000hz": fault_differences(name, F_PLOT),
         "seal_coefficients": asdict(p.seal.coefficients(p.head_m(p.nominal), p.nominal.speed_rpm)),
+        "disturbance_lines_hz": disturbance_lines(p),
     }
     if geometry:
         out["geometry"] = {
@@ -105,6 +106,17 @@ def report(name: str, geometry: bool) -> dict:
             "dof_order": "per node (x, y, phi_x, phi_y); node k has DOF 4k..4k+3",
         }
     return out
+
+
+def disturbance_lines(p) -> dict:
+    """The tonal lines at the nominal speed [Hz]: blade pass ``z n`` and the mains harmonics
+    of the default disturbances (:mod:`amb_env.sim.tones`)."""
+    from amb_env.constants import FS_HZ
+    from amb_env.sim.disturbances import DisturbanceConfig
+    from amb_env.sim.tones import blade_pass_hz, mains_hz
+
+    return {"blade_pass": blade_pass_hz(p, p.nominal.speed_rpm), "blade_count": p.blade_count,
+            "mains": mains_hz(DisturbanceConfig(), FS_HZ)}
 
 
 def plots(name: str, outdir: Path) -> list[Path]:

@@ -286,3 +286,43 @@ def test_step_kernel_equals_the_numpy_path(u_period):
         np.testing.assert_allclose(std, ref.residual_std(X_avg, runs), rtol=1e-12, atol=0)
         np.testing.assert_allclose(tf, G_avg / ref.U_sig, rtol=1e-12, atol=1e-12 * np.abs(tf).max())
         assert np.array_equal(fast._count, ref._count)
+
+
+MAINS = (50.0, 100.0, 150.0, 200.0, 250.0, 300.0)
+
+
+def test_line_frequencies_merge_and_split_on_grid():
+    """Blade-pass order and mains lines: coinciding lines are fitted once, on-grid ones split off."""
+    fit, grid = harmonic_frequencies(3000.0, N, FS, (1, 2, 3, 5), MAINS)
+    np.testing.assert_allclose(fit, [50.0, 150.0, 250.0])  # 1x = 50 Hz, 5x = 250 Hz coincide
+    np.testing.assert_allclose(grid, [100.0, 200.0, 300.0])
+    fit, grid = harmonic_frequencies(2500.0, N, FS, (1, 2, 3, 5), MAINS)
+    np.testing.assert_allclose(fit, sorted([2500 / 60, 5000 / 60, 125.0, 12500 / 60, 50.0, 150.0, 250.0]))
+
+
+@pytest.mark.parametrize("speed", [2500.0, 3000.0])
+def test_blade_pass_and_mains_lines_removed_exactly(u_period, speed):
+    """Periodic test response + speed harmonics + blade pass (5x) + mains 50..300 Hz: the LS
+    estimate equals the periodic part on the kept bins (to 1e-9 of it, as for the speed
+    harmonics above), the excited bins at 100/200/300 Hz are left out; without ``lines_hz``
+    the mains leakage stays (at 2500 rpm; at 3000 rpm 50/150/250 Hz are the 1x/3x/5x lines)."""
+    rng = np.random.default_rng(4)
+    bank = _bank(u_period, harmonics=(1, 2, 3, 5), lines_hz=MAINS)
+    bank.set_speed(np.array([0]), np.array([speed]))
+    plan = bank.ls_plan(0)
+    y = _periodic(rng, bank, 10)
+    t = np.arange(len(y)) / FS
+    lines = [h * speed / 60 for h in (1, 2, 3, 5)] + [f for f in MAINS if f % 20]  # off-grid ones
+    tones = sum(np.cos(2 * np.pi * f * t[:, None] + rng.uniform(0, 6.3, 4)) * 1.5 for f in lines)
+    X, _ = _run(bank, y + tones)
+    ref = np.fft.rfft(y[:N], axis=0)[bank.bins]
+    fb = bank.f[bank.bins]
+    for f0 in (100.0, 200.0, 300.0):
+        assert not plan.keep[np.argmin(np.abs(fb - f0))]
+    np.testing.assert_allclose(X[-1][plan.keep], ref[plan.keep], rtol=0, atol=1e-9 * np.abs(ref).max())
+    if speed == 3000.0:
+        return
+    plain = _bank(u_period, harmonics=(1, 2, 3, 5))
+    plain.set_speed(np.array([0]), np.array([speed]))
+    Xp, _ = _run(plain, y + tones)
+    assert np.abs(Xp[-1] - ref)[plan.keep].max() > 1e-3 * np.abs(ref).max()

@@ -101,44 +101,57 @@ def test_worn_plant_seal_uses_the_moved_head():
     assert expected < worn.seal.coefficients(p.head_nominal_m, op.speed_rpm).K
 
 
-def _peak_ratio(x: np.ndarray, fs: float, f0: float) -> float:
-    """Periodogram power at ``f0`` over the median power 5..25 Hz either side."""
+def _line_fraction(x: np.ndarray, fs: float, lines: list[float], half_width_hz: float = 1.5) -> tuple[float, list]:
+    """Share of the periodogram power (Hann) within ``half_width_hz`` of ``lines``, and the
+    power at each line over the median of the whole spectrum."""
     f, pxx = scipy.signal.periodogram(x, fs, window="hann")
-    k = np.argmin(np.abs(f - f0))
-    side = (np.abs(f - f0) > 5) & (np.abs(f - f0) < 25)
-    return float(pxx[k - 1:k + 2].max() / np.median(pxx[side]))
+    near = np.zeros(f.size, bool)
+    peaks = []
+    for f0 in lines:
+        band = np.abs(f - f0) <= half_width_hz
+        near |= band
+        peaks.append(float(pxx[band].max() / np.median(pxx)))
+    return float(pxx[near].sum() / pxx.sum()), peaks
 
 
 @pytest.fixture(scope="module")
 def records():
-    """2 s records of rig A (healthy, 2500 rpm; a 540 Hz test tone, away from every line):
-    all disturbances, and each tone switched off."""
+    """3 s records of rig A (healthy, 2500 rpm; a 540 Hz test tone, away from every line),
+    same seed: all disturbances, and each tone switched off (every other stream identical)."""
     ts = make_test_signal("sine:540", amplitude_a=0.05)
     out = {}
     for tag, cfg in (("on", DisturbanceConfig()), ("no_bp", DisturbanceConfig(blade_pass=False)),
                      ("no_mains", DisturbanceConfig(mains=False))):
-        rec, _ = simulate_record("A", Scenario(speed_rpm=2500.0), 2.0, ts, seed=11, disturbances=cfg)
+        rec, _ = simulate_record("A", Scenario(speed_rpm=2500.0), 3.0, ts, seed=11, disturbances=cfg)
         out[tag] = rec
     return out
 
 
 def test_lines_appear_in_records_at_their_frequencies(records):
-    """Blade pass at z n (208.3 Hz) in the displacements; mains at 50, 100, 150 Hz in the
-    displacements and the currents. Tolerance: a line is present when its periodogram
-    peak (Hann, 0.5 Hz bins) is >= 10x the median of the bins 5..25 Hz away, absent when
-    < 3x (measured: present 40..4e4, absent 0.5..2)."""
+    """Switching a tone off removes exactly its lines: the difference of two same-seed records
+    has >= 99 % of its power within 1.5 Hz of the tone's lines (blade pass z n = 208.3 Hz at
+    the impeller; mains 50..300 Hz at the sensors and on the currents), each of 50, 100 and
+    150 Hz >= 1e3 x the median spectrum, on every displacement and current channel (the
+    first second, the loop's start from rest, is left out). And the lines stand out in the
+    full record: blade pass in the displacements and 150 Hz in the currents >= 10x the
+    median of the bins 5..25 Hz away (measured 34..400)."""
     p = rig("A")
-    on = records["on"]
+    on, fs, skip = records["on"], records["on"].fs, 10_000
     fbp = blade_pass_hz(p, 2500.0)
     assert fbp == pytest.approx(5 * 2500 / 60)
+    mains = mains_hz(DisturbanceConfig())
     for ch in range(4):
-        assert _peak_ratio(on.displacement[:, ch], on.fs, fbp) > 10
-        assert _peak_ratio(records["no_bp"].displacement[:, ch], on.fs, fbp) < 3
-        for f0 in (50.0, 100.0, 150.0):
-            for sig, off in ((on.displacement, records["no_mains"].displacement),
-                             (on.current, records["no_mains"].current)):
-                assert _peak_ratio(sig[:, ch], on.fs, f0) > 10, (ch, f0)
-                assert _peak_ratio(off[:, ch], on.fs, f0) < 3, (ch, f0)
+        d_bp = (on.displacement - records["no_bp"].displacement)[skip:, ch]
+        share, (peak,) = _line_fraction(d_bp, fs, [fbp])
+        assert share > 0.99 and peak > 1e3, (ch, share, peak)
+        for sig in ("displacement", "current"):
+            d = (getattr(on, sig) - getattr(records["no_mains"], sig))[skip:, ch]
+            share, peaks = _line_fraction(d, fs, mains)
+            assert share > 0.99 and min(peaks[:3]) > 1e3, (sig, ch, share, peaks)
+        for x, f0 in ((on.displacement[skip:, ch], fbp), (on.current[skip:, ch], 150.0)):
+            f, pxx = scipy.signal.periodogram(x, fs, window="hann")
+            side = (np.abs(f - f0) > 5) & (np.abs(f - f0) < 25)
+            assert pxx[np.abs(f - f0) <= 1.0].max() > 10 * np.median(pxx[side]), (ch, f0)
 
 
 def test_mains_table_and_config_checks():
