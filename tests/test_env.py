@@ -267,3 +267,14 @@ def test_raw_features_without_currents_name_the_field():
     with pytest.raises(ValueError, match=r"features include 'raw' but i \(coil currents \[A\]\) is None"):
         env.unwrapped._features.compute(blocks, blocks, None, np.array([0]))
     env.close()
+
+
+def test_fault_reaches_the_episode_disturbances(env_a):
+    """A forced dry run at s = 1 from the start: the episode's disturbance row has no
+    broadband hydraulic force and no blade pass after the onset (the plant schedule's levels)."""
+    env_a.reset(seed=3, options={"fault": "dry_run", "severity": 1.0, "onset_s": 0.0, "ramp_s": 0.0})
+    dist = env_a.unwrapped._batch._dist
+    levels = int(np.sum(dist.seg_start[0] != np.iinfo(np.int64).max))
+    assert levels >= 1
+    assert np.all(dist.seg_gain[0, levels - 1, :2] == 0) and np.all(dist.seg_coef[0, levels - 1, 4:] == 0)
+    assert np.all(dist.seg_gain[0, levels - 1, 2:] > 0)  # the sensor noise stays

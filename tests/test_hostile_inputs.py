@@ -35,6 +35,7 @@ from amb_env.model.fleet import unit
 from amb_env.model.rigs import rig
 from amb_env.records import RecordError, RecordWarning, check_plausible, read_record, read_truth, write_record
 from amb_env.records import formats as fmt
+from amb_env.sim.disturbances import DisturbanceConfig, DisturbanceGenerator
 from amb_env.sim.signals import make_test_signal
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -375,6 +376,18 @@ CASES = [
         parameters={"delay_s": NAN})})), ModelFileError, "found nan"),
     Case("model-parameter-refused", _model(effects=_effect(parameters={"delay_s": -5.0})), ModelFileError,
          "parameter 'delay_s' = -5 s is outside its physical range"),
+    # tonal disturbances: DisturbanceConfig fields and the rig's blade count
+    Case("dist-mains-hz-0", lambda c: DisturbanceConfig(mains_hz=0.0), ValueError, "mains_hz = 0.0"),
+    Case("dist-mains-sensor-list", lambda c: DisturbanceConfig(mains_sensor_m=[1e-7]), ValueError,
+         "mains_sensor_m = [1e-07]: must be a tuple"),
+    Case("dist-mains-current-negative", lambda c: DisturbanceConfig(mains_current_a=(-1e-3,)), ValueError,
+         "amplitudes >= 0"),
+    Case("dist-blade-pass-nan", lambda c: DisturbanceConfig(blade_pass_n=NAN), ValueError, "blade_pass_n = nan"),
+    Case("dist-mains-incommensurate", lambda c: DisturbanceGenerator(
+        rig("A"), rig("A").nominal, DisturbanceConfig(mains_hz=31.4159), 0), ValueError, "no period of at most"),
+    Case("dist-blade-count-0", lambda c: DisturbanceGenerator(
+        replace(rig("A"), blade_count=0), rig("A").nominal, DisturbanceConfig(), 0), ValueError,
+         "RigParams.blade_count = 0"),
 ]
 
 
