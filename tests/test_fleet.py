@@ -170,7 +170,8 @@ def test_unit_disturbances_fix_the_phases():
     assert cfg.balance_grade_mm_s == u.disturbances.balance_grade_mm_s and cfg.runout_m == u.disturbances.runout_m
     op = rig("A").nominal
     g1, g2 = (DisturbanceGenerator(u.params, op, cfg, seed=s) for s in (1, 2))
-    assert np.array_equal(g1.periodic_coefficients, g2.periodic_coefficients)  # phases: the unit's
+    # 1x, 2x phases: the unit's (rows 0-3; the blade-pass rows 4-5 keep a per-run phase)
+    assert np.array_equal(g1.periodic_coefficients[:4], g2.periodic_coefficients[:4])
     n1, n2 = (DisturbanceGenerator(rig("A"), op, DisturbanceConfig(), seed=s) for s in (1, 2))
     assert not np.array_equal(n1.periodic_coefficients, n2.periodic_coefficients)  # nominal: per run
     assert "phase" not in repr(DisturbanceConfig())
