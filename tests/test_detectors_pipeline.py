@@ -28,7 +28,7 @@ def fitted():
     ident = simulate_identification(r, states=("reference", "loose_nut"))
     mon = simulate_monitoring(r, states=("reference", "loose_nut"), n_blocks=20,
                               seeds=tuple(range(12)))
-    return FeatureExtractor.fit(ident, mon, PipelineConfig(orders=(40,))), r
+    return FeatureExtractor.fit(ident, mon, pipeline_config(r, orders=(40,))), r  # the env's lines
 
 
 def test_broadband_noise_is_independent_per_axis():
