@@ -104,6 +104,7 @@ def report(name: str, geometry: bool) -> dict:
         # per state at s = 1, nominal point, default disturbances (seed 0): the largest multisine amplitude
         "linear_range": {st: linear_range(p, st, 1.0, "multisine") for st in FAULT_STATES},
         "actuator": asdict(p.actuator),
+        "disturbance_lines_hz": disturbance_lines(p),
     }
     if geometry:
         out["geometry"] = {
@@ -113,6 +114,17 @@ def report(name: str, geometry: bool) -> dict:
             "dof_order": "per node (x, y, phi_x, phi_y); node k has DOF 4k..4k+3",
         }
     return out
+
+
+def disturbance_lines(p) -> dict:
+    """The tonal lines at the nominal speed [Hz]: blade pass ``z n`` and the mains harmonics
+    of the default disturbances (:mod:`amb_env.sim.tones`)."""
+    from amb_env.constants import FS_HZ
+    from amb_env.sim.disturbances import DisturbanceConfig
+    from amb_env.sim.tones import blade_pass_hz, mains_hz
+
+    return {"blade_pass": blade_pass_hz(p, p.nominal.speed_rpm), "blade_count": p.blade_count,
+            "mains": mains_hz(DisturbanceConfig(), FS_HZ)}
 
 
 def plots(name: str, outdir: Path) -> list[Path]:

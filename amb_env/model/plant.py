@@ -14,13 +14,13 @@ taken in the sensor planes, relative to the housing the sensors are mounted on.
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 from functools import lru_cache
 
 import control as ct
 import numpy as np
 
 from amb_env.channels import AXES
+from amb_env.model.hydraulics import pump_point
 from amb_env.model.rigs import REFERENCE_TEMPERATURE_C, OperatingPoint, RigParams
 from amb_env.model.rotor import assemble, free_free_bending_hz, plane_indices
 from amb_env.model.water import water_ratios
@@ -120,17 +120,18 @@ def impeller_coefficients(p: RigParams, op: OperatingPoint) -> np.ndarray:
 
     Returns ``[K, k, C, c, M, m_a]``: the seal's direct and cross-coupled stiffness [N/m],
     direct and cross-coupled damping [N s/m] and added mass [kg] at the seal node, and the
-    impeller's fluid added mass [kg] (:data:`IMPELLER_COEFFICIENTS`). Flow acts through the
-    head (seal pressure drop); away from the reference water temperature the seal's
-    ``rho``, ``nu`` and the added mass follow :func:`~amb_env.model.water.water_ratios`
-    (at the reference: untouched); speed also acts through the gyroscopic matrix.
+    impeller's fluid added mass [kg] (:data:`IMPELLER_COEFFICIENTS`). The seal sees the
+    liquid head of :func:`~amb_env.model.hydraulics.pump_point` (flow acts through the pump
+    curve's head, moved out on the curve by a worn seal's extra leakage). Away from the
+    reference water temperature the seal's ``rho``, ``nu`` and the added mass follow
+    :func:`~amb_env.model.water.water_ratios` (at the reference: untouched); speed also
+    acts through the gyroscopic matrix.
     """
-    seal, added = p.seal, p.fluid_added_mass
+    point = pump_point(p, op)
+    seal, added = point.seal, p.fluid_added_mass
     if op.temperature_c != REFERENCE_TEMPERATURE_C:
-        rho_ratio, nu_ratio = water_ratios(op.temperature_c, REFERENCE_TEMPERATURE_C)
-        seal = replace(seal, rho=seal.rho * rho_ratio, nu=seal.nu * nu_ratio)
-        added = added * rho_ratio
-    sc = seal.coefficients(p.head_m(op), op.speed_rpm)
+        added = added * water_ratios(op.temperature_c, REFERENCE_TEMPERATURE_C)[0]
+    sc = seal.coefficients(point.liquid_head_m, op.speed_rpm)
     return np.array([sc.K, sc.k, sc.C, sc.c, sc.M, added], dtype=float)
 
 
