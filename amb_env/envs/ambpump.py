@@ -93,9 +93,10 @@ class AMBPumpEnv(gym.Env):
     sensor noise, runout and hydraulic force; 0 = off), ``features``, ``flatten``,
     ``tf_format``, ``raw_decimation``, ``average_blocks`` (blocks in the synchronous
     average of the features, default 4), ``costs`` (dict), ``model`` (path of an augmented
-    model from ``scripts/discrepancy.py``), ``blas_threads`` (cap on BLAS threads,
-    process-wide, default 1; ``None`` leaves it), ``malloc_tuning`` (default True: glibc
-    keeps freed heap memory, process-wide, :func:`amb_env.envs.process.keep_heap`),
+    model from ``scripts/discrepancy.py``, or of a unit JSON: detectors built on that unit),
+    ``blas_threads`` (cap on BLAS threads, process-wide, default 1; ``None`` leaves it),
+    ``malloc_tuning`` (default True: glibc keeps freed heap memory, process-wide,
+    :func:`amb_env.envs.process.keep_heap`),
     ``render_mode`` ("rgb_array" | "ansi"). Every kwarg is type- and range-checked
     (:data:`amb_env.envs.config.FIELD_CHECKS`); a range must contain a point of the model
     grid; an unknown kwarg raises ``TypeError`` naming the closest one. After ``close()``,

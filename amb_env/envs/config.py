@@ -132,11 +132,11 @@ def _model(name: str, value: object) -> str | None:
         return None
     if not isinstance(value, str | os.PathLike):
         raise _bad(name, value, "must be None or 'nominal' (detectors on the nominal model), or the path (str) "
-                   "of an augmented model JSON")
+                   "of an augmented model JSON or a unit JSON")
     path = os.fspath(value)
     if not os.path.isfile(path):
         raise _bad(name, value, "no such file; pass the augmented_model.json written by "
-                   "scripts/discrepancy.py --out DIR")
+                   "scripts/discrepancy.py --out DIR, or a unit JSON written by Unit.save")
     return path
 
 

@@ -24,13 +24,29 @@ class Resources:
     test_block: np.ndarray  # (500, 4) [A], one period of the test signal
 
 
+def _is_unit_file(path: str) -> bool:
+    """True for a unit JSON of :meth:`amb_env.model.fleet.Unit.save` (its ``format`` key)."""
+    import json
+
+    from amb_env.model.fleet import FORMAT
+
+    try:
+        with open(path, encoding="utf-8") as f:
+            doc = json.load(f)
+    except (OSError, UnicodeDecodeError, ValueError):
+        return False  # load_augmented reports what is wrong with the file
+    return isinstance(doc, dict) and doc.get("format") == FORMAT
+
+
 def plant_params(cfg: EnvConfig) -> RigParams:
-    """The rig, or the augmented model saved by the discrepancy workflow (``model=FILE``)."""
+    """The rig, the augmented model saved by the discrepancy workflow, or a unit file
+    (``model=FILE``: detectors built on that unit, e.g. the transfer benchmark's oracle)."""
     if cfg.model is None:
         return rig(cfg.rig)
     from amb_env.discrepancy import load_augmented
+    from amb_env.model.fleet import load_unit
 
-    params = load_augmented(cfg.model)
+    params = load_unit(cfg.model).params if _is_unit_file(cfg.model) else load_augmented(cfg.model)
     if params.name != cfg.rig:
         raise ValueError(f"model = {cfg.model!r} is a model of rig {params.name!r}, but rig = {cfg.rig!r}; "
                          f"pass rig={params.name!r}")

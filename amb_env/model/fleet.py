@@ -28,7 +28,10 @@ machine (``scripts/fleet_report.py``, ``new_unit_first_episode_s``). Operating p
 carry the water temperature: pass ``temperature_c`` (``OperatingPoint.temperature_c``)
 to ``build_model`` wherever a model is built for one.
 Saved units are JSON (:meth:`Unit.save`, :func:`load_unit`): the identity and the drawn
-values; the parameters are re-derived from the rig on load.
+values; the parameters are re-derived from the rig on load. A unit can also carry catalog
+effects (:func:`with_effects`, key ``effects``: specs ``"name[:k=v,...]"`` of
+:mod:`amb_env.model.effects`, applied on top of the drawn values), e.g. a unit with an
+eddy-current lag the nominal model lacks (the transfer benchmark's hidden-effect condition).
 """
 
 from __future__ import annotations
@@ -47,7 +50,7 @@ from amb_env.model.rigs import RIGS, RigParams, rig
 from amb_env.model.tolerances import UnitDisturbances, apply_values, draw_values, nominal_values, tolerance_table
 
 __all__ = ["SPLITS", "TEST_EVERY", "Unit", "fleet_units", "load_unit", "split_of", "unit", "unit_ids",
-           "unit_params"]
+           "unit_params", "with_effects"]
 
 SPLITS = ("train", "test")
 TEST_EVERY = 5  # test split: unit ids divisible by this (unit 0 excluded)
@@ -73,6 +76,9 @@ class Unit:
         The unit's parameter set.
     disturbances : UnitDisturbances
         The unit's unbalance and runout.
+    effects : tuple of str
+        Catalog effect specs applied on top of the drawn values (:func:`with_effects`;
+        empty for a plain fleet unit).
     """
 
     rig: str
@@ -81,6 +87,7 @@ class Unit:
     values: tuple[tuple[str, float], ...]
     params: RigParams
     disturbances: UnitDisturbances
+    effects: tuple[str, ...] = ()
 
     @property
     def deviations(self) -> dict[str, float]:
@@ -98,6 +105,8 @@ class Unit:
         """The unit as a JSON document (identity and drawn values)."""
         doc = dict(format=FORMAT, version=FORMAT_VERSION, rig=self.rig, unit_id=self.unit_id,
                    tolerance_scale=self.tolerance_scale, values=dict(self.values))
+        if self.effects:
+            doc["effects"] = list(self.effects)
         return json.dumps(doc, indent=1, allow_nan=False) + "\n"
 
     def save(self, path: str | os.PathLike) -> Path:
@@ -140,6 +149,24 @@ def unit(rig_name: str, unit_id: int, tolerance_scale: float = 1.0) -> Unit:
     rng = np.random.default_rng(np.random.SeedSequence([RIGS.index(rig_name) + 1, unit_id]))
     values = draw_values(rig_name, rng, scale)
     return _make(rig_name, unit_id, scale, values)
+
+
+def with_effects(u: Unit, specs: tuple[str, ...] | list[str]) -> Unit:
+    """``u`` with catalog effects switched on (specs ``"name[:k=v,...]"``; parameters not
+    given take the middle of their default range, :meth:`~amb_env.model.effects.Effect.apply`).
+
+    Raises
+    ------
+    ValueError
+        An unknown effect or parameter, or a value outside the parameter's physical range.
+    """
+    from amb_env.model.effects import get_effect, parse_effect_spec
+
+    params = u.params
+    for spec in specs:
+        name, given = parse_effect_spec(spec)
+        params = get_effect(name).apply(params, **given)
+    return Unit(u.rig, u.unit_id, u.tolerance_scale, u.values, params, u.disturbances, u.effects + tuple(specs))
 
 
 def unit_params(rig_name: str, unit_id: int, tolerance_scale: float = 1.0) -> RigParams:
@@ -244,7 +271,10 @@ def load_unit(path: str | os.PathLike) -> Unit:
                          "Unit.save") from None
     rig_name, uid, scale = _header(doc, path)
     values = _values(doc, rig_name, uid, scale, path)
+    effects = doc.get("effects", [])
+    if not isinstance(effects, list) or not all(isinstance(e, str) for e in effects):
+        raise _unit_error(path, "effects", effects, 'expected a list of effect specs "name[:k=v,...]"')
     try:
-        return _make(rig_name, uid, scale, values)
+        return with_effects(_make(rig_name, uid, scale, values), effects)
     except ValueError as exc:  # a component refused a value (e.g. a negative gap)
         raise ValueError(f"unit file {path}: {exc}") from None
