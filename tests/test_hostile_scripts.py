@@ -27,7 +27,7 @@ LIMIT_S = 10.0
 LIMIT_HEAVY_S = 60.0
 
 MM, DISC, STUDY, TRAIN = "make_measurement", "discrepancy", "discrepancy_study", "train_agent"
-EVAL, BENCH = "evaluate_episodes", "benchmark_detectors"
+EVAL, BENCH, TRANSFER = "evaluate_episodes", "benchmark_detectors", "benchmark_transfer"
 OUT = ["--out", "{d}/x.npz"]
 
 CASES = [
@@ -99,6 +99,22 @@ CASES = [
     (BENCH, ["--agents", "{d}/missing.agent"], "no such file or directory"),
     (BENCH, ["--address", "tcp://127.0.0.1:1"], "needs --executor dask"),
     (BENCH, ["--out", "{file}"], "not a directory"),
+    # benchmark_transfer
+    (TRANSFER, ["--strategies", "nominal", "calibrated_twin", "oracle"], "needs amb_env.discrepancy.calibrate (issue 18)"),
+    (TRANSFER, ["--strategies", "nominal", "fleet_randomized"], "'oracle' is needed for gap_closed"),
+    (TRANSFER, ["--strategies", "nominal", "oracle", "oracle"], "a strategy is repeated"),
+    (TRANSFER, ["--strategies", "ppo"], "--strategies: 'ppo': invalid choice"),
+    (TRANSFER, ["--conditions", "winter"], "--conditions: 'winter': invalid choice"),
+    (TRANSFER, ["--effects", "nope"], "unknown effect 'nope'"),
+    (TRANSFER, ["--effects", "computation_delay:delay_s=1"], "outside its physical range"),
+    (TRANSFER, ["--units", "0"], "--units: 0: out of range"),
+    (TRANSFER, ["--episodes-per-unit", "0"], "--episodes-per-unit: 0"),
+    (TRANSFER, ["--seed", "10000"], "--seed: 10000: out of range"),
+    (TRANSFER, ["--train-episodes", "8"], "--train-episodes: 8: out of range"),
+    (TRANSFER, ["--fleet-units", "0"], "--fleet-units: 0"),
+    (TRANSFER, ["--address", "tcp://127.0.0.1:1"], "needs --executor dask"),
+    (TRANSFER, ["--out", "{file}"], "not a directory"),
+    (TRANSFER, ["--executor", "ray"], "--executor: 'ray': invalid choice"),
     # the rest of scripts/
     ("reproduce_paper", ["--rig", "C"], "invalid choice"),
     ("reproduce_paper", ["--plots", "{file}"], "not a directory"),
@@ -212,6 +228,11 @@ def test_script_constants_match_the_package():
     assert BASELINE_NAMES == BASELINES
     assert RECORD_SUFFIXES == EXTENSIONS
     assert FLOW_REL_RANGE == (min(FLOW_GRID_REL), max(FLOW_GRID_REL))
+    from agents.transfer import DEFAULT_EFFECTS, DEFAULT_STRATEGIES, PLANNED, STRATEGIES
+    from scripts import benchmark_transfer as bt
+
+    assert set(bt.STRATEGY_CHOICES) == set(STRATEGIES) | set(PLANNED)
+    assert bt.DEFAULT_STRATEGIES == DEFAULT_STRATEGIES and bt.DEFAULT_EFFECTS == DEFAULT_EFFECTS
 
 
 # ---------------------------------------------------------------- data loss (issue 15, item 2)

@@ -1,0 +1,229 @@
+"""The transfer benchmark (issue 19): what each strategy receives, gap closed, resume, unit files.
+
+Most tests replace the roll-outs by synthetic records (:func:`fake_run_episodes`: features
+drawn from each episode's seed, states from its forced fault), so they check the runner's
+bookkeeping in milliseconds; the one test with real roll-outs (local pool vs Dask) is slow.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import agents.transfer.run as run_mod
+import agents.transfer.worlds as worlds
+from agents import AlwaysReference, NearestMean
+from agents.episodes import FAULT_STATES, TRAIN_SEED_BASE, TRUTH_KEYS, EpisodeSpec, stack_records
+from agents.transfer import STRATEGIES, DetectorSet, Strategy, TransferContext, check_strategies, conditions
+from agents.transfer.recentre import CENTRE_KEY, Recentred, recentre, recentre_blocks, unit_centre
+from agents.transfer.run import aggregate, run_transfer
+from agents.transfer.worlds import COMMISSION_SEED_BASE, TRAIN_WORLD, commission_seed
+from amb_env.model.fleet import load_unit, split_of, unit, unit_ids, with_effects
+
+SIG = {"type": "Dict", "spaces": {}}
+
+
+def fake_record(spec: EpisodeSpec) -> dict:
+    """A synthetic record: features from the seed, the forced fault from block T // 2 on."""
+    T = int(spec.env_kwargs.get("episode_blocks", 40))
+    rng = np.random.default_rng(spec.seed)
+    f = FAULT_STATES.index(spec.options["fault"])
+    state = np.where(np.arange(T) >= T // 2, f, 0)
+    rec = {"obs/multi_model": rng.normal(size=(T, 16)).astype(np.float32) + f,
+           "obs/transfer_factor": rng.normal(size=(T, 16)).astype(np.float32), "state": state,
+           "severity": np.where(state > 0, 0.5, 0.0), "fault_severity": np.full(T, 0.5), "onset_s": np.full(T, 2.0),
+           "time_since_onset_s": np.where(state > 0, 0.1 * (np.arange(T) - T // 2), np.nan),
+           "speed_rpm": np.full(T, 2500.0), "episode_fault": np.full(T, f), "time_s": 0.1 * (np.arange(T) + 1)}
+    return {**rec, "index": np.int64(spec.index), "seed": np.int64(spec.seed)}
+
+
+@pytest.fixture
+def fake(monkeypatch):
+    """Synthetic roll-outs; returns the list of every episode set requested (specs)."""
+    seen: list[list[EpisodeSpec]] = []
+
+    def run_episodes(specs, desc="", **sweep):
+        seen.append(list(specs))
+        return [fake_record(s) for s in specs]
+
+    monkeypatch.setattr(worlds, "run_episodes", run_episodes)
+    return seen
+
+
+def spy(name_: str, uses_: str):
+    class Spy(Strategy):
+        name, uses = name_, uses_
+        calls: list = []
+
+        def commission(self, unit_env_factory, commissioning_record, ctx):
+            type(self).calls.append((unit_env_factory, commissioning_record))
+            model = unit_env_factory(TRAIN_WORLD)["model"] if unit_env_factory else None
+            return DetectorSet({"always": AlwaysReference("always", SIG)}, model=model)
+
+    Spy.calls = []
+    return Spy
+
+
+def context(tmp_path, seed=3) -> TransferContext:
+    return TransferContext(rig="A", seed=seed, base_env={"rig": "A", "episode_blocks": 20}, train_episodes=16,
+                           fleet_units=tuple(unit_ids("train", 3)), fleet_train_episodes=24,
+                           sweep={"out_dir": tmp_path, "progress": False})
+
+
+def test_each_strategy_receives_only_what_it_may_use(tmp_path, fake, monkeypatch):
+    spies = {"nominal": spy("nominal", "nothing"), "baseline_normalized": spy("baseline_normalized",
+             "commissioning_record"), "oracle": spy("oracle", "truth")}
+    for n, cls in spies.items():
+        monkeypatch.setitem(STRATEGIES, n, cls)
+    ctx = context(tmp_path)
+    ids = unit_ids("test", 2)
+    run_transfer(ctx, tuple(spies), conditions(("main", "off_range")), ids, 4, tmp_path, progress=False)
+    assert spies["nominal"].calls == [(None, None)] * 2
+    recs = [c[1] for c in spies["baseline_normalized"].calls]
+    assert all(c[0] is None for c in spies["baseline_normalized"].calls)
+    assert [int(r["seed"][0]) for r in recs] == [commission_seed(3, u) for u in ids]
+    assert all(np.all(r["state"] == 0) and r["state"].shape == (1, 200) for r in recs)
+    for (factory, rec), u in zip(spies["oracle"].calls, ids, strict=True):
+        kw = factory(TRAIN_WORLD)
+        assert rec is None and kw["unit"] == kw["model"] and kw["model"].endswith(f"unit_A_{u}.json")
+    evals = [s for specs in fake for s in specs if s.options.get("fault") and len(specs) == 4]
+    assert evals and all(s.seed < TRAIN_SEED_BASE for s in evals)
+    assert {s.seed for s in evals}.isdisjoint({commission_seed(3, u) for u in ids})
+    audit = {a["purpose"] for a in ctx.audit}
+    assert audit == {"commissioning", "evaluation"}
+    assert all(a["states"] == [0] and a["seed_range"][0] >= COMMISSION_SEED_BASE
+               for a in ctx.audit if a["purpose"] == "commissioning")
+
+
+def test_fleet_training_never_sees_a_test_unit(tmp_path, fake):
+    ctx = context(tmp_path)
+    ctx.train_set(ctx.env(TRAIN_WORLD, "random"), "fleet", fleet=True)
+    (specs,) = fake
+    assert len(specs) == 24 and all(s.seed >= TRAIN_SEED_BASE for s in specs)
+    units = [s.options["unit"] for s in specs]
+    assert {split_of(u) for u in units} == {"train"} and set(units) == set(ctx.fleet_units)
+    for u in ctx.fleet_units:  # every unit sees every fault
+        assert {s.options["fault"] for s in specs if s.options["unit"] == u} == set(FAULT_STATES)
+
+
+def _per_unit(acc: dict[str, float], E: int = 4, T: int = 10) -> dict[int, dict[str, np.ndarray]]:
+    batch = stack_records([fake_record(EpisodeSpec(i, i, {"fault": FAULT_STATES[i % 4]}, {"episode_blocks": T}))
+                           for i in range(E)])
+    res = {f"truth__main__{k}": batch[k] for k in TRUTH_KEYS}
+    for s, a in acc.items():
+        pred = batch["state"].copy()
+        wrong = np.arange(pred.size) >= round(a * pred.size)
+        pred.flat[wrong] = (pred.flat[wrong] + 1) % 4
+        res[f"pred__main__{s}__det"] = pred
+    return {5: res}
+
+
+def test_gap_closed_is_the_fraction_of_the_nominal_to_oracle_gap():
+    out = aggregate(_per_unit({"nominal": 0.5, "mine": 0.75, "oracle": 1.0}), ("nominal", "mine", "oracle"),
+                    conditions(("main",)))
+    m = out["mine"]["main"]
+    assert m["detectors"]["det"]["accuracy"] == pytest.approx(0.75)
+    assert m["gap_closed"] == pytest.approx(0.5) and m["detectors"]["det"]["per_unit"]["5"]["gap_closed"] == 0.5
+    assert out["oracle"]["main"]["gap_closed"] == 1.0 and out["nominal"]["main"]["gap_closed"] == 0.0
+    flat = aggregate(_per_unit({"nominal": 0.9, "mine": 0.5, "oracle": 0.9}), ("nominal", "mine", "oracle"),
+                     conditions(("main",)))
+    assert flat["mine"]["main"]["gap_closed"] is None  # oracle not above nominal: undefined
+
+
+def test_interrupted_run_resumes_at_the_next_unit(tmp_path, fake, monkeypatch):
+    for n, u in (("nominal", "nothing"), ("oracle", "truth")):
+        monkeypatch.setitem(STRATEGIES, n, spy(n, u))
+    ids, conds = unit_ids("test", 3), conditions(("main",))
+    clean = run_transfer(context(tmp_path / "clean"), ("nominal", "oracle"), conds, ids, 4, tmp_path / "clean",
+                         progress=False)
+    real, done = run_mod.unit_results, []
+
+    def crash_on_second(ctx, strategies, cs, u, *a):
+        if len(done) == 1:
+            raise KeyboardInterrupt
+        done.append(u)
+        return real(ctx, strategies, cs, u, *a)
+
+    monkeypatch.setattr(run_mod, "unit_results", crash_on_second)
+    with pytest.raises(KeyboardInterrupt):
+        run_transfer(context(tmp_path / "r"), ("nominal", "oracle"), conds, ids, 4, tmp_path / "r", progress=False)
+    monkeypatch.setattr(run_mod, "unit_results", lambda ctx, s, cs, u, *a: (done.append(u), real(ctx, s, cs, u, *a))[1])
+    again = run_transfer(context(tmp_path / "r"), ("nominal", "oracle"), conds, ids, 4, tmp_path / "r", progress=False)
+    assert done == [ids[0], ids[1], ids[2]]  # the first unit was not recomputed
+    assert json.dumps(again["strategies"], sort_keys=True) == json.dumps(clean["strategies"], sort_keys=True)
+
+
+def test_calibrated_twin_is_reserved_with_a_clear_error():
+    with pytest.raises(ValueError, match=r"needs amb_env\.discrepancy\.calibrate \(issue 18\)"):
+        check_strategies(("nominal", "calibrated_twin", "oracle"))
+    with pytest.raises(ValueError, match="'oracle' is needed"):
+        check_strategies(("nominal", "fleet_randomized"))
+    with pytest.raises(ValueError, match="unknown"):
+        check_strategies(("nominal", "oracle", "twin"))
+
+
+def test_recentred_detector_acts_on_raw_observations():
+    rng = np.random.default_rng(0)
+    centres = [{"multi_model": rng.normal(size=16), "transfer_factor": rng.normal(size=16)} for _ in range(2)]
+    owner = np.repeat([0, 1], 40)
+    labels = np.tile(np.repeat(np.arange(4), 10), 2)
+    obs = {k: rng.normal(size=(80, 16)) + labels[:, None] + np.stack([c[k] for c in centres])[owner]
+           for k in ("multi_model", "transfer_factor")}
+    x = recentre_blocks(obs, centres, owner)
+    assert np.allclose(x["multi_model"][40:], obs["multi_model"][40:] - centres[1]["multi_model"])
+    assert np.array_equal(x[CENTRE_KEY][0], np.concatenate([centres[0]["multi_model"], centres[0]["transfer_factor"]]))
+    inner = NearestMean("nm", SIG).fit(x, labels)
+    agent = Recentred(inner, centres[1])
+    raw = {k: v[40:] for k, v in obs.items()}
+    assert np.array_equal(agent.predict(raw)[0], inner.predict(recentre(raw, centres[1]))[0])
+    assert np.mean(agent.predict(raw)[0] == labels[40:]) > 0.9
+
+
+def test_unit_centre_refuses_a_faulty_record():
+    rec = stack_records([fake_record(EpisodeSpec(0, 1, {"fault": "wear"}, {"episode_blocks": 40}))])
+    with pytest.raises(ValueError, match="faulty blocks"):
+        unit_centre(rec)
+    ok = stack_records([fake_record(EpisodeSpec(0, 1, {"fault": "reference"}, {"episode_blocks": 40}))])
+    assert np.allclose(unit_centre(ok)["multi_model"], ok["obs/multi_model"][0, 12:].mean(axis=0))
+
+
+def test_unit_with_an_effect_round_trips_and_serves_as_a_model(tmp_path):
+    from amb_env.envs.config import EnvConfig
+    from amb_env.envs.resources import plant_params
+    from amb_env.model.effects import get_effect
+
+    u = with_effects(unit("A", 5), ["eddy_current_lag"])
+    assert get_effect("eddy_current_lag").current(unit("A", 5).params) is None
+    assert get_effect("eddy_current_lag").current(u.params) is not None
+    path = u.save(tmp_path / "u.json")
+    back = load_unit(path)
+    assert back.params == u.params and back.effects == ("eddy_current_lag",)
+    assert plant_params(EnvConfig(rig="A", model=str(path))) == u.params
+    doc = json.loads(path.read_text())
+    doc["effects"] = "eddy_current_lag"
+    (tmp_path / "bad.json").write_text(json.dumps(doc))
+    with pytest.raises(ValueError, match="key 'effects'"):
+        load_unit(tmp_path / "bad.json")
+
+
+def test_commissioning_seeds_are_disjoint_from_evaluation_and_training():
+    assert commission_seed(0, 5) > TRAIN_SEED_BASE + 9_999 * 100_000 + 99_999
+    assert commission_seed(9_999, 99_999) < 2**32
+    with pytest.raises(ValueError):
+        commission_seed(0, 100_000)
+
+
+@pytest.mark.slow
+def test_local_and_dask_roll_out_the_same_transfer_episodes(tmp_path):
+    """The only executor-dependent step: the unit's episodes with its own bank (bit for bit)."""
+    from agents.sweep import run_episodes
+
+    path = str(worlds.unit_file(tmp_path, "A", 5, ()))
+    kw = {"rig": "A", "episode_blocks": 6, "unit": path, "model": path, **TRAIN_WORLD}
+    specs = [EpisodeSpec(i, 10 + i, {"fault": FAULT_STATES[i]}, kw) for i in range(2)]
+    a = run_episodes(specs, executor="local", workers=2, progress=False)
+    b = run_episodes(specs, executor="dask", workers=2, progress=False)
+    for ra, rb in zip(a, b, strict=True):
+        assert ra.keys() == rb.keys() and all(np.array_equal(ra[k], rb[k], equal_nan=True) for k in ra)
