@@ -100,7 +100,8 @@ CASES = [
     (BENCH, ["--address", "tcp://127.0.0.1:1"], "needs --executor dask"),
     (BENCH, ["--out", "{file}"], "not a directory"),
     # benchmark_transfer
-    (TRANSFER, ["--strategies", "nominal", "calibrated_twin", "oracle"], "needs amb_env.discrepancy.calibrate (issue 18)"),
+    (TRANSFER, ["--strategies", "nominal", "calibrated_twin", "oracle"],
+     "needs amb_env.discrepancy.calibrate (issue 18)"),
     (TRANSFER, ["--strategies", "nominal", "fleet_randomized"], "'oracle' is needed for gap_closed"),
     (TRANSFER, ["--strategies", "nominal", "oracle", "oracle"], "a strategy is repeated"),
     (TRANSFER, ["--strategies", "ppo"], "--strategies: 'ppo': invalid choice"),

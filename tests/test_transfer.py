@@ -113,10 +113,10 @@ def _per_unit(acc: dict[str, float], E: int = 4, T: int = 10) -> dict[int, dict[
                            for i in range(E)])
     res = {f"truth__main__{k}": batch[k] for k in TRUTH_KEYS}
     for s, a in acc.items():
-        pred = batch["state"].copy()
-        wrong = np.arange(pred.size) >= round(a * pred.size)
-        pred.flat[wrong] = (pred.flat[wrong] + 1) % 4
-        res[f"pred__main__{s}__det"] = pred
+        flat = batch["state"].ravel().copy()
+        wrong = np.flatnonzero(np.arange(flat.size) >= round(a * flat.size))
+        flat[wrong] = (flat[wrong] + 1) % 4
+        res[f"pred__main__{s}__det"] = flat.reshape(batch["state"].shape)
     return {5: res}
 
 
@@ -138,7 +138,8 @@ def test_interrupted_run_resumes_at_the_next_unit(tmp_path, fake, monkeypatch):
     ids, conds = unit_ids("test", 3), conditions(("main",))
     clean = run_transfer(context(tmp_path / "clean"), ("nominal", "oracle"), conds, ids, 4, tmp_path / "clean",
                          progress=False)
-    real, done = run_mod.unit_results, []
+    real = run_mod.unit_results
+    done: list[int] = []
 
     def crash_on_second(ctx, strategies, cs, u, *a):
         if len(done) == 1:
@@ -149,7 +150,11 @@ def test_interrupted_run_resumes_at_the_next_unit(tmp_path, fake, monkeypatch):
     monkeypatch.setattr(run_mod, "unit_results", crash_on_second)
     with pytest.raises(KeyboardInterrupt):
         run_transfer(context(tmp_path / "r"), ("nominal", "oracle"), conds, ids, 4, tmp_path / "r", progress=False)
-    monkeypatch.setattr(run_mod, "unit_results", lambda ctx, s, cs, u, *a: (done.append(u), real(ctx, s, cs, u, *a))[1])
+    def count(ctx, strategies, cs, u, *a):
+        done.append(u)
+        return real(ctx, strategies, cs, u, *a)
+
+    monkeypatch.setattr(run_mod, "unit_results", count)
     again = run_transfer(context(tmp_path / "r"), ("nominal", "oracle"), conds, ids, 4, tmp_path / "r", progress=False)
     assert done == [ids[0], ids[1], ids[2]]  # the first unit was not recomputed
     assert json.dumps(again["strategies"], sort_keys=True) == json.dumps(clean["strategies"], sort_keys=True)

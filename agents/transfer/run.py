@@ -34,8 +34,8 @@ import numpy as np
 from agents.episodes import TRUTH_KEYS
 from agents.evaluation import accuracy_at_severity, predict_episodes, summarize
 from agents.sweep import env_code_fingerprint
-from agents.transfer.strategies import HEADLINE, STRATEGIES, Strategy, check_strategies
-from agents.transfer.worlds import COMMISSION_BLOCKS, COMMISSION_POINT, Condition, TransferContext, timed, unit_file
+from agents.transfer.strategies import HEADLINE, STRATEGIES, Strategy, UnitEnvFactory, check_strategies
+from agents.transfer.worlds import COMMISSION_BLOCKS, COMMISSION_POINT, Condition, TransferContext, unit_file
 from amb_env._io import atomic_write_bytes, atomic_write_text
 
 #: Minimum oracle - nominal accuracy for a gap closed to be defined.
@@ -66,11 +66,13 @@ def unit_results(ctx: TransferContext, strategies: list[Strategy], conds: list[C
     record = ctx.commissioning_record(str(path), unit_id, "runner")
     res: dict[str, np.ndarray] = {}
     batches: dict[tuple[str, str | None], dict[str, np.ndarray]] = {}
+    p = str(path)
     for s in strategies:
-        factory = (lambda world, p=str(path): ctx.env(world, p, p)) if s.uses == "truth" else None
+        factory: UnitEnvFactory | None = (lambda world: ctx.env(world, p, p)) if s.uses == "truth" else None
         rec = record if s.uses == "commissioning_record" else None
-        dset, dt = timed(lambda s=s, f=factory, r=rec: s.commission(f, r, ctx))
-        res[f"commissioning_s__{s.name}"] = np.float64(dt)
+        t0 = time.perf_counter()
+        dset = s.commission(factory, rec, ctx)
+        res[f"commissioning_s__{s.name}"] = np.asarray(time.perf_counter() - t0)
         for c in conds:
             key = (c.name, dset.model)
             if key not in batches:
@@ -170,8 +172,10 @@ def run_transfer(ctx: TransferContext, strategy_names: tuple[str, ...], conds: l
     atomic_write_text(folder / "config.json", json.dumps(config, indent=1, default=str) + "\n")
     strategies = [STRATEGIES[n]() for n in names]
     prepare_s = {}
-    for s in strategies:
-        _, prepare_s[s.name] = timed(lambda s=s: s.prepare(ctx))
+    for strategy in strategies:
+        t1 = time.perf_counter()
+        strategy.prepare(ctx)
+        prepare_s[strategy.name] = time.perf_counter() - t1
     groups: dict[tuple[str, ...], list[Condition]] = {}
     for c in conds:
         groups.setdefault(c.effects, []).append(c)

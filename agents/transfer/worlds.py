@@ -27,8 +27,6 @@ evaluation unit a non-truth strategy receives; it has no faulty block.
 
 from __future__ import annotations
 
-import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -178,13 +176,6 @@ class TransferContext:
         kw = self.env(world, unit, model)
         specs = [EpisodeSpec(i, eval_seed(self.seed, i), {"fault": episode_fault(i)}, kw) for i in range(n)]
         return self.rollouts(specs, "evaluation", who, f"evaluation {who}")
-
-
-def timed(fn: Callable[[], Any]) -> tuple[Any, float]:
-    """``(fn(), wall time [s])``."""
-    t0 = time.perf_counter()
-    out = fn()
-    return out, time.perf_counter() - t0
 
 
 def unit_file(out_dir: Path, rig: str, unit_id: int, effects: tuple[str, ...]) -> Path:
