@@ -84,7 +84,7 @@ def test_each_strategy_receives_only_what_it_may_use(tmp_path, fake, monkeypatch
     recs = [c[1] for c in spies["baseline_normalized"].calls]
     assert all(c[0] is None for c in spies["baseline_normalized"].calls)
     assert [int(r["seed"][0]) for r in recs] == [commission_seed(3, u) for u in ids]
-    assert all(np.all(r["state"] == 0) and r["state"].shape == (1, 200) for r in recs)
+    assert all(np.all(r["state"] == 0) and r["state"].shape == (1, 400) for r in recs)
     for (factory, rec), u in zip(spies["oracle"].calls, ids, strict=True):
         kw = factory(TRAIN_WORLD)
         assert rec is None and kw["unit"] == kw["model"] and kw["model"].endswith(f"unit_A_{u}.json")

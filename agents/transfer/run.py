@@ -35,7 +35,7 @@ from agents.episodes import TRUTH_KEYS
 from agents.evaluation import accuracy_at_severity, predict_episodes, summarize
 from agents.sweep import env_code_fingerprint
 from agents.transfer.strategies import HEADLINE, STRATEGIES, Strategy, UnitEnvFactory, check_strategies
-from agents.transfer.worlds import COMMISSION_BLOCKS, COMMISSION_POINT, Condition, TransferContext, unit_file
+from agents.transfer.worlds import BLOCK_S, COMMISSION_BLOCKS, COMMISSION_POINT, Condition, TransferContext, unit_file
 from amb_env._io import atomic_write_bytes, atomic_write_text
 
 #: Minimum oracle - nominal accuracy for a gap closed to be defined.
@@ -198,7 +198,7 @@ def run_transfer(ctx: TransferContext, strategy_names: tuple[str, ...], conds: l
     return {"rig": ctx.rig, "seed": ctx.seed, "episodes_per_unit": int(episodes), "units": list(unit_ids),
             "conditions": [c.name for c in conds], "strategies": aggregate(per_unit, names, conds),
             "commissioning_s": comm, "prepare_s": prepare_s,
-            "commissioning_record": {"blocks": COMMISSION_BLOCKS, "duration_s": COMMISSION_BLOCKS * 0.1,
+            "commissioning_record": {"blocks": COMMISSION_BLOCKS, "duration_s": COMMISSION_BLOCKS * BLOCK_S,
                                      "operating_point": COMMISSION_POINT, "signal": "monitoring multisine"},
             "train_episodes": ctx.train_episodes, "fleet_units": list(ctx.fleet_units),
             "fleet_train_episodes": ctx.fleet_train_episodes, "data_audit": ctx.audit,

@@ -19,7 +19,7 @@ Seeds (``S`` = the benchmark seed)
 
 The commissioning record
 ------------------------
-:data:`COMMISSION_BLOCKS` = 200 blocks of 0.1 s (20 s) of healthy operation with the
+:data:`COMMISSION_BLOCKS` = 400 blocks of 50 ms (20 s) of healthy operation with the
 monitoring test signal (the environment's multisine, 0.25 A per axis) at
 :data:`COMMISSION_POINT`: 2500 rpm, nominal flow, 20 degC. It is the only record of an
 evaluation unit a non-truth strategy receives; it has no faulty block.
@@ -42,8 +42,10 @@ TRAIN_WORLD: dict[str, Any] = {"flow_range_rel": (0.7, 1.3), "temperature_range_
 OFF_RANGE_WORLD: dict[str, Any] = {"flow_range_rel": (0.5, 0.5), "temperature_range_c": (60.0, 60.0)}
 #: Operating point of the commissioning record (speed [rpm], flow [x nominal], water [degC]).
 COMMISSION_POINT: dict[str, float] = {"speed_rpm": 2500.0, "flow_rel": 1.0, "temperature_c": 20.0}
-#: Blocks of the commissioning record (0.1 s each: 20 s).
-COMMISSION_BLOCKS = 200
+#: Duration of one block [s] (500 samples at 10 kHz).
+BLOCK_S = 0.05
+#: Blocks of the commissioning record (20 s).
+COMMISSION_BLOCKS = 400
 #: First seed of the commissioning records (above every evaluation and training seed).
 COMMISSION_SEED_BASE = 2_000_000_000
 #: Effects hidden in the units of the ``effect:<name>`` conditions (at the middle of their
