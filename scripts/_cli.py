@@ -271,6 +271,17 @@ def check_effects(specs: Iterable[str], option: str = "--effect") -> None:
             raise spec_error(option, spec, exc) from None
 
 
+def check_executor(executor: str, address: str | None) -> None:
+    """``--address`` only with ``--executor dask``."""
+    check(address is None or executor == "dask", "--address", address, "needs --executor dask",
+          "add --executor dask or drop --address")
+
+
+def sweep_options(a: argparse.Namespace, out: Path, progress: bool) -> dict[str, Any]:
+    """:func:`agents.sweep.run_episodes` options of a script's ``--executor``, ``--workers``, ``--address``."""
+    return {"out_dir": out, "executor": a.executor, "workers": a.workers, "address": a.address, "progress": progress}
+
+
 def precheck(parse: Callable[[list[str]], object]) -> None:
     """Check ``sys.argv`` with ``parse`` before a script's heavy module imports.
 

@@ -76,8 +76,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                   f"add {need}")
     cli.check(len(set(a.strategies)) == len(a.strategies), "--strategies", " ".join(a.strategies),
               "a strategy is repeated", "give each once")
-    cli.check(a.address is None or a.executor == "dask", "--address", a.address, "needs --executor dask",
-              "add --executor dask or drop --address")
+    cli.check_executor(a.executor, a.address)
     cli.check_effects(a.effects, "--effects")
     if a.out is None:
         a.out = cli.as_option("--out", cli.writable_dir, f"results/transfer_rig{a.rig}")
@@ -98,11 +97,10 @@ from amb_env.model.fleet import unit_ids  # noqa: E402
 def main(argv: list[str] | None = None) -> int:
     a = parse_args(argv)
     out = Path(a.out)
-    sweep = {"out_dir": out, "executor": a.executor, "workers": a.workers, "address": a.address,
-             "progress": not a.no_progress}
     ctx = TransferContext(rig=a.rig, seed=a.seed, base_env=env_kwargs_for(a.rig, a.episode_blocks),
                           train_episodes=a.train_episodes, fleet_units=tuple(unit_ids("train", a.fleet_units)),
-                          fleet_train_episodes=a.fleet_train_episodes, sweep=sweep)
+                          fleet_train_episodes=a.fleet_train_episodes,
+                          sweep=cli.sweep_options(a, out, not a.no_progress))
     res = run_transfer(ctx, tuple(a.strategies), conditions(tuple(a.conditions), tuple(a.effects)),
                        unit_ids("test", a.units), a.episodes_per_unit, out, progress=not a.no_progress)
     res["executor"] = a.executor
