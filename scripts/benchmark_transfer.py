@@ -4,7 +4,7 @@ Usage::
 
     python scripts/benchmark_transfer.py --rig A --units N --episodes-per-unit E --seed S
         [--strategies nominal fleet_randomized baseline_normalized oracle]
-        [--conditions main off_range effects] [--effects NAME ...]
+        [--conditions main off_range [effects]] [--effects NAME ...]
         [--train-episodes M] [--fleet-units K] [--fleet-train-episodes F]
         [--executor local|dask] [--address tcp://HOST:PORT] [--workers W] [--out DIR] [--json]
 
@@ -13,8 +13,8 @@ the first ``N`` units of the fleet's test split, from what it may use of the uni
 one 20 s healthy commissioning record, or the truth), and is scored on the same ``E``
 evaluation episodes of that unit (seeds of ``S``, disjoint from training and commissioning)
 per condition: ``main`` (flow 0.7-1.3 Qn, 10-40 degC, the training range), ``off_range``
-(0.5 Qn, 60 degC) and ``effects`` (one condition per catalog effect hidden in the unit at a
-mid value). Prints a table (or, with ``--json``, one JSON object with ``strategies``,
+(0.5 Qn, 60 degC) and, on request, ``effects`` (one condition per catalog effect hidden in
+the unit at a mid value). Prints a table (or, with ``--json``, one JSON object with ``strategies``,
 ``commissioning_s``, ``units``, ``wall_time_s``); writes results.json, results.csv,
 per_unit.csv, accuracy_false_alarms.png and gap_closed_per_unit.png to ``--out`` (default
 ``results/transfer_rig<R>``), with the
@@ -50,19 +50,23 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--episodes-per-unit", type=cli.positive_int, default=20, help="evaluation episodes per unit")
     ap.add_argument("--seed", type=cli.int_range(0, MAX_SEED), default=0, help="episode-set seed")
     ap.add_argument("--strategies", nargs="+", default=list(DEFAULT_STRATEGIES), choices=STRATEGY_CHOICES)
-    ap.add_argument("--conditions", nargs="+", default=list(CONDITION_CHOICES), choices=CONDITION_CHOICES)
+    ap.add_argument("--conditions", nargs="+", default=["main", "off_range"], choices=CONDITION_CHOICES,
+                    help="main, off_range and/or effects (one condition per --effects entry: a new oracle bank "
+                         "per unit and effect, about a minute each)")
     ap.add_argument("--effects", nargs="+", default=list(DEFAULT_EFFECTS),
                     help="effect specs NAME[:k=v,...] of the effects condition (default: mid values)")
-    ap.add_argument("--train-episodes", type=cli.int_range(16, 100_000), default=80,
+    ap.add_argument("--train-episodes", type=cli.int_range(16, 100_000), default=48,
                     help="training episodes of a single-plant strategy (nominal, oracle)")
-    ap.add_argument("--fleet-units", type=cli.int_range(1, 10_000), default=16, help="training-split units")
-    ap.add_argument("--fleet-train-episodes", type=cli.int_range(16, 100_000), default=160,
+    ap.add_argument("--fleet-units", type=cli.int_range(1, 10_000), default=12, help="training-split units")
+    ap.add_argument("--fleet-train-episodes", type=cli.int_range(16, 100_000), default=96,
                     help="training episodes over the fleet")
     ap.add_argument("--episode-blocks", type=cli.int_range(20, 100_000), default=None,
                     help="blocks per episode (default 40)")
     ap.add_argument("--executor", default="local", choices=("local", "dask"))
     ap.add_argument("--address", default=None, help="Dask scheduler, e.g. tcp://127.0.0.1:8786")
-    ap.add_argument("--workers", type=cli.nonneg_int, default=2, help="worker processes (local pool or LocalCluster)")
+    ap.add_argument("--workers", type=cli.nonneg_int, default=0,
+                    help="worker processes (local pool or LocalCluster); 0: roll out in this process, which keeps "
+                         "every unit's bank in memory (fastest on a busy 2-core machine)")
     ap.add_argument("--out", type=cli.writable_dir, default=None,
                     help="output directory (default results/transfer_rig<R>)")
     ap.add_argument("--json", action="store_true", help="print only the JSON object on stdout")
