@@ -232,3 +232,22 @@ def test_local_and_dask_roll_out_the_same_transfer_episodes(tmp_path):
     b = run_episodes(specs, executor="dask", workers=2, progress=False)
     for ra, rb in zip(a, b, strict=True):
         assert ra.keys() == rb.keys() and all(np.array_equal(ra[k], rb[k], equal_nan=True) for k in ra)
+
+
+def test_outputs_json_csv_and_plots(tmp_path, fake, monkeypatch):
+    from agents.transfer.report import public, table_text, write_plots, write_tables
+
+    for n, u in (("nominal", "nothing"), ("oracle", "truth")):
+        monkeypatch.setitem(STRATEGIES, n, spy(n, u))
+    res = run_transfer(context(tmp_path), ("nominal", "oracle"), conditions(("main", "off_range")),
+                       unit_ids("test", 2), 4, tmp_path, progress=False)
+    write_tables(res, tmp_path)
+    write_plots(res, tmp_path)
+    doc = json.loads((tmp_path / "results.json").read_text())
+    assert doc == json.loads(json.dumps(public(res), allow_nan=False))
+    assert {"strategies", "commissioning_s", "units", "wall_time_s"} <= set(doc) and doc["units"] == [5, 10]
+    assert len((tmp_path / "results.csv").read_text().splitlines()) == 1 + 2 * 2  # strategies x conditions
+    assert len((tmp_path / "per_unit.csv").read_text().splitlines()) == 1 + 2 * 2 * 2
+    for png in ("accuracy_false_alarms.png", "gap_closed_per_unit.png"):
+        assert (tmp_path / png).stat().st_size > 0
+    assert "oracle" in table_text(res)
