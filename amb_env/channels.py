@@ -33,3 +33,8 @@ IDX_DISP = slice(0, 4)
 IDX_CURR = slice(4, 8)
 
 FAULT_STATES: tuple[str, ...] = ("reference", "dry_run", "wear", "loose_nut")
+#: Faults of the AMB system's own components, outside every detector's menu (test-only:
+#: episodes with them never enter training; :mod:`amb_env.model.component_faults`).
+COMPONENT_FAULTS: tuple[str, ...] = ("sensor_gain_drift", "amplifier_degradation", "coil_short")
+#: Every simulated state: the menu states (indices 0-3, the diagnoses) then the test-only faults.
+ALL_STATES: tuple[str, ...] = (*FAULT_STATES, *COMPONENT_FAULTS)

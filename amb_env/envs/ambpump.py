@@ -8,9 +8,10 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from amb_env.channels import FAULT_STATES
+from amb_env.channels import ALL_STATES, FAULT_STATES
 from amb_env.envs.config import EnvConfig
 from amb_env.envs.core import BLOCK, FS, PumpBatch
+from amb_env.envs.costs import DIAGNOSES
 from amb_env.envs.features import FeatureMap
 from amb_env.envs.process import tune_process
 from amb_env.envs.render import Renderer
@@ -153,7 +154,7 @@ class AMBPumpEnv(gym.Env):
         self._closed = False
 
     def _make_action_space(self) -> spaces.Space:
-        return spaces.Discrete(len(FAULT_STATES))
+        return spaces.Discrete(len(FAULT_STATES) + int(self.cfg.unknown_action))
 
     # ----------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -172,13 +173,14 @@ class AMBPumpEnv(gym.Env):
         action = check_action(action, self.action_space)
         diagnosis = self._diagnosis(action)
         truth = self._truth_now
-        cost = self.cfg.costs.cost(truth["state"], np.array([diagnosis]), truth["time_since_onset_s"])
+        cost = self.cfg.costs.cost(truth["state"], np.array([diagnosis]), truth["time_since_onset_s"],
+                                   self.cfg.novel_states)
         self._apply_action(action)
         out = self._batch.step()
         self._blocks += 1
         obs, info = self._observe(out)
-        info["diagnosis"] = FAULT_STATES[diagnosis]
-        info["scored_state"] = FAULT_STATES[int(truth["state"][0])]
+        info["diagnosis"] = DIAGNOSES[diagnosis]
+        info["scored_state"] = ALL_STATES[int(truth["state"][0])]
         if self._renderer is not None:
             self._renderer.record(out, obs, diagnosis, info)
         truncated = self._blocks >= self.cfg.episode_blocks
@@ -229,10 +231,10 @@ def truth_info(out: dict[str, np.ndarray], r: int, block: int) -> dict[str, Any]
     """Ground-truth ``info`` of run ``r`` from a batch step."""
     s = int(out["state"][r])
     return {
-        "state": FAULT_STATES[s],
+        "state": ALL_STATES[s],
         "state_index": s,
         **{k: float(out[k][r]) for k in _FLOAT_INFO},
-        "episode_fault": FAULT_STATES[int(out["episode_fault"][r])],
+        "episode_fault": ALL_STATES[int(out["episode_fault"][r])],
         "unit_id": int(out["unit_id"][r]),
         "block": int(block),
     }
@@ -241,7 +243,7 @@ def truth_info(out: dict[str, np.ndarray], r: int, block: int) -> dict[str, Any]
 def truth_infos(out: dict[str, np.ndarray], blocks: np.ndarray) -> dict[str, np.ndarray]:
     """:func:`truth_info` of every run of a batch step, as vector-env arrays (same values;
     state names as object arrays, like Gymnasium's ``SyncVectorEnv``)."""
-    names = np.array(FAULT_STATES, dtype=object)
+    names = np.array(ALL_STATES, dtype=object)
     s = np.asarray(out["state"], dtype=np.int64)
     return {
         "state": names[s],

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from amb_env.channels import FAULT_STATES
+from amb_env.channels import ALL_STATES, COMPONENT_FAULTS, FAULT_STATES
 from amb_env.envs.costs import CostConfig
 from amb_env.model.fleet import SPLITS
 from amb_env.model.rigs import REFERENCE_TEMPERATURE_C, RIGS
@@ -30,6 +30,9 @@ from amb_env.model.rigs import rig as rig_params
 from amb_env.model.variants import FLOW_GRID_REL, SEVERITY_GRID, SPEED_GRID_RPM
 
 FAULTS = FAULT_STATES[1:]
+#: Faults an ``unknown_menu`` may hold: the test-only component faults, and menu faults
+#: (held out of ``fault_menu`` for a leave-one-out evaluation).
+UNKNOWN_FAULTS = (*COMPONENT_FAULTS, *FAULTS)
 FEATURES = ("multi_model", "transfer_factor", "raw")
 #: The paper's periodic multi-model bank needs a test signal periodic in the block.
 TEST_SIGNALS = ("multisine",)
@@ -121,6 +124,12 @@ def _subset(allowed: tuple[str, ...], what: str) -> Callable[[str, object], tupl
     return check
 
 
+def _unknown_menu(name: str, value: object) -> tuple[str, ...]:
+    if value is None or (isinstance(value, tuple | list) and not value):
+        return ()
+    return _subset(UNKNOWN_FAULTS, "distinct")(name, value)
+
+
 def _flag(name: str, value: object) -> bool:
     if not isinstance(value, bool | np.bool_):
         raise _bad(name, value, "must be True or False")
@@ -166,6 +175,8 @@ FIELD_CHECKS: dict[str, Callable[[str, Any], Any]] = {
     "rig": _choice(RIGS),
     "episode_blocks": lambda n, v: integer(n, v, 1),
     "fault_menu": _subset(FAULTS, "any"),
+    "unknown_menu": _unknown_menu,
+    "unknown_action": _flag,
     "p_no_fault": lambda n, v: number(n, v, 0.0, 1.0),
     "severity_range": _pair(0.0, 1.0),
     "speed_range_rpm": _pair(SPEED_GRID_RPM[0], SPEED_GRID_RPM[-1], " rpm"),
@@ -202,6 +213,8 @@ class EnvConfig:
     rig: str = "A"
     episode_blocks: int = 60
     fault_menu: tuple[str, ...] = FAULTS
+    unknown_menu: tuple[str, ...] = ()
+    unknown_action: bool = False
     p_no_fault: float = 0.25
     severity_range: tuple[float, float] = (0.2, 1.0)
     speed_range_rpm: tuple[float, float] = (2000.0, 3000.0)
@@ -232,6 +245,7 @@ class EnvConfig:
     def __post_init__(self) -> None:
         for f in fields(self):
             object.__setattr__(self, f.name, FIELD_CHECKS[f.name](f.name, getattr(self, f.name)))
+        self._check_menus()
         self._check_grids()
         if self.ideal:  # the nominal plant at the nominal point, whatever the fleet kwargs say
             for name, value in IDEAL_WORLD.items():
@@ -249,6 +263,25 @@ class EnvConfig:
                 raise TypeError(f"unknown environment kwarg {k!r}{hint}; known kwargs: {', '.join(known)}")
         values: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in kwargs.items()}
         return cls(**values)
+
+    def _check_menus(self) -> None:
+        both = sorted(set(self.fault_menu) & set(self.unknown_menu))
+        if both:
+            raise _bad("unknown_menu", self.unknown_menu, f"shares {both} with fault_menu = {self.fault_menu}; "
+                       "a fault is either in the training menu or held out, not both")
+
+    @property
+    def episode_menu(self) -> tuple[str, ...]:
+        """Faults an episode draws: ``fault_menu``, then ``unknown_menu`` (test-only)."""
+        return (*self.fault_menu, *self.unknown_menu)
+
+    @property
+    def novel_states(self) -> tuple[int, ...]:
+        """Indices into :data:`~amb_env.channels.ALL_STATES` outside the detectors' menu:
+        the component faults and ``unknown_menu`` (scored right only as ``unknown``)."""
+        menu = ("reference", *self.fault_menu)
+        return tuple(k for k, s in enumerate(ALL_STATES) if s not in menu and (
+            s in COMPONENT_FAULTS or s in self.unknown_menu))
 
     def _check_grids(self) -> None:
         if self.severity_range[0] <= 0:
@@ -331,7 +364,7 @@ class EnvConfig:
             if key in WORLD_OPTIONS:
                 out[key] = self._check_world_option(name, key, value)
             elif key == "fault":
-                out[key] = _choice(("reference", *self.fault_menu))(name, value)
+                out[key] = _choice(("reference", *self.episode_menu))(name, value)
             elif key in ("severity", "speed_rpm"):
                 grid = self.severity_levels if key == "severity" else self.speeds_rpm
                 v = number(name, value)

@@ -26,7 +26,7 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from amb_env.channels import FAULT_STATES, IDX_CURR, IDX_DISP, INPUTS
+from amb_env.channels import ALL_STATES, IDX_CURR, IDX_DISP, INPUTS
 from amb_env.constants import BLOCK
 from amb_env.constants import FS_HZ as FS
 from amb_env.envs.config import WORLD_OPTIONS, EnvConfig
@@ -116,7 +116,7 @@ class PumpBatch:
     def _build_grid(self) -> None:
         """The ideal world's variants: every grid variant at every grid speed, nominal flow."""
         cfg, params = self.cfg, self.params
-        states = ("reference", *cfg.fault_menu)
+        states = ("reference", *cfg.episode_menu)
         # every grid level up to the largest drawable severity: ramps step through them
         keys = [k for k in grid_keys(states) if k == REFERENCE or k[1] <= max(cfg.severity_levels) + 1e-9]
         for speed in cfg.speeds_rpm:
@@ -168,7 +168,7 @@ class PumpBatch:
         cfg, opt = self.cfg, self.cfg.check_options(options)
         speed = float(_pick(rng, cfg.speeds_rpm))
         faulty = rng.random() >= cfg.p_no_fault
-        state = str(_pick(rng, cfg.fault_menu))
+        state = str(_pick(rng, cfg.episode_menu))
         sev = float(_pick(rng, cfg.severity_levels))
         onset = float(rng.uniform(*cfg.onset_range_s))
         ramp = float(rng.uniform(*cfg.ramp_range_s)) if rng.random() < cfg.p_incipient else 0.0
@@ -212,7 +212,7 @@ class PumpBatch:
             self._dist.load(r, DisturbanceGenerator(plant, op, dist_cfg, seed, FS))
             self.episodes[r] = EpisodeState(sc, op, [int(k) for k, _ in sched], models.tolist())
             e = sc.events[0] if sc.events else None
-            row = EventRow(0, 0.0, 0.0, 0.0) if e is None else EventRow(FAULT_STATES.index(e.state), e.severity,
+            row = EventRow(0, 0.0, 0.0, 0.0) if e is None else EventRow(ALL_STATES.index(e.state), e.severity,
                                                                         e.onset_s, e.ramp_s)
             self._events[r] = row
             self._speed[r] = sc.speed_rpm
@@ -303,7 +303,7 @@ class PumpBatch:
 class EventRow(NamedTuple):
     """One run's fault event as the truth kernel reads it (a row of ``PumpBatch._events``)."""
 
-    state_index: int  # index into FAULT_STATES; 0: no fault in the episode
+    state_index: int  # index into ALL_STATES; 0: no fault in the episode
     severity: float  # final severity (0, 1]
     onset_s: float  # onset time [s]
     ramp_s: float  # ramp duration [s]; 0: abrupt

@@ -7,8 +7,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from amb_env.channels import AXES, FAULT_STATES
+from amb_env.channels import ALL_STATES, AXES, FAULT_STATES
 from amb_env.envs.config import EnvConfig
+from amb_env.envs.costs import DIAGNOSES
 
 if TYPE_CHECKING:  # matplotlib is imported on the first rgb frame only
     from matplotlib.figure import Figure
@@ -46,8 +47,8 @@ class Renderer:
             return "no step yet"
         i = self.info
         return (f"t={i['time_s']:.2f}s block={i['block']} speed={i['speed_rpm']:.0f}rpm "
-                f"true={FAULT_STATES[self.truth[-1]]} (s={i['severity']:.2f}) "
-                f"diagnosis={FAULT_STATES[self.diag[-1]]}")
+                f"true={ALL_STATES[self.truth[-1]]} (s={i['severity']:.2f}) "
+                f"diagnosis={DIAGNOSES[self.diag[-1]]}")
 
     def _rgb(self) -> np.ndarray:
         import matplotlib

@@ -16,6 +16,7 @@ from gymnasium import spaces
 
 from amb_env.channels import FAULT_STATES
 from amb_env.envs.config import EnvConfig, is_int
+from amb_env.envs.costs import UNKNOWN_ACTION
 
 _MEANING = ", ".join(f"{k} {s}" for k, s in enumerate(FAULT_STATES))
 
@@ -41,8 +42,9 @@ def check_action(action: Any, space: spaces.Space) -> int | np.ndarray:
                                     and action.dtype.kind in "iu")
         if scalar and 0 <= int(action) - int(space.start) < int(space.n):
             return int(action)
+        extra = f", {UNKNOWN_ACTION} unknown" if int(space.n) > UNKNOWN_ACTION else ""
         raise ValueError(f"action = {_describe(action)}: must be an integer in {space} "
-                         f"({_MEANING}); not a bool, float, str or list")
+                         f"({_MEANING}{extra}); not a bool, float, str or list")
     if not isinstance(space, spaces.MultiDiscrete):
         raise TypeError(f"check_action: unsupported action space {space}")
     a = _int_array(action)
@@ -70,8 +72,9 @@ def check_open(env: object, what: str, closed: bool) -> None:
                            f"{'gym.make_vec' if vector else 'gym.make'}")
 
 
-def check_actions(actions: object, num_envs: int) -> np.ndarray:
-    """The vector envs' diagnoses as an int64 array of shape (num_envs,), each in 0..3.
+def check_actions(actions: object, num_envs: int, n_actions: int = len(FAULT_STATES)) -> np.ndarray:
+    """The vector envs' diagnoses as an int64 array of shape (num_envs,), each in
+    ``0..n_actions - 1`` (4 actions, or 5 with ``unknown_action=True``).
 
     Raises
     ------
@@ -80,14 +83,15 @@ def check_actions(actions: object, num_envs: int) -> np.ndarray:
         range (named by its index).
     """
     a = _int_array(actions)
+    meaning = _MEANING + (f", {UNKNOWN_ACTION} unknown" if n_actions > UNKNOWN_ACTION else "")
     if a is None or a.shape != (num_envs,):
         raise ValueError(f"actions = {_describe(actions)}: must be an integer array of shape ({num_envs},), "
-                         f"the action space MultiDiscrete([{len(FAULT_STATES)}] * {num_envs}), one diagnosis per "
-                         f"sub-environment ({_MEANING})")
-    bad = np.flatnonzero((a < 0) | (a >= len(FAULT_STATES)))
+                         f"the action space MultiDiscrete([{n_actions}] * {num_envs}), one diagnosis per "
+                         f"sub-environment ({meaning})")
+    bad = np.flatnonzero((a < 0) | (a >= n_actions))
     if bad.size:
-        raise ValueError(f"actions[{bad[0]}] = {a[bad[0]]}: each must be in 0..{len(FAULT_STATES) - 1}, "
-                         f"the single action space Discrete({len(FAULT_STATES)}) ({_MEANING})")
+        raise ValueError(f"actions[{bad[0]}] = {a[bad[0]]}: each must be in 0..{n_actions - 1}, "
+                         f"the single action space Discrete({n_actions}) ({meaning})")
     return a
 
 
@@ -95,7 +99,7 @@ def diagnosis_reward(cfg: EnvConfig, truth: dict[str, np.ndarray], actions: np.n
     """Reward of the diagnoses ``actions`` of the blocks whose ground truth is ``truth``
     (``state`` or ``state_index``, and ``time_since_onset_s``): minus the cost."""
     state = truth["state_index"] if "state_index" in truth else truth["state"]
-    return -cfg.costs.cost(state, actions, truth["time_since_onset_s"])
+    return -cfg.costs.cost(state, actions, truth["time_since_onset_s"], cfg.novel_states)
 
 
 def add_diagnosis(infos: dict, actions: np.ndarray) -> None:

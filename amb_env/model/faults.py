@@ -15,13 +15,17 @@ state          parameter change at severity ``s``                              r
                                                                                stiffness and gains
                                                                                friction damping
 =============  ==============================================================  =======================
+
+The test-only faults of the AMB components (sensor gain drift, amplifier degradation,
+coil short) are in :mod:`amb_env.model.component_faults`; :func:`apply_fault` applies them too.
 """
 
 from __future__ import annotations
 
 from dataclasses import replace
 
-from amb_env.channels import FAULT_STATES
+from amb_env.channels import ALL_STATES, COMPONENT_FAULTS
+from amb_env.model.component_faults import apply_component_fault
 from amb_env.model.rigs import RigParams
 
 WEAR_CLEARANCE_GAIN = 1.5
@@ -30,9 +34,10 @@ NUT_DAMPING_GAIN = 4e-5  # [s]
 
 
 def check_fault(state: str, severity: float) -> None:
-    """Raise ``ValueError`` for an unknown state or a severity outside (0, 1]."""
-    if state not in FAULT_STATES:
-        raise ValueError(f"fault state = {state!r}: unknown; allowed values are {FAULT_STATES}")
+    """Raise ``ValueError`` for an unknown state or a severity outside (0, 1] (the test-only
+    component faults of :mod:`amb_env.model.component_faults` included)."""
+    if state not in ALL_STATES:
+        raise ValueError(f"fault state = {state!r}: unknown; allowed values are {ALL_STATES}")
     if state != "reference" and not 0 < severity <= 1:
         raise ValueError(f"severity = {severity!r}: must be in (0, 1] for fault {state!r}")
 
@@ -43,6 +48,8 @@ def apply_fault(params: RigParams, state: str, severity: float = 1.0) -> RigPara
     s = float(severity)
     if state == "reference":
         return params
+    if state in COMPONENT_FAULTS:
+        return apply_component_fault(params, state, s)
     if state == "dry_run":
         return replace(
             params,

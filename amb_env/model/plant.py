@@ -21,6 +21,7 @@ import control as ct
 import numpy as np
 
 from amb_env.channels import AXES
+from amb_env.model.component_faults import MAGNET_AXIS_FACTOR, SENSOR_AXIS_GAIN, axis_factors
 from amb_env.model.rigs import REFERENCE_TEMPERATURE_C, OperatingPoint, RigParams
 from amb_env.model.rotor import assemble, free_free_bending_hz, plane_indices
 from amb_env.model.water import water_ratios
@@ -54,23 +55,25 @@ def mechanical_matrices(p: RigParams, op: OperatingPoint) -> dict[str, np.ndarra
     _add_impeller(p, op, M, D, K)
     B = np.zeros((n, 4))
     C = np.zeros((4, n))
+    gain = p.sensor.gain * axis_factors(p, SENSOR_AXIS_GAIN)
+    ks = np.array([(p.bearing1 if ax[1] == "1" else p.bearing2).ks for ax in AXES]) * axis_factors(
+        p, MAGNET_AXIS_FACTOR)
     for a, axis in enumerate(AXES):
         plane = int(axis[1])
         dof = 0 if axis[0] == "x" else 1
-        brg = p.bearing1 if plane == 1 else p.bearing2
         ib = 4 * p.node(f"bearing{plane}") + dof
         sensor_node = p.node(f"bearing{plane}") if p.sensor.collocated else p.node(f"sensor{plane}")
-        K[ib, ib] -= brg.ks
+        K[ib, ib] -= ks[a]
         B[ib, a] = 1.0
-        C[a, 4 * sensor_node + dof] = p.sensor.gain
+        C[a, 4 * sensor_node + dof] = gain[a]
         if has_h and plane == p.housing.plane:
             e = _housing_direction(p)[dof]
             # bearing acts on the relative displacement x_r - e h (energy -ks/2 (x_r - e h)^2)
-            K[ib, n_r] += brg.ks * e
-            K[n_r, ib] += brg.ks * e
-            K[n_r, n_r] -= brg.ks * e * e
+            K[ib, n_r] += ks[a] * e
+            K[n_r, ib] += ks[a] * e
+            K[n_r, n_r] -= ks[a] * e * e
             B[n_r, a] = -e
-            C[a, n_r] = -p.sensor.gain * e
+            C[a, n_r] = -gain[a] * e
     if has_h:
         h = p.housing
         wh = 2 * math.pi * h.f0_hz
@@ -150,7 +153,8 @@ def rotor_block(p: RigParams, op: OperatingPoint, basis: np.ndarray | None = Non
     mm = mechanical_matrices(p, op)
     M, D, K = mm["M"], mm["D"], mm["K"]
     phi = ritz_basis(p) if basis is None else basis
-    ki = np.array([(p.bearing1 if ax[1] == "1" else p.bearing2).ki for ax in AXES])
+    ki = np.array([(p.bearing1 if ax[1] == "1" else p.bearing2).ki for ax in AXES]) * axis_factors(
+        p, MAGNET_AXIS_FACTOR)
     Bf = np.hstack([mm["B_bearing"] * ki, mm["B_imp"]])
     Mr, Dr, Kr = phi.T @ M @ phi, phi.T @ D @ phi, phi.T @ K @ phi
     m = Mr.shape[0]

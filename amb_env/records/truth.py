@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from amb_env._io import atomic_write_text
-from amb_env.channels import FAULT_STATES
+from amb_env.channels import ALL_STATES
 from amb_env.records.schema import MAX_BYTES, TRUTH_SCHEMA, RecordError, RecordWarning, _short
 
 
@@ -54,10 +54,10 @@ class RecordTruth:
         _check_truth(self, "<RecordTruth>")
 
     def state_index(self) -> np.ndarray:
-        """Index into :data:`amb_env.channels.FAULT_STATES` per sample, int64 (N,)."""
+        """Index into :data:`amb_env.channels.ALL_STATES` per sample, int64 (N,)."""
         out = np.empty(self.n_samples, np.int64)
         for s in self.segments:
-            out[s.start_sample:s.stop_sample] = FAULT_STATES.index(s.state)
+            out[s.start_sample:s.stop_sample] = ALL_STATES.index(s.state)
         return out
 
     def severity(self) -> np.ndarray:
@@ -82,7 +82,7 @@ class RecordTruth:
             while j < n and states[j] == states[i] and abs(
                     sev[j] - (sev[i] + slope * (j - i))) <= tol * max(1.0, abs(sev[j])):
                 j += 1
-            segments.append(TruthSegment(i, j, FAULT_STATES[int(states[i])],
+            segments.append(TruthSegment(i, j, ALL_STATES[int(states[i])],
                                          float(sev[i]), float(sev[j - 1])))
             i = j
         return cls(n, tuple(segments), dict(extra or {}))
@@ -98,8 +98,8 @@ def _check_truth(truth: RecordTruth, src: str) -> None:
         if not isinstance(s, TruthSegment) or s.start_sample != pos or s.stop_sample <= pos:
             raise RecordError(src, name, _short(s), f"expected a segment starting at sample "
                               f"{pos} with stop_sample > start_sample (contiguous, sorted)")
-        if s.state not in FAULT_STATES:
-            raise RecordError(src, f"{name}.state", repr(s.state), f"allowed: {FAULT_STATES}")
+        if s.state not in ALL_STATES:
+            raise RecordError(src, f"{name}.state", repr(s.state), f"allowed: {ALL_STATES}")
         for sev in (s.severity_start, s.severity_end):
             if not (isinstance(sev, int | float) and math.isfinite(sev) and sev >= 0):
                 raise RecordError(src, f"{name}.severity", _short(sev), "expected finite >= 0")

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from amb_env.channels import FAULT_STATES
+from amb_env.channels import ALL_STATES, FAULT_STATES
 
 __all__ = ["FaultEvent", "Scenario", "draw_scenario", "parse_fault"]
 
@@ -44,7 +44,8 @@ class FaultEvent:
     Parameters
     ----------
     state : str
-        One of :data:`amb_env.channels.FAULT_STATES` (``reference`` = repaired).
+        One of :data:`amb_env.channels.ALL_STATES` (``reference`` = repaired; the
+        component faults after the menu are test-only).
     severity : float
         Final severity in (0, 1] [-] (ignored, stored as 0, for ``reference``).
     onset_s : float
@@ -59,8 +60,8 @@ class FaultEvent:
     ramp_s: float = 0.0
 
     def __post_init__(self) -> None:
-        if self.state not in FAULT_STATES:
-            raise _fail("FaultEvent", "state", self.state, f"allowed values are {FAULT_STATES}")
+        if self.state not in ALL_STATES:
+            raise _fail("FaultEvent", "state", self.state, f"allowed values are {ALL_STATES}")
         if self.state == "reference":
             object.__setattr__(self, "severity", 0.0)
         else:
@@ -121,8 +122,8 @@ class Scenario:
         return np.searchsorted(onsets, np.asarray(t, dtype=float), side="right") - 1
 
     def state_at(self, t: np.ndarray | float) -> np.ndarray:
-        """Index into :data:`~amb_env.channels.FAULT_STATES` at times ``t`` [s] (int64)."""
-        codes = np.array([0] + [FAULT_STATES.index(e.state) for e in self.events], np.int64)
+        """Index into :data:`~amb_env.channels.ALL_STATES` at times ``t`` [s] (int64)."""
+        codes = np.array([0] + [ALL_STATES.index(e.state) for e in self.events], np.int64)
         return codes[self.event_index_at(t) + 1]
 
     def severity_at(self, t: np.ndarray | float) -> np.ndarray:

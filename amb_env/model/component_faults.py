@@ -1,0 +1,88 @@
+"""Faults of the AMB system's own components: test-only faults outside the detectors' menu.
+
+A classifier trained on the pump's faults (dry run, wear, loose nut) has never seen a
+fault of the bearing system itself. These three are simulated for evaluation only
+(``unknown_menu`` of the environment): a detector should flag them ``unknown`` rather
+than name them one of its menu faults.
+
+=========================  ===================================================  =============================
+state                      parameter change at severity ``s`` in (0, 1]         reasoning
+=========================  ===================================================  =============================
+``sensor_gain_drift``      gain of probe :data:`DRIFT_AXIS` ``x (1 - 0.15 s)``   a drifting eddy-current probe
+                                                                                (target material, temperature,
+                                                                                cable); the controller sees a
+                                                                                smaller displacement on one axis
+``amplifier_degradation``  amplifier bandwidth ``x (1 - 0.6 s)`` (40 % at 1)    aged power stage / current loop
+                                                                                (all four axes, one drive)
+``coil_short``             magnet constant of axis :data:`SHORT_AXIS`           shorted turns ``N -> N'``: the
+                           ``x (1 - 0.2 s)``: its ``ki`` and ``ks`` both         magnet constant ``k ~ N^2`` and
+                                                                                with it ``ki = 4 k i0 / g0^2``
+                                                                                and ``ks = 4 k i0^2 / g0^3``
+                                                                                (bias and control current flow in
+                                                                                the same coil)
+=========================  ===================================================  =============================
+
+Per-axis changes are carried in :attr:`RigParams.extra <amb_env.model.rigs.RigParams>`
+as ``(name, (f_x1, f_y1, f_x2, f_y2))`` pairs (:data:`SENSOR_AXIS_GAIN`,
+:data:`MAGNET_AXIS_FACTOR`) and read by the plant (:func:`axis_factors`), so the nominal
+parameter sets, their ``repr`` and so their model cache keys are unchanged.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from amb_env.channels import AXES, COMPONENT_FAULTS
+from amb_env.model.rigs import RigParams
+
+SENSOR_DRIFT = 0.15  # gain loss of the drifting probe at s = 1 [-]
+AMPLIFIER_BANDWIDTH_LOSS = 0.6  # bandwidth loss at s = 1 [-] (40 % left)
+COIL_SHORT_LOSS = 0.2  # magnet-constant loss of the shorted axis at s = 1 [-]
+#: The drifting probe (plane 1 = drive end for rig A, impeller side for rig B).
+DRIFT_AXIS = "x1"
+#: The axis of the shorted coil (the bearing of plane 2, vertical axis).
+SHORT_AXIS = "y2"
+#: ``RigParams.extra`` keys of the per-axis factors.
+SENSOR_AXIS_GAIN = "sensor_axis_gain"
+MAGNET_AXIS_FACTOR = "magnet_axis_factor"
+
+
+def axis_factors(params: RigParams, key: str) -> np.ndarray:
+    """Per-axis factors ``(x1, y1, x2, y2)`` [-] stored under ``key`` in ``params.extra`` (ones if absent)."""
+    out = np.ones(len(AXES))
+    for name, value in params.extra:
+        if name == key:
+            out *= np.asarray(value, float)
+    return out
+
+
+def _scale_axis(params: RigParams, key: str, axis: str, factor: float) -> RigParams:
+    f = [1.0] * len(AXES)
+    f[AXES.index(axis)] = float(factor)
+    return replace(params, extra=(*params.extra, (key, tuple(f))))
+
+
+def apply_component_fault(params: RigParams, state: str, severity: float) -> RigParams:
+    """Parameters of ``params`` with component fault ``state`` at ``severity`` in (0, 1] applied.
+
+    Raises
+    ------
+    ValueError
+        ``state`` not one of :data:`~amb_env.channels.COMPONENT_FAULTS`, or an ideal
+        amplifier (``bandwidth_hz=None``) for ``amplifier_degradation``.
+    """
+    s = float(severity)
+    if state == "sensor_gain_drift":
+        return _scale_axis(params, SENSOR_AXIS_GAIN, DRIFT_AXIS, 1 - SENSOR_DRIFT * s)
+    if state == "coil_short":
+        return _scale_axis(params, MAGNET_AXIS_FACTOR, SHORT_AXIS, 1 - COIL_SHORT_LOSS * s)
+    if state == "amplifier_degradation":
+        bw = params.amplifier.bandwidth_hz
+        if bw is None:
+            raise ValueError(f"amplifier.bandwidth_hz = None (ideal amplifier) on rig {params.name}: "
+                             "amplifier_degradation lowers a finite bandwidth; set one first")
+        amp = replace(params.amplifier, bandwidth_hz=bw * (1 - AMPLIFIER_BANDWIDTH_LOSS * s))
+        return replace(params, amplifier=amp)
+    raise ValueError(f"component fault = {state!r}: unknown; allowed values are {COMPONENT_FAULTS}")
