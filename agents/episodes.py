@@ -6,9 +6,15 @@ Evaluation episode ``i`` of a set with seed ``S`` is reset with seed
 ``S * SEED_STRIDE + i`` (below :data:`TRAIN_SEED_BASE`); training episodes (fitting the
 baselines, the supervised classifier and the SB3 agents) use
 ``TRAIN_SEED_BASE + S * SEED_STRIDE + i``. The two ranges are disjoint, so an evaluation
-never sees a training episode. Episode ``i`` forces the fault type
-``FAULT_STATES[i % 4]`` (a balanced set: reference, dry_run, wear, loose_nut); severity,
-onset, course and speed are drawn by the environment from the seed.
+never sees a training episode. Episode ``i`` forces the state ``i % k`` of the episode
+menu, ``("reference", *fault_menu, *unknown_menu)`` of the env kwargs (by default the
+balanced set reference, dry_run, wear, loose_nut); severity, onset, course and speed are
+drawn by the environment from the seed.
+
+Test-only faults (``unknown_menu``: the component faults, or a menu fault held out for a
+leave-one-out) never enter training: :func:`episode_specs` refuses a training set whose
+env kwargs have an ``unknown_menu``, so a training set holds only ``fault_menu`` faults,
+on training seeds.
 
 Recording
 ---------
@@ -30,6 +36,8 @@ import numpy as np
 from amb_env._io import atomic_write_bytes
 
 FAULT_STATES = ("reference", "dry_run", "wear", "loose_nut")
+#: Every simulated state (:data:`amb_env.channels.ALL_STATES`): the menu, then the test-only faults.
+ALL_STATES = (*FAULT_STATES, "sensor_gain_drift", "amplifier_degradation", "coil_short")
 SEED_STRIDE = 100_000
 TRAIN_SEED_BASE = 1_000_000_000
 ENV_ID = "amb_env/AMBPump-v0"
@@ -60,9 +68,18 @@ def train_seed(seed: int, i: int) -> int:
     return TRAIN_SEED_BASE + eval_seed(seed, i)
 
 
-def episode_fault(i: int) -> str:
-    """Forced fault type of episode ``i`` (balanced over the four states)."""
-    return FAULT_STATES[int(i) % len(FAULT_STATES)]
+def episode_menu(env_kwargs: Mapping[str, Any]) -> tuple[str, ...]:
+    """States the episodes of a set cycle through: reference, ``fault_menu``, ``unknown_menu``."""
+    def names(key: str, default: tuple[str, ...]) -> tuple[str, ...]:
+        v = env_kwargs.get(key, default)
+        return (v,) if isinstance(v, str) else tuple(v or ())
+
+    return ("reference", *names("fault_menu", FAULT_STATES[1:]), *names("unknown_menu", ()))
+
+
+def episode_fault(i: int, menu: tuple[str, ...] = FAULT_STATES) -> str:
+    """Forced state of episode ``i`` (balanced over ``menu``, default the four states)."""
+    return menu[int(i) % len(menu)]
 
 
 @dataclass(frozen=True)
@@ -76,10 +93,21 @@ class EpisodeSpec:
 
 
 def episode_specs(n: int, seed: int, env_kwargs: dict, train: bool = False) -> list[EpisodeSpec]:
-    """The ``n`` episodes of a seeded evaluation (or training) set."""
+    """The ``n`` episodes of a seeded evaluation (or training) set.
+
+    Raises
+    ------
+    ValueError
+        ``train`` with an ``unknown_menu`` in ``env_kwargs``: test-only faults never enter
+        training (module docstring).
+    """
+    if train and env_kwargs.get("unknown_menu"):
+        raise ValueError(f"unknown_menu = {env_kwargs['unknown_menu']!r} in a training set: test-only faults "
+                         "never enter training; train with fault_menu only and evaluate with unknown_menu")
     f = train_seed if train else eval_seed
     kw = dict(env_kwargs)
-    return [EpisodeSpec(i, f(seed, i), {"fault": episode_fault(i)}, kw) for i in range(int(n))]
+    menu = episode_menu(kw)
+    return [EpisodeSpec(i, f(seed, i), {"fault": episode_fault(i, menu)}, kw) for i in range(int(n))]
 
 
 _ENVS: dict[str, Any] = {}
@@ -120,7 +148,7 @@ def rollout(spec: EpisodeSpec) -> dict[str, np.ndarray | np.int64]:
             rec[f"obs/{k}"].append(np.asarray(v, np.float32))
         for k in TRUTH_KEYS:
             v = info[k]
-            rec[k].append(FAULT_STATES.index(v) if k in ("state", "episode_fault") else float(v))
+            rec[k].append(ALL_STATES.index(v) if k in ("state", "episode_fault") else float(v))
         obs, _, _, _, info = env.step(0)
     out: dict[str, np.ndarray | np.int64] = {k: np.asarray(v) for k, v in rec.items()}
     out["index"], out["seed"] = np.int64(spec.index), np.int64(spec.seed)
