@@ -82,10 +82,14 @@ class Agent:
         self.name = name
         self.signature = (observation_space if isinstance(observation_space, dict)
                           else space_signature(observation_space))
+        #: Optional heads (:mod:`agents.heads`): ``"unknown"`` (an unknown score and its
+        #: threshold) and ``"severity"`` (estimate and 90 % interval), set by
+        #: :func:`agents.open_set.fit_heads`; saved with the agent.
+        self.heads: dict[str, Any] = {}
 
     # -- acting ----------------------------------------------------------------------
     def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
-                deterministic: bool = True) -> tuple[np.ndarray | int, Any]:
+                deterministic: bool = True, details: bool = False) -> Any:
         """Diagnose single or batched observations.
 
         Parameters
@@ -98,11 +102,14 @@ class Agent:
             True where a new episode starts (memory is cleared there).
         deterministic : bool
             Baselines are always deterministic.
+        details : bool
+            Also return the heads' outputs (:meth:`details`) as a third element.
 
         Returns
         -------
         action : ndarray of int, shape (n,), or int for a single observation
         state : Any
+        details : dict of ndarray, only with ``details=True``
         """
         obs, single = as_batch(observation)
         n = len(next(iter(obs.values()))) if isinstance(obs, dict) else len(obs)
@@ -110,7 +117,34 @@ class Agent:
             state = self._clear_state(state, np.asarray(episode_start, bool).reshape(n))
         act, state = self._act(obs, state)
         act = np.asarray(act, np.int64).reshape(n)
-        return (act[0] if single else act), state
+        if not details:
+            return (act[0] if single else act), state
+        info = self.details(obs, act)
+        if single:
+            info = {k: v[0] for k, v in info.items()}
+        return (act[0] if single else act), state, info
+
+    def details(self, obs: dict[str, np.ndarray], diagnosis: np.ndarray) -> dict[str, np.ndarray]:
+        """The heads' outputs for batched ``obs`` diagnosed ``diagnosis`` (n,).
+
+        Returns
+        -------
+        dict
+            With an ``"unknown"`` head: ``unknown_score`` (float) and ``unknown`` (bool: score
+            above the threshold chosen on training data). With a ``"severity"`` head:
+            ``severity``, ``severity_low``, ``severity_high`` [-] of the diagnosed fault
+            (its 90 % interval; NaN for a ``reference`` diagnosis). Empty without heads.
+        """
+        from agents.heads import severity_interval
+
+        out: dict[str, np.ndarray] = {}
+        if "unknown" in self.heads:
+            out["unknown_score"] = self.heads["unknown"].score(obs)
+            out["unknown"] = out["unknown_score"] > self.heads["unknown"].threshold
+        if "severity" in self.heads:
+            out["severity"], out["severity_low"], out["severity_high"] = severity_interval(
+                self.heads["severity"], obs, diagnosis)
+        return out
 
     def _act(self, obs: Any, state: Any) -> tuple[np.ndarray, Any]:
         raise NotImplementedError
@@ -152,7 +186,10 @@ class Agent:
 
         meta = {"kind": self.kind, "name": self.name, "observation_space": self.signature,
                 "env_code": env_code_fingerprint()}
-        return write_agent_file(path, meta, self._state_dict())
+        state = self._state_dict()
+        if self.heads:
+            state["_heads"] = {k: h.state() for k, h in self.heads.items()}
+        return write_agent_file(path, meta, state)
 
 
 def read_saved(path: str | Path, trust_pickle: bool = False) -> tuple[dict, dict, bool]:

@@ -27,6 +27,9 @@ FITTED: dict[str, tuple[str, ...]] = {
                       "n_features_in_", "n_iter_", "t_", "loss_", "best_loss_", "loss_curve_", "validation_scores_",
                       "best_validation_score_", "_label_binarizer"),
     "LabelBinarizer": ("classes_", "y_type_", "sparse_input_"),
+    "MLPRegressor": ("coefs_", "intercepts_", "n_layers_", "n_outputs_", "out_activation_", "n_features_in_",
+                     "n_iter_", "t_", "loss_", "best_loss_", "loss_curve_", "validation_scores_",
+                     "best_validation_score_"),
 }
 
 
@@ -60,10 +63,11 @@ class MeanProba:
 
 def _estimator_types() -> dict[str, type[Any]]:
     from sklearn.discriminant_analysis import QuadraticDiscriminantAnalysis
-    from sklearn.neural_network import MLPClassifier
+    from sklearn.neural_network import MLPClassifier, MLPRegressor
     from sklearn.preprocessing import LabelBinarizer, StandardScaler
 
-    return {c.__name__: c for c in (StandardScaler, QuadraticDiscriminantAnalysis, MLPClassifier, LabelBinarizer)}
+    return {c.__name__: c for c in (StandardScaler, QuadraticDiscriminantAnalysis, MLPClassifier, LabelBinarizer,
+                                    MLPRegressor)}
 
 
 def encode_model(model: Any) -> dict[str, Any]:
