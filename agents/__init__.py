@@ -71,7 +71,7 @@ def load_agent(path: str | Path, observation_space=None, trust_pickle: bool = Fa
         if isinstance(state, dict) and state.get("_heads"):
             from agents.heads import head_from_state
 
-            agent.heads = {str(k): head_from_state(v) for k, v in state["_heads"].items()}
+            agent.heads = {str(k): head_from_state(v, agent) for k, v in state["_heads"].items()}
     except AgentFileError as e:  # raised by a state loader (SB3 zip), which does not know the path
         raise type(e)(f"{path}: {e}") from e
     except (KeyError, TypeError, ValueError, AttributeError) as e:

@@ -75,6 +75,11 @@ class MinimumResidual(Agent):
         rms = np.sqrt(np.mean(np.exp(2 * r), axis=-1))
         return np.argmin(rms, axis=1), state
 
+    def unknown_distance(self, obs) -> np.ndarray:
+        """The bank's own unknown score: the smallest RMS residual over the models (no model fits)."""
+        r = np.asarray(obs["multi_model"], float).reshape(len(obs["multi_model"]), N_MODELS, -1)
+        return np.sqrt(np.mean(np.exp(2 * r), axis=-1)).min(axis=1)
+
 
 class NearestMean(Agent):
     """Nearest class mean in features standardised by the pooled within-class std.
@@ -105,11 +110,17 @@ class NearestMean(Agent):
         return self
 
     def _act(self, obs, state):
+        return np.argmin(self._d2(obs), axis=1), state
+
+    def _d2(self, obs) -> np.ndarray:
         if self.means is None or self.scale is None:
             raise RuntimeError(f"{self.name}: not fitted; call fit() or load a saved agent first")
         X = _features(obs, self.keys) / self.scale
-        d = ((X[:, None, :] - (self.means / self.scale)[None]) ** 2).sum(-1)
-        return np.argmin(d, axis=1), state
+        return ((X[:, None, :] - (self.means / self.scale)[None]) ** 2).sum(-1)
+
+    def unknown_distance(self, obs) -> np.ndarray:
+        """Its own unknown score: the standardised distance to the nearest class mean."""
+        return np.sqrt(self._d2(obs).min(axis=1))
 
     def _state_dict(self):
         return {"keys": self.keys, "means": self.means, "scale": self.scale}
@@ -187,6 +198,13 @@ class ConfidenceInterval(Agent):
         state = np.asarray(state, np.int64).copy()
         state[starts] = 0
         return state
+
+    def unknown_distance(self, obs) -> np.ndarray:
+        """The paper's unknown, graded: ``min_c d_c^2 / threshold_c`` over the confidence regions
+        (> 1: inside no region, the classifier's ``unknown``)."""
+        if self.clf is None:
+            raise RuntimeError(f"{self.name}: not fitted; call fit() or load a saved agent first")
+        return (self.clf.mahalanobis2(self._inputs(obs)) / self.clf.threshold[None, :]).min(axis=1)
 
     def fallback_rates(self) -> dict[str, float]:
         """Fractions of predicted blocks inside no region / several regions."""

@@ -4,7 +4,9 @@ Baselines are fitted on ``train_episodes`` training episodes (training seeds, se
 :mod:`agents.episodes`), then every detector is scored on the ``episodes`` evaluation
 episodes of ``seed``. Roll-outs go through :func:`agents.sweep.run_episodes` (parallel,
 resumable); fitting and scoring run in this process, so results do not depend on the
-executor.
+executor. Every fitted baseline with features also gets its unknown and severity heads
+(:func:`agents.open_set.fit_heads`, on the same training blocks), and the scores add
+``severity_mae`` / ``severity_interval_coverage`` where a detector has a severity head.
 """
 
 from __future__ import annotations
@@ -14,8 +16,9 @@ from pathlib import Path
 from typing import Any
 
 from agents import BASELINES, Agent, fit_baselines, load_agent
-from agents.episodes import DEFAULT_ENV_KWARGS, episode_specs, flat_blocks, get_env, stack_records
-from agents.evaluation import accuracy_at_severity, evaluate_agent, predict_episodes
+from agents.episodes import DEFAULT_ENV_KWARGS, FAULT_STATES, episode_specs, flat_blocks, get_env, stack_records
+from agents.evaluation import accuracy_at_severity, evaluate_agent
+from agents.open_set import episode_details, fit_heads, severity_metrics
 from agents.sweep import run_episodes
 
 AGENT_SUFFIX = ".agent"
@@ -82,7 +85,7 @@ def fitted_baselines(env_kw: dict, train_episodes: int, seed: int, sweep: dict[s
     for group, n in ((rest, int(train_episodes)), (sup, n_sup)):
         if group:
             obs, truth = flat_blocks({k: v[:n] for k, v in train.items()})
-            out.update(fit_baselines(space, obs, truth, seed=seed, names=group))
+            out.update(fit_heads(fit_baselines(space, obs, truth, seed=seed, names=group), obs, truth, seed=seed))
     return {n: out[n] for n in names}
 
 
@@ -92,7 +95,8 @@ def score(agents: dict[str, Agent], batch, space) -> dict[str, dict[str, Any]]:
     for name, agent in agents.items():
         agent.check_space(space)
         m = evaluate_agent(agent, batch)
-        pred = predict_episodes(agent, batch)
+        pred, info = episode_details(agent, batch)
+        m.update(severity_metrics(pred, info, batch, FAULT_STATES[1:]))
         m["accuracy_severity_ge_0.5"] = accuracy_at_severity(pred, batch, 0.5)
         m["accuracy_severity_ge_0.5_stationary"] = accuracy_at_severity(pred, batch, 0.5, stationary_only=True)
         out[name] = m

@@ -309,12 +309,52 @@ class EnsembleSeverity:
         return h
 
 
-HEADS: dict[str, Any] = {c.kind: c for c in (UnknownHead, BankSeverity, EnsembleSeverity)}
+class OwnUnknown:
+    """``unknown`` score of the detector itself (its ``unknown_distance``: the bank's smallest
+    residual, the nearest class mean, the paper's confidence regions), with a threshold at a
+    stated false-unknown rate on held-out known blocks (as :class:`UnknownHead`).
+
+    Parameters
+    ----------
+    agent : Agent
+        A fitted detector with ``unknown_distance(obs) -> (n,)``.
+    keys : tuple of str
+        The entries it reads (for the leave-one-out refit, which uses :class:`UnknownHead`).
+    false_unknown_rate : float
+    """
+
+    kind = "unknown_own"
+
+    def __init__(self, agent: Any, keys: tuple[str, ...], false_unknown_rate: float = 0.02) -> None:
+        self.agent, self.keys, self.false_unknown_rate = agent, tuple(keys), float(false_unknown_rate)
+        self.threshold = float("nan")
+
+    def fit(self, obs_fit: dict[str, np.ndarray], obs_cal: dict[str, np.ndarray]) -> OwnUnknown:
+        """Threshold on ``obs_cal`` (``obs_fit`` is unused: the detector is fitted already)."""
+        self.threshold = float(np.quantile(self.score(obs_cal), 1 - self.false_unknown_rate))
+        return self
+
+    def score(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        return np.asarray(self.agent.unknown_distance(obs), float)
+
+    def state(self) -> dict[str, Any]:
+        return {"kind": self.kind, "keys": list(self.keys), "rate": self.false_unknown_rate,
+                "threshold": self.threshold}
+
+    @classmethod
+    def from_state(cls, s: dict[str, Any], agent: Any = None) -> OwnUnknown:
+        h = cls(agent, tuple(str(k) for k in s["keys"]), float(s["rate"]))
+        h.threshold = float(s["threshold"])
+        return h
 
 
-def head_from_state(s: dict[str, Any]) -> Any:
-    """A head from its :meth:`state` (after :func:`agents.agent_file.unpack`)."""
+HEADS: dict[str, Any] = {c.kind: c for c in (UnknownHead, OwnUnknown, BankSeverity, EnsembleSeverity)}
+
+
+def head_from_state(s: dict[str, Any], agent: Any = None) -> Any:
+    """A head from its :meth:`state` (after :func:`agents.agent_file.unpack`); ``agent``: the
+    detector an :class:`OwnUnknown` head scores with."""
     kind = str(s.get("kind"))
     if kind not in HEADS:
         raise ValueError(f"head kind {kind!r}: unknown; known kinds {sorted(HEADS)}")
-    return HEADS[kind].from_state(s)
+    return OwnUnknown.from_state(s, agent) if kind == OwnUnknown.kind else HEADS[kind].from_state(s)

@@ -2,16 +2,20 @@
 
 Which head each baseline gets (on the observation entries it classifies on):
 
-==================  =======================  ============================================
-detector            unknown score            severity
-==================  =======================  ============================================
-minimum_residual    :class:`UnknownHead`     :class:`BankSeverity` (the paper's way)
-nearest_mean        :class:`UnknownHead`     :class:`BankSeverity`
-ci_multi_model      :class:`UnknownHead`     :class:`BankSeverity`
-ci_transfer_factor  :class:`UnknownHead`     :class:`BankSeverity`
-supervised          :class:`UnknownHead`     :class:`EnsembleSeverity` (the supervised way)
-always_reference    none                     none
-==================  =======================  ============================================
+==================  ===========================================  ===========================================
+detector            unknown score                                severity
+==================  ===========================================  ===========================================
+minimum_residual    own: smallest RMS residual over the bank     :class:`BankSeverity` (the paper's way)
+nearest_mean        own: distance to the nearest class mean      :class:`BankSeverity`
+ci_multi_model      own: ``min_c d_c^2 / threshold_c`` (paper)   :class:`BankSeverity`
+ci_transfer_factor  own: as ci_multi_model                       :class:`BankSeverity`
+supervised          :class:`UnknownHead` (k nearest neighbours)  :class:`EnsembleSeverity` (supervised way)
+always_reference    none                                         none
+==================  ===========================================  ===========================================
+
+"own" scores are :class:`~agents.heads.OwnUnknown` (the detector's ``unknown_distance``).
+The leave-one-out of :mod:`agents.unknown_benchmark` refits the detector-independent
+:class:`~agents.heads.UnknownHead` on the same entries (the detector itself is not refitted).
 
 Metric definitions (all on *settled* blocks, :func:`agents.baselines.stationary_mask`: a
 fault at full severity at least ``SETTLE_S`` after its onset, and reference blocks):
@@ -30,6 +34,7 @@ fault at full severity at least ``SETTLE_S`` after its onset, and reference bloc
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import numpy as np
@@ -37,8 +42,8 @@ import numpy as np
 from agents.base import Agent
 from agents.baselines import stationary_mask
 from agents.episodes import obs_of
-from agents.heads import BankSeverity, EnsembleSeverity, UnknownHead
-from agents.supervised import episode_ids, validation_mask
+from agents.heads import BankSeverity, EnsembleSeverity, OwnUnknown, UnknownHead
+from agents.supervised import episode_ids
 
 FALSE_UNKNOWN_RATE = 0.02
 #: Lowest true severity of the ``s_ge_0.3`` MAE (the issue's target range) [-].
@@ -74,23 +79,40 @@ def fit_heads(agents: dict[str, Agent], obs: dict[str, np.ndarray], truth: dict[
     if np.any(truth["state"] > 3):
         raise ValueError("fit_heads: the training blocks hold test-only faults (state > 3); they never enter "
                          "training")
-    stat = stationary_mask(truth)
-    held = validation_mask(episode_ids(truth["time_s"]))
-    fit, cal = stat & ~held, stat & held
+    fit, cal = split_blocks(truth)
     if not cal.any() or not fit.any():
-        raise ValueError("fit_heads: need at least 16 training episodes (a held-out quarter of whole episodes)")
+        warnings.warn("fit_heads: fewer than 16 training episodes (no held-out quarter of whole episodes to "
+                      "calibrate on); the detectors get no unknown or severity heads", stacklevel=2)
+        return agents
     st, sev = truth["state"], truth["severity"]
     for name, agent in agents.items():
         keys = head_keys(agent)
         if not keys or name == "always_reference":
             continue
-        agent.heads["unknown"] = UnknownHead(keys, false_unknown_rate=false_unknown_rate).fit(
-            _sub(obs, fit), _sub(obs, cal))
+        own = hasattr(agent, "unknown_distance")
+        head = (OwnUnknown(agent, keys, false_unknown_rate) if own
+                else UnknownHead(keys, false_unknown_rate=false_unknown_rate))
+        agent.heads["unknown"] = head.fit(_sub(obs, fit), _sub(obs, cal))
         cls = EnsembleSeverity if name.startswith("supervised") else BankSeverity
         kw: dict[str, Any] = {"seed": seed} if cls is EnsembleSeverity else {}
-        agent.heads["severity"] = cls(keys, **kw).fit(_sub(obs, fit), st[fit], sev[fit],
-                                                      _sub(obs, cal), st[cal], sev[cal])
+        try:
+            agent.heads["severity"] = cls(keys, **kw).fit(_sub(obs, fit), st[fit], sev[fit],
+                                                          _sub(obs, cal), st[cal], sev[cal])
+        except ValueError as e:  # a fault without settled blocks in the fit part
+            warnings.warn(f"fit_heads: {name}: no severity head ({e})", stacklevel=2)
     return agents
+
+
+def split_blocks(truth: dict[str, np.ndarray], cycle: int = 4) -> tuple[np.ndarray, np.ndarray]:
+    """(fit, calibration) masks: settled blocks of three quarters / the held-out quarter of whole episodes.
+
+    ``cycle``: episodes per turn of the forced states (4 for the full menu; 3 when one fault's
+    episodes are dropped), so that the held-out groups are balanced over the states
+    (:func:`agents.supervised.validation_mask` for ``cycle = 4``).
+    """
+    stat = stationary_mask(truth)
+    held = (episode_ids(truth["time_s"]) // cycle) % 4 == 3
+    return stat & ~held, stat & held
 
 
 def episode_details(agent: Agent, batch: dict[str, np.ndarray]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
@@ -162,9 +184,12 @@ def unknown_metrics(known_scores: np.ndarray, novel_scores: np.ndarray, threshol
             "known_blocks": int(known_scores.size), "novel_blocks": int(novel_scores.size)}
 
 
-def settled_scores(agent: Agent, batch: dict[str, np.ndarray], states: tuple[int, ...]) -> np.ndarray:
-    """Unknown scores of the settled blocks of ``batch`` whose state is in ``states``."""
-    _, info = episode_details(agent, batch)
+def settled_scores(head: UnknownHead, batch: dict[str, np.ndarray], states: tuple[int, ...]) -> np.ndarray:
+    """Unknown scores of the settled blocks of ``batch`` (stacked records) whose state is in ``states``
+    (the score of a block depends on that block's observation only)."""
     truth = _flat_truth(batch)
     sel = stationary_mask(truth) & np.isin(truth["state"], states)
-    return info["unknown_score"].reshape(-1)[sel]
+    if not sel.any():
+        return np.zeros(0)
+    obs = {k: v.reshape(-1, *v.shape[2:])[sel] for k, v in obs_of(batch).items()}
+    return head.score(obs)

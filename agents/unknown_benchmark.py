@@ -1,0 +1,110 @@
+"""The unknown-fault benchmark: out-of-menu component faults, and leave-one-out over the menu.
+
+Episode sets (seeds of :mod:`agents.episodes`; evaluation seeds disjoint from training seeds):
+
+* training: ``train_episodes`` episodes on training seeds, ``fault_menu`` faults only (the
+  supervised classifier gets ``SUPERVISED_TRAIN_FACTOR`` x as many, as in the detector
+  benchmark); test-only faults never enter (:func:`agents.episodes.episode_specs` refuses it);
+* known: ``episodes`` evaluation episodes of the menu (reference, dry_run, wear, loose_nut);
+* novel: ``unknown_episodes`` evaluation episodes of the component faults
+  (:data:`amb_env.channels.COMPONENT_FAULTS`, ``unknown_menu``), one after the other.
+
+Out of menu: every baseline is fitted on the training set with its heads
+(:func:`agents.open_set.fit_heads`); its unknown score on the settled known blocks is
+compared with that on the settled component-fault blocks (:func:`agents.open_set.unknown_metrics`).
+
+Leave-one-out: for each menu fault ``f``, each detector's unknown head is refitted on the
+training episodes *without* ``f`` (whole episodes dropped, so ``f`` never enters), and the
+settled known blocks of the other states are compared with the settled blocks of ``f``.
+The unknown head depends on the detector's features only (not on its classifier), so
+only the head is refitted.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from agents.base import Agent
+from agents.benchmark import env_kwargs_for, fitted_baselines, records, supervised_episodes
+from agents.episodes import FAULT_STATES, EpisodeSpec, eval_seed, flat_blocks, stack_records, train_seed
+from agents.heads import UnknownHead
+from agents.open_set import FALSE_UNKNOWN_RATE, _sub, settled_scores, split_blocks, unknown_metrics
+from agents.sweep import run_episodes
+
+COMPONENT_FAULTS = ("sensor_gain_drift", "amplifier_degradation", "coil_short")
+#: Detectors of the unknown benchmark (those with an unknown head).
+DETECTORS = ("minimum_residual", "nearest_mean", "ci_multi_model", "ci_transfer_factor", "supervised")
+#: Seed offset of the novel set (its own evaluation seeds, disjoint from the known set's).
+NOVEL_SEED_OFFSET = 1
+
+
+def novel_specs(n: int, seed: int, env_kw: dict[str, Any]) -> list[EpisodeSpec]:
+    """The component-fault evaluation episodes: ``unknown_menu`` set, faults in turn, evaluation seeds."""
+    kw = dict(env_kw, unknown_menu=COMPONENT_FAULTS)
+    return [EpisodeSpec(i, eval_seed(seed + NOVEL_SEED_OFFSET, i), {"fault": COMPONENT_FAULTS[i % 3]}, kw)
+            for i in range(int(n))]
+
+
+def _out_of_menu(head: UnknownHead, known: dict, novel: dict) -> dict[str, Any]:
+    k = settled_scores(head, known, (0, 1, 2, 3))
+    res = unknown_metrics(k, settled_scores(head, novel, (4, 5, 6)), head.threshold)
+    res["by_fault"] = {f: unknown_metrics(k, settled_scores(head, novel, (4 + j,)), head.threshold)
+                       for j, f in enumerate(COMPONENT_FAULTS)}
+    return res
+
+
+def _episodes_without(batch: dict[str, np.ndarray], fault: int) -> dict[str, np.ndarray]:
+    keep = batch["episode_fault"][:, 0] != fault
+    return {k: v[keep] for k, v in batch.items()}
+
+
+def leave_one_out(agent: Agent, train: dict[str, np.ndarray], known: dict[str, np.ndarray],
+                  rate: float = FALSE_UNKNOWN_RATE) -> dict[str, Any]:
+    """Per held-out menu fault: the agent's unknown head refitted without it, its metrics on it."""
+    keys = agent.heads["unknown"].keys
+    out: dict[str, Any] = {}
+    for f in range(1, len(FAULT_STATES)):
+        obs, truth = flat_blocks(_episodes_without(train, f))
+        fit, cal = split_blocks(truth, cycle=len(FAULT_STATES) - 1)
+        head = UnknownHead(keys, false_unknown_rate=rate).fit(_sub(obs, fit), _sub(obs, cal))
+        others = tuple(s for s in range(len(FAULT_STATES)) if s != f)
+        k, u = settled_scores(head, known, others), settled_scores(head, known, (f,))
+        out[FAULT_STATES[f]] = unknown_metrics(k, u, head.threshold, rate)
+    return out
+
+
+def run_unknown_benchmark(rig: str = "A", episodes: int = 24, unknown_episodes: int = 24, seed: int = 0,
+                          train_episodes: int = 32, out_dir: str | None = None, executor: str = "local",
+                          workers: int = 2, address: str | None = None, episode_blocks: int | None = None,
+                          progress: bool = True, env_overrides: dict[str, Any] | None = None,
+                          supervised_train_episodes: int | None = None) -> dict[str, Any]:
+    """Run the benchmark (module docstring); returns ``{"detectors": {name: metrics}, ...}``."""
+    t0 = time.perf_counter()
+    env_kw = env_kwargs_for(rig, episode_blocks, env_overrides)
+    sweep = {"out_dir": out_dir, "executor": executor, "workers": workers, "address": address,
+             "progress": progress}
+    n_sup = supervised_episodes(train_episodes, supervised_train_episodes)
+    dets = fitted_baselines(env_kw, train_episodes, seed, sweep, names=DETECTORS, supervised_train_episodes=n_sup)
+    train = records(env_kw, max(train_episodes, n_sup), seed, True, sweep)  # resumed from the sweep cache
+    known = records(env_kw, episodes, seed, False, sweep)
+    novel = stack_records(run_episodes(novel_specs(unknown_episodes, seed, env_kw), desc="novel episodes", **sweep))
+    results = {}
+    for name, agent in dets.items():
+        if "unknown" not in agent.heads:
+            continue
+        n = n_sup if name.startswith("supervised") else train_episodes
+        res = _out_of_menu(agent.heads["unknown"], known, novel)
+        res["leave_one_out"] = leave_one_out(agent, {k: v[:n] for k, v in train.items()}, known)
+        res["threshold"] = float(agent.heads["unknown"].threshold)
+        results[name] = res
+    return {"rig": rig, "episodes": int(episodes), "unknown_episodes": int(unknown_episodes), "seed": int(seed),
+            "train_episodes": int(train_episodes), "supervised_train_episodes": n_sup,
+            "false_unknown_rate": FALSE_UNKNOWN_RATE, "env_kwargs": env_kw,
+            "seeds": {"train": [train_seed(seed, 0), train_seed(seed, max(train_episodes, n_sup) - 1)],
+                      "known": [eval_seed(seed, 0), eval_seed(seed, episodes - 1)],
+                      "novel": [eval_seed(seed + NOVEL_SEED_OFFSET, 0),
+                                eval_seed(seed + NOVEL_SEED_OFFSET, unknown_episodes - 1)]},
+            "wall_time_s": time.perf_counter() - t0, "detectors": results}

@@ -1,0 +1,127 @@
+"""Benchmark the detectors' unknown scores: out-of-menu component faults and leave-one-out.
+
+Usage::
+
+    python scripts/benchmark_unknown.py --rig A [--json] [--world fleet|ideal] [--episodes N]
+        [--unknown-episodes K] [--seed S] [--train-episodes M] [--supervised-train-episodes M2]
+        [--episode-blocks T] [--env-kwargs JSON] [--executor local|dask] [--address tcp://HOST:PORT]
+        [--workers W] [--out DIR]
+
+The baselines (minimum_residual, nearest_mean, ci_multi_model, ci_transfer_factor on ``M``
+training episodes, supervised on ``M2``, default ``3 M``; training seeds, menu faults only)
+get their unknown heads (threshold at a 2 % false-unknown rate on held-out training
+episodes). They are scored on ``N`` known evaluation episodes of seed ``S`` against ``K``
+episodes of the test-only component faults (sensor_gain_drift, amplifier_degradation,
+coil_short; evaluation seeds of set ``S + 1``), and, leave-one-out, each menu fault held
+out of the heads' training. ``--world fleet`` (default) is the fleet world of
+``AMBPump-v1`` (a random training unit, flow and temperature per episode), with the
+detectors on the nominal model; ``--world ideal`` the ideal world of v0. Prints a table
+(or, with ``--json``, one JSON object with ``detectors``: name -> ``unknown_auroc``,
+``unknown_recall_at_2pct``, ``leave_one_out`` ...) on stdout; progress on stderr. ``--out``
+(default ``results/unknown_rig<R>``) receives results.json and the per-episode records
+(resume after an interrupt).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
+
+from scripts import _cli as cli  # noqa: E402
+
+WORLDS = ("fleet", "ideal")
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    ap = cli.parser(__doc__.split("\n\n")[0])
+    ap.add_argument("--rig", default="A", choices=("A", "B"))
+    ap.add_argument("--world", default="fleet", choices=WORLDS, help="fleet (AMBPump-v1's world) or ideal (v0)")
+    ap.add_argument("--episodes", type=cli.int_range(4, 100_000), default=24, help="known evaluation episodes")
+    ap.add_argument("--unknown-episodes", type=cli.int_range(3, 100_000), default=24,
+                    help="evaluation episodes of the component faults")
+    ap.add_argument("--seed", type=cli.seed_int, default=0, help="episode-set seed")
+    ap.add_argument("--train-episodes", type=cli.int_range(16, 100_000), default=32,
+                    help="training episodes of the baselines (>= 16: a held-out quarter calibrates the threshold)")
+    ap.add_argument("--supervised-train-episodes", type=cli.int_range(16, 100_000), default=None,
+                    help="training episodes of the supervised classifier (default 3 x --train-episodes)")
+    ap.add_argument("--episode-blocks", type=cli.int_range(30, 100_000), default=None,
+                    help="blocks per episode (default 40; >= 30 so that faults settle)")
+    ap.add_argument("--executor", default="local", choices=("local", "dask"))
+    ap.add_argument("--address", default=None, help="Dask scheduler, e.g. tcp://127.0.0.1:8786")
+    ap.add_argument("--workers", type=cli.nonneg_int, default=2, help="worker processes (local pool or LocalCluster)")
+    ap.add_argument("--out", type=cli.writable_dir, default=None,
+                    help="output directory (default results/unknown_rig<R>)")
+    ap.add_argument("--env-kwargs", type=cli.json_object, default=None,
+                    help='extra gym.make kwargs as JSON (on top of --world), e.g. \'{"fleet_size": 4}\'')
+    ap.add_argument("--json", action="store_true", help="print only the JSON object on stdout")
+    ap.add_argument("--no-progress", action="store_true")
+    a = ap.parse_args(argv)
+    cli.check(a.address is None or a.executor == "dask", "--address", a.address, "needs --executor dask",
+              "add --executor dask or drop --address")
+    for key in ("unknown_menu", "fault_menu"):
+        cli.check(key not in (a.env_kwargs or {}), "--env-kwargs", key, "is set by the benchmark",
+                  "drop it: the menus are the benchmark's (menu faults, then the component faults)")
+    if a.out is None:
+        a.out = cli.as_option("--out", cli.writable_dir, f"results/unknown_rig{a.rig}")
+    cli.check_env_overrides(a.rig, a.episode_blocks, world_kwargs(a.world, a.env_kwargs))
+    return a
+
+
+def world_kwargs(world: str, extra: dict | None) -> dict:
+    """The env-kwarg overrides of ``--world`` and ``--env-kwargs`` (JSON lists)."""
+    kw: dict = {}
+    if world == "fleet":
+        kw = {"unit": "random", "flow_range_rel": [0.5, 1.3], "temperature_range_c": [10.0, 60.0]}
+    return {**kw, **(extra or {})}
+
+
+if __name__ == "__main__":
+    cli.precheck(parse_args)
+
+from agents.report import public  # noqa: E402
+from agents.unknown_benchmark import run_unknown_benchmark  # noqa: E402
+from amb_env._io import atomic_write_text  # noqa: E402
+
+
+def table_text(res: dict) -> str:
+    """Plain-text table: one row per detector (out of menu, then leave-one-out AUROC per fault)."""
+    faults = ("dry_run", "wear", "loose_nut")
+    head = ["detector", "AUROC", "recall@2%", "FUR(train thr)"] + [f"LOO {f[:4]} AUROC" for f in faults]
+    rows = []
+    for n, m in res["detectors"].items():
+        loo = m["leave_one_out"]
+        rows.append([n, m["unknown_auroc"], m["unknown_recall_at_2pct"], m["false_unknown_rate"],
+                     *[loo[f]["unknown_auroc"] for f in faults]])
+    txt = [[str(c) if not isinstance(c, float) else f"{c:.3f}" for c in r] for r in [head, *rows]]
+    w = [max(len(r[i]) for r in txt) for i in range(len(head))]
+    return "\n".join("  ".join(c.ljust(w[i]) for i, c in enumerate(r)) for r in txt)
+
+
+@cli.main_guard
+def main(argv: list[str] | None = None) -> int:
+    a = parse_args(argv)
+    out = Path(a.out)
+    res = run_unknown_benchmark(rig=a.rig, episodes=a.episodes, unknown_episodes=a.unknown_episodes, seed=a.seed,
+                                train_episodes=a.train_episodes, out_dir=str(out), executor=a.executor,
+                                workers=a.workers, address=a.address, episode_blocks=a.episode_blocks,
+                                progress=not a.no_progress, env_overrides=world_kwargs(a.world, a.env_kwargs),
+                                supervised_train_episodes=a.supervised_train_episodes)
+    res["world"] = a.world
+    res["detector_model"] = "nominal"
+    text = json.dumps(public(res), allow_nan=False, default=str)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / "results.json", text)
+    if a.json:
+        print(text)
+    else:
+        print(table_text(res))
+        print(f"\nrig {a.rig}, {a.world} world, seed {a.seed}: {res['wall_time_s']:.1f} s; outputs in {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
