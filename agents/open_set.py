@@ -164,12 +164,9 @@ def auroc(neg: np.ndarray, pos: np.ndarray) -> float | None:
     neg, pos = np.asarray(neg, float), np.asarray(pos, float)
     if not neg.size or not pos.size:
         return None
-    allv = np.concatenate([neg, pos])
-    order = np.argsort(allv, kind="mergesort")
-    ranks = np.empty(allv.size)
-    ranks[order] = np.arange(1, allv.size + 1)
-    for v in np.unique(allv[np.r_[False, np.diff(allv[order]) == 0]] if allv.size > 1 else []):
-        ranks[allv == v] = ranks[allv == v].mean()  # mid-ranks of ties
+    from scipy.stats import rankdata
+
+    ranks = rankdata(np.concatenate([neg, pos]))  # mid-ranks of ties (Mann-Whitney U)
     return float((ranks[neg.size:].sum() - pos.size * (pos.size + 1) / 2) / (neg.size * pos.size))
 
 

@@ -99,6 +99,15 @@ CASES = [
     (BENCH, ["--agents", "{d}/missing.agent"], "no such file or directory"),
     (BENCH, ["--address", "tcp://127.0.0.1:1"], "needs --executor dask"),
     (BENCH, ["--out", "{file}"], "not a directory"),
+    # benchmark_unknown
+    ("benchmark_unknown", ["--episodes", "0"], "--episodes: 0"),
+    ("benchmark_unknown", ["--unknown-episodes", "2"], "--unknown-episodes: 2"),
+    ("benchmark_unknown", ["--train-episodes", "8"], "--train-episodes: 8"),
+    ("benchmark_unknown", ["--world", "mars"], "--world: 'mars': invalid choice"),
+    ("benchmark_unknown", ["--episode-blocks", "10"], "--episode-blocks: 10"),
+    ("benchmark_unknown", ["--address", "tcp://127.0.0.1:1"], "needs --executor dask"),
+    ("benchmark_unknown", ["--out", "{file}"], "not a directory"),
+    ("benchmark_unknown", ["--env-kwargs", '{"unknown_menu": ["coil_short"]}'], "is set by the benchmark"),
     # the rest of scripts/
     ("reproduce_paper", ["--rig", "C"], "invalid choice"),
     ("reproduce_paper", ["--plots", "{file}"], "not a directory"),
