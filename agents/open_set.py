@@ -156,7 +156,9 @@ def severity_metrics(pred: np.ndarray, info: dict[str, np.ndarray], batch: dict[
     res = {g: group(m) for g, m in groups.items()}
     return {"severity_mae": {g: r[0] for g, r in res.items()},
             "severity_interval_coverage": {g: r[1] for g, r in res.items()},
-            "severity_blocks": {g: r[2] for g, r in res.items()}}
+            "severity_blocks": {g: r[2] for g, r in res.items()},
+            "_severity_points": {"fault": s[ok], "true": truth["severity"][ok], "estimate": est[ok],
+                                 "low": lo[ok], "high": hi[ok]}}
 
 
 def auroc(neg: np.ndarray, pos: np.ndarray) -> float | None:

@@ -53,10 +53,13 @@ def _fmt(v: Any) -> str:
 def table_text(result: dict[str, Any]) -> str:
     """Plain-text results table (one row per detector)."""
     head = ["detector", "acc", "macroF1", "FA rate", "missed", "delay med [blk]", "delay p95 [blk]",
-            "acc sev>=0.5"]
+            "acc sev>=0.5", "sev MAE s>=0.3", "sev 90% cover"]
     keys = ("accuracy", "macro_f1", "false_alarm_rate", "missed_detection_rate",
             "detection_delay_median_blocks", "detection_delay_p95_blocks", "accuracy_severity_ge_0.5")
-    rows = [[n] + [_fmt(m.get(k)) for k in keys] for n, m in result["detectors"].items()]
+    rows = [[n] + [_fmt(m.get(k)) for k in keys]
+            + [_fmt(m.get("severity_mae", {}).get("s_ge_0.3")),
+               _fmt(m.get("severity_interval_coverage", {}).get("all"))]
+            for n, m in result["detectors"].items()]
     w = [max(len(str(r[i])) for r in [head, *rows]) for i in range(len(head))]
     return "\n".join("  ".join(str(c).ljust(w[i]) for i, c in enumerate(r)) for r in [head, *rows])
 
@@ -120,4 +123,34 @@ def write_plots(result: dict[str, Any], out: Path) -> None:
     ax.set_ylabel("episodes")
     ax.legend(fontsize=7)
     _save(fig, out / "delay_hist.png")
+    plt.close(fig)
+    with_sev = {n: m["_severity_points"] for n, m in dets.items() if "_severity_points" in m}
+    if with_sev:
+        severity_plot(with_sev, out / "severity_vs_true.png")
+
+
+def severity_plot(points: dict[str, dict[str, np.ndarray]], path: Path) -> None:
+    """Estimated against true severity (median and 90 % interval per true level), one panel per detector."""
+    import matplotlib.pyplot as plt
+
+    n = len(points)
+    fig, axes = plt.subplots(1, n, figsize=(2.6 * n, 2.8), squeeze=False, sharey=True)
+    for ax, (name, p) in zip(axes.flat, points.items(), strict=True):
+        for f, color in zip((1, 2, 3), ("C0", "C1", "C2"), strict=True):
+            sel = np.asarray(p["fault"]) == f
+            t, e = np.asarray(p["true"])[sel], np.asarray(p["estimate"])[sel]
+            lv = np.unique(np.round(t, 2))
+            if lv.size:
+                med = [np.median(e[np.isclose(t, v)]) for v in lv]
+                lo = [np.median(np.asarray(p["low"])[sel][np.isclose(t, v)]) for v in lv]
+                hi = [np.median(np.asarray(p["high"])[sel][np.isclose(t, v)]) for v in lv]
+                off = (f - 2) * 0.012
+                ax.errorbar(lv + off, med, yerr=[np.subtract(med, lo), np.subtract(hi, med)], fmt="o", ms=3,
+                            color=color, lw=0.8, label=FAULT_STATES[f])
+        ax.plot([0, 1], [0, 1], "k:", lw=0.8)
+        ax.set(title=name, xlabel="true severity", xlim=(0.1, 1.05), ylim=(0, 1.05))
+    axes.flat[0].set_ylabel("estimate (median, median 90 % interval)")
+    axes.flat[0].legend(fontsize=6)
+    fig.tight_layout()
+    _save(fig, path)
     plt.close(fig)

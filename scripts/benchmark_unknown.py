@@ -18,7 +18,8 @@ out of the heads' training. ``--world fleet`` (default) is the fleet world of
 detectors on the nominal model; ``--world ideal`` the ideal world of v0. Prints a table
 (or, with ``--json``, one JSON object with ``detectors``: name -> ``unknown_auroc``,
 ``unknown_recall_at_2pct``, ``leave_one_out`` ...) on stdout; progress on stderr. ``--out``
-(default ``results/unknown_rig<R>``) receives results.json and the per-episode records
+(default ``results/unknown_rig<R>``) receives unknown.json and the per-episode records (the same folder as
+benchmark_detectors.py --out reuses its training and evaluation records)
 (resume after an interrupt).
 """
 
@@ -114,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
     res["detector_model"] = "nominal"
     text = json.dumps(public(res), allow_nan=False, default=str)
     out.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(out / "results.json", text)
+    atomic_write_text(out / "unknown.json", text)
     if a.json:
         print(text)
     else:
