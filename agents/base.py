@@ -135,15 +135,13 @@ class Agent:
             ``severity``, ``severity_low``, ``severity_high`` [-] of the diagnosed fault
             (its 90 % interval; NaN for a ``reference`` diagnosis). Empty without heads.
         """
-        from agents.heads import severity_interval
-
         out: dict[str, np.ndarray] = {}
         if "unknown" in self.heads:
             out["unknown_score"] = self.heads["unknown"].score(obs)
             out["unknown"] = out["unknown_score"] > self.heads["unknown"].threshold
         if "severity" in self.heads:
-            out["severity"], out["severity_low"], out["severity_high"] = severity_interval(
-                self.heads["severity"], obs, diagnosis)
+            out["severity"], out["severity_low"], out["severity_high"] = self.heads["severity"].interval(
+                obs, diagnosis)
         return out
 
     def _act(self, obs: Any, state: Any) -> tuple[np.ndarray, Any]:

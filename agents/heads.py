@@ -153,7 +153,15 @@ def _whitener(R: np.ndarray, ridge: float = RIDGE) -> np.ndarray:
     return np.linalg.cholesky(np.linalg.inv(C))
 
 
-class BankSeverity:
+class _Interval:
+    """:meth:`interval` of the severity heads (:func:`severity_interval`)."""
+
+    def interval(self, obs: dict[str, np.ndarray], fault: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(estimate, low, high)`` [-] of blocks diagnosed ``fault`` (NaN unless a fault 1-3)."""
+        return severity_interval(self, obs, fault)
+
+
+class BankSeverity(_Interval):
     """The paper's way: a bank of feature means over the severity grid, interpolated (module docstring).
 
     Parameters
@@ -241,7 +249,7 @@ def severity_interval(head: Any, obs: dict[str, np.ndarray], fault: np.ndarray
     return est, np.clip(est - half, 0.0, 1.0), np.clip(est + half, 0.0, 1.0)
 
 
-class EnsembleSeverity:
+class EnsembleSeverity(_Interval):
     """The supervised way: per fault an ensemble of MLP regressors, conformal intervals normalised
     by the ensemble spread (module docstring).
 
