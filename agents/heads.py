@@ -105,7 +105,9 @@ class UnknownHead:
 
     def __init__(self, keys: tuple[str, ...], k: int = 5, false_unknown_rate: float = 0.02) -> None:
         self.keys, self.k, self.false_unknown_rate = tuple(keys), int(k), float(false_unknown_rate)
-        self.mean = self.scale = self.bank = None
+        self.mean: np.ndarray | None = None
+        self.scale: np.ndarray | None = None
+        self.bank: np.ndarray | None = None
         self.threshold = float("nan")
 
     def _std(self, obs: dict[str, np.ndarray]) -> np.ndarray:

@@ -84,8 +84,8 @@ def run_unknown_benchmark(rig: str = "A", episodes: int = 24, unknown_episodes: 
     """Run the benchmark (module docstring); returns ``{"detectors": {name: metrics}, ...}``."""
     t0 = time.perf_counter()
     env_kw = env_kwargs_for(rig, episode_blocks, env_overrides)
-    sweep = {"out_dir": out_dir, "executor": executor, "workers": workers, "address": address,
-             "progress": progress}
+    sweep: dict[str, Any] = {"out_dir": out_dir, "executor": executor, "workers": workers, "address": address,
+                             "progress": progress}
     n_sup = supervised_episodes(train_episodes, supervised_train_episodes)
     dets = fitted_baselines(env_kw, train_episodes, seed, sweep, names=DETECTORS, supervised_train_episodes=n_sup)
     train = records(env_kw, max(train_episodes, n_sup), seed, True, sweep)  # resumed from the sweep cache
