@@ -134,7 +134,7 @@ def severity_plot(points: dict[str, dict[str, np.ndarray]], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     n = len(points)
-    fig, axes = plt.subplots(1, n, figsize=(2.6 * n, 2.8), squeeze=False, sharey=True)
+    fig, axes = plt.subplots(1, n, figsize=(2.6 * n, 3.0), squeeze=False, sharey=True)
     for ax, (name, p) in zip(axes.flat, points.items(), strict=True):
         for f, color in zip((1, 2, 3), ("C0", "C1", "C2"), strict=True):
             sel = np.asarray(p["fault"]) == f
@@ -149,7 +149,9 @@ def severity_plot(points: dict[str, dict[str, np.ndarray]], path: Path) -> None:
                             color=color, lw=0.8, label=FAULT_STATES[f])
         ax.plot([0, 1], [0, 1], "k:", lw=0.8)
         ax.set(title=name, xlabel="true severity", xlim=(0.1, 1.05), ylim=(0, 1.05))
-    axes.flat[0].set_ylabel("estimate (median, median 90 % interval)")
+    axes.flat[0].set_ylabel("estimated severity")
+    fig.suptitle("settled, correctly diagnosed blocks: median estimate and median 90 % interval per true level",
+                 fontsize=8)
     axes.flat[0].legend(fontsize=6)
     fig.tight_layout()
     _save(fig, path)
