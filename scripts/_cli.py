@@ -314,3 +314,17 @@ def check_env_kwargs(env_kw: dict, option: str = "--env-kwargs") -> None:
         raise CliError(option, "", f"{exc}", f"allowed keys: {allowed}") from None
     except ValueError as exc:
         raise CliError(option, "", str(exc)) from None
+
+
+def add_sweep_options(ap: argparse.ArgumentParser) -> None:
+    """``--executor``, ``--address`` and ``--workers`` of the episode-sweep scripts (check with
+    :func:`check_sweep_options` after parsing)."""
+    ap.add_argument("--executor", default="local", choices=("local", "dask"))
+    ap.add_argument("--address", default=None, help="Dask scheduler, e.g. tcp://127.0.0.1:8786")
+    ap.add_argument("--workers", type=nonneg_int, default=2, help="worker processes (local pool or LocalCluster)")
+
+
+def check_sweep_options(a: argparse.Namespace) -> None:
+    """``--address`` only with ``--executor dask``."""
+    check(a.address is None or a.executor == "dask", "--address", a.address, "needs --executor dask",
+          "add --executor dask or drop --address")

@@ -42,9 +42,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--episode-blocks", type=cli.int_range(1, 100_000), default=None,
                     help="blocks per episode (default 40)")
     ap.add_argument("--agents", nargs="*", default=[], help="saved agents (*.agent files or directories)")
-    ap.add_argument("--executor", default="local", choices=("local", "dask"))
-    ap.add_argument("--address", default=None, help="Dask scheduler, e.g. tcp://127.0.0.1:8786")
-    ap.add_argument("--workers", type=cli.nonneg_int, default=2, help="worker processes (local pool or LocalCluster)")
+    cli.add_sweep_options(ap)
     ap.add_argument("--out", type=cli.writable_dir, default=None,
                     help="output directory (default results/benchmark_rig<R>)")
     ap.add_argument("--env-kwargs", type=cli.json_object, default=None,
@@ -59,8 +57,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         cli.check(p.exists(), "--agents", p, "no such file or directory", "check the path")
         if p.is_file():
             cli.as_option("--agents", cli.readable_file, str(p))
-    cli.check(a.address is None or a.executor == "dask", "--address", a.address, "needs --executor dask",
-              "add --executor dask or drop --address")
+    cli.check_sweep_options(a)
     if a.out is None:
         a.out = cli.as_option("--out", cli.writable_dir, f"results/benchmark_rig{a.rig}")
     cli.check_env_overrides(a.rig, a.episode_blocks, a.env_kwargs)

@@ -51,9 +51,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                     help="training episodes of the supervised classifier (default 3 x --train-episodes)")
     ap.add_argument("--episode-blocks", type=cli.int_range(30, 100_000), default=None,
                     help="blocks per episode (default 40; >= 30 so that faults settle)")
-    ap.add_argument("--executor", default="local", choices=("local", "dask"))
-    ap.add_argument("--address", default=None, help="Dask scheduler, e.g. tcp://127.0.0.1:8786")
-    ap.add_argument("--workers", type=cli.nonneg_int, default=2, help="worker processes (local pool or LocalCluster)")
+    cli.add_sweep_options(ap)
     ap.add_argument("--out", type=cli.writable_dir, default=None,
                     help="output directory (default results/unknown_rig<R>)")
     ap.add_argument("--env-kwargs", type=cli.json_object, default=None,
@@ -61,8 +59,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--json", action="store_true", help="print only the JSON object on stdout")
     ap.add_argument("--no-progress", action="store_true")
     a = ap.parse_args(argv)
-    cli.check(a.address is None or a.executor == "dask", "--address", a.address, "needs --executor dask",
-              "add --executor dask or drop --address")
+    cli.check_sweep_options(a)
     for key in ("unknown_menu", "fault_menu"):
         cli.check(key not in (a.env_kwargs or {}), "--env-kwargs", key, "is set by the benchmark",
                   "drop it: the menus are the benchmark's (menu faults, then the component faults)")
@@ -116,11 +113,8 @@ def main(argv: list[str] | None = None) -> int:
     text = json.dumps(public(res), allow_nan=False, default=str)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "unknown.json", text)
-    if a.json:
-        print(text)
-    else:
-        print(table_text(res))
-        print(f"\nrig {a.rig}, {a.world} world, seed {a.seed}: {res['wall_time_s']:.1f} s; outputs in {out}")
+    summary = f"rig {a.rig}, {a.world} world, seed {a.seed}: {res['wall_time_s']:.1f} s; outputs in {out}"
+    print(text if a.json else f"{table_text(res)}\n\n{summary}")
     return 0
 
 
