@@ -41,6 +41,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap = cli.parser(__doc__.split("\n\n")[0])
     ap.add_argument("--rig", default="A", choices=("A", "B"))
     ap.add_argument("--world", default="fleet", choices=WORLDS, help="fleet (AMBPump-v1's world) or ideal (v0)")
+    ap.add_argument("--json", action="store_true", help="print only the JSON object on stdout")
+    ap.add_argument("--no-progress", action="store_true")
     ap.add_argument("--episodes", type=cli.int_range(4, 100_000), default=24, help="known evaluation episodes")
     ap.add_argument("--unknown-episodes", type=cli.int_range(3, 100_000), default=24,
                     help="evaluation episodes of the component faults")
@@ -56,8 +58,6 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                     help="output directory (default results/unknown_rig<R>)")
     ap.add_argument("--env-kwargs", type=cli.json_object, default=None,
                     help='extra gym.make kwargs as JSON (on top of --world), e.g. \'{"fleet_size": 4}\'')
-    ap.add_argument("--json", action="store_true", help="print only the JSON object on stdout")
-    ap.add_argument("--no-progress", action="store_true")
     a = ap.parse_args(argv)
     cli.check_sweep_options(a)
     for key in ("unknown_menu", "fault_menu"):
