@@ -217,3 +217,19 @@ def test_heads_are_saved_with_the_agent_and_give_the_same_details(tmp_path):
             assert np.array_equal(det_a[k], det_b[k], equal_nan=True), (name, k)
         one = a.predict({"feat": probe["feat"][0]}, details=True)
         assert np.ndim(one[0]) == 0 and np.ndim(one[2]["severity"]) == 0
+
+
+def test_an_unstable_fleet_variant_names_unit_fault_and_operating_point(monkeypatch):
+    """A degraded amplifier can destabilise a unit's loop (seen on rig B: 338 Hz, |z| = 1.0004);
+    the error then says which unit, fault and operating point."""
+    from amb_env.envs import world as world_mod
+    from amb_env.model.closed_loop import UnstableLoopError
+
+    def unstable(*args, **kwargs):
+        raise UnstableLoopError("closed loop of rig B is unstable")
+
+    monkeypatch.setattr(world_mod, "build_model", unstable)
+    p = rig("B")
+    w = world_mod.World(("id", 3), 3, p.nominal)
+    with pytest.raises(UnstableLoopError, match="unit 3 with amplifier_degradation at severity 0.9, OperatingPoint"):
+        world_mod.VariantCache._build(w, p, "amplifier_degradation", 0.9)

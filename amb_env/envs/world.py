@@ -32,6 +32,7 @@ import numpy as np
 
 from amb_env.envs.config import EnvConfig, flow_grid_m3h
 from amb_env.model.build import build_model
+from amb_env.model.closed_loop import UnstableLoopError
 from amb_env.model.fleet import load_unit, unit, unit_ids
 from amb_env.model.modal import DiscreteModalModel
 from amb_env.model.rigs import OperatingPoint, RigParams
@@ -174,6 +175,16 @@ class VariantCache:
         """Record an existing variant (e.g. the simulator's first one)."""
         self._slots[world, key] = int(index)
 
+    @staticmethod
+    def _build(world: World, plant: RigParams, state: str, sev: float):
+        """One variant; an unstable loop names the unit, the fault and the operating point."""
+        op = world.op
+        try:
+            return build_model(plant, state, sev if state != "reference" else 1.0, speed_rpm=op.speed_rpm,
+                               flow_m3h=op.flow_m3h, temperature_c=op.temperature_c)
+        except UnstableLoopError as e:
+            raise UnstableLoopError(f"unit {world.unit_id} with {state} at severity {sev:g}, {op}: {e}") from None
+
     def indices(self, world: World, plant: RigParams, keys: Iterable[VariantKey], busy: set[int]) -> list[int]:
         """Indices of ``keys`` at ``world``, building the missing ones; ``busy``: indices a
         running episode still needs (never replaced)."""
@@ -185,9 +196,7 @@ class VariantCache:
             if (world, k) in self._slots:
                 self._slots.move_to_end((world, k))
         if missing:
-            op = world.op
-            models = [build_model(plant, s, sev if s != "reference" else 1.0, speed_rpm=op.speed_rpm,
-                                  flow_m3h=op.flow_m3h, temperature_c=op.temperature_c) for s, sev in missing]
+            models = [self._build(world, plant, s, sev) for s, sev in missing]
             self.builds += len(models)
             keep = busy | {self._slots[world, k] for k in keys if (world, k) in self._slots}
             victims = [(wk, g) for wk, g in self._slots.items() if g not in keep]  # oldest first
