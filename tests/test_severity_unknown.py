@@ -233,3 +233,16 @@ def test_an_unstable_fleet_variant_names_unit_fault_and_operating_point(monkeypa
     w = world_mod.World(("id", 3), 3, p.nominal)
     with pytest.raises(UnstableLoopError, match="unit 3 with amplifier_degradation at severity 0.9, OperatingPoint"):
         world_mod.VariantCache._build(w, p, "amplifier_degradation", 0.9)
+
+
+def test_vector_env_takes_the_unknown_action():
+    v = gym.make_vec("amb_env/AMBPump-v0", num_envs=2, vectorization_mode="vector_entry_point",
+                     unknown_action=True, unknown_menu=("sensor_gain_drift",), **SMALL)
+    assert v.single_action_space == gym.spaces.Discrete(5)
+    v.reset(seed=5, options={"fault": "sensor_gain_drift", "onset_s": 0.0})
+    _, r, _, _, info = v.step(np.array([UNKNOWN_ACTION, 0]))
+    assert list(info["state"]) == ["sensor_gain_drift"] * 2 and r[0] == 0.0
+    assert -1.03 < r[1] < -1.0  # missed_fault + delay_per_s x 0.05 s
+    with pytest.raises(ValueError, match="each must be in 0..4"):
+        v.step(np.array([5, 0]))
+    v.close()

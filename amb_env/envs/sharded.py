@@ -176,7 +176,7 @@ class ShardedVectorEnv(gym.vector.VectorEnv):
         truths = [t for t in self._truth if t is not None]
         if len(truths) < len(self._truth):
             raise RuntimeError("ShardedVectorEnv.step before reset: call reset() first")
-        a = check_actions(actions, self.num_envs, int(self.single_action_space.n))
+        a = check_actions(actions, self.num_envs, self._local._n_actions)
         for conn in self._conns:  # room for one more block ahead
             conn.send(("credit", None))
         parts = [self._local.step(a[: self.offsets[1]])]

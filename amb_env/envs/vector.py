@@ -48,7 +48,8 @@ class AMBPumpVectorEnv(gym.vector.VectorEnv):
         self._dict_space = self._features.space()
         self.single_observation_space = (spaces.flatten_space(self._dict_space) if self.cfg.flatten
                                          else self._dict_space)
-        self.single_action_space = spaces.Discrete(len(FAULT_STATES) + int(self.cfg.unknown_action))
+        self._n_actions = len(FAULT_STATES) + int(self.cfg.unknown_action)
+        self.single_action_space = spaces.Discrete(self._n_actions)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self._rngs = [seeding.np_random(None)[0] for _ in range(self.num_envs)]
@@ -72,7 +73,7 @@ class AMBPumpVectorEnv(gym.vector.VectorEnv):
         check_open(self, "step", self.closed)
         if self._out is None:
             raise RuntimeError("AMBPumpVectorEnv.step before reset: call reset() first")
-        a = check_actions(actions, self.num_envs, int(self.single_action_space.n))
+        a = check_actions(actions, self.num_envs, self._n_actions)
         reward = diagnosis_reward(self.cfg, self._out, a)
         obs, truncated, infos = self.advance()
         add_diagnosis(infos, a)
