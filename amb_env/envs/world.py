@@ -32,6 +32,7 @@ import numpy as np
 
 from amb_env.envs.config import EnvConfig, flow_grid_m3h
 from amb_env.model.build import build_model
+from amb_env.model.closed_loop import UnstableLoopError
 from amb_env.model.faults import apply_fault
 from amb_env.model.fleet import load_unit, unit, unit_ids
 from amb_env.model.modal import DiscreteModalModel
@@ -235,6 +236,16 @@ class VariantCache:
         """Record an existing variant (e.g. the simulator's first one)."""
         self._slots[self._key(world, key)] = int(index)
 
+    @staticmethod
+    def _build(world: World, plant: RigParams, key: VariantKey, first_order: bool) -> DiscreteModalModel:
+        """One variant (:func:`variant_model`); an unstable loop names the unit, the fault and the
+        operating point."""
+        try:
+            return variant_model(plant, key, world.op, first_order)
+        except UnstableLoopError as e:
+            raise UnstableLoopError(f"unit {world.unit_id} with {key[0]} at severity {key[1]:g}, {world.op}: {e}") \
+                from None
+
     def indices(self, world: World, plant: RigParams, keys: Iterable[VariantKey], busy: set[int]) -> list[int]:
         """Indices of ``keys`` at ``world``, building the missing ones; ``busy``: indices a
         running episode still needs (never replaced)."""
@@ -247,7 +258,7 @@ class VariantCache:
             if wk in slots:
                 slots.move_to_end(wk)
         if missing:
-            models = [variant_model(plant, by_key[wk], world.op, self.first_order) for wk in missing]
+            models = [self._build(world, plant, by_key[wk], self.first_order) for wk in missing]
             self.builds += len(models)
             keep = busy | {slots[wk] for wk in by_key if wk in slots}
             n_reuse = max(0, min(len(models), len(slots) + len(models) - self.capacity))
@@ -272,7 +283,7 @@ class VariantCache:
 def fleet_variant_keys(cfg: EnvConfig) -> list[VariantKey]:
     """Every variant an episode of ``cfg`` can need: the reference, and each fault of the menu
     at every grid level up to the largest drawable severity (ramps pass the levels below)."""
-    states = ("reference", *cfg.fault_menu)
+    states = ("reference", *cfg.episode_menu)
     top = max(cfg.severity_levels) + 1e-9
     return [k for k in grid_keys(states) if k == REFERENCE or k[1] <= top]
 

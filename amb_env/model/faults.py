@@ -1,29 +1,16 @@
 """The fault states as multiplicative parameter changes with a severity ``s`` in (0, 1].
 
-=============  =============================================================  =======================
-state          parameter change at severity ``s``                             reasoning
-=============  =============================================================  =======================
-``reference``  none                                                           healthy pump
-``dry_run``    seal fill ``1 - s``; impeller fluid added mass ``x (1 - s)``;  no liquid in the gap: no
-               developed head, broadband and blade-pass force ``x (1 - s)``   Lomakin forces, no
-               (:mod:`amb_env.model.hydraulics`)                              entrained fluid, no
-                                                                              liquid-borne forcing
-``wear``       seal clearance ``x (1 + 1.5 s)`` (2.5x at ``s = 1``); the      worn wear ring; Lomakin
-               impeller delivers flow + leakage: head, seal ``dP`` and the    stiffness and damping
-               hydraulic excitation follow the pump curve                     fall, leakage rises
-               (:mod:`amb_env.model.hydraulics`)
-``loose_nut``  hub element stiffness ``x (1 - 0.6 s)``; hub damping factor    the clamped impeller
-               ``+ 4e-5 s`` [s] (stiffness-proportional)                      hub loses bending/tilt
-                                                                              stiffness and gains
-                                                                              friction damping
-=============  =============================================================  =======================
+=============  =============================================================  ================
+The test-only faults of the AMB components (sensor gain drift, amplifier degradation,
+coil short) are in :mod:`amb_env.model.component_faults`; :func:`apply_fault` applies them too.
 """
 
 from __future__ import annotations
 
 from dataclasses import replace
 
-from amb_env.channels import FAULT_STATES
+from amb_env.channels import ALL_STATES, COMPONENT_FAULTS
+from amb_env.model.component_faults import apply_component_fault
 from amb_env.model.rigs import RigParams
 
 WEAR_CLEARANCE_GAIN = 1.5
@@ -32,9 +19,10 @@ NUT_DAMPING_GAIN = 4e-5  # [s]
 
 
 def check_fault(state: str, severity: float) -> None:
-    """Raise ``ValueError`` for an unknown state or a severity outside (0, 1]."""
-    if state not in FAULT_STATES:
-        raise ValueError(f"fault state = {state!r}: unknown; allowed values are {FAULT_STATES}")
+    """Raise ``ValueError`` for an unknown state or a severity outside (0, 1] (the test-only
+    component faults of :mod:`amb_env.model.component_faults` included)."""
+    if state not in ALL_STATES:
+        raise ValueError(f"fault state = {state!r}: unknown; allowed values are {ALL_STATES}")
     if state != "reference" and not 0 < severity <= 1:
         raise ValueError(f"severity = {severity!r}: must be in (0, 1] for fault {state!r}")
 
@@ -45,6 +33,8 @@ def apply_fault(params: RigParams, state: str, severity: float = 1.0) -> RigPara
     s = float(severity)
     if state == "reference":
         return params
+    if state in COMPONENT_FAULTS:
+        return apply_component_fault(params, state, s)
     if state == "dry_run":
         return replace(
             params,
