@@ -34,7 +34,7 @@ from scripts._cli import (  # noqa: E402
 )
 
 RECORD_SUFFIXES = (".npz", ".mat", ".csv")
-SIGNAL_KINDS = ("multisine", "prbs", "chirp", "sine")
+SIGNAL_KINDS = ("multisine", "zippered", "prbs", "chirp", "sine")
 FLOW_REL_RANGE = (0.5, 1.3)  # amb_env.model.variants.FLOW_GRID_REL (heavy to import)
 MAX_DURATION_S = 600.0  # 6e6 samples of 12 channels: about 0.6 GB in memory
 
@@ -52,7 +52,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="flow [m^3/h] (default nominal)")
     p.add_argument("--fault", action="append", default=[], metavar="NAME:SEVERITY[@ONSET_S]",
                    help="fault event, repeatable; NAME:SEV@ONSET+RAMP for incipient")
-    p.add_argument("--test-signal", default="multisine", help="multisine | prbs | chirp | sine:F1,F2")
+    p.add_argument("--test-signal", default="multisine", help="multisine | zippered (identification: disjoint lines per axis) | prbs | chirp | sine:F1,F2")
     p.add_argument("--amplitude-a", type=finite_float(0.0, 10.0, lo_open=True, unit="A"), default=None,
                    help="test signal amplitude per axis [A] (default amb_env.sim.signals.DEFAULT_AMPLITUDE_A)")
     p.add_argument("--no-disturbances", action="store_true", help="noise-free record")

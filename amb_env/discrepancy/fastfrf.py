@@ -62,22 +62,22 @@ def _basis(p: RigParams) -> np.ndarray:
 _PLANTS: dict[tuple, np.ndarray] = {}
 
 
-def _plant_frf(p: RigParams, speed_rpm: float, f: np.ndarray, basis: np.ndarray) -> np.ndarray:
+def _plant_frf(p: RigParams, op: tuple, f: np.ndarray, basis: np.ndarray) -> np.ndarray:
     """ZOH-sampled plant response (K, 8, 4), cached on the plant's parameters."""
-    key = (replace(p, controller=replace(p.controller, extra_delay_s=0.0)), speed_rpm,
+    key = (replace(p, controller=replace(p.controller, extra_delay_s=0.0, delay_samples=0)), op,
            tuple(f.tolist()), basis.shape)
     if key not in _PLANTS:
         if len(_PLANTS) > 256:
             _PLANTS.clear()
-        _PLANTS[key] = _plant_frf_uncached(p, speed_rpm, f, basis)
+        _PLANTS[key] = _plant_frf_uncached(p, op, f, basis)
     return _PLANTS[key]
 
 
-def _plant_frf_uncached(p: RigParams, speed_rpm: float, f: np.ndarray,
+def _plant_frf_uncached(p: RigParams, op: tuple, f: np.ndarray,
                         basis: np.ndarray) -> np.ndarray:
     from amb_env.model.build import operating_point
 
-    P = plant(p, operating_point(p, speed_rpm, None), basis)
+    P = plant(p, operating_point(p, *op), basis)
     A, B, C, D = (np.asarray(m) for m in (P.A, P.B, P.C, P.D))
     B, D = B[:, :4], D[:, :4]
     n, dt = A.shape[0], p.controller.dt
@@ -92,7 +92,8 @@ def _plant_frf_uncached(p: RigParams, speed_rpm: float, f: np.ndarray,
 
 
 def closed_loop_frf(p: RigParams, speed_rpm: float, f_hz: np.ndarray,
-                    basis_of: RigParams | None = None) -> np.ndarray:
+                    basis_of: RigParams | None = None, flow_m3h: float | None = None,
+                    temperature_c: float | None = None) -> np.ndarray:
     """Closed-loop responses ``u_test -> (x_*, i_*)`` at ``f_hz``, shape (K, 8, 4).
 
     Parameters
@@ -105,6 +106,9 @@ def closed_loop_frf(p: RigParams, speed_rpm: float, f_hz: np.ndarray,
         Frequencies [Hz] (below Nyquist).
     basis_of : RigParams, optional
         Parameter set whose Ritz basis projects the mechanics (default ``p``'s).
+    flow_m3h, temperature_c : float, optional
+        Flow [m^3/h] and water temperature [degC] (seal coefficients, added mass); the
+        rig's nominal flow and the reference temperature by default.
 
     Returns
     -------
@@ -112,7 +116,8 @@ def closed_loop_frf(p: RigParams, speed_rpm: float, f_hz: np.ndarray,
         Outputs in :data:`amb_env.channels.OUTPUTS` order [m/A, A/A].
     """
     f = np.asarray(f_hz, dtype=float)
-    Pd = _plant_frf(p, speed_rpm, f, _basis(basis_of if basis_of is not None else p))
+    op = (speed_rpm, flow_m3h, temperature_c)
+    Pd = _plant_frf(p, op, f, _basis(basis_of if basis_of is not None else p))
     c1, c2, d = _controller_frf(p.controller, tuple(f.tolist()))
     dc = np.zeros((f.size, 4, 4), complex)
     for a, c in enumerate((c1, c1, c2, c2)):

@@ -49,28 +49,38 @@ class Evaluator:
     nominal : RigParams, optional
         Nominal parameter set: its reduced-model response (disk-cached) anchors the fast
         per-bin evaluation through an additive correction.
+    flow_m3h, temperature_c : float, optional
+        Operating inputs of the evaluations [m^3/h], [degC] (the rig's nominal flow and the
+        reference temperature by default); the calibration sets them to its estimates.
     """
 
     obs: Observation
     speed_rpm: float
     nominal: RigParams | None = None
     n_evals: int = 0
+    flow_m3h: float | None = None
+    temperature_c: float | None = None
     _corr: np.ndarray | float = field(default=0.0, repr=False)
 
     def __post_init__(self) -> None:
         if self.nominal is not None:
             try:
-                m = build_model(self.nominal, speed_rpm=self.speed_rpm)
+                m = build_model(self.nominal, speed_rpm=self.speed_rpm, flow_m3h=self.flow_m3h,
+                                temperature_c=self.temperature_c)
                 exact = m.frequency_response(self.obs.f_hz)[:, :, IDX_TEST]
-                self._corr = exact - closed_loop_frf(self.nominal, self.speed_rpm,
-                                                     self.obs.f_hz)
+                self._corr = exact - closed_loop_frf(self.nominal, self.speed_rpm, self.obs.f_hz,
+                                                     flow_m3h=self.flow_m3h, temperature_c=self.temperature_c)
             except ValueError:  # unstable nominal: no reduced model, no correction
                 self._corr = 0.0
 
-    def h_test(self, params: RigParams) -> np.ndarray:
-        """Closed-loop responses u_test -> outputs on the bins, shape (K, 8, 4)."""
+    def h_test(self, params: RigParams, *, flow_m3h: float | None = None,
+               temperature_c: float | None = None) -> np.ndarray:
+        """Closed-loop responses u_test -> outputs on the bins, shape (K, 8, 4) (the
+        operating inputs default to the evaluator's)."""
         self.n_evals += 1
-        return closed_loop_frf(params, self.speed_rpm, self.obs.f_hz) + self._corr
+        q = self.flow_m3h if flow_m3h is None else flow_m3h
+        temp = self.temperature_c if temperature_c is None else temperature_c
+        return closed_loop_frf(params, self.speed_rpm, self.obs.f_hz, flow_m3h=q, temperature_c=temp) + self._corr
 
     def z(self, params: RigParams) -> np.ndarray:
         """Complex z-scores (K, C) of ``params`` against the observation."""

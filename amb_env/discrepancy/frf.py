@@ -13,6 +13,11 @@ per block and excited DFT bin ``k`` we have ``U_b(k)`` (4 test axes) and ``Y_b(k
     cannot be separated per bin. Then the observation is the period-averaged response
     ``Ybar(k)`` (8 channels), compared with the model's ``H(k) Ubar(k)``; sigma from the
     spread over periods. This is an unbiased test of ``H`` in the excited directions.
+    With the monitoring multisine (the same lines on all four axes) that is one
+    direction ``Ubar(k)`` per line; with the zippered identification multisine
+    (:class:`amb_env.sim.signals.Multisine` ``zipper=True``) each line excites one axis, so
+    the observations are the columns ``H(k)[:, a(k)]`` themselves: every one of the 32
+    responses is measured, each on a quarter of the lines.
 
 Synchronous disturbances (unbalance, 1x/2x runout) are periodic at the shaft speed, not
 at the block length: in each block they leak into every bin with a phase that rotates
@@ -140,12 +145,12 @@ def _excited_bins(U: np.ndarray, rel: float = 1e-3) -> np.ndarray:
             + ", ".join(dead) + "; the responses "
             + ", ".join(f"u_test_{a} -> {o}" for a in dead for o in OUTPUTS[:1] + OUTPUTS[4:5])
             + ", ... (all 8 outputs) cannot be estimated")
-    ok = np.all(power >= rel * per_axis_max, axis=1)
-    ok[0] = False
-    bins = np.flatnonzero(ok)
+    on = power >= rel * per_axis_max  # (n_bins, 4); a zippered multisine: one axis per bin
+    on[0] = False
+    bins = np.flatnonzero(on.any(axis=1))
     if bins.size < 3:
-        raise ExcitationError("too little excitation: fewer than 3 DFT bins are excited on "
-                              "all four axes together; no response can be estimated")
+        raise ExcitationError("too little excitation: fewer than 3 DFT bins are excited; "
+                              "no response can be estimated")
     return bins
 
 

@@ -14,7 +14,8 @@ from amb_env.sim.simulator import BlockSimulator
 
 def synth_record(params: RigParams, seconds: float = 20.0, seed: int = 0,
                  noise_rms_m: float | None = None, amplitude_a: float = 0.25,
-                 speed_rpm: float | None = None, block: int = 500) -> MeasurementRecord:
+                 speed_rpm: float | None = None, block: int = 500, signal: str = "multisine",
+                 flow_m3h: float | None = None, temperature_c: float | None = None) -> MeasurementRecord:
     """Simulate a record: random-phase multisine on all four axes plus white sensor noise.
 
     Parameters
@@ -33,13 +34,19 @@ def synth_record(params: RigParams, seconds: float = 20.0, seed: int = 0,
         Shaft speed [rpm]; nominal by default.
     block : int
         Multisine period [samples].
+    signal : str
+        ``"multisine"`` (the same lines on all axes) or ``"zippered"`` (disjoint lines per
+        axis, the identification signal).
+    flow_m3h, temperature_c : float, optional
+        Operating point [m^3/h], [degC]; the rig's nominal flow and the reference temperature by default.
     """
     speed = params.nominal.speed_rpm if speed_rpm is None else speed_rpm
-    model = build_model(params, speed_rpm=speed, use_disk_cache=False)
+    model = build_model(params, speed_rpm=speed, flow_m3h=flow_m3h, temperature_c=temperature_c,
+                        use_disk_cache=False)
     n = int(round(seconds * 1e4)) // block * block
     rng = np.random.default_rng(seed)
     u = np.zeros((1, n, 10))
-    u[0, :, IDX_TEST] = make_test_signal("multisine", amplitude_a, seed=seed,
+    u[0, :, IDX_TEST] = make_test_signal(signal, amplitude_a, seed=seed,
                                          block=block).generate(n)
     sd = params.sensor.noise_rms if noise_rms_m is None else noise_rms_m
     u[0, :, IDX_NOISE] = rng.normal(0.0, sd, (n, 4))

@@ -74,7 +74,7 @@ class Plausibility:
     record : MeasurementRecord
         The record, resampled to the rig's rate if that was requested and needed.
     tones_hz : ndarray
-        Excited DFT-grid frequencies ``k fs / block`` on all four axes [Hz]: the
+        Excited DFT-grid frequencies ``k fs / block`` on any axis [Hz]: the
         frequencies the discrepancy workflow evaluates (before it drops bins on shaft
         harmonics).
     periodic : bool
@@ -217,7 +217,7 @@ def _check_grid(src: str, record: MeasurementRecord, block: int) -> tuple[np.nda
         if leak > LEAKAGE_MAX:
             raise RecordError(src, "test_signal", f"{leak:.2g} of its power between the excited {df:g} Hz "
                               f"bins (off-grid tones leak)", _grid_fix(block, df))
-    bins = np.flatnonzero(np.all(excited, axis=1))
+    bins = np.flatnonzero(np.any(excited, axis=1))  # a zippered multisine: one axis per bin
     return bins * df, periodic
 
 

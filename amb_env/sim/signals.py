@@ -11,7 +11,8 @@ Every signal is a frozen dataclass with the same interface (:class:`ExcitationSi
 * ``period_samples`` is the repetition period [samples].
 
 Signals: :class:`Multisine` (random or Schroeder phases, tones on the DFT grid
-``fs / block``), :class:`Prbs` (maximum-length sequence), :class:`Chirp` (linear sweep,
+``fs / block``; ``zipper=True`` / ``"zippered"``: disjoint lines per axis, the
+identification signal of the calibration), :class:`Prbs` (maximum-length sequence), :class:`Chirp` (linear sweep,
 repeated) and :class:`Sines` (one or two tones on the DFT grid). :func:`make_test_signal`
 builds one from the CLI syntax ``multisine``, ``prbs``, ``chirp`` or ``sine:F1[,F2]``.
 
@@ -34,7 +35,7 @@ from amb_env.constants import FS_HZ as DEFAULT_FS_HZ
 
 DEFAULT_AMPLITUDE_A = 0.25
 _GRID_TOL = 1e-9  # relative tolerance [bins] for "frequency is on the DFT grid"
-SPEC_SYNTAX = ("multisine", "prbs", "chirp", "sine:F1[,F2]")
+SPEC_SYNTAX = ("multisine", "zippered", "prbs", "chirp", "sine:F1[,F2]")
 
 AmplitudeLike = float | Sequence[float]
 
@@ -90,14 +91,17 @@ def _check_freq(owner: object, name: str, value: float, fs: float) -> None:
         raise _fail(owner, name, value, f"must be in (0, fs/2) = (0, {fs / 2:g}) Hz")
 
 
-def _tone_period(bins: np.ndarray, phases: np.ndarray, block: int) -> np.ndarray:
-    """Unit-amplitude cosines ``cos(2 pi k n / N + phi)`` over one period, shape (N, 4)."""
+def _tone_period(bins: np.ndarray, phases: np.ndarray, block: int,
+                 mask: np.ndarray | None = None) -> np.ndarray:
+    """Unit-amplitude cosines ``cos(2 pi k n / N + phi)`` over one period, shape (N, 4);
+    ``mask`` (4, K) selects the tones of each axis (all by default)."""
     n = np.arange(block)
     # (k * n) mod N keeps the argument small, so the tones are exact on the grid.
     arg = 2 * np.pi * ((bins[:, None] * n[None, :]) % block) / block  # (K, N)
     out = np.empty((block, N_AXES))
     for a in range(N_AXES):
-        out[:, a] = np.cos(arg + phases[a][:, None]).sum(axis=0)
+        sel = slice(None) if mask is None else mask[a]
+        out[:, a] = np.cos(arg[sel] + phases[a][sel][:, None]).sum(axis=0)
     return out
 
 
@@ -183,6 +187,13 @@ class Multisine(_Periodic):
         Whether ``amplitude_a`` is the peak over one period or the RMS [A].
     bin_step : int
         Excite every ``bin_step``-th grid line (e.g. 2 for odd-only on an odd start).
+    zipper : bool
+        Identification signal: the lines are dealt to the axes in turn (line ``j`` on axis
+        ``j mod 4``), so every excited bin carries exactly one axis and one periodic record
+        determines every column of the 4 x 4 MIMO response, each on its own quarter of the
+        lines (:func:`amb_env.discrepancy.frf.estimate`, ``"response"`` mode). The default
+        (``False``) puts every line on all four axes: per bin only the response to one
+        excitation direction is seen.
     """
 
     amplitude_a: AmplitudeLike = DEFAULT_AMPLITUDE_A
@@ -194,9 +205,12 @@ class Multisine(_Periodic):
     phases: Literal["random", "schroeder"] = "random"
     amplitude_kind: Literal["peak", "rms"] = "peak"
     bin_step: int = 1
+    zipper: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "amplitude_a", _amplitudes(self, self.amplitude_a))
+        if not isinstance(self.zipper, bool):
+            raise _fail(self, "zipper", self.zipper, "must be True or False")
         _check_fs(self, self.fs)
         _check_int(self, "block", self.block, 4)
         _check_int(self, "bin_step", self.bin_step, 1)
@@ -208,9 +222,10 @@ class Multisine(_Periodic):
             raise _fail(self, "phases", self.phases, "allowed: 'random', 'schroeder'")
         if self.amplitude_kind not in ("peak", "rms"):
             raise _fail(self, "amplitude_kind", self.amplitude_kind, "allowed: 'peak', 'rms'")
-        if self._bins.size == 0:
-            raise _fail(self, "f_lo", self.f_lo, f"no grid line of spacing "
-                        f"{self.fs / self.block:g} Hz lies in [{self.f_lo:g}, {self.f_hi:g}] Hz")
+        if self._bins.size < (N_AXES if self.zipper else 1):
+            raise _fail(self, "f_lo", self.f_lo, f"{self._bins.size} grid lines of spacing "
+                        f"{self.fs / self.block:g} Hz lie in [{self.f_lo:g}, {self.f_hi:g}] Hz; need at least "
+                        f"{N_AXES if self.zipper else 1}" + (" (one per axis: zipper=True)" if self.zipper else ""))
 
     @cached_property
     def _bins(self) -> np.ndarray:
@@ -234,7 +249,13 @@ class Multisine(_Periodic):
             base = -np.pi * j * (j - 1) / n_tones
             shift = np.arange(N_AXES)[:, None] * (self.block // 4)
             phi = base[None, :] - 2 * np.pi * ((bins[None, :] * shift) % self.block) / self.block
-        return _scale(_tone_period(bins, phi, self.block), self.amplitude_a, self.amplitude_kind)
+        mask = (np.arange(n_tones)[None, :] % N_AXES == np.arange(N_AXES)[:, None]) if self.zipper else None
+        return _scale(_tone_period(bins, phi, self.block, mask), self.amplitude_a, self.amplitude_kind)
+
+    def axis_tones_hz(self, axis: int) -> np.ndarray:
+        """Frequencies [Hz] excited on axis ``axis`` (0..3): all tones, or every fourth
+        with ``zipper=True``."""
+        return self.tones_hz[axis::N_AXES] if self.zipper else self.tones_hz
 
 
 @dataclass(frozen=True)
@@ -440,7 +461,9 @@ def make_test_signal(spec: str, amplitude_a: AmplitudeLike = DEFAULT_AMPLITUDE_A
     Parameters
     ----------
     spec : str
-        ``"multisine"``, ``"prbs"``, ``"chirp"`` or ``"sine:F1[,F2]"`` (F in Hz).
+        ``"multisine"``, ``"zippered"`` (the identification multisine: disjoint lines per
+        axis, :class:`Multisine` ``zipper=True``), ``"prbs"``, ``"chirp"`` or
+        ``"sine:F1[,F2]"`` (F in Hz).
     amplitude_a : float or sequence of 4 float
         Per-axis amplitude [A].
     seed : int or None
@@ -469,12 +492,14 @@ def make_test_signal(spec: str, amplitude_a: AmplitudeLike = DEFAULT_AMPLITUDE_A
     common: dict[str, Any] = {"amplitude_a": amplitude_a, "seed": seed, "fs": fs}
     if kind == "sine":
         return Sines(freqs_hz=_parse_sine_freqs(spec, arg), block=block, **common, **options)
-    if kind not in ("multisine", "prbs", "chirp"):
+    if kind not in ("multisine", "zippered", "prbs", "chirp"):
         raise ValueError(f"unknown test signal {spec!r}; allowed: {', '.join(SPEC_SYNTAX)}")
     if sep:
         raise ValueError(f"test signal {spec!r}: {kind!r} takes no ':' parameters; allowed: "
                          f"{', '.join(SPEC_SYNTAX)}")
-    if kind == "multisine":
+    if kind in ("multisine", "zippered"):
+        if kind == "zippered":
+            options = {**options, "zipper": True}
         return Multisine(block=block, **common, **options)
     cls = Prbs if kind == "prbs" else Chirp
     return cls(**common, **options)

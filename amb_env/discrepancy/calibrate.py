@@ -1,0 +1,397 @@
+"""Calibration (model updating): MAP estimate of a unit's tolerance parameters.
+
+Before any effect is named, the uncertain parameters of the tolerance table
+(:func:`amb_env.model.tolerances.tolerance_table`) are estimated from the measured
+closed-loop responses. Each continuous row ``i`` gets a normalised coordinate ``t_i``
+with a standard-normal prior:
+
+* ``normal`` rows: ``v = nominal (1 + sigma t)`` (the table's own distribution);
+* ``lognormal`` rows: ``v = nominal exp(sigma t)``;
+* ``uniform`` rows ``[lo, hi]`` (and an unknown flow or water temperature over its range):
+  a Gaussian of the same mean and standard deviation, ``v = mid + (hi - lo) / sqrt(12) t``
+  (i.e. ``a / sqrt(3)`` for a half-width ``a``), so the prior stays smooth at the edges.
+
+The MAP estimate minimises ``Phi(t) = 2 sum |z|^2 + |t|^2``: ``2 sum |z|^2`` is
+``-2 log L`` of the complex z-scores (each real part of variance 1/2) and ``|t|^2`` the
+prior's ``-2 log p``. :func:`scipy.optimize.least_squares` runs on the stacked residual
+``[sqrt 2 Re z, sqrt 2 Im z, t]`` with forward-difference sensitivities through the fast
+per-bin loop :func:`~amb_env.discrepancy.fastfrf.closed_loop_frf`.
+
+**Identifiability first.** The Fisher information ``F = J^T J`` of the data residual at
+the nominal point (``J`` in the normalised coordinates, so the prior precision is ``I``)
+is eigen-decomposed; a direction is *determined* when its eigenvalue is at least
+:data:`LAMBDA_MIN` (the data shrink the prior standard deviation along it by at least
+half). Only the determined directions are fitted; the others stay at the prior mean.
+The 95 % intervals are the Laplace approximation ``(J^T J + I)^-1`` at the MAP (``J`` again
+by finite differences), inflated by the gap when the calibrated residual is larger than
+noise. A parameter is ``identifiable`` when its posterior standard deviation is at most
+:data:`IDENTIFIABLE_SD` of the prior's; the others are reported as prior only.
+
+The computation delay (whole samples, a discrete row) is chosen first, by the posterior
+at the nominal point over the table's values.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from amb_env.discrepancy.fit import Evaluator
+from amb_env.model.rigs import REFERENCE_TEMPERATURE_C, RigParams
+from amb_env.model.tolerances import Tolerance, apply_values, tolerance_table
+
+LAMBDA_MIN = 3.0  # determined direction: Fisher eigenvalue >= 3 x the prior precision
+IDENTIFIABLE_SD = 0.5  # identifiable: posterior sd <= 0.5 x prior sd
+FD_STEP = 0.02  # forward-difference step in prior standard deviations
+FLOW_RANGE_REL = (0.5, 1.3)  # unknown flow: prior over the pump's operating range [x nominal]
+TEMPERATURE_RANGE_C = (10.0, 60.0)  # unknown water temperature: prior range [degC]
+OP_FLOW, OP_TEMPERATURE = "op.flow_m3h", "op.temperature_c"
+
+
+@dataclass(frozen=True)
+class CalParameter:
+    """One calibrated parameter: a tolerance row or an unknown operating input.
+
+    Parameters
+    ----------
+    name : str
+        Row name (``"bearing1.g0"``) or ``"op.flow_m3h"`` / ``"op.temperature_c"``.
+    nominal : float
+        Value at ``t = 0`` (the prior mean) [``unit``].
+    sd : float
+        Prior standard deviation [``unit``]; of ``ln v`` when ``log``.
+    log : bool
+        Log-normal coordinate.
+    band : tuple of float
+        The range a unit's value can take (the table's band at scale 1) [``unit``].
+    unit : str
+        SI unit.
+    """
+
+    name: str
+    nominal: float
+    sd: float
+    log: bool
+    band: tuple[float, float]
+    unit: str
+
+    def value(self, t: float) -> float:
+        """Physical value at normalised coordinate ``t`` [``unit``]."""
+        return self.nominal * math.exp(self.sd * t) if self.log else self.nominal + self.sd * t
+
+    def coord(self, v: float) -> float:
+        """Normalised coordinate of the value ``v`` (inverse of :meth:`value`)."""
+        return math.log(v / self.nominal) / self.sd if self.log else (v - self.nominal) / self.sd
+
+    def prior_spread(self) -> float:
+        """Prior standard deviation in ``unit`` (``nominal sigma`` for a log row)."""
+        return self.nominal * self.sd if self.log else self.sd
+
+
+def _row_parameter(t: Tolerance) -> CalParameter:
+    if t.distribution == "uniform":
+        lo, hi = t.spread
+        return CalParameter(t.parameter, 0.5 * (lo + hi), (hi - lo) / math.sqrt(12.0), False, (lo, hi), t.unit)
+    log = t.distribution == "lognormal"
+    return CalParameter(t.parameter, t.nominal, t.spread if log else t.spread * t.nominal, log, t.bounds(), t.unit)
+
+
+def _active(name: str, base: RigParams) -> bool:
+    """Rows that act on the closed-loop response of ``base`` (not the disturbances; not
+    the parts of an effect the nominal has switched off)."""
+    if name.startswith("disturbance.") or name == "controller.delay_samples":
+        return False
+    if name.startswith("amplifier."):
+        return base.amplifier.bandwidth_hz is not None
+    if name.startswith("housing."):
+        return bool(base.housing.enabled)
+    return True
+
+
+def parameters(base: RigParams, flow_m3h: float | None, temperature_c: float | None) -> list[CalParameter]:
+    """The calibrated parameters of ``base``: active tolerance rows, then the unknown inputs.
+
+    Parameters
+    ----------
+    base : RigParams
+        Nominal model (a rig, possibly with effects removed).
+    flow_m3h, temperature_c : float or None
+        Known operating inputs [m^3/h], [degC]; ``None`` makes them parameters with a
+        uniform prior over :data:`FLOW_RANGE_REL` x nominal and :data:`TEMPERATURE_RANGE_C`.
+    """
+    pars = [_row_parameter(t) for t in tolerance_table(base.name) if _active(t.parameter, base)]
+    if flow_m3h is None:
+        q = base.nominal.flow_m3h
+        lo, hi = FLOW_RANGE_REL[0] * q, FLOW_RANGE_REL[1] * q
+        pars.append(CalParameter(OP_FLOW, 0.5 * (lo + hi), (hi - lo) / math.sqrt(12.0), False, (lo, hi), "m^3/h"))
+    if temperature_c is None:
+        lo, hi = TEMPERATURE_RANGE_C
+        pars.append(CalParameter(OP_TEMPERATURE, 0.5 * (lo + hi), (hi - lo) / math.sqrt(12.0), False, (lo, hi),
+                                 "degC"))
+    return pars
+
+
+@dataclass
+class Problem:
+    """The MAP problem of one record: parameters, delay, known inputs, evaluation.
+
+    ``model(t)`` is the parameter set and operating inputs at the normalised vector ``t``;
+    ``extra`` (e.g. a catalog effect) is applied on top of it.
+    """
+
+    ev: Evaluator
+    base: RigParams
+    pars: list[CalParameter]
+    flow_m3h: float | None
+    temperature_c: float | None
+    delay_samples: int = 1
+
+    def model(self, t: np.ndarray) -> tuple[RigParams, float | None, float | None]:
+        """``(params, flow [m^3/h], temperature [degC])`` at ``t``."""
+        values = {p.name: p.value(float(x)) for p, x in zip(self.pars, t, strict=True)}
+        flow = values.pop(OP_FLOW, self.flow_m3h)
+        temp = values.pop(OP_TEMPERATURE, self.temperature_c)
+        values["controller.delay_samples"] = float(self.delay_samples)
+        params, _ = apply_values(self.base, values)
+        return params, flow, temp
+
+    def z(self, t: np.ndarray, extra: Callable[[RigParams], RigParams] | None = None) -> np.ndarray:
+        """Complex z-scores (K, C) at ``t`` (with ``extra`` applied to the parameters)."""
+        params, flow, temp = self.model(t)
+        if extra is not None:
+            params = extra(params)
+        h = self.ev.h_test(params, flow_m3h=flow, temperature_c=temp)
+        return (self.ev.obs.value - self.ev.obs.predict(h)) / self.ev.obs.sigma
+
+    def data_jacobian(self, t: np.ndarray, z0: np.ndarray | None = None) -> np.ndarray:
+        """Forward-difference Jacobian of ``[sqrt 2 Re z, sqrt 2 Im z]`` in ``t``."""
+        r0 = _stack(self.z(t) if z0 is None else z0)
+        cols = []
+        for i in range(t.size):
+            tt = t.copy()
+            tt[i] += FD_STEP
+            cols.append((_stack(self.z(tt)) - r0) / FD_STEP)
+        return np.stack(cols, axis=1)
+
+
+def _stack(z: np.ndarray) -> np.ndarray:
+    return math.sqrt(2.0) * np.concatenate([z.real.ravel(), z.imag.ravel()])
+
+
+def objective(z: np.ndarray, t: np.ndarray) -> float:
+    """``Phi = 2 sum |z|^2 + |t|^2`` (``-2 log`` posterior up to a constant)."""
+    return float(2.0 * np.sum(np.abs(z) ** 2) + np.sum(np.asarray(t) ** 2))
+
+
+@dataclass
+class Calibration:
+    """Result of :func:`calibrate`.
+
+    Attributes
+    ----------
+    problem : Problem
+        The MAP problem (parameters, delay, evaluation).
+    t : ndarray
+        MAP normalised coordinates.
+    cov : ndarray
+        Laplace posterior covariance of ``t`` (inflated by the gap when it exceeds 1).
+    z : ndarray
+        Calibrated residual z-scores (K, C).
+    fisher_eig : ndarray
+        Eigenvalues of the Fisher information at the nominal point (descending).
+    directions : ndarray
+        Its eigenvectors (columns, same order); the first ``n_determined`` are fitted.
+    delay_margin : float
+        ``Phi`` of the second-best delay minus the chosen one's, at the nominal point.
+    """
+
+    problem: Problem
+    t: np.ndarray
+    cov: np.ndarray
+    z: np.ndarray
+    fisher_eig: np.ndarray
+    directions: np.ndarray
+    n_determined: int
+    delay_margin: float
+    n_evals: int = 0
+    basis: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    jac: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+
+    @property
+    def params(self) -> RigParams:
+        """Calibrated parameter set."""
+        return self.problem.model(self.t)[0]
+
+    @property
+    def phi(self) -> float:
+        """MAP objective ``2 sum |z|^2 + |t|^2``."""
+        return objective(self.z, self.t)
+
+    def identifiable(self) -> np.ndarray:
+        """Per parameter: posterior sd <= :data:`IDENTIFIABLE_SD` x prior sd."""
+        return np.sqrt(np.clip(np.diag(self.cov), 0, None)) <= IDENTIFIABLE_SD
+
+    def table(self) -> list[dict]:
+        """The ``calibrated`` list of the workflow's result (see :func:`report_rows`)."""
+        return report_rows(self)
+
+
+def _choose_delay(prob: Problem, t0: np.ndarray) -> tuple[int, float]:
+    """Delay (whole samples) of highest posterior at ``t0``, and its margin in ``Phi``."""
+    row = next((t for t in tolerance_table(prob.base.name) if t.parameter == "controller.delay_samples"), None)
+    options = row.spread if row is not None else ((float(prob.base.controller.delay_samples), 1.0),)
+    scores = []
+    for v, p in options:
+        if p <= 0:
+            continue
+        prob.delay_samples = int(round(v))
+        scores.append((objective(prob.z(t0), t0) - 2.0 * math.log(p), int(round(v))))
+    scores.sort()
+    prob.delay_samples = scores[0][1]
+    return scores[0][1], (scores[1][0] - scores[0][0]) if len(scores) > 1 else math.inf
+
+
+def chord_fit(resid: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, jac: np.ndarray,
+              lo: np.ndarray | None = None, hi: np.ndarray | None = None,
+              n_iter: int = 6) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Newton with a fixed Jacobian (chord method), for nearly linear problems.
+
+    The deviations of a unit are a few prior standard deviations, over which the responses
+    are close to linear, so the Jacobian of the start is reused; a step that does not lower
+    ``|r|^2`` is halved (twice at most), then the iteration stops.
+
+    Parameters
+    ----------
+    resid : callable
+        Stacked residual ``r(x)`` (data and prior rows).
+    x0 : ndarray
+        Start.
+    jac : ndarray
+        ``dr/dx`` at (or near) ``x0``.
+    lo, hi : ndarray, optional
+        Bounds of ``x`` (steps are clipped into them).
+    n_iter : int
+        Most iterations (one residual evaluation each, plus halvings).
+
+    Returns
+    -------
+    x, r : ndarray
+        Solution and its residual.
+    """
+    x, r = x0.copy(), resid(x0)
+    cost = float(r @ r)
+    for _ in range(n_iter):
+        step = -np.linalg.lstsq(jac, r, rcond=None)[0]
+        for _half in range(3):
+            xn = x + step
+            if lo is not None and hi is not None:
+                xn = np.clip(xn, lo, hi)
+            rn = resid(xn)
+            cn = float(rn @ rn)
+            if cn < cost:
+                break
+            step = 0.5 * step
+        else:
+            return x, r
+        converged = cost - cn < 1e-3 * max(1.0, cn)
+        x, r, cost = xn, rn, cn
+        if converged:
+            break
+    return x, r
+
+
+def map_fit(prob: Problem, basis: np.ndarray, t0: np.ndarray, jac_t: np.ndarray,
+            n_iter: int = 6) -> tuple[np.ndarray, np.ndarray]:
+    """MAP fit of ``t = t0 + basis a`` by :func:`chord_fit`; ``jac_t`` is the data
+    Jacobian in ``t`` (at ``t0``). Returns ``(t, z)``."""
+    def resid(a: np.ndarray) -> np.ndarray:
+        t = t0 + basis @ a
+        return np.concatenate([_stack(prob.z(t)), t])
+
+    jac = np.concatenate([jac_t @ basis, basis], axis=0)
+    a, _ = chord_fit(resid, np.zeros(basis.shape[1]), jac, n_iter=n_iter)
+    t = t0 + basis @ a
+    return t, prob.z(t)
+
+
+def calibrate(ev: Evaluator, base: RigParams, flow_m3h: float | None = None,
+              temperature_c: float | None = None, n_iter: int = 6) -> Calibration:
+    """MAP calibration of ``base``'s tolerance parameters against ``ev``'s observation.
+
+    Parameters
+    ----------
+    ev : Evaluator
+        Measured responses and their model evaluation (speed from the record).
+    base : RigParams
+        Nominal model of the unit (its rig, possibly with effects removed).
+    flow_m3h, temperature_c : float, optional
+        Known operating inputs; unknown ones become parameters (see :func:`parameters`).
+    n_iter : int
+        Most chord iterations of the fit in the determined directions (:func:`map_fit`).
+
+    Returns
+    -------
+    Calibration
+    """
+    n0 = ev.n_evals
+    pars = parameters(base, flow_m3h, temperature_c)
+    prob = Problem(ev, base, pars, flow_m3h, temperature_c, int(base.controller.delay_samples))
+    t0 = np.zeros(len(pars))
+    _, margin = _choose_delay(prob, t0)
+    J0 = prob.data_jacobian(t0)
+    lam, V = np.linalg.eigh(J0.T @ J0)
+    lam, V = lam[::-1], V[:, ::-1]
+    n_det = int(np.sum(lam >= LAMBDA_MIN))
+    basis = V[:, :n_det]
+    t, z = map_fit(prob, basis, t0, J0, n_iter)
+    J1 = prob.data_jacobian(t, z)
+    t, z = map_fit(prob, basis, t, J1, 3)  # polish with the Jacobian at the estimate
+    inflation = max(1.0, float(np.mean(np.abs(z) ** 2)))
+    cov = inflation * np.linalg.inv(J1.T @ J1 + np.eye(len(pars)))
+    return Calibration(prob, t, cov, z, lam, V, n_det, margin, ev.n_evals - n0, basis, J1)
+
+
+def report_rows(cal: Calibration) -> list[dict]:
+    """``[{parameter, nominal, estimate, ci95, prior_spread, identifiable, ...}]``.
+
+    ``nominal`` is the prior mean, ``estimate`` the MAP value, ``ci95`` the Laplace 95 %
+    interval, ``prior_spread`` the prior standard deviation, all in ``unit``;
+    ``prior_band`` the table's band at scale 1 and ``outside_prior`` whether the estimate
+    lies beyond it; ``identifiable`` False means prior only. The delay row comes last.
+    """
+    sd = np.sqrt(np.clip(np.diag(cal.cov), 0, None))
+    ident = cal.identifiable()
+    rows = []
+    for i, p in enumerate(cal.problem.pars):
+        est = p.value(float(cal.t[i]))
+        lo, hi = sorted((p.value(float(cal.t[i] - 1.96 * sd[i])), p.value(float(cal.t[i] + 1.96 * sd[i]))))
+        rows.append({"parameter": p.name, "unit": p.unit, "nominal": p.nominal, "estimate": est,
+                     "ci95": [lo, hi], "prior_spread": p.prior_spread(), "prior_band": list(p.band),
+                     "posterior_sd_ratio": float(sd[i]), "identifiable": bool(ident[i]),
+                     "outside_prior": bool(not p.band[0] <= est <= p.band[1])})
+    d = cal.problem.delay_samples
+    nominal_delay = float(cal.problem.base.controller.delay_samples)
+    rows.append({"parameter": "controller.delay_samples", "unit": "samples", "nominal": nominal_delay,
+                 "estimate": float(d), "ci95": [float(d), float(d)], "prior_spread": None,
+                 "prior_band": [1.0, 2.0], "posterior_sd_ratio": None,
+                 "identifiable": bool(cal.delay_margin > 10.0), "outside_prior": False})
+    return rows
+
+
+def combinations(cal: Calibration, top: int = 3) -> list[dict]:
+    """The determined directions: eigenvalue and the parameters that load them most."""
+    out = []
+    names = [p.name for p in cal.problem.pars]
+    for k in range(cal.n_determined):
+        v = cal.directions[:, k]
+        idx = np.argsort(np.abs(v))[::-1][:top]
+        out.append({"fisher_eigenvalue": float(cal.fisher_eig[k]),
+                    "loadings": {names[i]: float(v[i]) for i in idx}})
+    return out
+
+
+__all__ = ["IDENTIFIABLE_SD", "LAMBDA_MIN", "OP_FLOW", "OP_TEMPERATURE", "REFERENCE_TEMPERATURE_C", "CalParameter",
+           "Calibration", "Problem", "calibrate", "chord_fit", "combinations", "map_fit", "objective", "parameters", "report_rows"]
