@@ -239,16 +239,25 @@ class Calibration:
         return report_rows(self)
 
 
-def _choose_delay(prob: Problem, t0: np.ndarray) -> tuple[int, float]:
-    """Delay (whole samples) of highest posterior at ``t0``, and its margin in ``Phi``."""
+def delay_options(prob: Problem) -> dict[int, float]:
+    """``{delay [samples]: prior probability}`` of the table's discrete delay row."""
     row = next((t for t in tolerance_table(prob.base.name) if t.parameter == "controller.delay_samples"), None)
     options = row.spread if row is not None else ((float(prob.base.controller.delay_samples), 1.0),)
+    return {int(round(v)): float(p) for v, p in options if p > 0}
+
+
+def delay_prior(prob: Problem) -> float:
+    """``-2 ln p`` of the problem's current delay (0 for a delay outside the table)."""
+    p = delay_options(prob).get(prob.delay_samples)
+    return -2.0 * math.log(p) if p else 0.0
+
+
+def _choose_delay(prob: Problem, t0: np.ndarray) -> tuple[int, float]:
+    """Delay (whole samples) of highest posterior at ``t0``, and its margin in ``Phi``."""
     scores = []
-    for v, p in options:
-        if p <= 0:
-            continue
-        prob.delay_samples = int(round(v))
-        scores.append((objective(prob.z(t0), t0) - 2.0 * math.log(p), int(round(v))))
+    for v in delay_options(prob):
+        prob.delay_samples = v
+        scores.append((objective(prob.z(t0), t0) + delay_prior(prob), v))
     scores.sort()
     prob.delay_samples = scores[0][1]
     return scores[0][1], (scores[1][0] - scores[0][0]) if len(scores) > 1 else math.inf
@@ -394,4 +403,4 @@ def combinations(cal: Calibration, top: int = 3) -> list[dict]:
 
 
 __all__ = ["IDENTIFIABLE_SD", "LAMBDA_MIN", "OP_FLOW", "OP_TEMPERATURE", "REFERENCE_TEMPERATURE_C", "CalParameter",
-           "Calibration", "Problem", "calibrate", "chord_fit", "combinations", "map_fit", "objective", "parameters", "report_rows"]
+           "Calibration", "Problem", "calibrate", "chord_fit", "combinations", "delay_options", "delay_prior", "map_fit", "objective", "parameters", "report_rows"]

@@ -21,7 +21,8 @@ import numpy as np
 from amb_env._io import atomic_savefig, atomic_write_text
 
 #: The files of one workflow output set (the directory holds nothing else).
-OUTPUT_FILES = ("augmented_model.json", "report.json", "report.md", "frf.png", "zmap.png", "gap.png")
+OUTPUT_FILES = ("augmented_model.json", "twin.json", "twin.npz", "report.json", "report.md", "frf.png", "zmap.png",
+                "gap.png", "calibration.png")
 
 
 def check_output_dir(out: str | Path) -> Path:

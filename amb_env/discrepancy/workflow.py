@@ -63,17 +63,28 @@ def _select(ev: Evaluator, base: RigParams, z0: np.ndarray, max_effects: int,
     return chosen
 
 
+def _op_input(given: float | None, rec: MeasurementRecord, key: str) -> float | None:
+    """A known operating input: given, else from the record's metadata, else unknown."""
+    if given is not None:
+        return float(given)
+    v = rec.metadata.get(key) if isinstance(rec.metadata, dict) else None
+    return float(v) if isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) else None
+
+
 def run_workflow(rec: MeasurementRecord, rig_name: str, nominal_without: Sequence[str] = (),
                  out_dir: str | Path | None = None, max_effects: int = 2,
                  candidates: list[str] | None = None, *, resample: bool = False,
-                 source: str | Path | None = None) -> dict:
+                 source: str | Path | None = None, flow_m3h: float | None = None,
+                 temperature_c: float | None = None, calibrate: bool = True) -> dict:
     """Run the workflow on a record against the nominal model of ``rig_name``.
 
     The record is first checked against the rig
     (:func:`amb_env.records.plausibility.check_plausible`: sample rate, test signal on
     the 20 Hz grid of the 500-sample blocks, amplitudes within the air gap and the bias
     current), so that a record of another rig or in the wrong units is refused before
-    any effect is fitted.
+    any effect is fitted. Then the unit's tolerance parameters are calibrated
+    (:mod:`.calibrate`) and effects named only where the data need them beyond the
+    calibration (:mod:`.naming`).
 
     Parameters
     ----------
@@ -84,7 +95,7 @@ def run_workflow(rec: MeasurementRecord, rig_name: str, nominal_without: Sequenc
     nominal_without : list of str
         Effects switched off in the nominal model.
     out_dir : path, optional
-        Where the augmented model and the report go (nothing written if None).
+        Where the twin, the augmented model and the report go (nothing written if None).
     max_effects : int
         Forward-selection depth.
     candidates : list of str, optional
@@ -92,14 +103,20 @@ def run_workflow(rec: MeasurementRecord, rig_name: str, nominal_without: Sequenc
     resample : bool
         Resample a record at another sample rate to the rig's (else it is refused).
     source : path, optional
-        Record file, named in errors.
+        Record file, named in errors and in the twin.
+    flow_m3h, temperature_c : float, optional
+        Known flow [m^3/h] and water temperature [degC]; by default the record's metadata
+        (``flow_m3h``, ``temperature_c``) if it has them, else calibrated parameters.
+    calibrate : bool
+        ``False``: the uncalibrated workflow of issue 6 (forward BIC on the nominal).
 
     Returns
     -------
     dict
-        Keys disagreement, named_effects, unexplained, gap_before, gap_after,
-        gap_reduction, augmented_model, residual_shape, frequencies_hz (the excited
-        bins evaluated [Hz]), resampled_from_hz, and (private) ``_arrays``.
+        Keys disagreement, named_effects, unexplained, gap_before,
+        gap_after_calibration, gap_after, gap_reduction, calibrated, identified_combinations,
+        operating_point, augmented_model, twin_model, residual_shape, frequencies_hz,
+        observation, resampled_from_hz, and (private) ``_arrays``.
 
     Raises
     ------
@@ -117,36 +134,71 @@ def run_workflow(rec: MeasurementRecord, rig_name: str, nominal_without: Sequenc
     rec = plausible.record
     obs = estimate(rec)
     speed = float(np.mean(rec.speed_rpm))
-    ev = Evaluator(obs, speed, base)
+    q, temp = _op_input(flow_m3h, rec, "flow_m3h"), _op_input(temperature_c, rec, "temperature_c")
+    ev = Evaluator(obs, speed, base, flow_m3h=q, temperature_c=temp)
     h0 = ev.h_test(base)
     z0 = locate.zscores(obs, obs.predict(h0))
-    chosen = _select(ev, base, z0, max_effects, list(candidates or EFFECTS))
-    aug = chosen[-1][0].params if chosen else base
-    z1 = chosen[-1][0].z if chosen else z0
+    cands = {n: EFFECTS[n] for n in (candidates or EFFECTS)}
+    result = (_calibrated(ev, base, z0, cands, max_effects, q, temp) if calibrate
+              else _uncalibrated(ev, base, z0, cands, max_effects))
+    z1, h1 = result["_arrays"]["z1"], result["_arrays"]["h1"]
     g0, g1 = locate.gap(z0), locate.gap(z1)
-    named = [{"name": f.effect.name, "parameters": f.values, "ci95": f.ci95,
-              "delta_bic": float(d)} for f, d in chosen]
-    h1 = ev.h_test(aug) if chosen else h0
-    result = {
-        "disagreement": locate.bands(obs, z0),
-        "named_effects": named,
-        "unexplained": not consistent(z1),
-        "gap_before": g0, "gap_after": g1,
-        "gap_reduction": 1.0 - g1 / g0 if g0 > 0 else 0.0,
+    result.update({
+        "disagreement": locate.bands(obs, z0), "unexplained": not consistent(z1),
+        "gap_before": g0, "gap_after": g1, "gap_reduction": 1.0 - g1 / g0 if g0 > 0 else 0.0,
         "remaining_disagreement": locate.bands(obs, z1),
         "residual_shape": locate.residual_shape(obs, z1, obs.predict(h1)),
-        "augmented_model": None, "n_model_evaluations": ev.n_evals,
+        "augmented_model": None, "twin_model": None, "n_model_evaluations": ev.n_evals,
         "frequencies_hz": [float(f) for f in obs.f_hz], "resampled_from_hz": plausible.resampled_from_hz,
-        "_arrays": {"obs": obs, "z0": z0, "z1": z1, "h0": h0, "h1": h1},
-    }
+        "observation": {"mode": obs.mode, "n_bins": int(obs.f_hz.size), "n_channels": int(obs.value.shape[1]),
+                        "identification_signal": _zippered(obs)}})
+    result["_arrays"].update({"obs": obs, "z0": z0, "h0": h0})
     if out_dir is not None:
-        _write_set(Path(out_dir), result, rig_name, nominal_without, named, speed)
+        _write_set(Path(out_dir), result, rig_name, nominal_without, speed, source)
     return result
 
 
-def _write_set(out: Path, result: dict, rig_name: str, nominal_without: Sequence[str],
-               named: list[dict], speed: float) -> None:
-    """Augmented model, report and plots into ``out``, swapped in as one set.
+def _zippered(obs) -> bool:
+    """Every excited bin carries exactly one axis (the identification multisine)."""
+    return bool(np.all(np.sum(np.abs(obs.u) > 1e-9 * np.abs(obs.u).max(), axis=1) == 1))
+
+
+def _uncalibrated(ev: Evaluator, base: RigParams, z0: np.ndarray, cands: dict, max_effects: int) -> dict:
+    chosen = _select(ev, base, z0, max_effects, list(cands))
+    named = [{"name": f.effect.name, "parameters": f.values, "ci95": f.ci95, "delta_bic": float(d)}
+             for f, d in chosen]
+    z1 = chosen[-1][0].z if chosen else z0
+    h1 = ev.h_test(chosen[-1][0].params) if chosen else ev.h_test(base)
+    return {"named_effects": named, "calibrated": [], "gap_after_calibration": None,
+            "identified_combinations": [], "operating_point": {"speed_rpm": ev.speed_rpm},
+            "_arrays": {"z1": z1, "h1": h1, "hc": None, "named_params": chosen[-1][0].params if chosen else base}}
+
+
+def _calibrated(ev: Evaluator, base: RigParams, z0: np.ndarray, cands: dict, max_effects: int,
+                q: float | None, temp: float | None) -> dict:
+    from amb_env.discrepancy.calibrate import calibrate, combinations, report_rows
+    from amb_env.discrepancy.naming import _apply, name_effects
+
+    cal = calibrate(ev, base, q, temp)
+    params, flow, t_c = cal.problem.model(cal.t)
+    hc, g_cal = ev.h_test(params, flow_m3h=flow, temperature_c=t_c), locate.gap(cal.z)
+    st = name_effects(ev, cal, cands, max_effects)
+    cal.t, cal.cov = st.t, (st.cov_t if st.cov_t is not None else cal.cov)
+    params, flow, t_c = cal.problem.model(st.t)
+    params = _apply(st.named, [n.values for n in st.named])(params)
+    h1 = ev.h_test(params, flow_m3h=flow, temperature_c=t_c)
+    named = [{"name": n.effect.name, "parameters": n.values, "ci95": n.ci95, "delta_bic": n.delta_bic,
+              "share_of_gap": n.share} for n in st.named]
+    op = {"speed_rpm": ev.speed_rpm, "flow_m3h": flow, "temperature_c": t_c,
+          "flow_known": q is not None, "temperature_known": temp is not None}
+    return {"named_effects": named, "calibrated": report_rows(cal), "gap_after_calibration": g_cal,
+            "identified_combinations": combinations(cal), "operating_point": op,
+            "_arrays": {"z1": st.z, "h1": h1, "hc": hc, "named_params": params, "calibration": cal}}
+
+
+def _write_set(out: Path, result: dict, rig_name: str, nominal_without: Sequence[str], speed: float,
+               source: str | Path | None) -> None:
+    """Twin, augmented model, report and plots into ``out``, swapped in as one set.
 
     Built in a temporary sibling (:func:`amb_env._io.atomic_directory`): a failure
     anywhere leaves the previous set (model, report and plots together) intact.
@@ -155,9 +207,15 @@ def _write_set(out: Path, result: dict, rig_name: str, nominal_without: Sequence
     from amb_env.discrepancy.report import check_output_dir, write_report
 
     check_output_dir(out)  # again: it may have changed during the computation
+    named = result["named_effects"]
     with atomic_directory(out) as tmp:
         save_augmented(tmp / "augmented_model.json", rig_name, list(nominal_without), named, speed)
         result["augmented_model"] = str(out / "augmented_model.json")
+        if result["calibrated"]:
+            from amb_env.discrepancy.twinfile import write_twin
+
+            result["twin_model"] = str(out / "twin.json")
+            write_twin(tmp, result, rig_name, nominal_without, source)
         write_report(tmp, result)
 
 
@@ -240,7 +298,7 @@ def _apply_saved_effect(path: Path, k: int, e: object, params: RigParams) -> Rig
 
 
 def load_augmented(path: str | Path) -> RigParams:
-    """Parameter set of a saved augmented model (for the simulator / ``gym.make``).
+    """Parameter set of a saved augmented model or twin (for the simulator / ``gym.make``).
 
     Raises
     ------
@@ -249,7 +307,14 @@ def load_augmented(path: str | Path) -> RigParams:
         missing or unknown ``rig``, unknown effects, missing/unknown/non-finite
         parameters, or values the effect refuses; names the file, the key and the fix.
     """
+    from amb_env.model.twin import is_twin, load_twin
+
     path = Path(path)
+    try:
+        if is_twin(json.loads(path.read_text(encoding="utf-8"))):  # a twin is a model file too
+            return load_twin(path).params
+    except (OSError, UnicodeDecodeError, ValueError):
+        pass  # _read_model_doc names the problem
     doc = _read_model_doc(path)
     params = without_effects(rig(doc["rig"]), doc.get("nominal_without", []))
     for k, e in enumerate(doc.get("effects", [])):

@@ -135,7 +135,7 @@ def _model(name: str, value: object) -> str | None:
                    "of an augmented model JSON")
     path = os.fspath(value)
     if not os.path.isfile(path):
-        raise _bad(name, value, "no such file; pass the augmented_model.json written by "
+        raise _bad(name, value, "no such file; pass the twin.json or augmented_model.json written by "
                    "scripts/discrepancy.py --out DIR")
     return path
 

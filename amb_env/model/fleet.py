@@ -229,7 +229,7 @@ def _values(doc: dict, rig_name: str, uid: int, scale: float, path: object) -> d
 
 
 def load_unit(path: str | os.PathLike) -> Unit:
-    """Read a unit written by :meth:`Unit.save`.
+    """Read a unit written by :meth:`Unit.save`, or a twin (:mod:`amb_env.model.twin`, unit id -1).
 
     Raises
     ------
@@ -242,6 +242,10 @@ def load_unit(path: str | os.PathLike) -> Unit:
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ValueError(f"unit file {path}: cannot read JSON ({exc}). Fix: pass a file written by "
                          "Unit.save") from None
+    from amb_env.model.twin import is_twin, load_twin
+
+    if is_twin(doc):  # a calibrated twin of the discrepancy workflow is a unit too
+        return load_twin(path).unit
     rig_name, uid, scale = _header(doc, path)
     values = _values(doc, rig_name, uid, scale, path)
     try:

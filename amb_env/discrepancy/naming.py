@@ -1,0 +1,235 @@
+"""Naming on top of calibration: an effect is named only if the data need it.
+
+After :func:`~amb_env.discrepancy.calibrate.calibrate`, forward selection over the
+catalog. At each step, every candidate effect is screened and refined on the current
+model (the calibrated unit with the effects named so far, :mod:`.fit`), then the best
+:data:`N_JOINT` are re-fitted **jointly** with the calibration directions and the earlier
+effects (:func:`joint_fit`, Gauss-Newton with the prior rows of the calibration). The best
+candidate is named only if both hold:
+
+* **evidence**: ``BIC = Phi + n_eff ln(n)`` (``Phi = 2 sum |z|^2 + |t|^2``, the MAP objective
+  of the calibration; ``n_eff`` the effects' fitted parameters; ``n = 2 K C`` real
+  observations) falls by more than :data:`~amb_env.discrepancy.fit.DELTA_BIC_MIN` (10,
+  "very strong" on the Kass-Raftery scale) against the current model;
+* **share**: it removes at least :data:`SHARE_MIN` of the excess gap left before the step,
+  ``(gap_prev - gap_new) / (gap_prev - 1) >= 0.5`` (the gap is the normalised chi^2, 1 for
+  noise). A catalog effect that only nibbles at an out-of-catalog discrepancy (a few %)
+  is not named, however many observations make its BIC gain large.
+
+Selection stops when the residual is consistent with noise
+(:func:`~amb_env.discrepancy.workflow.consistent`), no candidate qualifies, or after
+``max_effects``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from amb_env.discrepancy import locate
+from amb_env.discrepancy.calibrate import FD_STEP, Calibration, _stack, chord_fit, delay_options, delay_prior, objective
+from amb_env.discrepancy.fit import DELTA_BIC_MIN, Evaluator, refine_effect, screen_effect, to_phys, to_unit
+from amb_env.model.effects import Effect
+from amb_env.model.rigs import RigParams
+
+SHARE_MIN = 0.5  # a named effect removes at least half of the excess gap left before its step
+N_JOINT = 2  # candidates re-fitted jointly with the calibration per step
+FD_EFFECT = 2e-3  # forward-difference step of an effect's normalised coordinate
+
+
+@dataclass
+class Named:
+    """One named effect: (widened) catalog effect, values, 95 % intervals, BIC gain, share."""
+
+    effect: Effect
+    values: dict[str, float]
+    ci95: dict[str, list[float]]
+    delta_bic: float = 0.0
+    share: float = 0.0
+
+
+@dataclass
+class State:
+    """The current model: calibration coordinates, named effects, residual, BIC."""
+
+    t: np.ndarray
+    named: list[Named]
+    z: np.ndarray
+    bic: float
+    cov_t: np.ndarray | None = None
+    delay_samples: int = 1
+
+    @property
+    def gap(self) -> float:
+        return locate.gap(self.z)
+
+
+def _free(e: Effect) -> list:
+    return [p for p in e.parameters if p.fitted] if e.snap_fn is None else []
+
+
+def _apply(named: list[Named], values: list[dict[str, float]]):
+    def extra(p: RigParams) -> RigParams:
+        for n, v in zip(named, values, strict=True):
+            p = n.effect.apply_fn(p, v)
+        return p
+    return extra
+
+
+def _jacobian(resid, x: np.ndarray, d: int, hi: np.ndarray) -> np.ndarray:
+    """Forward-difference Jacobian of ``resid`` at ``x``: calibration directions (step
+    :data:`~amb_env.discrepancy.calibrate.FD_STEP`), then effect coordinates (:data:`FD_EFFECT`,
+    backwards at the upper bound)."""
+    r0 = resid(x)
+    cols = []
+    for j in range(x.size):
+        h = FD_STEP if j < d else (FD_EFFECT if x[j] + FD_EFFECT <= hi[j] else -FD_EFFECT)
+        xx = x.copy()
+        xx[j] += h
+        cols.append((resid(xx) - r0) / h)
+    return np.stack(cols, axis=1)
+
+
+def joint_fit(cal: Calibration, t0: np.ndarray, named: list[Named], n_iter: int = 4, n_outer: int = 2) -> State:
+    """Joint MAP fit of the calibration directions and the named effects' parameters.
+
+    Parameters
+    ----------
+    cal : Calibration
+        The calibration (problem, determined directions, Jacobian at its estimate).
+    t0 : ndarray
+        Start of the normalised calibration coordinates.
+    named : list of Named
+        Effects (in order) with their start values; continuous parameters are refined in
+        their [0, 1] coordinates, discrete ones (snapped, e.g. sensor nodes) held.
+    n_iter : int
+        Chord iterations per pass (:func:`~amb_env.discrepancy.calibrate.chord_fit`).
+    n_outer : int
+        Passes, each with a new forward-difference Jacobian (Gauss-Newton).
+
+    Returns
+    -------
+    State
+        With the effects' values and 95 % intervals, the residual, the BIC and the
+        posterior covariance of ``t`` (the effects marginalised).
+    """
+    prob, B = cal.problem, cal.basis
+    slots = [(k, p) for k, n in enumerate(named) for p in _free(n.effect)]
+    base_vals = [dict(n.values) for n in named]
+
+    def unpack(x: np.ndarray) -> tuple[np.ndarray, list[dict[str, float]]]:
+        vals = [dict(v) for v in base_vals]
+        for (k, p), xi in zip(slots, x[B.shape[1]:], strict=True):
+            vals[k][p.name] = to_phys(p, float(xi))
+        return t0 + B @ x[:B.shape[1]], vals
+
+    def resid(x: np.ndarray) -> np.ndarray:
+        t, vals = unpack(x)
+        return np.concatenate([_stack(prob.z(t, _apply(named, vals))), t])
+
+    xe0 = np.array([np.clip(to_unit(p, base_vals[k][p.name]), 0.0, 1.0) for k, p in slots])
+    x = np.concatenate([np.zeros(B.shape[1]), xe0])
+    lo = np.concatenate([np.full(B.shape[1], -np.inf), np.zeros(len(slots))])
+    hi = np.concatenate([np.full(B.shape[1], np.inf), np.ones(len(slots))])
+    for _outer in range(n_outer):  # Gauss-Newton: the Jacobian at the start of each pass
+        jac = _jacobian(resid, x, B.shape[1], hi)
+        x, _ = chord_fit(resid, x, jac, lo, hi, n_iter)
+    j_t = np.concatenate([cal.jac, np.eye(t0.size)], axis=0)  # d r / d t (data rows, prior rows)
+    j_e = jac[:, B.shape[1]:]
+    t, vals = unpack(x)
+    z = prob.z(t, _apply(named, vals))
+    n_par = len(slots) + sum(len([p for p in n.effect.parameters if p.fitted]) for n in named
+                             if n.effect.snap_fn is not None)
+    bic = objective(z, t) + n_par * math.log(2 * z.size)
+    # posterior covariance: all t (prior rows) and the effects' coordinates
+    full = np.concatenate([j_t, j_e], axis=1)
+    infl = max(1.0, float(np.mean(np.abs(z) ** 2)))
+    cov = infl * np.linalg.pinv(full.T @ full)
+    out = []
+    for k, n in enumerate(named):
+        ci = {name: [v, v] for name, v in vals[k].items()} if n.effect.snap_fn is not None else {}
+        for j, (kk, p) in enumerate(slots):
+            if kk == k:
+                sd = math.sqrt(max(cov[t0.size + j, t0.size + j], 0.0))
+                xj = float(x[B.shape[1] + j])
+                lo_, hi_ = np.clip([xj - 1.96 * sd, xj + 1.96 * sd], -2.0, 3.0)
+                ci[p.name] = [float(to_phys(p, lo_)), float(to_phys(p, hi_))]
+        out.append(Named(n.effect, vals[k], ci, n.delta_bic, n.share))
+    return State(t, out, z, bic, cov[:t0.size, :t0.size])
+
+
+def _candidates(ev: Evaluator, cal: Calibration, st: State, names: list[str],
+                effects: dict[str, Effect]) -> list[Named]:
+    """Screened and refined candidates on the current model, best :data:`N_JOINT` first."""
+    prob = cal.problem
+    params, flow, temp = prob.model(st.t)
+    params = _apply(st.named, [n.values for n in st.named])(params)
+    ev.flow_m3h, ev.temperature_c = flow, temp
+    screens = sorted((screen_effect(ev, effects[n], params, st.z) for n in names), key=lambda s: s.cost)
+    fits = [refine_effect(ev, s, params, 2 if s.starts and len(s.starts[0]) > 1 else 1) for s in screens[:N_JOINT]]
+    return [Named(f.effect, f.values, f.ci95) for f in sorted(fits, key=lambda f: f.bic)]
+
+
+def name_effects(ev: Evaluator, cal: Calibration, effects: dict[str, Effect], max_effects: int = 2) -> State:
+    """Forward selection of catalog effects on top of ``cal`` (see the module docstring).
+
+    Parameters
+    ----------
+    ev : Evaluator
+        The record's observation and evaluation.
+    cal : Calibration
+        The calibration of the unit.
+    effects : dict
+        Candidate effects by name.
+    max_effects : int
+        Most effects named.
+
+    Returns
+    -------
+    State
+        The final model: ``named`` holds only the effects that passed both criteria.
+    """
+    from amb_env.discrepancy.workflow import consistent
+
+    prob = cal.problem
+    st = State(cal.t, [], cal.z, cal.phi + delay_prior(prob), cal.cov, prob.delay_samples)
+    while len(st.named) < max_effects and not consistent(st.z):
+        names = [n for n in effects if n not in {x.effect.name for x in st.named}]
+        if not names:
+            break
+        trials = [_with_prior(prob, joint_fit(cal, st.t, [*st.named, c]))
+                  for c in _candidates(ev, cal, st, names, effects)]
+        best = _redelay(cal, min(trials, key=lambda s: s.bic))
+        gain = st.bic - best.bic
+        share = (st.gap - best.gap) / (st.gap - 1.0) if st.gap > 1.0 else math.inf
+        if gain <= DELTA_BIC_MIN or share < SHARE_MIN:
+            break
+        best.named[-1].delta_bic, best.named[-1].share = float(gain), float(min(share, 1e6))
+        st = best
+    prob.delay_samples = st.delay_samples
+    return st
+
+
+def _with_prior(prob, st: State) -> State:
+    st.bic += delay_prior(prob)
+    st.delay_samples = prob.delay_samples
+    return st
+
+
+def _redelay(cal: Calibration, best: State) -> State:
+    """Re-choose the whole-sample delay jointly with the effects: an effect's lag (an
+    amplifier corner, an extra delay) trades against one sample of computation delay,
+    which the calibration alone chose without it."""
+    prob = cal.problem
+    chosen = prob.delay_samples
+    for d in delay_options(prob):
+        if d == chosen:
+            continue
+        prob.delay_samples = d
+        alt = _with_prior(prob, joint_fit(cal, best.t, best.named))
+        if alt.bic < best.bic:
+            best = alt
+    prob.delay_samples = best.delay_samples
+    return best
