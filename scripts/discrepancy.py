@@ -1,7 +1,14 @@
 """Model-measurement discrepancy workflow (issue 6): locate, name, add, show.
 
 Usage: python scripts/discrepancy.py --measured FILE --rig A [--nominal-without N1,N2]
-       --out DIR [--resample] [--max-bytes N] --json
+       [--flow-m3h Q] [--temperature-c T] --out DIR [--resample] [--max-bytes N] --json
+
+The unit's tolerance parameters are calibrated first (MAP, :mod:`amb_env.discrepancy.calibrate`),
+then catalog effects are named only where the data need them beyond the calibration
+(:mod:`amb_env.discrepancy.naming`). ``--flow-m3h`` / ``--temperature-c`` are known operating
+inputs (default: the record's metadata, else calibrated over their range). Calibration
+records are best made with the identification signal (``make_measurement.py --test-signal
+zippered``); a monitoring multisine record determines fewer parameters (``docs/discrepancy.md``).
 
 The record is checked against the rig before any work (sample rate, test signal on the
 20 Hz grid, amplitudes within the air gap and the bias current,
@@ -9,8 +16,9 @@ The record is checked against the rig before any work (sample rate, test signal 
 another rate to the rig's 10 kHz instead of refusing it. ``--max-bytes`` caps the size
 the record file may declare (default 2 GiB).
 
-``--out`` receives the output set (``augmented_model.json``, ``report.json``,
-``report.md``, ``frf.png``, ``zmap.png``, ``gap.png``) as a whole: it is built in a
+``--out`` receives the output set (``twin.json`` + ``twin.npz``, the calibrated twin that
+``gym.make(..., model=FILE)`` and ``unit=FILE`` load; ``augmented_model.json``, ``report.json``,
+``report.md``, ``frf.png``, ``zmap.png``, ``gap.png``, ``calibration.png``) as a whole: it is built in a
 temporary sibling directory and swapped in at the end, so a failure leaves a previous set
 intact. ``--out`` must be new, empty or hold only a previous set.
 """
@@ -25,7 +33,16 @@ from typing import TYPE_CHECKING
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from scripts._cli import CliError, as_option, int_range, main_guard, parser, readable_file, writable_dir  # noqa: E402
+from scripts._cli import (  # noqa: E402
+    CliError,
+    as_option,
+    finite_float,
+    int_range,
+    main_guard,
+    parser,
+    readable_file,
+    writable_dir,
+)
 
 if TYPE_CHECKING:
     from amb_env.records import MeasurementRecord
@@ -40,6 +57,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--rig", required=True, choices=("A", "B"))
     ap.add_argument("--nominal-without", default="", help="effects off in the nominal model")
     ap.add_argument("--out", required=True, type=writable_dir, help="output directory")
+    ap.add_argument("--flow-m3h", type=finite_float(0.0, lo_open=True, unit="m^3/h"), default=None,
+                    help="known flow [m^3/h] (default: the record's metadata, else calibrated)")
+    ap.add_argument("--temperature-c", type=finite_float(0.0, 100.0, unit="degC"), default=None,
+                    help="known water temperature [degC] (default: the record's metadata, else calibrated)")
     ap.add_argument("--json", action="store_true", help="print the result as one JSON object")
     ap.add_argument("--resample", action="store_true",
                     help="resample a record at another sample rate to the rig's (scipy resample_poly)")
@@ -87,16 +108,21 @@ def main(argv: list[str] | None = None) -> int:
     from amb_env.discrepancy.workflow import run_workflow
 
     try:
-        res = public(run_workflow(rec, a.rig, names, a.out, resample=a.resample, source=a.measured))
+        res = public(run_workflow(rec, a.rig, names, a.out, resample=a.resample, source=a.measured,
+                                  flow_m3h=a.flow_m3h, temperature_c=a.temperature_c))
     except ExcitationError as exc:
         raise CliError("--measured", a.measured, str(exc)) from None
     keys = ("disagreement", "named_effects", "unexplained", "gap_before", "gap_after",
-            "gap_reduction", "augmented_model", "frequencies_hz", "resampled_from_hz")
+            "gap_reduction", "augmented_model", "frequencies_hz", "resampled_from_hz",
+            "calibrated", "gap_after_calibration", "twin_model", "identified_combinations", "operating_point",
+            "observation")
     if a.json:
         print(json.dumps({k: res[k] for k in keys}, allow_nan=False))
     else:
         f = res["frequencies_hz"]
-        print(f"gap {res['gap_before']:.3g} -> {res['gap_after']:.3g}; named "
+        n_id = sum(r["identifiable"] for r in res["calibrated"])
+        print(f"gap {res['gap_before']:.3g} -> {res['gap_after_calibration']:.3g} (calibrated, {n_id} of "
+              f"{len(res['calibrated'])} parameters identified) -> {res['gap_after']:.3g}; named "
               f"{[e['name'] for e in res['named_effects']]}; unexplained {res['unexplained']}; "
               f"evaluated at {len(f)} frequencies {f[0]:g}..{f[-1]:g} Hz")
     return 0

@@ -5,6 +5,10 @@ Usage::
     .venv/bin/python scripts/discrepancy_study.py --draws 42 --none 10 --pairs 10 \\
         --outside 10 --seed 0 --workers 2 --out results/discrepancy_study.jsonl --json
 
+``--tolerance-scale`` (default 1) draws every truth unit from the tolerance table (0: the
+ideal world of issue 6, truth = nominal + hidden effects; the workflow calibrates blind either way); ``--signal``
+is the records' test signal (default ``zippered``, the identification multisine).
+
 Each finished case is appended to ``--out`` (JSON lines) at once, so an interrupted
 study resumes where it stopped (cases already in the file are skipped). The file's first
 line is a header with the options that change a case's result (``--duration``, the file
@@ -38,7 +42,7 @@ from scripts._cli import (  # noqa: E402
 )
 
 #: Format of the resume file (bump when a row's meaning changes).
-STUDY_FORMAT = 1
+STUDY_FORMAT = 2
 ROW_KEYS = ("kind", "index", "seed", "effects", "named", "unexplained", "gap_reduction", "seconds")
 
 
@@ -46,7 +50,7 @@ def _cases(a: argparse.Namespace) -> list[dict]:
     from amb_env.discrepancy.study import draw_case
 
     counts = {"single": a.draws, "none": a.none, "pair": a.pairs, "outside": a.outside}
-    return [draw_case(k, i, a.seed) for k, n in counts.items() for i in range(n)]
+    return [draw_case(k, i, a.seed, a.tolerance_scale) for k, n in counts.items() for i in range(n)]
 
 
 def _key(case: dict) -> tuple:
@@ -55,7 +59,8 @@ def _key(case: dict) -> tuple:
 
 def header(a: argparse.Namespace) -> dict:
     """The resume file's header: every option that changes the result of a case."""
-    return {"study_header": {"format": STUDY_FORMAT, "duration": a.duration}}
+    return {"study_header": {"format": STUDY_FORMAT, "duration": a.duration, "tolerance_scale": a.tolerance_scale,
+                             "signal": a.signal}}
 
 
 def load_rows(path: Path, head: dict) -> list[dict]:
@@ -71,7 +76,8 @@ def load_rows(path: Path, head: dict) -> list[dict]:
         raise CliError("--out", path, "has no study header (an older or foreign file), so its rows "
                        "cannot be matched to these options", "give a new --out or move the file away")
     for k, v in head["study_header"].items():
-        opt = "--duration" if k == "duration" else "(file format)"
+        opt = {"duration": "--duration", "tolerance_scale": "--tolerance-scale", "signal": "--signal"}.get(
+            k, "(file format)")
         check(got.get(k) == v, opt, v, f"the resume file {path} was made with {got.get(k)!r}",
               "give the same value or a new --out")
     rows, bad = [], 0
@@ -126,6 +132,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--outside", type=nonneg_int, default=10, help="out-of-catalog draws")
     ap.add_argument("--seed", type=seed_int, default=0)
     ap.add_argument("--duration", type=finite_float(1.0, 600.0, unit="s"), default=20.0, help="record length [s]")
+    ap.add_argument("--tolerance-scale", type=finite_float(0.0, 3.0), default=1.0,
+                    help="truth units drawn from the tolerance table with spreads x this (0: the ideal world)")
+    ap.add_argument("--signal", choices=("zippered", "multisine"), default="zippered",
+                    help="test signal of the records: the identification multisine (default) or the monitoring one")
     ap.add_argument("--workers", type=positive_int, default=2)
     ap.add_argument("--out", type=writable_file, default="results/discrepancy_study.jsonl",
                     help="resume file (JSON lines)")
@@ -152,7 +162,8 @@ def main(argv: list[str] | None = None) -> int:
     keys = {_key(c) for c in wanted}
     done = [r for r in stored if _key(r) in keys]
     have = {_key(r) for r in done}
-    todo = [c for c in wanted if _key(c) not in have]
+    # interleaved by index, so that an interrupted study has cases of every kind
+    todo = sorted((c for c in wanted if _key(c) not in have), key=lambda c: (c["index"], c["kind"]))
     a.out.parent.mkdir(parents=True, exist_ok=True)
     fresh = not a.out.exists() or a.out.stat().st_size == 0
     with ProcessPoolExecutor(a.workers, initializer=_init_worker) as pool, a.out.open("a") as fh:
@@ -161,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
         elif not a.out.read_bytes().endswith(b"\n"):
             fh.write("\n")  # end a line cut by an interruption before appending
         fh.flush()
-        futs = [pool.submit(run_case, c, a.duration) for c in todo]
+        futs = [pool.submit(run_case, c, a.duration, a.signal) for c in todo]
         for fut in tqdm(as_completed(futs), total=len(futs), desc="study", file=sys.stderr,
                         initial=0, unit="case"):
             row = fut.result()

@@ -3,12 +3,15 @@
 Plots (PNG, if matplotlib is available):
 
 ``frf.png``
-    Measured (with 95 % confidence band, +-1.96 sigma) against nominal against augmented
-    responses, magnitude per channel.
+    Measured (with 95 % confidence band, +-1.96 sigma) against nominal, calibrated and
+    final (calibrated + named effects) responses, magnitude per channel.
 ``zmap.png``
-    |z| over channel x frequency, nominal and augmented.
+    |z| over channel x frequency: nominal, calibrated, final.
 ``gap.png``
     Normalised chi^2 before and after, per channel and overall.
+``calibration.png``
+    Each calibrated parameter's estimate and 95 % interval against its tolerance band,
+    as a fraction of the band's half-width (grey: prior only).
 """
 
 from __future__ import annotations
@@ -74,7 +77,9 @@ def _plot_frf(plt, out: Path, a: dict) -> str:
                         color="k", label="measured 95 %")
         ax.semilogy(obs.f_hz, mag, "k.", ms=3, label="measured")
         ax.semilogy(obs.f_hz, np.abs(nom[:, c]), "r-", lw=1, label="nominal")
-        ax.semilogy(obs.f_hz, np.abs(aug[:, c]), "b--", lw=1, label="augmented")
+        if a.get("hc") is not None:
+            ax.semilogy(obs.f_hz, np.abs(obs.predict(a["hc"])[:, c]), "g-", lw=1, label="calibrated")
+        ax.semilogy(obs.f_hz, np.abs(aug[:, c]), "b--", lw=1, label="final")
         ax.set_title(obs.channels[c], fontsize=9)
     axs[0, 0].legend(fontsize=7)
     for ax in axs[1]:
@@ -88,9 +93,10 @@ def _plot_frf(plt, out: Path, a: dict) -> str:
 
 def _plot_zmap(plt, out: Path, a: dict) -> str:
     obs = a["obs"]
-    fig, ax = plt.subplots(1, 2, figsize=(11, 3.8), sharey=True)
+    panels = [("z0", "nominal"), *([("zc", "calibrated")] if a.get("zc") is not None else []), ("z1", "final")]
+    fig, ax = plt.subplots(1, len(panels), figsize=(5.5 * len(panels), 3.8), sharey=True)
     im = None
-    for axi, key, title in ((ax[0], "z0", "nominal"), (ax[1], "z1", "augmented")):
+    for axi, (key, title) in zip(ax, panels, strict=True):
         im = axi.imshow(np.abs(a[key]).T, aspect="auto", origin="lower", vmin=0, vmax=6,
                         extent=[obs.f_hz[0], obs.f_hz[-1], -0.5, len(obs.channels) - 0.5])
         axi.set_title(f"|z|, {title}")
@@ -131,8 +137,31 @@ def _plots(out: Path, result: dict) -> dict[str, str]:
     except ImportError:
         return {}
     a = result["_arrays"]
-    return {"frf": _plot_frf(plt, out, a), "zmap": _plot_zmap(plt, out, a),
-            "gap": _plot_gap(plt, out, a)}
+    figs = {"frf": _plot_frf(plt, out, a), "zmap": _plot_zmap(plt, out, a), "gap": _plot_gap(plt, out, a)}
+    if result.get("calibrated"):
+        figs["calibration"] = _plot_calibration(plt, out, result["calibrated"])
+    return figs
+
+
+def _plot_calibration(plt, out: Path, rows: list[dict]) -> str:
+    """Estimates and 95 % intervals relative to the tolerance band: -1 and 1 are its edges."""
+    rows = [r for r in rows if r["prior_band"][1] > r["prior_band"][0]]
+    fig, ax = plt.subplots(figsize=(7, 0.32 * len(rows) + 1.2))
+    for k, r in enumerate(rows):
+        lo, hi = r["prior_band"]
+        mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+        e, (c0, c1) = (r["estimate"] - mid) / half, ((v - mid) / half for v in r["ci95"])
+        color = "C0" if r["identifiable"] else "0.6"
+        ax.plot([c0, c1], [k, k], "-", color=color, lw=2)
+        ax.plot(e, k, "o", color="C3" if r["outside_prior"] else color, ms=4)
+    ax.axvspan(-1, 1, color="0.9", zorder=0, label="tolerance band")
+    ax.set_yticks(range(len(rows)), [r["parameter"] for r in rows], fontsize=7)
+    ax.set_xlabel("estimate and 95 % interval / band half-width (grey: prior only, red: outside)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    name = _save(fig, out / "calibration.png")
+    plt.close(fig)
+    return name
 
 
 def _markdown(doc: dict, figs: dict[str, str]) -> str:
@@ -150,6 +179,15 @@ def _markdown(doc: dict, figs: dict[str, str]) -> str:
                          f"{e['delta_bic']:.1f} |")
     if not doc["named_effects"]:
         lines.append("| (none) | | | | |")
+    if doc.get("calibrated"):
+        lines += ["", f"## Calibration (gap after calibration {doc['gap_after_calibration']:.3g}; twin "
+                  f"`{doc.get('twin_model')}`)", "",
+                  "| parameter | nominal | estimate | 95 % CI | prior sd | identifiable |", "|---|---|---|---|---|---|"]
+        for r in doc["calibrated"]:
+            sd = "" if r["prior_spread"] is None else f"{r['prior_spread']:.3g}"
+            flag = ("yes" if r["identifiable"] else "prior only") + (" (outside band)" if r["outside_prior"] else "")
+            lines.append(f"| {r['parameter']} | {r['nominal']:.5g} | {r['estimate']:.5g} | "
+                         f"[{r['ci95'][0]:.5g}, {r['ci95'][1]:.5g}] | {sd} | {flag} |")
     lines += ["", "## Disagreement bands (nominal, BH FDR 1 %)", "",
               "| channel | f_lo [Hz] | f_hi [Hz] | max abs z |", "|---|---|---|---|"]
     lines += [f"| {b['channel']} | {b['f_lo_hz']:.0f} | {b['f_hi_hz']:.0f} | "
@@ -157,7 +195,8 @@ def _markdown(doc: dict, figs: dict[str, str]) -> str:
     if len(doc["disagreement"]) > 60:
         lines.append(f"| ... {len(doc['disagreement']) - 60} more | | | |")
     lines += ["", f"{len(doc.get('remaining_disagreement', []))} bands remain after.", ""]
-    titles = {"frf": "responses", "zmap": "z-score map", "gap": "gap before/after"}
+    titles = {"frf": "responses", "zmap": "z-score map", "gap": "gap before/after",
+              "calibration": "calibrated parameters"}
     lines += [f"![{titles[k]}]({v})" for k, v in figs.items()]
     return "\n".join(lines) + "\n"
 

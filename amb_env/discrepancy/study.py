@@ -12,6 +12,14 @@ the built-in catalog (:data:`CATALOG`).
 Case kinds: ``single`` (one catalog effect, cycling through the catalog), ``none``,
 ``pair`` (two distinct catalog effects), ``outside`` (a housing mode on bearing plane 2,
 registered as the user effect ``housing_mode_plane2`` and *not* in the searched catalog).
+
+With tolerances (``tolerance_scale > 0``, issue 18) the truth is first a unit drawn from
+the tolerance table (every row the study nominal has; :func:`truth_unit`), run at a random
+speed and flow of the variant grid; the record's metadata holds the flow (the workflow
+reads it), not the water temperature (the workflow calibrates it; the simulator runs at
+the reference 20 degC). Each case reports the calibration against the truth:
+``coverage`` (the 95 % interval holds the truth) and ``error_over_spread``
+(``|estimate - truth| / prior sd``) of every identifiable parameter.
 """
 
 from __future__ import annotations
@@ -52,9 +60,16 @@ def nominal(rig_name: str = "A") -> RigParams:
     return _without(rig(rig_name), list(STUDY_OFF))
 
 
-def draw_case(kind: str, index: int, seed: int) -> dict:
-    """Case ``index`` of ``kind``: hidden effect names and a record seed (deterministic)."""
+def draw_case(kind: str, index: int, seed: int, tolerance_scale: float = 0.0) -> dict:
+    """Case ``index`` of ``kind``: hidden effect names, a record seed and (with tolerances)
+    the operating point (deterministic)."""
     rng = np.random.default_rng([seed, KINDS.index(kind), index])
+    op = {}
+    if tolerance_scale > 0:
+        from amb_env.model.variants import FLOW_GRID_REL, SPEED_GRID_RPM
+
+        op = {"speed_rpm": float(rng.choice(SPEED_GRID_RPM)), "flow_rel": float(rng.choice(FLOW_GRID_REL)),
+              "tolerance_scale": float(tolerance_scale)}
     if kind == "single":
         names = [CATALOG[index % len(CATALOG)]]
     elif kind == "none":
@@ -66,7 +81,31 @@ def draw_case(kind: str, index: int, seed: int) -> dict:
     else:
         raise ValueError(f"kind = {kind!r}; allowed: {', '.join(KINDS)}")
     return {"kind": kind, "index": index, "effects": names,
-            "seed": int(rng.integers(2**31 - 1))}
+            "seed": int(rng.integers(2**31 - 1)), **op}
+
+
+def truth_unit(case: dict, base: RigParams) -> tuple[RigParams, dict[str, float]]:
+    """The case's unit: ``base`` with a draw of its active tolerance rows (seeded by the case)."""
+    from amb_env.discrepancy.calibrate import _active
+    from amb_env.model.tolerances import apply_values, draw_values
+
+    scale = float(case.get("tolerance_scale", 0.0))
+    if scale <= 0:
+        return base, {}
+    values = draw_values(base.name, np.random.default_rng([case["seed"], 18]), scale)
+    values = {k: v for k, v in values.items() if _active(k, base) or k == "controller.delay_samples"}
+    return apply_values(base, values)[0], values
+
+
+def calibration_scores(truth: dict[str, float], calibrated: list[dict]) -> dict:
+    """Per identifiable parameter: interval covers the truth, ``|error| / prior sd``."""
+    cover, err = {}, {}
+    for r in calibrated:
+        name = r["parameter"]
+        if name in truth and r["identifiable"] and r["prior_spread"]:
+            cover[name] = bool(r["ci95"][0] <= truth[name] <= r["ci95"][1])
+            err[name] = abs(r["estimate"] - truth[name]) / r["prior_spread"]
+    return {"coverage": cover, "error_over_spread": err}
 
 
 def param_error(effect: str, true: dict[str, float], fit: dict[str, float]) -> float:
@@ -83,8 +122,10 @@ def param_error(effect: str, true: dict[str, float], fit: dict[str, float]) -> f
     return float(np.mean(errs)) if errs else 0.0
 
 
-def run_case(case: dict, duration_s: float = 20.0) -> dict:
-    """Simulate a case's record and run the workflow blind on it; summary dict."""
+def run_case(case: dict, duration_s: float = 20.0, signal_spec: str = "multisine") -> dict:
+    """Simulate a case's record and run the workflow blind on it; summary dict.
+
+    ``signal_spec``: ``"multisine"`` (monitoring) or ``"zippered"`` (identification)."""
     import time
 
     from amb_env.discrepancy.workflow import run_workflow
@@ -96,19 +137,24 @@ def run_case(case: dict, duration_s: float = 20.0) -> dict:
     if case["kind"] == "outside":
         outside_effect()
     base = nominal()
-    truth, applied = apply_effects(base, case["effects"], np.random.default_rng(case["seed"]))
-    signal = make_test_signal("multisine", seed=case["seed"] % 1000)
-    rec, _ = simulate_record(truth, Scenario((), speed_rpm=2500.0), duration_s, signal,
-                             seed=case["seed"], disturbances=DisturbanceConfig(),
+    unit_params, unit_values = truth_unit(case, base)
+    truth, applied = apply_effects(unit_params, case["effects"], np.random.default_rng(case["seed"]))
+    signal = make_test_signal(signal_spec, seed=case["seed"] % 1000)
+    flow = case["flow_rel"] * base.nominal.flow_m3h if "flow_rel" in case else None
+    rec, _ = simulate_record(truth, Scenario((), speed_rpm=case.get("speed_rpm", 2500.0), flow_m3h=flow),
+                             duration_s, signal, seed=case["seed"], disturbances=DisturbanceConfig(),
                              progress=False)
     t0 = time.perf_counter()
-    res = run_workflow(rec, "A", list(STUDY_OFF), candidates=list(CATALOG))
+    res = run_workflow(rec, "A", list(STUDY_OFF), candidates=list(CATALOG),
+                       calibrate=case.get("calibrate", True))
     seconds = time.perf_counter() - t0
     named = [e["name"] for e in res["named_effects"]]
     out = {**case, "truth": applied, "named": named, "seconds": seconds,
            "named_effects": res["named_effects"], "unexplained": res["unexplained"],
            "gap_before": res["gap_before"], "gap_after": res["gap_after"],
-           "gap_reduction": res["gap_reduction"], "residual_shape": res["residual_shape"]}
+           "gap_reduction": res["gap_reduction"], "residual_shape": res["residual_shape"],
+           "gap_after_calibration": res["gap_after_calibration"], "n_evals": res["n_model_evaluations"],
+           **calibration_scores(unit_values, res["calibrated"])}
     if case["kind"] == "single" and named and named[0] == applied[0]["name"]:
         out["param_error"] = param_error(named[0], applied[0]["parameters"],
                                          res["named_effects"][0]["parameters"])
@@ -134,6 +180,11 @@ def summarise(rows: list[dict]) -> dict:
         "none_named_rate": frac([bool(r["named"]) for r in by["none"]]),
         "pair_both_named": frac([set(r["effects"]) <= set(r["named"]) for r in by["pair"]]),
         "outside_unexplained": frac([r["unexplained"] for r in by["outside"]]),
+        "outside_unexplained_no_name": frac([r["unexplained"] and not r["named"] for r in by["outside"]]),
+        "none_gap_after_le_1_5": frac([r["gap_after"] <= 1.5 for r in by["none"]]),
+        "coverage_identifiable": frac([c for r in rows for c in r.get("coverage", {}).values()]),
+        "median_error_over_spread": med([e for r in rows for e in r.get("error_over_spread", {}).values()]),
+        "coverage_identifiable_none": frac([c for r in by["none"] for c in r.get("coverage", {}).values()]),
         "median_seconds": med([r["seconds"] for r in rows]),
         "max_seconds": max((r["seconds"] for r in rows), default=math.nan),
         "confusion": conf,

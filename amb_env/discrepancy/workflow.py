@@ -171,12 +171,14 @@ def _uncalibrated(ev: Evaluator, base: RigParams, z0: np.ndarray, cands: dict, m
     h1 = ev.h_test(chosen[-1][0].params) if chosen else ev.h_test(base)
     return {"named_effects": named, "calibrated": [], "gap_after_calibration": None,
             "identified_combinations": [], "operating_point": {"speed_rpm": ev.speed_rpm},
-            "_arrays": {"z1": z1, "h1": h1, "hc": None, "named_params": chosen[-1][0].params if chosen else base}}
+            "_arrays": {"z1": z1, "h1": h1, "hc": None, "zc": None,
+                        "named_params": chosen[-1][0].params if chosen else base}}
 
 
 def _calibrated(ev: Evaluator, base: RigParams, z0: np.ndarray, cands: dict, max_effects: int,
                 q: float | None, temp: float | None) -> dict:
-    from amb_env.discrepancy.calibrate import calibrate, combinations, report_rows
+    from amb_env.discrepancy.calibrate import calibrate
+    from amb_env.discrepancy.calreport import combinations, report_rows
     from amb_env.discrepancy.naming import _apply, name_effects
 
     cal = calibrate(ev, base, q, temp)
@@ -193,7 +195,7 @@ def _calibrated(ev: Evaluator, base: RigParams, z0: np.ndarray, cands: dict, max
           "flow_known": q is not None, "temperature_known": temp is not None}
     return {"named_effects": named, "calibrated": report_rows(cal), "gap_after_calibration": g_cal,
             "identified_combinations": combinations(cal), "operating_point": op,
-            "_arrays": {"z1": st.z, "h1": h1, "hc": hc, "named_params": params, "calibration": cal}}
+            "_arrays": {"z1": st.z, "h1": h1, "hc": hc, "zc": cal.z, "named_params": params, "calibration": cal}}
 
 
 def _write_set(out: Path, result: dict, rig_name: str, nominal_without: Sequence[str], speed: float,

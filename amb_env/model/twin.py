@@ -133,7 +133,8 @@ def _params(path: Path, doc: dict) -> RigParams:
         if bad or missing:
             name = (bad or missing)[0]
             raise TwinFileError(path, f"{key}.parameters.{name}", e["parameters"].get(name, "(missing)"),
-                                f"effect {effect.name!r} takes exactly {sorted(effect.parameter_names)}, finite numbers")
+                                f"effect {effect.name!r} takes exactly {sorted(effect.parameter_names)} "
+                                "(finite numbers)")
         try:
             params = effect.apply_fn(params, effect.complete(params, e["parameters"]))
         except ValueError as exc:
