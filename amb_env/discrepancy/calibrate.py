@@ -9,7 +9,9 @@ with a standard-normal prior:
 * ``lognormal`` rows: ``v = nominal exp(sigma t)``;
 * ``uniform`` rows ``[lo, hi]`` (and an unknown flow or water temperature over its range):
   a Gaussian of the same mean and standard deviation, ``v = mid + (hi - lo) / sqrt(12) t``
-  (i.e. ``a / sqrt(3)`` for a half-width ``a``), so the prior stays smooth at the edges.
+  (i.e. ``a / sqrt(3)`` for a half-width ``a``), so the prior stays smooth at the edges;
+  the operating inputs are in addition held inside their range (the model is defined
+  only there: water 10-60 degC, flow 0.5-1.3 x nominal).
 
 The MAP estimate minimises ``Phi(t) = 2 sum |z|^2 + |t|^2``: ``2 sum |z|^2`` is
 ``-2 log L`` of the complex z-scores (each real part of variance 1/2) and ``|t|^2`` the
@@ -24,7 +26,9 @@ is eigen-decomposed; a direction is *determined* when its eigenvalue is at least
 half). Only the determined directions are fitted; the others stay at the prior mean.
 The 95 % intervals are the Laplace approximation ``(J^T J + I)^-1`` at the MAP (``J`` again
 by finite differences), inflated by the gap when the calibrated residual is larger than
-noise. A parameter is ``identifiable`` when its posterior standard deviation is at most
+noise; before the last pass the fast evaluation is re-anchored on the reduced model at the
+estimate (:meth:`~amb_env.discrepancy.fit.Evaluator.anchor`), which removes most of the
+difference between the two computation paths. A parameter is ``identifiable`` when its posterior standard deviation is at most
 :data:`IDENTIFIABLE_SD` of the prior's; the others are reported as prior only.
 
 The computation delay (whole samples, a discrete row) is chosen first, by the posterior
@@ -69,6 +73,8 @@ class CalParameter:
         The range a unit's value can take (the table's band at scale 1) [``unit``].
     unit : str
         SI unit.
+    clip : bool
+        Values held inside ``band`` (the operating inputs: the model is defined only there).
     """
 
     name: str
@@ -77,10 +83,12 @@ class CalParameter:
     log: bool
     band: tuple[float, float]
     unit: str
+    clip: bool = False
 
     def value(self, t: float) -> float:
         """Physical value at normalised coordinate ``t`` [``unit``]."""
-        return self.nominal * math.exp(self.sd * t) if self.log else self.nominal + self.sd * t
+        v = self.nominal * math.exp(self.sd * t) if self.log else self.nominal + self.sd * t
+        return min(max(v, self.band[0]), self.band[1]) if self.clip else v
 
     def coord(self, v: float) -> float:
         """Normalised coordinate of the value ``v`` (inverse of :meth:`value`)."""
@@ -126,11 +134,12 @@ def parameters(base: RigParams, flow_m3h: float | None, temperature_c: float | N
     if flow_m3h is None:
         q = base.nominal.flow_m3h
         lo, hi = FLOW_RANGE_REL[0] * q, FLOW_RANGE_REL[1] * q
-        pars.append(CalParameter(OP_FLOW, 0.5 * (lo + hi), (hi - lo) / math.sqrt(12.0), False, (lo, hi), "m^3/h"))
+        pars.append(CalParameter(OP_FLOW, 0.5 * (lo + hi), (hi - lo) / math.sqrt(12.0), False, (lo, hi), "m^3/h",
+                                 True))
     if temperature_c is None:
         lo, hi = TEMPERATURE_RANGE_C
         pars.append(CalParameter(OP_TEMPERATURE, 0.5 * (lo + hi), (hi - lo) / math.sqrt(12.0), False, (lo, hi),
-                                 "degC"))
+                                 "degC", True))
     return pars
 
 
@@ -166,14 +175,13 @@ class Problem:
         h = self.ev.h_test(params, flow_m3h=flow, temperature_c=temp)
         return (self.ev.obs.value - self.ev.obs.predict(h)) / self.ev.obs.sigma
 
-    def data_jacobian(self, t: np.ndarray, z0: np.ndarray | None = None) -> np.ndarray:
-        """Forward-difference Jacobian of ``[sqrt 2 Re z, sqrt 2 Im z]`` in ``t``."""
+    def data_jacobian(self, t: np.ndarray, z0: np.ndarray | None = None,
+                      directions: np.ndarray | None = None) -> np.ndarray:
+        """Forward-difference Jacobian of ``[sqrt 2 Re z, sqrt 2 Im z]`` in ``t`` (or along
+        the columns of ``directions``)."""
         r0 = _stack(self.z(t) if z0 is None else z0)
-        cols = []
-        for i in range(t.size):
-            tt = t.copy()
-            tt[i] += FD_STEP
-            cols.append((_stack(self.z(tt)) - r0) / FD_STEP)
+        dirs = np.eye(t.size) if directions is None else directions
+        cols = [(_stack(self.z(t + FD_STEP * dirs[:, i])) - r0) / FD_STEP for i in range(dirs.shape[1])]
         return np.stack(cols, axis=1)
 
 
@@ -308,18 +316,39 @@ def chord_fit(resid: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, jac: np
     return x, r
 
 
-def map_fit(prob: Problem, basis: np.ndarray, t0: np.ndarray, jac_t: np.ndarray,
+def map_fit(prob: Problem, basis: np.ndarray, t0: np.ndarray, jac_a: np.ndarray,
             n_iter: int = 6) -> tuple[np.ndarray, np.ndarray]:
-    """MAP fit of ``t = t0 + basis a`` by :func:`chord_fit`; ``jac_t`` is the data
-    Jacobian in ``t`` (at ``t0``). Returns ``(t, z)``."""
+    """MAP fit of ``t = t0 + basis a`` by :func:`chord_fit`; ``jac_a`` is the data
+    Jacobian in ``a`` (at ``t0``). Returns ``(t, z)``."""
     def resid(a: np.ndarray) -> np.ndarray:
         t = t0 + basis @ a
         return np.concatenate([_stack(prob.z(t)), t])
 
-    jac = np.concatenate([jac_t @ basis, basis], axis=0)
+    jac = np.concatenate([jac_a, basis], axis=0)
     a, _ = chord_fit(resid, np.zeros(basis.shape[1]), jac, n_iter=n_iter)
     t = t0 + basis @ a
     return t, prob.z(t)
+
+
+def gauss_newton(prob: Problem, basis: np.ndarray, t: np.ndarray, jac_t: np.ndarray, n_iter: int = 6,
+                 max_passes: int = 5) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`map_fit` passes, each with a new Jacobian along ``basis`` (the first from
+    ``jac_t``), until a pass lowers ``Phi`` by less than 0.1 %: the chord method alone stalls
+    when a unit is several prior standard deviations away (the responses bend)."""
+    z = prob.z(t)
+    phi = objective(z, t)
+    jac_a = jac_t @ basis
+    for _ in range(max_passes):
+        t_new, z_new = map_fit(prob, basis, t, jac_a, n_iter)
+        phi_new = objective(z_new, t_new)
+        if phi_new >= phi:
+            break
+        done = phi - phi_new < 1e-3 * phi_new
+        t, z, phi = t_new, z_new, phi_new
+        if done:
+            break
+        jac_a = prob.data_jacobian(t, z, basis)
+    return t, z
 
 
 def calibrate(ev: Evaluator, base: RigParams, flow_m3h: float | None = None,
@@ -351,13 +380,14 @@ def calibrate(ev: Evaluator, base: RigParams, flow_m3h: float | None = None,
     lam, V = lam[::-1], V[:, ::-1]
     n_det = int(np.sum(lam >= LAMBDA_MIN))
     basis = V[:, :n_det]
-    t, z = map_fit(prob, basis, t0, J0, n_iter)
+    t, z = gauss_newton(prob, basis, t0, J0, n_iter)
     J1 = prob.data_jacobian(t, z)
-    t, z = map_fit(prob, basis, t, J1, 3)  # polish with the Jacobian at the estimate
+    ev.anchor(*prob.model(t))  # the fast path exact at the estimate (the Jacobian is unchanged)
+    t, z = map_fit(prob, basis, t, J1 @ basis, 3)  # polish with the Jacobian at the estimate
     inflation = max(1.0, float(np.mean(np.abs(z) ** 2)))
     cov = inflation * np.linalg.inv(J1.T @ J1 + np.eye(len(pars)))
     return Calibration(prob, t, cov, z, lam, V, n_det, margin, ev.n_evals - n0, basis, J1)
 
 
 __all__ = ["IDENTIFIABLE_SD", "LAMBDA_MIN", "OP_FLOW", "OP_TEMPERATURE", "CalParameter", "Calibration", "Problem",
-           "calibrate", "chord_fit", "delay_options", "delay_prior", "map_fit", "objective", "parameters"]
+           "calibrate", "chord_fit", "delay_options", "delay_prior", "gauss_newton", "map_fit", "objective", "parameters"]

@@ -64,14 +64,22 @@ class Evaluator:
 
     def __post_init__(self) -> None:
         if self.nominal is not None:
-            try:
-                m = build_model(self.nominal, speed_rpm=self.speed_rpm, flow_m3h=self.flow_m3h,
-                                temperature_c=self.temperature_c)
-                exact = m.frequency_response(self.obs.f_hz)[:, :, IDX_TEST]
-                self._corr = exact - closed_loop_frf(self.nominal, self.speed_rpm, self.obs.f_hz,
-                                                     flow_m3h=self.flow_m3h, temperature_c=self.temperature_c)
-            except ValueError:  # unstable nominal: no reduced model, no correction
-                self._corr = 0.0
+            self.anchor(self.nominal, self.flow_m3h, self.temperature_c)
+
+    def anchor(self, params: RigParams, flow_m3h: float | None = None, temperature_c: float | None = None) -> None:
+        """Make the fast evaluation exact (the reduced model's response) at ``params``.
+
+        The additive correction is most accurate near where it was computed: the
+        calibration re-anchors it at its estimate (a constant, so the sensitivities do not
+        change). An unstable ``params`` (no reduced model) keeps the previous correction.
+        """
+        try:
+            m = build_model(params, speed_rpm=self.speed_rpm, flow_m3h=flow_m3h, temperature_c=temperature_c)
+        except ValueError:
+            return
+        exact = m.frequency_response(self.obs.f_hz)[:, :, IDX_TEST]
+        self._corr = exact - closed_loop_frf(params, self.speed_rpm, self.obs.f_hz, flow_m3h=flow_m3h,
+                                             temperature_c=temperature_c)
 
     def h_test(self, params: RigParams, *, flow_m3h: float | None = None,
                temperature_c: float | None = None) -> np.ndarray:
