@@ -52,7 +52,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="flow [m^3/h] (default nominal)")
     p.add_argument("--fault", action="append", default=[], metavar="NAME:SEVERITY[@ONSET_S]",
                    help="fault event, repeatable; NAME:SEV@ONSET+RAMP for incipient")
-    p.add_argument("--test-signal", default="multisine", help="multisine | zippered (identification: disjoint lines per axis) | prbs | chirp | sine:F1,F2")
+    p.add_argument("--test-signal", default="multisine",
+                   help="multisine | zippered (identification: disjoint lines per axis) | prbs | chirp | sine:F1,F2")
     p.add_argument("--amplitude-a", type=finite_float(0.0, 10.0, lo_open=True, unit="A"), default=None,
                    help="test signal amplitude per axis [A] (default amb_env.sim.signals.DEFAULT_AMPLITUDE_A)")
     p.add_argument("--no-disturbances", action="store_true", help="noise-free record")

@@ -16,6 +16,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
+from amb_env import FLEET_ENV_ID
 from amb_env.discrepancy.calibrate import calibrate, parameters
 from amb_env.discrepancy.calreport import report_rows
 from amb_env.discrepancy.fit import Evaluator
@@ -23,7 +24,6 @@ from amb_env.discrepancy.frf import estimate
 from amb_env.discrepancy.study import STUDY_OFF, nominal
 from amb_env.discrepancy.synth import synth_record
 from amb_env.discrepancy.workflow import load_augmented, run_workflow
-from amb_env import FLEET_ENV_ID
 from amb_env.model.fleet import load_unit
 from amb_env.model.tolerances import apply_values
 from amb_env.model.twin import TWIN_UNIT_ID, TwinFileError, load_twin

@@ -32,6 +32,7 @@ from amb_env import ACTIVE_ENV_ID, ENV_ID, FLEET_ENV_ID
 from amb_env.discrepancy import ModelFileError, load_augmented, run_workflow
 from amb_env.discrepancy.synth import synth_record
 from amb_env.model.fleet import unit
+from amb_env.model.twin import TwinFileError, load_twin
 from amb_env.model.rigs import rig
 from amb_env.records import RecordError, RecordWarning, check_plausible, read_record, read_truth, write_record
 from amb_env.records import formats as fmt
@@ -230,6 +231,25 @@ def _effect(**e) -> list[dict]:
     return [{"name": "computation_delay", "parameters": {"delay_s": 4e-5}, **e}]
 
 
+# --- twin files (issue 18): read by load_twin, unit=FILE, model=FILE ----------------------------
+GOOD_TWIN = {"format": "amb-fault-gym/twin", "version": 1, "rig": "A", "nominal_without": [],
+             "values": {"bearing1.g0": 5.05e-4, "shaft.E": 2.08e11}, "calibrated": [], "effects": [],
+             "operating_point": {"speed_rpm": 2500.0}, "source": {}, "arrays": None}
+
+
+def _twin(text: str | None = None, via: str = "load", **changes) -> Callable[[Context], Any]:
+    def run(c: Context):
+        body = text if text is not None else json.dumps({**GOOD_TWIN, **changes})
+        path = c.path(f"twin_{abs(hash(body))}.json")
+        path.write_text(body)
+        if via == "unit":
+            return gym.make(FLEET_ENV_ID, unit=str(path), **SMALL)
+        if via == "model":
+            return load_augmented(path)
+        return load_twin(path)
+    return run
+
+
 NAN = float("nan")
 CASES = [
     # records against rig A: sample rate, DFT grid, amplitudes
@@ -375,6 +395,19 @@ CASES = [
         parameters={"delay_s": NAN})})), ModelFileError, "found nan"),
     Case("model-parameter-refused", _model(effects=_effect(parameters={"delay_s": -5.0})), ModelFileError,
          "parameter 'delay_s' = -5 s is outside its physical range"),
+    Case("twin-version", _twin(version=2), TwinFileError, "key 'version' = 2"),
+    Case("twin-invalid-json", _twin(text='{"format": "amb-fault-gym/twin",'), TwinFileError, "unreadable"),
+    Case("twin-rig-C", _twin(rig="C"), TwinFileError, "key 'rig' = 'C'"),
+    Case("twin-unknown-row", _twin(values={"bearing1.gap": 1e-3}), TwinFileError, "key 'values.bearing1.gap'"),
+    Case("twin-value-str", _twin(values={"shaft.E": "2e11"}), TwinFileError, "key 'values.shaft.E'"),
+    Case("twin-value-refused", _twin(values={"bearing1.g0": -1e-3}), TwinFileError, "key 'values'"),
+    Case("twin-unknown-key", _twin(extra=1), TwinFileError, "key 'extra'"),
+    Case("twin-effect-unknown", _twin(effects=[{"name": "flux", "parameters": {}}]), TwinFileError,
+         "key 'effects[0].name'"),
+    Case("twin-effect-missing-parameter", _twin(effects=[{"name": "computation_delay", "parameters": {}}]),
+         TwinFileError, "key 'effects[0].parameters.delay_s'"),
+    Case("twin-via-unit", _twin(via="unit", version=3), ValueError, "key 'version' = 3"),
+    Case("twin-via-model", _twin(via="model", values=[1]), TwinFileError, "key 'values'"),
 ]
 
 

@@ -68,6 +68,12 @@ CASES = [
     (DISC, ["--measured", "{junk}", "--rig", "A", "--out", "{d}/o"], "--measured"),
     (DISC, ["--measured", "{junk}", "--rig", "C", "--out", "{d}/o"], "invalid choice"),
     (DISC, ["--measured", "{junk}", "--rig", "A", "--out", "{ro}/sub"], "cannot create files in"),
+    (DISC, ["--measured", "{junk}", "--rig", "A", "--out", "{d}/o", "--flow-m3h", "-1"], "--flow-m3h: -1"),
+    (DISC, ["--measured", "{junk}", "--rig", "A", "--out", "{d}/o", "--flow-m3h", "nan"], "--flow-m3h: nan"),
+    (DISC, ["--measured", "{junk}", "--rig", "A", "--out", "{d}/o", "--temperature-c", "200"],
+     "--temperature-c: 200"),
+    (DISC, ["--measured", "{junk}", "--rig", "A", "--out", "{d}/o", "--temperature-c", "warm"],
+     "--temperature-c: 'warm'"),
     # discrepancy_study: counts, resume
     (STUDY, ["--draws", "-1", "--out", "{d}/s.jsonl"], "--draws: -1: out of range"),
     (STUDY, ["--draws", "0", "--none", "0", "--pairs", "0", "--outside", "0", "--out", "{d}/s.jsonl"],
@@ -75,6 +81,11 @@ CASES = [
     (STUDY, ["--workers", "0", "--out", "{d}/s.jsonl"], "--workers: 0"),
     (STUDY, ["--duration", "5", "--out", "{study}"], "--duration: 5.0: the resume file"),
     (STUDY, ["--out", "{old_study}"], "has no study header"),
+    (STUDY, ["--tolerance-scale", "-1", "--out", "{d}/s.jsonl"], "--tolerance-scale: -1"),
+    (STUDY, ["--tolerance-scale", "inf", "--out", "{d}/s.jsonl"], "--tolerance-scale: inf"),
+    (STUDY, ["--tolerance-scale", "0", "--out", "{study}"], "--tolerance-scale: 0.0: the resume file"),
+    (STUDY, ["--signal", "chirp", "--out", "{d}/s.jsonl"], "--signal: 'chirp': invalid choice"),
+    (MM, ["--test-signal", "zippered:5", *OUT], "takes no ':' parameters"),
     (STUDY, ["--out", "{d}"], "is a directory"),
     # train_agent: counts, ranges, resume
     (TRAIN, ["--algo", "ppo", "--timesteps", "-5", "--out", "{d}/t"], "--timesteps: -5: out of range"),
@@ -140,7 +151,8 @@ def places(tmp_path_factory):
     (d / "keep").mkdir()
     (d / "keep" / "my_notes.txt").write_text("precious")
     (d / "ro" / "sub").mkdir(parents=True)  # writable, but in a read-only parent
-    (d / "study.jsonl").write_text(json.dumps({"study_header": {"format": 1, "duration": 20.0}}) + "\n")
+    (d / "study.jsonl").write_text(json.dumps({"study_header": {"format": 2, "duration": 20.0, "tolerance_scale": 1.0,
+                                                                "signal": "zippered"}}) + "\n")
     (d / "old_study.jsonl").write_text(json.dumps({"kind": "single", "index": 0, "seed": 1}) + "\n")
     ckpt = d / "train" / "checkpoints"
     ckpt.mkdir(parents=True)
@@ -304,7 +316,8 @@ def test_study_resume_refuses_other_duration_and_recomputes_damaged_rows(tmp_pat
     from scripts._cli import CliError
     from scripts.discrepancy_study import header, json_safe, load_rows
 
-    a = type("A", (), {"duration": 10.0})()
+    opts = {"tolerance_scale": 1.0, "signal": "zippered"}
+    a = type("A", (), {"duration": 10.0, **opts})()
     row = {"kind": "single", "index": 0, "seed": 5, "effects": ["gyroscopic"], "named": [],
            "unexplained": True, "gap_reduction": 0.1, "seconds": 1.0}
     path = tmp_path / "s.jsonl"
@@ -312,7 +325,9 @@ def test_study_resume_refuses_other_duration_and_recomputes_damaged_rows(tmp_pat
     assert load_rows(path, header(a)) == [row]
     assert "1 unreadable row(s)" in capsys.readouterr().err
     with pytest.raises(CliError, match="--duration"):
-        load_rows(path, header(type("A", (), {"duration": 20.0})()))
+        load_rows(path, header(type("A", (), {"duration": 20.0, **opts})()))
+    with pytest.raises(CliError, match="--tolerance-scale"):
+        load_rows(path, header(type("A", (), {"duration": 10.0, **opts, "tolerance_scale": 0.0})()))
     from amb_env.discrepancy.study import summarise
 
     s = json_safe(summarise([]))

@@ -28,8 +28,9 @@ The 95 % intervals are the Laplace approximation ``(J^T J + I)^-1`` at the MAP (
 by finite differences), inflated by the gap when the calibrated residual is larger than
 noise; before the last pass the fast evaluation is re-anchored on the reduced model at the
 estimate (:meth:`~amb_env.discrepancy.fit.Evaluator.anchor`), which removes most of the
-difference between the two computation paths. A parameter is ``identifiable`` when its posterior standard deviation is at most
-:data:`IDENTIFIABLE_SD` of the prior's; the others are reported as prior only.
+difference between the two computation paths. A parameter is ``identifiable`` when its
+posterior standard deviation is at most :data:`IDENTIFIABLE_SD` of the prior's; the others
+are reported as prior only.
 
 The computation delay (whole samples, a discrete row) is chosen first, by the posterior
 at the nominal point over the table's values.
@@ -390,4 +391,5 @@ def calibrate(ev: Evaluator, base: RigParams, flow_m3h: float | None = None,
 
 
 __all__ = ["IDENTIFIABLE_SD", "LAMBDA_MIN", "OP_FLOW", "OP_TEMPERATURE", "CalParameter", "Calibration", "Problem",
-           "calibrate", "chord_fit", "delay_options", "delay_prior", "gauss_newton", "map_fit", "objective", "parameters"]
+           "calibrate", "chord_fit", "delay_options", "delay_prior", "gauss_newton", "map_fit", "objective",
+           "parameters"]

@@ -313,10 +313,11 @@ def load_augmented(path: str | Path) -> RigParams:
 
     path = Path(path)
     try:
-        if is_twin(json.loads(path.read_text(encoding="utf-8"))):  # a twin is a model file too
-            return load_twin(path).params
+        twin = is_twin(json.loads(path.read_text(encoding="utf-8")))
     except (OSError, UnicodeDecodeError, ValueError):
-        pass  # _read_model_doc names the problem
+        twin = False  # _read_model_doc names the problem
+    if twin:  # a twin is a model file too
+        return load_twin(path).params
     doc = _read_model_doc(path)
     params = without_effects(rig(doc["rig"]), doc.get("nominal_without", []))
     for k, e in enumerate(doc.get("effects", [])):
