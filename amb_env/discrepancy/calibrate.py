@@ -51,6 +51,7 @@ from amb_env.model.tolerances import Tolerance, apply_values, tolerance_table
 LAMBDA_MIN = 3.0  # determined direction: Fisher eigenvalue >= 3 x the prior precision
 IDENTIFIABLE_SD = 0.5  # identifiable: posterior sd <= 0.5 x prior sd
 FD_STEP = 0.02  # forward-difference step in prior standard deviations
+MAX_STEP = 2.0  # longest Gauss-Newton step [prior standard deviations; effect coordinates: their range]
 FLOW_RANGE_REL = (0.5, 1.3)  # unknown flow: prior over the pump's operating range [x nominal]
 TEMPERATURE_RANGE_C = (10.0, 60.0)  # unknown water temperature: prior range [degC]
 OP_FLOW, OP_TEMPERATURE = "op.flow_m3h", "op.temperature_c"
@@ -275,7 +276,8 @@ def chord_fit(resid: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, jac: np
 
     The deviations of a unit are a few prior standard deviations, over which the responses
     are close to linear, so the Jacobian of the start is reused; a step that does not lower
-    ``|r|^2`` is halved (twice at most), then the iteration stops.
+    ``|r|^2`` (or gives parameters a component refuses) is halved (twice at most), then the
+    iteration stops; a step is at most :data:`MAX_STEP` long.
 
     Parameters
     ----------
@@ -299,11 +301,17 @@ def chord_fit(resid: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, jac: np
     cost = float(r @ r)
     for _ in range(n_iter):
         step = -np.linalg.lstsq(jac, r, rcond=None)[0]
+        norm = float(np.linalg.norm(step))
+        if norm > MAX_STEP:  # trust region: the linearisation holds over a few prior sd
+            step *= MAX_STEP / norm
         for _half in range(3):
             xn = x + step
             if lo is not None and hi is not None:
                 xn = np.clip(xn, lo, hi)
-            rn = resid(xn)
+            try:
+                rn = resid(xn)
+            except ValueError:  # a value a component refuses (a negative gap) or an unstable loop
+                rn = np.full_like(r, np.inf)
             cn = float(rn @ rn)
             if cn < cost:
                 break
