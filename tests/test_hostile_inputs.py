@@ -32,8 +32,8 @@ from amb_env import ACTIVE_ENV_ID, ENV_ID, FLEET_ENV_ID
 from amb_env.discrepancy import ModelFileError, load_augmented, run_workflow
 from amb_env.discrepancy.synth import synth_record
 from amb_env.model.fleet import unit
-from amb_env.model.twin import TwinFileError, load_twin
 from amb_env.model.rigs import rig
+from amb_env.model.twin import TwinFileError, load_twin
 from amb_env.records import RecordError, RecordWarning, check_plausible, read_record, read_truth, write_record
 from amb_env.records import formats as fmt
 from amb_env.sim.signals import make_test_signal

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.stats import chi2
 
@@ -66,3 +68,8 @@ def residual_shape(obs: Observation, z: np.ndarray, predicted: np.ndarray) -> st
     if np.std(ph - np.polyval(fit, obs.f_hz)) < 0.2 * np.ptp(ph) and fit[0] < 0:
         return f"phase lag linear in frequency ({-fit[0] / (2 * np.pi) * 1e6:.0f} us)"
     return "broadband"
+
+
+def consistent(z: np.ndarray, q: float = 0.01) -> bool:
+    """Residual consistent with noise: no BH flag at FDR ``q`` and gap <= 1 + 4/sqrt(K C)."""
+    return not flagged(z, q).any() and gap(z) <= 1 + 4 / math.sqrt(z.size)

@@ -17,7 +17,7 @@ candidate is named only if both hold:
   is not named, however many observations make its BIC gain large.
 
 Selection stops when the residual is consistent with noise
-(:func:`~amb_env.discrepancy.workflow.consistent`), no candidate qualifies, or after
+(:func:`~amb_env.discrepancy.locate.consistent`), no candidate qualifies, or after
 ``max_effects``.
 """
 
@@ -31,6 +31,7 @@ import numpy as np
 from amb_env.discrepancy import locate
 from amb_env.discrepancy.calibrate import FD_STEP, Calibration, _stack, chord_fit, delay_options, delay_prior, objective
 from amb_env.discrepancy.fit import DELTA_BIC_MIN, Evaluator, refine_effect, screen_effect, to_phys, to_unit
+from amb_env.discrepancy.locate import consistent
 from amb_env.model.effects import Effect
 from amb_env.model.rigs import RigParams
 
@@ -191,8 +192,6 @@ def name_effects(ev: Evaluator, cal: Calibration, effects: dict[str, Effect], ma
     State
         The final model: ``named`` holds only the effects that passed both criteria.
     """
-    from amb_env.discrepancy.workflow import consistent
-
     prob = cal.problem
     st = State(cal.t, [], cal.z, cal.phi + delay_prior(prob), cal.cov, prob.delay_samples)
     while len(st.named) < max_effects and not consistent(st.z):

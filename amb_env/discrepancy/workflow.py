@@ -20,17 +20,13 @@ from amb_env.discrepancy.fit import (
     screen_effect,
 )
 from amb_env.discrepancy.frf import estimate
+from amb_env.discrepancy.locate import consistent
 from amb_env.model.effects import EFFECTS, without_effects
 from amb_env.model.rigs import RIGS, RigParams, rig
 from amb_env.records import MeasurementRecord, check_plausible
 
 FORMAT = "amb-fault-gym/augmented-model"
 N_REFINE = 3  # effects refined by least squares after the coarse screen
-
-
-def consistent(z: np.ndarray, q: float = 0.01) -> bool:
-    """Residual consistent with noise: no BH flag at FDR ``q`` and gap <= 1 + 4/sqrt(K C)."""
-    return not locate.flagged(z, q).any() and locate.gap(z) <= 1 + 4 / math.sqrt(z.size)
 
 
 def _select(ev: Evaluator, base: RigParams, z0: np.ndarray, max_effects: int,

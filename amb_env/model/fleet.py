@@ -242,10 +242,12 @@ def load_unit(path: str | os.PathLike) -> Unit:
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ValueError(f"unit file {path}: cannot read JSON ({exc}). Fix: pass a file written by "
                          "Unit.save") from None
-    from amb_env.model.twin import is_twin, load_twin
+    from amb_env.model.twin import TWIN_UNIT_ID, is_twin, load_twin
 
     if is_twin(doc):  # a calibrated twin of the discrepancy workflow is a unit too
-        return load_twin(path).unit
+        tw = load_twin(path)
+        return Unit(tw.doc["rig"], TWIN_UNIT_ID, 1.0, tuple(tw.doc["values"].items()), tw.params,
+                    UnitDisturbances())
     rig_name, uid, scale = _header(doc, path)
     values = _values(doc, rig_name, uid, scale, path)
     try:

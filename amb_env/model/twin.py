@@ -14,8 +14,9 @@ A twin file (JSON, written atomically, no pickle) holds
   observation and the calibrated response (optional, plain arrays).
 
 The environment reads it both ways: ``gym.make("amb_env/AMBPump-v1", model=FILE)`` builds
-the detectors on :attr:`Twin.params`, ``unit=FILE`` simulates :attr:`Twin.unit` (unit id
-:data:`TWIN_UNIT_ID`, the nominal unit disturbances). :func:`load_twin` refuses a
+the detectors on :attr:`Twin.params`, ``unit=FILE`` simulates it
+(:func:`amb_env.model.fleet.load_unit` reads a twin as a unit of id :data:`TWIN_UNIT_ID`
+with the nominal unit disturbances). :func:`load_twin` refuses a
 malformed file with a :class:`TwinFileError` naming the file, the key and the fix.
 """
 
@@ -26,11 +27,10 @@ import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 from amb_env._io import atomic_write_text
 from amb_env.model.rigs import RIGS, RigParams, rig
-from amb_env.model.tolerances import UnitDisturbances, apply_values, tolerance_table
+from amb_env.model.tolerances import apply_values, tolerance_table
 
 FORMAT = "amb-fault-gym/twin"
 VERSION = 1
@@ -50,19 +50,11 @@ class TwinFileError(ValueError):
 
 @dataclass(frozen=True)
 class Twin:
-    """A loaded twin: the document, the calibrated parameter set and its unit."""
+    """A loaded twin: the document and the calibrated parameter set."""
 
     path: Path
     doc: dict
     params: RigParams
-
-    @property
-    def unit(self) -> Any:
-        """The twin as a :class:`~amb_env.model.fleet.Unit` (id :data:`TWIN_UNIT_ID`)."""
-        from amb_env.model.fleet import Unit
-
-        return Unit(self.doc["rig"], TWIN_UNIT_ID, 1.0, tuple(self.doc["values"].items()), self.params,
-                    UnitDisturbances())
 
 
 def save_twin(path: str | os.PathLike, rig_name: str, nominal_without: list[str], values: dict[str, float],
