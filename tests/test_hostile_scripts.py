@@ -73,7 +73,7 @@ CASES = [
     (DISC, ["--measured", "{junk}", "--rig", "A", "--out", "{d}/o", "--temperature-c", "200"],
      "--temperature-c: 200"),
     (DISC, ["--measured", "{junk}", "--rig", "A", "--out", "{d}/o", "--temperature-c", "warm"],
-     "--temperature-c: 'warm'"),
+     "--temperature-c: warm: not a number"),
     # discrepancy_study: counts, resume
     (STUDY, ["--draws", "-1", "--out", "{d}/s.jsonl"], "--draws: -1: out of range"),
     (STUDY, ["--draws", "0", "--none", "0", "--pairs", "0", "--outside", "0", "--out", "{d}/s.jsonl"],

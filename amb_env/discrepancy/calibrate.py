@@ -51,7 +51,7 @@ from amb_env.model.tolerances import Tolerance, apply_values, tolerance_table
 LAMBDA_MIN = 3.0  # determined direction: Fisher eigenvalue >= 3 x the prior precision
 IDENTIFIABLE_SD = 0.5  # identifiable: posterior sd <= 0.5 x prior sd
 FD_STEP = 0.02  # forward-difference step in prior standard deviations
-MAX_STEP = 2.0  # longest Gauss-Newton step [prior standard deviations; effect coordinates: their range]
+MAX_STEP = 8.0  # longest Gauss-Newton step [prior standard deviations; effect coordinates: their range]
 FLOW_RANGE_REL = (0.5, 1.3)  # unknown flow: prior over the pump's operating range [x nominal]
 TEMPERATURE_RANGE_C = (10.0, 60.0)  # unknown water temperature: prior range [degC]
 OP_FLOW, OP_TEMPERATURE = "op.flow_m3h", "op.temperature_c"
