@@ -66,6 +66,14 @@ def _save(fig, path: Path) -> str:
     return path.name
 
 
+def _finish(plt, fig, path: Path) -> str:
+    """Lay out, save (atomically) and close a figure; returns its file name."""
+    fig.tight_layout()
+    name = _save(fig, path)
+    plt.close(fig)
+    return name
+
+
 def _plot_frf(plt, out: Path, a: dict) -> str:
     obs = a["obs"]
     meas, nom, aug = obs.value, obs.predict(a["h0"]), obs.predict(a["h1"])
@@ -123,10 +131,7 @@ def _plot_gap(plt, out: Path, a: dict) -> str:
     ax.set_xticks(x, labels, rotation=60, fontsize=7)
     ax.set_ylabel("normalised chi^2")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    name = _save(fig, out / "gap.png")
-    plt.close(fig)
-    return name
+    return _finish(plt, fig, out / "gap.png")
 
 
 def _plots(out: Path, result: dict) -> dict[str, str]:
@@ -158,10 +163,7 @@ def _plot_calibration(plt, out: Path, rows: list[dict]) -> str:
     ax.set_yticks(range(len(rows)), [r["parameter"] for r in rows], fontsize=7)
     ax.set_xlabel("estimate and 95 % interval / band half-width (grey: prior only, red: outside)")
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    name = _save(fig, out / "calibration.png")
-    plt.close(fig)
-    return name
+    return _finish(plt, fig, out / "calibration.png")
 
 
 def _markdown(doc: dict, figs: dict[str, str]) -> str:
