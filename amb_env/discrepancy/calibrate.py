@@ -275,9 +275,10 @@ def chord_fit(resid: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, jac: np
     """Gauss-Newton with a fixed Jacobian (chord method), for nearly linear problems.
 
     The deviations of a unit are a few prior standard deviations, over which the responses
-    are close to linear, so the Jacobian of the start is reused; a step that does not lower
-    ``|r|^2`` (or gives parameters a component refuses) is halved (twice at most), then the
-    iteration stops; a step is at most :data:`MAX_STEP` long.
+    are close to linear, so the Jacobian of the start is reused. A step that does not lower
+    ``|r|^2`` (or gives parameters a component refuses) is retried with Levenberg-Marquardt
+    damping, raised tenfold per failure (three times at most, then the iteration stops); a
+    step is at most :data:`MAX_STEP` long.
 
     Parameters
     ----------
@@ -299,23 +300,25 @@ def chord_fit(resid: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, jac: np
     """
     x, r = x0.copy(), resid(x0)
     cost = float(r @ r)
+    n = jac.shape[1]
+    mu, mu0 = 0.0, 1e-3 * float(np.sum(jac**2)) / max(n, 1)
     for _ in range(n_iter):
-        step = -np.linalg.lstsq(jac, r, rcond=None)[0]
-        norm = float(np.linalg.norm(step))
-        if norm > MAX_STEP:  # trust region: the linearisation holds over a few prior sd
-            step *= MAX_STEP / norm
-        for _half in range(3):
-            xn = x + step
-            if lo is not None and hi is not None:
-                xn = np.clip(xn, lo, hi)
+        for _try in range(4):  # Levenberg-Marquardt: a failed step raises the damping
+            aug = np.concatenate([jac, math.sqrt(mu) * np.eye(n)]) if mu > 0 else jac
+            step = -np.linalg.lstsq(aug, np.concatenate([r, np.zeros(n)]) if mu > 0 else r, rcond=None)[0]
+            norm = float(np.linalg.norm(step))
+            if norm > MAX_STEP:  # the linearisation holds over a few prior sd at most
+                step *= MAX_STEP / norm
+            xn = x + step if lo is None or hi is None else np.clip(x + step, lo, hi)
             try:
                 rn = resid(xn)
             except ValueError:  # a value a component refuses (a negative gap) or an unstable loop
                 rn = np.full_like(r, np.inf)
             cn = float(rn @ rn)
             if cn < cost:
+                mu = mu / 10.0 if mu > mu0 else 0.0
                 break
-            step = 0.5 * step
+            mu = max(10.0 * mu, mu0)
         else:
             return x, r
         converged = cost - cn < 1e-3 * max(1.0, cn)
