@@ -5,7 +5,9 @@ catalog. At each step, every candidate effect is screened and refined on the cur
 model (the calibrated unit with the effects named so far, :mod:`.fit`), then the best
 :data:`N_JOINT` are re-fitted **jointly** with the calibration directions and the earlier
 effects (:func:`joint_fit`, Gauss-Newton with the prior rows of the calibration). The best
-candidate is named only if both hold:
+candidate is named only if both hold (the whole-sample delay of the calibration is re-chosen
+with each named effect, and :data:`DELAY_LIKE` effects are screened at every delay of the
+table, since an extra computation delay and one more sample are nearly the same signature):
 
 * **evidence**: ``BIC = Phi + n_eff ln(n)`` (``Phi = 2 sum |z|^2 + |t|^2``, the MAP objective
   of the calibration; ``n_eff`` the effects' fitted parameters; ``n = 2 K C`` real
@@ -38,6 +40,8 @@ from amb_env.model.rigs import RigParams
 SHARE_MIN = 0.5  # a named effect removes at least half of the excess gap left before its step
 N_JOINT = 2  # candidates re-fitted jointly with the calibration per step
 FD_EFFECT = 2e-3  # forward-difference step of an effect's normalised coordinate
+#: effects that trade against the table's whole-sample computation delay: screened at every delay
+DELAY_LIKE = ("computation_delay",)
 
 
 @dataclass
@@ -198,9 +202,10 @@ def name_effects(ev: Evaluator, cal: Calibration, effects: dict[str, Effect], ma
         names = [n for n in effects if n not in {x.effect.name for x in st.named}]
         if not names:
             break
-        trials = [_with_prior(prob, joint_fit(cal, st.t, [*st.named, c]))
-                  for c in _candidates(ev, cal, st, names, effects)]
-        best = _redelay(cal, min(trials, key=lambda s: s.bic))
+        trials = [_trial(cal, st, c, d) for c, d in _delay_candidates(ev, cal, st, names, effects)]
+        best = min(trials, key=lambda s: s.bic)
+        prob.delay_samples = best.delay_samples
+        best = _redelay(cal, best)
         gain = st.bic - best.bic
         share = (st.gap - best.gap) / (st.gap - 1.0) if st.gap > 1.0 else math.inf
         if gain <= DELTA_BIC_MIN or share < SHARE_MIN:
@@ -209,6 +214,36 @@ def name_effects(ev: Evaluator, cal: Calibration, effects: dict[str, Effect], ma
         st = best
     prob.delay_samples = st.delay_samples
     return st
+
+
+def _delay_candidates(ev: Evaluator, cal: Calibration, st: State, names: list[str],
+                      effects: dict[str, Effect]) -> list[tuple[Named, int]]:
+    """Candidates with the delay they were screened at: all at the current delay, and the
+    :data:`DELAY_LIKE` effects also at every other delay of the table (an extra delay of
+    0.6 samples is screened against the calibration's 2 samples as well as against 1)."""
+    prob = cal.problem
+    cur = prob.delay_samples
+    out = [(c, cur) for c in _candidates(ev, cal, st, names, effects)]
+    like = [n for n in names if n in DELAY_LIKE]
+    for d in delay_options(prob):
+        if d != cur and like:
+            prob.delay_samples = d
+            try:
+                out += [(c, d) for c in _candidates(ev, cal, st, like, effects)]
+            finally:
+                prob.delay_samples = cur
+    return out
+
+
+def _trial(cal: Calibration, st: State, cand: Named, delay: int) -> State:
+    """Joint fit of ``cand`` with the named effects and the calibration at ``delay``."""
+    prob = cal.problem
+    cur = prob.delay_samples
+    prob.delay_samples = delay
+    try:
+        return _with_prior(prob, joint_fit(cal, st.t, [*st.named, cand]))
+    finally:
+        prob.delay_samples = cur
 
 
 def _with_prior(prob, st: State) -> State:
