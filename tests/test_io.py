@@ -147,7 +147,8 @@ def test_discrepancy_output_set_survives_a_failing_report(tmp_path, monkeypatch)
 
     monkeypatch.setattr(report, "write_report", fail)
     with pytest.raises(RuntimeError, match="plotting failed"):
-        _write_set(out, {}, "A", [], [{"name": "computation_delay", "parameters": {"delay_s": 5e-5}}], 2500.0)
+        _write_set(out, {"named_effects": [{"name": "computation_delay", "parameters": {"delay_s": 5e-5}}],
+                         "calibrated": []}, "A", [], 2500.0, None)
     assert {p.name: p.read_text() for p in out.iterdir()} == {
         n: f"old {n}" for n in ("augmented_model.json", "report.json", "report.md")}
     assert hidden_leftovers(tmp_path) == []

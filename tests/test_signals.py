@@ -127,7 +127,7 @@ def test_sines_on_grid_and_off_grid_raises():
 @pytest.mark.parametrize(
     ("spec", "pattern"),
     [
-        ("foo", r"unknown test signal 'foo'.*multisine, prbs, chirp"),
+        ("foo", r"unknown test signal 'foo'.*multisine, zippered, prbs, chirp"),
         ("sine:", r"1 or 2 frequencies"),
         ("sine:1,2,3", r"1 or 2 frequencies"),
         ("sine:abc", r"'abc' is not a number"),

@@ -222,10 +222,13 @@ class Multisine(_Periodic):
             raise _fail(self, "phases", self.phases, "allowed: 'random', 'schroeder'")
         if self.amplitude_kind not in ("peak", "rms"):
             raise _fail(self, "amplitude_kind", self.amplitude_kind, "allowed: 'peak', 'rms'")
-        if self._bins.size < (N_AXES if self.zipper else 1):
+        if self._bins.size == 0:
+            raise _fail(self, "f_lo", self.f_lo, f"no grid line of spacing "
+                        f"{self.fs / self.block:g} Hz lies in [{self.f_lo:g}, {self.f_hi:g}] Hz")
+        if self.zipper and self._bins.size < N_AXES:
             raise _fail(self, "f_lo", self.f_lo, f"{self._bins.size} grid lines of spacing "
-                        f"{self.fs / self.block:g} Hz lie in [{self.f_lo:g}, {self.f_hi:g}] Hz; need at least "
-                        f"{N_AXES if self.zipper else 1}" + (" (one per axis: zipper=True)" if self.zipper else ""))
+                        f"{self.fs / self.block:g} Hz lie in [{self.f_lo:g}, {self.f_hi:g}] Hz; zipper=True needs "
+                        f"at least {N_AXES} (one per axis)")
 
     @cached_property
     def _bins(self) -> np.ndarray:
