@@ -32,8 +32,9 @@ difference between the two computation paths. A parameter is ``identifiable`` wh
 posterior standard deviation is at most :data:`IDENTIFIABLE_SD` of the prior's; the others
 are reported as prior only.
 
-The computation delay (whole samples, a discrete row) is chosen first, by the posterior
-at the nominal point over the table's values.
+The computation delay (whole samples, a discrete row) is profiled: the fit is run for each
+of the table's values (the Fisher directions from the delay best at the nominal) and the
+highest posterior kept; ``delay_margin`` is the ``Phi`` difference to the runner-up.
 """
 
 from __future__ import annotations
@@ -215,7 +216,7 @@ class Calibration:
     directions : ndarray
         Its eigenvectors (columns, same order); the first ``n_determined`` are fitted.
     delay_margin : float
-        ``Phi`` of the second-best delay minus the chosen one's, at the nominal point.
+        ``Phi`` of the second-best delay's fit minus the chosen one's.
     """
 
     problem: Problem
@@ -392,7 +393,14 @@ def calibrate(ev: Evaluator, base: RigParams, flow_m3h: float | None = None,
     lam, V = lam[::-1], V[:, ::-1]
     n_det = int(np.sum(lam >= LAMBDA_MIN))
     basis = V[:, :n_det]
-    t, z = gauss_newton(prob, basis, t0, J0, n_iter)
+    fits = []  # the delay is profiled: a fit per whole-sample delay of the table, the best posterior kept
+    for d in sorted(delay_options(prob), key=lambda d: d != prob.delay_samples):
+        prob.delay_samples = d
+        t, z = gauss_newton(prob, basis, t0, J0, n_iter)
+        fits.append((objective(z, t) + delay_prior(prob), d, t, z))
+    fits.sort(key=lambda f: f[0])
+    _, prob.delay_samples, t, z = fits[0]
+    margin = fits[1][0] - fits[0][0] if len(fits) > 1 else margin
     J1 = prob.data_jacobian(t, z)
     ev.anchor(*prob.model(t))  # the fast path exact at the estimate (the Jacobian is unchanged)
     t, z = map_fit(prob, basis, t, J1 @ basis, 3)  # polish with the Jacobian at the estimate
