@@ -256,7 +256,7 @@ def _values(doc: dict, rig_name: str, uid: int, scale: float, path: object) -> d
 
 
 def load_unit(path: str | os.PathLike) -> Unit:
-    """Read a unit written by :meth:`Unit.save`.
+    """Read a unit written by :meth:`Unit.save`, or a twin (:mod:`amb_env.model.twin`, unit id -1).
 
     Raises
     ------
@@ -269,6 +269,12 @@ def load_unit(path: str | os.PathLike) -> Unit:
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ValueError(f"unit file {path}: cannot read JSON ({exc}). Fix: pass a file written by "
                          "Unit.save") from None
+    from amb_env.model.twin import TWIN_UNIT_ID, is_twin, load_twin
+
+    if is_twin(doc):  # a calibrated twin of the discrepancy workflow is a unit too
+        tw = load_twin(path)
+        return Unit(tw.doc["rig"], TWIN_UNIT_ID, 1.0, tuple(tw.doc["values"].items()), tw.params,
+                    UnitDisturbances())
     rig_name, uid, scale = _header(doc, path)
     values = _values(doc, rig_name, uid, scale, path)
     effects = doc.get("effects", [])
