@@ -14,4 +14,4 @@ FS_HZ: float = 10_000.0
 BLOCK: int = 500
 #: On-disk cache schema per kind: ``model`` (reduced closed loops), ``extractor``
 #: (fitted feature pipelines), ``episodes`` (benchmark episode records).
-CACHE_VERSIONS: dict[str, int] = {"model": 3, "extractor": 9, "episodes": 1}
+CACHE_VERSIONS: dict[str, int] = {"model": 4, "extractor": 9, "episodes": 1}

@@ -40,7 +40,7 @@ def _sig3(x: float) -> str:
 def _quoted_values() -> list[str]:
     """Every string that physics_parameters.md must contain, computed from the code."""
     from amb_env.model.analysis import ISO_14839_ZONES
-    from amb_env.model.faults import NUT_DAMPING_GAIN, NUT_STIFFNESS_LOSS, WEAR_CLEARANCE_GAIN
+    from amb_env.model.faults import WEAR_CLEARANCE_GAIN
     from amb_env.model.rigs import rig
     from amb_env.sim.disturbances import DisturbanceConfig, unbalance_force
     from amb_env.sim.signals import DEFAULT_AMPLITUDE_A
@@ -89,8 +89,13 @@ def _quoted_values() -> list[str]:
         f"{a.fluid_added_mass:g} kg (rig A), {b.fluid_added_mass:g} kg (rig B)",
         f"{a.shaft_damping * 100:.1f} %",
         f"seal clearance × (1 + {WEAR_CLEARANCE_GAIN:g} s)",
-        f"hub element stiffness × (1 − {NUT_STIFFNESS_LOSS:g} s)",
-        f"+ {NUT_DAMPING_GAIN:g} s [s]".replace("e-0", "e-"),
+        "k(s) = k_clamped^(1 − s) k_loose^s",
+        f"clamped: radial {a.joint.clamped_radial_stiffness:.3g} N/m, tilt {a.joint.clamped_tilt_stiffness:.3g} "
+        "N m/rad",
+        *(f"rig {q.name}, loose: radial {q.joint.loose_radial_stiffness:.3g} N/m, tilt "
+          f"{q.joint.loose_tilt_stiffness:.3g} N m/rad" for q in (a, b)),
+        f"loss factor {a.joint.loose_loss_factor:g} s",
+        f"fit clearance {a.joint.fit_clearance * 1e6:.0f} µm",
         f"E = {a.elements[0].E / 1e9:.0f} GPa, G = {a.elements[0].G / 1e9:.0f} GPa, "
         f"ρ = {a.elements[0].rho:.0f} kg/m³",
         "zone " + ", ".join(f"{z} below {lim:.1f} ({20 * math.log10(lim):.2g} dB)" for z, lim in ISO_14839_ZONES),

@@ -52,12 +52,12 @@ def test_errors_list_allowed():
 def test_register_user_effect():
     from dataclasses import replace
     eff = Effect("joint_damping_test", "hub joint damping", "damped hub mode",
-                 (EffectParameter("c", "s", 0.0, 1e-4, "damping factor"),),
-                 lambda p, v: replace(p, joint_damping=v["c"]),
-                 lambda p: replace(p, joint_damping=0.0))
+                 (EffectParameter("c", "-", 0.0, 0.3, "loss factor"),),
+                 lambda p, v: replace(p, joint=replace(p.joint, loose_loss_factor=v["c"])),
+                 lambda p: replace(p, joint=replace(p.joint, loose_loss_factor=0.0)))
     register_effect(eff, overwrite=True)
-    q, _ = apply_effects(rig("A"), ["joint_damping_test:c=1e-5"])
-    assert q.joint_damping == 1e-5
+    q, _ = apply_effects(rig("A"), ["joint_damping_test:c=0.05"])
+    assert q.joint.loose_loss_factor == 0.05
     with pytest.raises(ValueError, match="already registered"):
         register_effect(eff)
     del EFFECTS["joint_damping_test"]

@@ -133,8 +133,9 @@ def test_seal_magnitudes_and_fault_trends():
     assert worn.K < ref.K and worn.C < ref.C and worn.leakage > 2 * ref.leakage
     dry = apply_fault(p, "dry_run", 1.0)
     assert dry.seal.coefficients(21.0, 2500.0).K == 0 and dry.fluid_added_mass == 0
-    nut = apply_fault(p, "loose_nut", 1.0)
-    assert nut.elements[p.hub_element].stiffness_factor == pytest.approx(0.4)
+    nut = apply_fault(p, "loose_nut", 1.0)  # the joint loosens; the shaft FE is not softened
+    assert nut.elements == p.elements and nut.joint.looseness == 1.0
+    assert nut.joint.tilt_stiffness == p.joint.loose_tilt_stiffness < p.joint.tilt_stiffness
 
 
 def test_zoh_discretisation_matches_scipy_cont2discrete():

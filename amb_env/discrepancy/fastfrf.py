@@ -53,7 +53,7 @@ def _basis(p: RigParams) -> np.ndarray:
     the residual static flexibility keeps the projection exact at DC, and fits are
     anchored by the nominal correction of :class:`~amb_env.discrepancy.fit.Evaluator`.
     """
-    key = (p.name, p.housing.enabled, p.housing.plane, len(p.elements), p.hub_element)
+    key = (p.name, p.housing.enabled, p.housing.plane, len(p.elements))
     if key not in _BASES:
         _BASES[key] = ritz_basis(p)
     return _BASES[key]

@@ -10,10 +10,11 @@ state          parameter change at severity ``s``                              r
 ``wear``       seal clearance ``x (1 + 1.5 s)`` (2.5x at ``s = 1``)             worn wear ring; Lomakin
                                                                                stiffness and damping
                                                                                fall, leakage rises
-``loose_nut``  hub element stiffness ``x (1 - 0.6 s)``; hub damping factor      the clamped impeller
-               ``+ 4e-5 s`` [s] (stiffness-proportional)                       hub loses bending/tilt
-                                                                               stiffness and gains
-                                                                               friction damping
+``loose_nut``  hub joint looseness ``s``: stiffness ``k_clamped^(1-s)           the nut backs off: the
+               k_loose^s``, loss factor ``eta_loose s``                        hub face loses contact
+               (:mod:`amb_env.model.joint`); the impeller shifts on its fit    stiffness and slips
+               by ``s c / 2`` (:func:`~amb_env.sim.disturbances.               (friction damping)
+               loose_fit_unbalance`)
 =============  ==============================================================  =======================
 """
 
@@ -25,8 +26,6 @@ from amb_env.channels import FAULT_STATES
 from amb_env.model.rigs import RigParams
 
 WEAR_CLEARANCE_GAIN = 1.5
-NUT_STIFFNESS_LOSS = 0.6
-NUT_DAMPING_GAIN = 4e-5  # [s]
 
 
 def check_fault(state: str, severity: float) -> None:
@@ -53,8 +52,4 @@ def apply_fault(params: RigParams, state: str, severity: float = 1.0) -> RigPara
         return replace(
             params, seal=replace(params.seal, clearance=params.seal.clearance * (1 + WEAR_CLEARANCE_GAIN * s))
         )
-    hub = params.hub_element
-    el = params.elements[hub]
-    elements = list(params.elements)
-    elements[hub] = replace(el, stiffness_factor=el.stiffness_factor * (1 - NUT_STIFFNESS_LOSS * s))
-    return replace(params, elements=tuple(elements), joint_damping=params.joint_damping + NUT_DAMPING_GAIN * s)
+    return replace(params, joint=replace(params.joint, looseness=s))

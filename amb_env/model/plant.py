@@ -21,8 +21,9 @@ import control as ct
 import numpy as np
 
 from amb_env.channels import AXES
+from amb_env.model.joint import BODY_DOF, add_body, split_disks
 from amb_env.model.rigs import REFERENCE_TEMPERATURE_C, OperatingPoint, RigParams
-from amb_env.model.rotor import assemble, free_free_bending_hz, plane_indices
+from amb_env.model.rotor import assemble, free_free_bending_hz
 from amb_env.model.water import water_ratios
 
 
@@ -35,23 +36,20 @@ def mechanical_matrices(p: RigParams, op: OperatingPoint) -> dict[str, np.ndarra
         ``M, D, K`` (n, n); ``B_bearing`` (n, 4) per N of axis force; ``B_imp`` (n, 2);
         ``C_sensor`` (4, n) sensor-plane displacement relative to the housing.
     """
-    rm = assemble(p.elements, p.disks)
-    n_r = rm.n_dof
+    shaft_disks, body = split_disks(p.disks, p.node("impeller"))
+    rm = assemble(p.elements, shaft_disks)
+    n_r, nh = rm.n_dof, rm.n_dof + BODY_DOF  # shaft DOF, then the impeller body's, then the housing's
     has_h = p.housing.enabled
-    n = n_r + (1 if has_h else 0)
-    M, K, D = np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n))
-    M[:n_r, :n_r], K[:n_r, :n_r] = rm.M, rm.K
+    n = nh + (1 if has_h else 0)
+    M, K, D, G = np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n))
+    M[:n_r, :n_r], K[:n_r, :n_r], G[:n_r, :n_r] = rm.M, rm.K, rm.G
     w1 = 2 * math.pi * _first_bending_hz(p.elements, p.disks)
     D[:n_r, :n_r] = (2 * p.shaft_damping / w1) * rm.K
-    if p.joint_damping > 0:
-        Ke = p.elements[p.hub_element].planar_K()
-        for xy in ("x", "y"):
-            idx = plane_indices(p.hub_element, xy)
-            D[np.ix_(idx, idx)] += p.joint_damping * Ke
+    add_body(p.joint, body, p.node("impeller"), n_r, w1, M, D, K, G)
     omega = (op.speed_rpm if p.gyro_speed_rpm is None else p.gyro_speed_rpm) * 2 * math.pi / 60
     if p.gyroscopic:
-        D[:n_r, :n_r] += omega * rm.G
-    _add_impeller(p, op, M, D, K)
+        D += omega * G
+    _add_impeller(p, op, M, D, K, n_r)
     B = np.zeros((n, 4))
     C = np.zeros((4, n))
     for a, axis in enumerate(AXES):
@@ -66,20 +64,19 @@ def mechanical_matrices(p: RigParams, op: OperatingPoint) -> dict[str, np.ndarra
         if has_h and plane == p.housing.plane:
             e = _housing_direction(p)[dof]
             # bearing acts on the relative displacement x_r - e h (energy -ks/2 (x_r - e h)^2)
-            K[ib, n_r] += brg.ks * e
-            K[n_r, ib] += brg.ks * e
-            K[n_r, n_r] -= brg.ks * e * e
-            B[n_r, a] = -e
-            C[a, n_r] = -p.sensor.gain * e
+            K[ib, nh] += brg.ks * e
+            K[nh, ib] += brg.ks * e
+            K[nh, nh] -= brg.ks * e * e
+            B[nh, a] = -e
+            C[a, nh] = -p.sensor.gain * e
     if has_h:
         h = p.housing
         wh = 2 * math.pi * h.f0_hz
-        M[n_r, n_r] += h.modal_mass
-        K[n_r, n_r] += h.modal_mass * wh**2
-        D[n_r, n_r] += 2 * h.damping * wh * h.modal_mass
+        M[nh, nh] += h.modal_mass
+        K[nh, nh] += h.modal_mass * wh**2
+        D[nh, nh] += 2 * h.damping * wh * h.modal_mass
     B_imp = np.zeros((n, 2))
-    imp = p.node("impeller")
-    B_imp[4 * imp, 0] = B_imp[4 * imp + 1, 1] = 1.0
+    B_imp[n_r, 0] = B_imp[n_r + 1, 1] = 1.0  # on the impeller body
     return dict(M=M, D=D, K=K, B_bearing=B, B_imp=B_imp, C_sensor=C)
 
 
@@ -94,11 +91,16 @@ def _housing_direction(p: RigParams) -> tuple[float, float]:
     return math.cos(ang), math.sin(ang)
 
 
-def _add_impeller(p: RigParams, op: OperatingPoint, M: np.ndarray, D: np.ndarray, K: np.ndarray) -> None:
-    """Seal forces (eq. 3) at the seal node and the fluid added mass at the impeller.
+def _add_impeller(p: RigParams, op: OperatingPoint, M: np.ndarray, D: np.ndarray, K: np.ndarray,
+                  nb: int) -> None:
+    """Seal forces (eq. 3) at the seal node and the fluid added mass on the impeller body
+    (first DOF ``nb``).
 
-    Away from the reference water temperature the seal's ``rho``, ``nu`` and the added
-    mass follow :func:`~amb_env.model.water.water_ratios` (at the reference: untouched).
+    The seal stays on the shaft node, as in the model the geometry was calibrated with
+    (on the impeller body at the same axial position it would move the third bending
+    pair by -0.6 % (A) and -0.5 % (B) through the shaft's local bending). Away from the
+    reference water temperature the seal's ``rho``, ``nu`` and the added mass follow
+    :func:`~amb_env.model.water.water_ratios` (at the reference: untouched).
     """
     seal, added = p.seal, p.fluid_added_mass
     if op.temperature_c != REFERENCE_TEMPERATURE_C:
@@ -111,9 +113,8 @@ def _add_impeller(p: RigParams, op: OperatingPoint, M: np.ndarray, D: np.ndarray
     K[np.ix_(ix, ix)] += np.array([[sc.K, sc.k], [-sc.k, sc.K]])
     D[np.ix_(ix, ix)] += np.array([[sc.C, sc.c], [-sc.c, sc.C]])
     M[np.ix_(ix, ix)] += sc.M * np.eye(2)
-    imp = 4 * p.node("impeller")
-    M[imp, imp] += added
-    M[imp + 1, imp + 1] += added
+    M[nb, nb] += added
+    M[nb + 1, nb + 1] += added
 
 
 #: Mechanical modes up to this frequency are kept as states; the rest act quasi-statically.
@@ -122,22 +123,50 @@ RITZ_CUTOFF_HZ = 10_000.0
 
 @lru_cache(maxsize=64)
 def ritz_basis(p: RigParams, cutoff_hz: float = RITZ_CUTOFF_HZ) -> np.ndarray:
-    """Undamped modes of the rig's *reference* mechanics at 0 rpm below ``cutoff_hz``.
+    """Undamped modes of the rig's *reference* mechanics at 0 rpm below ``cutoff_hz``,
+    enriched with the static attachment modes of the places the faults change.
 
     Every fault variant and speed of a rig is projected on this one basis, so that all
     variants share the same physical coordinates (needed for continuous fault switching).
     Modes of the bearing-supported rotor (``K`` includes ``-ks``) are real; unstable
-    (negative ``omega^2``) ones are kept as well. Cached per parameter set (read-only
-    array), so the variants of a unit compute it once.
+    (negative ``omega^2``) ones are kept as well. The faults change the mechanics locally:
+    the seal's forces (dry_run, wear), the impeller's added mass (dry_run) and the hub
+    joint (loose_nut). The static responses ``K^-1 F`` to unit forces at the seal node and
+    on the impeller body, and to unit force and moment pairs across the joint, are added
+    (Craig & Bampton's constraint-mode idea; a local change ``dK`` has its modes in the span
+    of the low modes and these vectors, to first order), and the enriched space is
+    re-diagonalised (Rayleigh-Ritz), so the basis stays ``M``-orthonormal. Cached per
+    parameter set (read-only array), so the variants of a unit compute it once.
     """
     from scipy.linalg import eigh
 
     mm = mechanical_matrices(p, OperatingPoint(0.0, p.nominal.flow_m3h))
-    w2, phi = eigh(mm["K"], mm["M"])
-    keep = w2 < (2 * math.pi * cutoff_hz) ** 2
-    out = phi[:, keep]
+    M, K = mm["M"], mm["K"]
+    w2, phi = eigh(K, M)
+    modes = phi[:, w2 < (2 * math.pi * cutoff_hz) ** 2]
+    static = np.linalg.solve(K, _attachment_loads(p, K.shape[0]))
+    # M-orthogonalise the static vectors against the modes, then Rayleigh-Ritz on the span
+    static -= modes @ (modes.T @ (M @ static))
+    q, r = np.linalg.qr(static)
+    q = q[:, np.abs(np.diag(r)) > 1e-10 * np.abs(np.diag(r)).max()]
+    span = np.hstack([modes, q])
+    w2r, zr = eigh(span.T @ K @ span, span.T @ M @ span)
+    out = span @ zr
     out.flags.writeable = False
     return out
+
+
+def _attachment_loads(p: RigParams, n: int) -> np.ndarray:
+    """Unit loads (n, 10): x, y at the seal node; x, y on the impeller body; radial and
+    tilt pairs across the hub joint in both planes."""
+    seal, seat, nb = 4 * p.node("seal"), 4 * p.node("impeller"), 4 * p.n_nodes
+    F = np.zeros((n, 10))
+    F[seal, 0] = F[seal + 1, 1] = 1.0
+    F[nb, 2] = F[nb + 1, 3] = 1.0
+    for k in range(4):  # x, y, phi_x, phi_y: +1 on the body, -1 on the seat
+        F[nb + k, 4 + k], F[seat + k, 4 + k] = 1.0, -1.0
+    F[nb + 2, 8] = F[nb + 3, 9] = 1.0  # moments on the body alone
+    return F
 
 
 def rotor_block(p: RigParams, op: OperatingPoint, basis: np.ndarray | None = None) -> ct.StateSpace:

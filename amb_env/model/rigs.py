@@ -19,6 +19,7 @@ from amb_env.model.components import (
     PIDParams,
     SensorParams,
 )
+from amb_env.model.joint import HubJointParams
 from amb_env.model.rotor import Disk, ShaftElement
 from amb_env.model.seal import SealParams
 
@@ -76,9 +77,9 @@ class RigParams:
     shaft_damping : float
         Modal damping ratio of the first bending mode from stiffness-proportional
         material damping [-].
-    joint_damping : float
-        Stiffness-proportional damping factor of the impeller hub element [s]
-        (grows with a loose shaft nut).
+    joint : HubJointParams
+        The impeller hub's joint on the shaft seat (:mod:`amb_env.model.joint`; its
+        preload falls with a loose shaft nut).
     gyroscopic : bool
         Include the speed-dependent gyroscopic terms.
     gyro_speed_rpm : float or None
@@ -107,11 +108,10 @@ class RigParams:
     nominal: OperatingPoint
     head_nominal_m: float
     radial_force_n: float
+    joint: HubJointParams
     shaft_damping: float = 0.005
-    joint_damping: float = 0.0
     gyroscopic: bool = True
     gyro_speed_rpm: float | None = None
-    hub_element: int = 0
     extra: tuple = field(default=())  # user-defined effects: tuple of (name, params) pairs
 
     def node(self, name: str) -> int:
@@ -132,6 +132,17 @@ class RigParams:
         return self.head_nominal_m * (1.25 * nr**2 - 0.25 * qr**2)
 
 
+#: The impeller hub joints (estimates; reasoning in ``docs/physics_parameters.md``, section
+#: "Impeller hub joint"): clamped, a joint as stiff as the shaft (modes above 25 kHz); loose,
+#: the hub on its fit; an ISO 286 H7/g6 clearance fit on the 45 mm (A) and 42.6 mm (B) seat.
+HUB_JOINTS = {
+    "A": HubJointParams(clamped_radial_stiffness=1e12, clamped_tilt_stiffness=1e9, loose_radial_stiffness=3e8,
+                        loose_tilt_stiffness=3e5, loose_loss_factor=0.1, fit_clearance=30e-6),
+    "B": HubJointParams(clamped_radial_stiffness=1e12, clamped_tilt_stiffness=1e9, loose_radial_stiffness=3e9,
+                        loose_tilt_stiffness=5e6, loose_loss_factor=0.1, fit_clearance=30e-6),
+}
+
+
 @cache
 def rig(name: str) -> RigParams:
     """The as-built parameter set of rig ``"A"`` or ``"B"``."""
@@ -139,9 +150,6 @@ def rig(name: str) -> RigParams:
         raise ValueError(f"rig = {name!r}: unknown rig; allowed values are {RIGS}")
     elements, disks, nodes = load_geometry(name)
     node_items = tuple(sorted(nodes.items()))
-    # the impeller hub joint: rig A, the element from the impeller to the nut; rig B
-    # (overhung), the element from the impeller back to the shaft
-    hub = {"A": 12, "B": 1}[name]
     if name == "A":
         bearing = BearingParams(g0=0.5e-3, i0=3.5, turns=120, pole_area=9.77e-4)
         ctrl = ControllerParams(
@@ -156,7 +164,7 @@ def rig(name: str) -> RigParams:
             housing=HousingParams(f0_hz=180.0, damping=0.03, modal_mass=15.0, plane=1),
             seal=SealParams(radius=0.040, length=0.020, clearance=0.20e-3),
             controller=ctrl, fluid_added_mass=0.4, nominal=OperatingPoint(2500.0, 18.0),
-            head_nominal_m=21.0, radial_force_n=800.0, hub_element=hub,
+            head_nominal_m=21.0, radial_force_n=800.0, joint=HUB_JOINTS["A"],
         )
     bearing = BearingParams(g0=0.6e-3, i0=4.0, turns=110, pole_area=1.6e-3)
     ctrl = ControllerParams(
@@ -170,5 +178,5 @@ def rig(name: str) -> RigParams:
         housing=HousingParams(f0_hz=420.0, damping=0.03, modal_mass=60.0, plane=1),
         seal=SealParams(radius=0.075, length=0.030, clearance=0.30e-3),
         controller=ctrl, fluid_added_mass=1.2, nominal=OperatingPoint(2500.0, 105.0),
-        head_nominal_m=59.0, radial_force_n=1000.0, hub_element=hub,
+        head_nominal_m=59.0, radial_force_n=1000.0, joint=HUB_JOINTS["B"],
     )
