@@ -36,7 +36,13 @@ from amb_env.model.modal import DiscreteModalModel
 from amb_env.model.rigs import OperatingPoint, RigParams
 from amb_env.model.variants import REFERENCE, build_variants, grid_keys
 from amb_env.sim.disturbance_batch import DisturbanceBatch
-from amb_env.sim.disturbances import DisturbanceConfig, DisturbanceGenerator
+from amb_env.sim.disturbances import (
+    DisturbanceConfig,
+    DisturbanceGenerator,
+    add_loose_fit_unbalance,
+    loose_fit_phase,
+    loose_nut_severity,
+)
 from amb_env.sim.periodic import PeriodicInput, PeriodicResponse, restrict_inputs
 from amb_env.sim.rig_simulator import plant_schedule
 from amb_env.sim.scenario import FaultEvent, Scenario
@@ -111,6 +117,7 @@ class PumpBatch:
         self.episodes: list[EpisodeState | None] = [None] * self.n_runs
         self.position = np.zeros(self.n_runs, dtype=np.int64)
         self._dist = DisturbanceBatch(self.n_runs)  # row r: the disturbance stream of run r
+        self._fit_shift: list[tuple[RigParams, float] | None] = [None] * self.n_runs  # plant, phase [rad]
         self._next_switch = np.full(self.n_runs, NO_SWITCH, dtype=np.int64)  # sample of each run's next switch
 
     def _build_grid(self) -> None:
@@ -210,6 +217,7 @@ class PumpBatch:
                 dist_cfg, unit_id = self.fleet.disturbances(world, self.dist_cfg, self.cfg.noise_scale), world.unit_id
             seed = int(rng.integers(2**63))
             self._dist.load(r, DisturbanceGenerator(plant, op, dist_cfg, seed, FS))
+            self._fit_shift[r] = (plant, loose_fit_phase(seed)) if dist_cfg.unbalance else None
             self.episodes[r] = EpisodeState(sc, op, [int(k) for k, _ in sched], models.tolist())
             e = sc.events[0] if sc.events else None
             row = EventRow(0, 0.0, 0.0, 0.0) if e is None else EventRow(FAULT_STATES.index(e.state), e.severity,
@@ -265,6 +273,7 @@ class PumpBatch:
             ep.next_switch = i
             self._next_switch[r] = samples[i] if i < len(samples) else NO_SWITCH
         d = self._dist.generate_into(np.empty((sel.size, BLOCK, len(DIST_INPUTS))), sel)
+        self._add_fit_shift(d, sel)
         y = self.sim.step(d, None if runs is None else sel)
         for j, m in enumerate(start.tolist()):
             y[j] += self._response(m).y
@@ -276,6 +285,16 @@ class PumpBatch:
         if self.with_currents:
             signals["i"] = y[:, :, IDX_CURR]
         return dict(**signals, **truth)
+
+    def _add_fit_shift(self, d: np.ndarray, sel: np.ndarray) -> None:
+        """The loose impeller's added 1x force (loose_nut episodes), into ``d`` in place."""
+        for j, r in enumerate(sel.tolist()):
+            ep, shift = self.episodes[r], self._fit_shift[r]
+            sev = None if ep is None or shift is None else \
+                loose_nut_severity(ep.scenario, int(self.position[r]), BLOCK, FS)
+            if sev is not None and shift is not None:
+                plant, phase = shift
+                add_loose_fit_unbalance(d[j, :, :2], plant, ep.op.speed_rpm, phase, sev, int(self.position[r]), FS)
 
     def _u_test(self, n: int) -> np.ndarray:
         """The test signal of ``n`` runs' blocks (a read-only broadcast view, cached)."""

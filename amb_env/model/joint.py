@@ -23,8 +23,8 @@ loose hub held by its fit, key and axial thrust. Severity ``s`` in [0, 1] runs
 geometrically between the two (equal severity steps, equal stiffness ratios; a preload
 that falls linearly would leave the joint rigid until the last per cent of ``s``):
 
-.. math:: k(s) = k_{clamped}^{1 - s} k_{loose}^{s}, \qquad c = \eta(s)\,k(s) / \omega_1,
-   \qquad \eta(s) = \eta_{loose}\,s
+.. math:: k(s) = k_{clamped}^{1 - s} k_{loose}^{s}, \\qquad c = \\eta(s)\\,k(s) / \\omega_1,
+   \\qquad \\eta(s) = \\eta_{loose}\\,s
 
 with the joint loss factor growing as the hub starts to slip (micro-slip friction; Beards
 1982; Gaul & Nitsche 2001), turned into a viscous equivalent at the first free-free

@@ -27,7 +27,14 @@ from amb_env.model.modal import DiscreteModalModel
 from amb_env.model.rigs import OperatingPoint, RigParams
 from amb_env.model.variants import REFERENCE, VariantKey, build_variants, plant_levels, snap_operating_point
 from amb_env.records import MeasurementRecord, RecordTruth
-from amb_env.sim.disturbances import DisturbanceConfig, DisturbanceGenerator, generate_batch
+from amb_env.sim.disturbances import (
+    DisturbanceConfig,
+    DisturbanceGenerator,
+    add_loose_fit_unbalance,
+    generate_batch,
+    loose_fit_phase,
+    loose_nut_severity,
+)
 from amb_env.sim.scenario import FaultEvent, Scenario
 from amb_env.sim.signals import ExcitationSignal
 from amb_env.sim.simulator import BlockSimulator
@@ -191,6 +198,11 @@ class RigSimulator:
         u = np.empty((self.n_runs, n, len(INPUTS)))
         u[:, :, :4] = self.test_signal.generate(n, self.position)
         u[:, :, 4:] = generate_batch(self._gens, n, self.position)
+        for r, (sc, op) in enumerate(zip(self.scenarios, self.ops, strict=True)):  # impeller shift on its fit
+            sev = loose_nut_severity(sc, self.position, n, self.fs) if self.disturbances.unbalance else None
+            if sev is not None:
+                add_loose_fit_unbalance(u[r, :, 4:6], self.params, op.speed_rpm, loose_fit_phase(self.seeds[r]),
+                                        sev, self.position, self.fs)
         return u
 
     def step(self, n_samples: int | None = None) -> BlockRecord:
