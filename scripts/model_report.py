@@ -48,6 +48,11 @@ from amb_env.model.analysis import (  # noqa: E402
     stable_on_grid,
 )
 from amb_env.model.build import build_model, full_loop  # noqa: E402
+from amb_env.model.fault_report import (  # noqa: E402
+    fault_reduction_errors,
+    loose_nut_unbalance_change,
+    mode_shifts,
+)
 from amb_env.model.reduction import hinf_rel_error  # noqa: E402
 from amb_env.model.rigs import rig  # noqa: E402
 from amb_env.model.rotor import free_free_bending_hz  # noqa: E402
@@ -96,6 +101,10 @@ def report(name: str, geometry: bool) -> dict:
         "states": {st: modes(full_loop(name, st, 1.0)) for st in FAULT_STATES},
         "fault_frf_max_rel_difference_100_1000hz": fault_differences(name, F_PLOT),
         "seal_coefficients": asdict(p.seal.coefficients(p.head_m(p.nominal), p.nominal.speed_rpm)),
+        # per fault at s = 1; modes paired by MAC (amb_env.model.fault_report)
+        "mode_shifts_hz": {st: mode_shifts(name, st, 1.0) for st in FAULT_STATES[1:]},
+        "loose_nut_unbalance_change": loose_nut_unbalance_change(name),
+        "fault_reduction_error": fault_reduction_errors(name),
     }
     if geometry:
         out["geometry"] = {
@@ -171,6 +180,14 @@ def print_table(r: dict) -> None:
         print(f"  {st:10s} " + "  ".join(f"{m['f_hz']:.0f} Hz/{m['damping']:.3f}" for m in ms))
     for st, d in r["fault_frf_max_rel_difference_100_1000hz"].items():
         print(f"  max |dH|/|H| 100-1000 Hz, {st}: {d:.2f}")
+    for st, err in r["fault_reduction_error"].items():
+        shifts = [m["shift_rel"] for m in r["mode_shifts_hz"][st] if m["shift_rel"] is not None]
+        print(f"  {st:10s} reduction error {err:.2e}, largest mode shift below 1.2 kHz "
+              f"{100 * max(shifts, key=abs):+.1f} %")
+    u = r["loose_nut_unbalance_change"]
+    for key in ("s=0.5", "s=1"):
+        print(f"  loose_nut 1x change at {key} (seed {u['seed']}): amplitude x {u[key]['amplitude_ratio']:.3f}, "
+              f"phase {u[key]['phase_deg']:+.1f} deg")
 
 
 @main_guard
