@@ -210,7 +210,30 @@ def _rows(p: RigParams) -> list[tuple[Any, ...]]:
     ]
     rows += [(f"disturbance.runout_phase_{h}x_plane{b}", 0.0, "uniform", BAND_PHASE, "rad",
               "angular position of the runout pattern: random", False) for h in (1, 2) for b in (1, 2)]
+    rows += _joint_rows(p)  # appended last: the draws of the rows above stay as they were
     return rows
+
+
+def _joint_rows(p: RigParams) -> list[tuple[Any, ...]]:
+    """The impeller hub joint (:mod:`amb_env.model.joint`; docs/physics_parameters.md, sec. 12a)."""
+    j = p.joint
+    return [
+        ("joint.clamped_radial_stiffness", j.clamped_radial_stiffness, "lognormal", 0.25, "N/m",
+         "+-50 % (2 sigma, log): the clamping preload of a torque-tightened nut scatters by about +-25 % "
+         "(VDI 2230-1) and the face contact stiffness with it; the clamped joint stays rigid either way"),
+        ("joint.clamped_tilt_stiffness", j.clamped_tilt_stiffness, "lognormal", 0.25, "N m/rad",
+         "as the radial stiffness (same preload, same contact)"),
+        ("joint.loose_radial_stiffness", j.loose_radial_stiffness, "lognormal", 0.35, "N/m",
+         "+-100 % (2 sigma, log): a loose hub's contact on its fit depends on the fit clearance, the key "
+         "and the axial thrust (estimate)"),
+        ("joint.loose_tilt_stiffness", j.loose_tilt_stiffness, "lognormal", 0.35, "N m/rad",
+         "as the loose radial stiffness"),
+        ("joint.loose_loss_factor", j.loose_loss_factor, "lognormal", 0.3, "-",
+         "+-80 % (2 sigma, log): friction damping of a slipping joint scatters with surface state and "
+         "lubrication (Gaul & Nitsche 2001)"),
+        ("joint.fit_clearance", j.fit_clearance, "uniform", (9e-6, 50e-6), "m",
+         "ISO 286-2 H7/g6 on a 40-50 mm seat: 9-50 um diametral clearance"),
+    ]
 
 
 @cache
