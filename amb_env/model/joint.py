@@ -13,7 +13,7 @@ ring (the ``seal`` node's axial position) and the entrained liquid belong to the
 so the seal forces act on the body at the offset ``a = z_seal - z_impeller`` (a point of
 the body moves ``w_b + a phi_b``) and the added mass on its translations.
 
-Clamping law (see ``docs/physics_parameters.md``, section "Impeller hub joint"). The
+Clamping law (see ``docs/physics_parameters.md``, section 12a). The
 clamped joint is stiff enough to act as part of the shaft, as in the model the geometry
 was calibrated with (its modes lie above 25 kHz; the closed loop differs from a rigid
 attachment by < 3e-4 of the peak test -> displacement response). As the nut loosens, the

@@ -133,8 +133,8 @@ class RigParams:
 
 
 #: The impeller hub joints (estimates; reasoning in ``docs/physics_parameters.md``, section
-#: "Impeller hub joint"): clamped, a joint as stiff as the shaft (modes above 25 kHz); loose,
-#: the hub on its fit; an ISO 286 H7/g6 clearance fit on the 45 mm (A) and 42.6 mm (B) seat.
+#: 12a): clamped, a joint as stiff as the shaft (modes above 25 kHz); loose, the hub on its fit;
+#: an ISO 286 H7/g6 clearance fit on the 45 mm (A) and 42.6 mm (B) seat.
 HUB_JOINTS = {
     "A": HubJointParams(clamped_radial_stiffness=1e12, clamped_tilt_stiffness=1e9, loose_radial_stiffness=3e8,
                         loose_tilt_stiffness=3e5, loose_loss_factor=0.1, fit_clearance=30e-6),
