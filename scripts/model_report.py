@@ -74,6 +74,16 @@ def fault_differences(name: str, f_hz: np.ndarray) -> dict[str, float]:
     return out
 
 
+def unbalance_change(name: str, seed: int) -> dict:
+    """:func:`~amb_env.model.fault_report.loose_nut_unbalance_change` with the residual
+    unbalance (G2.5) and the fit shift's phase of disturbance run ``seed``."""
+    from amb_env.sim.disturbances import DisturbanceConfig, DisturbanceGenerator, loose_fit_phase
+
+    p = rig(name)
+    f0 = complex(DisturbanceGenerator(p, p.nominal, DisturbanceConfig(), seed).coef1[0])
+    return dict(seed=seed, **loose_nut_unbalance_change(name, f0, loose_fit_phase(seed)))
+
+
 def report(name: str, geometry: bool) -> dict:
     p = rig(name)
     full = full_loop(name, ritz=False)
@@ -103,7 +113,7 @@ def report(name: str, geometry: bool) -> dict:
         "seal_coefficients": asdict(p.seal.coefficients(p.head_m(p.nominal), p.nominal.speed_rpm)),
         # per fault at s = 1; modes paired by MAC (amb_env.model.fault_report)
         "mode_shifts_hz": {st: mode_shifts(name, st, 1.0) for st in FAULT_STATES[1:]},
-        "loose_nut_unbalance_change": loose_nut_unbalance_change(name),
+        "loose_nut_unbalance_change": unbalance_change(name, seed=0),
         "fault_reduction_error": fault_reduction_errors(name),
     }
     if geometry:

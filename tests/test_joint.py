@@ -116,7 +116,7 @@ def test_loose_fit_unbalance_grows_with_severity_and_reaches_the_1x_response():
     change = [np.linalg.norm(unbalance_response(p, "loose_nut", s, 15.0 + f_s) - x_ref)
               for s, f_s in zip((0.25, 0.5, 1.0), f[1:], strict=True)]
     assert change[0] < change[1] < change[2]
-    u = loose_nut_unbalance_change(p)
+    u = loose_nut_unbalance_change(p, 15.0, 1.0)
     assert abs(u["s=1"]["amplitude_ratio"] - 1) > abs(u["s=0.5"]["amplitude_ratio"] - 1) > 0
 
 

@@ -16,6 +16,7 @@ import numpy as np
 from amb_env.channels import FAULT_STATES, IDX_DISP, IDX_FORCE, IDX_TEST
 from amb_env.model.analysis import freq_response
 from amb_env.model.build import build_model, full_loop, resolve
+from amb_env.model.joint import fit_unbalance_force
 from amb_env.model.reduction import hinf_rel_error
 from amb_env.model.rigs import RigParams
 
@@ -92,30 +93,38 @@ def unbalance_response(rig_or_params: str | RigParams, state: str, severity: flo
     return H @ np.array([force, -1j * force])
 
 
-def loose_nut_unbalance_change(rig_or_params: str | RigParams, severities=(0.5, 1.0), seed: int = 0) -> dict:
-    """1x displacement change of a loose nut at ``severities``: the residual unbalance (G2.5,
-    phase of run ``seed``) plus the impeller's shift on its fit (phase of run ``seed``),
-    through the faulted loop, against the residual unbalance through the reference loop.
+def loose_nut_unbalance_change(rig_or_params: str | RigParams, residual_force: complex, fit_phase_rad: float,
+                               severities: tuple[float, ...] = (0.5, 1.0)) -> dict:
+    """1x displacement change of a loose nut at ``severities``: the residual unbalance plus the
+    impeller's shift on its fit, through the faulted loop, against the residual unbalance
+    through the reference loop, at the nominal speed.
+
+    Parameters
+    ----------
+    rig_or_params : str or RigParams
+        Rig.
+    residual_force : complex
+        Residual unbalance force ``F_x + j F_y`` [N] (a run's, e.g.
+        ``DisturbanceGenerator(...).coef1[0]``).
+    fit_phase_rad : float
+        Angular position of the fit shift [rad] (``loose_fit_phase(seed)``).
+    severities : tuple of float
+        loose_nut severities.
 
     Returns
     -------
     dict
-        ``seed``, ``residual_force_n``, and per severity (key ``"s=0.5"``): ``fit_force_n``,
-        ``amplitude_ratio`` (RMS over the four axes, faulted / reference), ``phase_deg``
-        (change of the phase at the axis of the largest reference response).
+        ``residual_force_n``, ``axis`` (of the largest reference response), and per
+        severity (key ``"s=0.5"``): ``fit_force_n``, ``amplitude_ratio`` (RMS over the four
+        axes, faulted / reference), ``phase_deg`` (phase change at ``axis``).
     """
-    from amb_env.sim.disturbances import DisturbanceConfig, DisturbanceGenerator, loose_fit_phase, loose_fit_unbalance
-
     p = resolve(rig_or_params)
-    op = p.nominal
-    gen = DisturbanceGenerator(p, op, DisturbanceConfig(), seed)
-    f0 = complex(gen.coef1[0])
-    x_ref = unbalance_response(p, "reference", 1.0, f0)
+    x_ref = unbalance_response(p, "reference", 1.0, residual_force)
     axis = int(np.argmax(np.abs(x_ref)))
-    out: dict = dict(seed=seed, residual_force_n=abs(f0), axis=axis)
+    out: dict = dict(residual_force_n=abs(residual_force), axis=axis)
     for s in severities:
-        f_fit = float(loose_fit_unbalance(p, op.speed_rpm, s)) * np.exp(1j * loose_fit_phase(seed))
-        x = unbalance_response(p, "loose_nut", s, f0 + f_fit)
+        f_fit = float(fit_unbalance_force(p, p.nominal.speed_rpm, s)) * np.exp(1j * fit_phase_rad)
+        x = unbalance_response(p, "loose_nut", s, residual_force + f_fit)
         out[f"s={s:g}"] = dict(fit_force_n=abs(f_fit), amplitude_ratio=float(np.linalg.norm(x) / np.linalg.norm(x_ref)),
                                phase_deg=float(np.degrees(np.angle(x[axis] / x_ref[axis]))))
     return out

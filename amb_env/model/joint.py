@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -114,6 +115,24 @@ def fit_eccentricity(joint: HubJointParams, severity: float) -> float:
     if not 0.0 <= severity <= 1.0:
         raise ValueError(f"severity = {severity!r}: must be in [0, 1]")
     return severity * joint.fit_clearance / 2.0
+
+
+def fit_unbalance_force(params: Any, speed_rpm: float, severity: float | np.ndarray) -> float | np.ndarray:
+    """Amplitude of the added 1x force of an impeller shifted on its fit [N].
+
+    ``F = m_imp e(s) Omega^2`` with the impeller's mass ``m_imp`` (the disks at the
+    ``impeller`` node of ``params``, a :class:`~amb_env.model.rigs.RigParams`) and
+    ``e(s) = s c / 2`` (:func:`fit_eccentricity`); ``severity`` may be an array (one value
+    per sample).
+    """
+    s = np.asarray(severity, dtype=float)
+    if np.any((s < 0) | (s > 1)):
+        raise ValueError(f"severity = {severity!r}: must be in [0, 1]")
+    imp = params.node("impeller")
+    mass = sum(d.mass for d in params.disks if d.node == imp)
+    omega = 2 * np.pi * speed_rpm / 60.0
+    out = mass * s * params.joint.fit_clearance / 2.0 * omega**2
+    return float(out) if out.ndim == 0 else out
 
 
 def planar_joint(kr: float, kt: float) -> np.ndarray:

@@ -49,6 +49,7 @@ import numpy as np
 import scipy.signal
 
 from amb_env.channels import FAULT_STATES
+from amb_env.model.joint import fit_unbalance_force
 from amb_env.model.rigs import REFERENCE_TEMPERATURE_C, OperatingPoint, RigParams
 from amb_env.model.water import water_ratios
 from amb_env.sim._pcg64 import fill_standard_normal, get_state, set_state, standard_normal
@@ -404,20 +405,9 @@ def generate_batch(gens: list[DisturbanceGenerator], n_samples: int,
 # -- loose impeller on its fit (loose_nut): an added 1x unbalance ----------------------------------------------
 
 def loose_fit_unbalance(params: RigParams, speed_rpm: float, severity: float | np.ndarray) -> float | np.ndarray:
-    """Amplitude of the added 1x force of an impeller shifted on its fit [N].
-
-    ``F = m_imp e(s) Omega^2`` with the impeller's mass ``m_imp`` (the disks at the
-    ``impeller`` node) and ``e(s) = s c / 2`` (:func:`amb_env.model.joint.fit_eccentricity`,
-    ``c`` the diametral fit clearance); ``severity`` may be an array (one value per sample).
-    """
-    s = np.asarray(severity, dtype=float)
-    if np.any((s < 0) | (s > 1)):
-        raise ValueError(f"severity = {severity!r}: must be in [0, 1]")
-    imp = params.node("impeller")
-    mass = sum(d.mass for d in params.disks if d.node == imp)
-    omega = 2 * np.pi * speed_rpm / 60.0
-    out = mass * s * params.joint.fit_clearance / 2.0 * omega**2
-    return float(out) if out.ndim == 0 else out
+    """Amplitude of the added 1x force of an impeller shifted on its fit [N]:
+    :func:`amb_env.model.joint.fit_unbalance_force`, ``m_imp (s c / 2) Omega^2``."""
+    return fit_unbalance_force(params, speed_rpm, severity)
 
 
 def loose_fit_phase(seed: int) -> float:
