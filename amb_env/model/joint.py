@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from amb_env.model.rotor import Disk
+from amb_env.model.rotor import Disk, add_disk
 
 #: DOF of the impeller body, appended after the shaft nodes.
 BODY_DOF = 4
@@ -169,12 +169,7 @@ def add_body(joint: HubJointParams, body: tuple[Disk, ...], seat: int, nb: int, 
         Mass, damping, stiffness and gyroscopic (per rad/s) matrices.
     """
     for d in body:
-        M[nb, nb] += d.mass
-        M[nb + 1, nb + 1] += d.mass
-        M[nb + 2, nb + 2] += d.Id
-        M[nb + 3, nb + 3] += d.Id
-        G[nb + 2, nb + 3] += d.Ip
-        G[nb + 3, nb + 2] -= d.Ip
+        add_disk(M, G, d, nb)
     kj = planar_joint(joint.radial_stiffness, joint.tilt_stiffness)
     cj = kj * (joint.loss_factor / w1)
     for w, p in ((0, 2), (1, 3)):  # plane x: (x, phi_x); plane y: (y, phi_y)

@@ -214,14 +214,18 @@ def assemble(elements: tuple[ShaftElement, ...], disks: tuple[Disk, ...], *, she
     for d in disks:
         if not 0 <= d.node < n_nodes:
             raise ValueError(f"Disk({d.name}).node = {d.node}: must be in [0, {n_nodes - 1}]")
-        b = d.node * 4
-        M[b, b] += d.mass
-        M[b + 1, b + 1] += d.mass
-        M[b + 2, b + 2] += d.Id
-        M[b + 3, b + 3] += d.Id
-        G[b + 2, b + 3] += d.Ip
-        G[b + 3, b + 2] -= d.Ip
+        add_disk(M, G, d, d.node * 4)
     return RotorMatrices(M=M, K=K, G=G)
+
+
+def add_disk(M: np.ndarray, G: np.ndarray, d: Disk, b: int) -> None:
+    """Add rigid disk ``d`` on the DOF ``b .. b + 3`` (x, y, phi_x, phi_y) of ``M`` and ``G``, in place."""
+    M[b, b] += d.mass
+    M[b + 1, b + 1] += d.mass
+    M[b + 2, b + 2] += d.Id
+    M[b + 3, b + 3] += d.Id
+    G[b + 2, b + 3] += d.Ip
+    G[b + 3, b + 2] -= d.Ip
 
 
 def free_free_bending_hz(elements: tuple[ShaftElement, ...], disks: tuple[Disk, ...], n: int = 3,
