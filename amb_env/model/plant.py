@@ -6,7 +6,8 @@ The blocks are python-control state-space systems with named signals, joined wit
 ``i_ref_* -> [amplifier] -> i_* -> [eddy lag] -> i_eff_* -> [rotor+bearings] -> d_* ->
 [sensor] -> s_*``, with the impeller force ``f_imp_x, f_imp_y`` as a second rotor input.
 
-The rotor block includes the negative bearing stiffness ``ks``, the seal forces, the
+The rotor block includes the impeller as a rigid body on its hub joint
+(:mod:`amb_env.model.joint`), the negative bearing stiffness ``ks``, the seal forces, the
 housing mode (eq. 4-5) and gyroscopics at the given speed. Its displacement outputs are
 taken in the sensor planes, relative to the housing the sensors are mounted on.
 """
@@ -30,11 +31,15 @@ from amb_env.model.water import water_ratios
 def mechanical_matrices(p: RigParams, op: OperatingPoint) -> dict[str, np.ndarray]:
     """Second-order matrices ``M, D, K`` (speed terms included), and force/output maps.
 
+    DOF order: the shaft nodes (4 each), the impeller body (4, :mod:`amb_env.model.joint`),
+    then the housing (1, if enabled).
+
     Returns
     -------
     dict
-        ``M, D, K`` (n, n); ``B_bearing`` (n, 4) per N of axis force; ``B_imp`` (n, 2);
-        ``C_sensor`` (4, n) sensor-plane displacement relative to the housing.
+        ``M, D, K`` (n, n); ``B_bearing`` (n, 4) per N of axis force; ``B_imp`` (n, 2) on
+        the impeller body; ``C_sensor`` (4, n) sensor-plane displacement relative to the
+        housing.
     """
     shaft_disks, body = split_disks(p.disks, p.node("impeller"))
     rm = assemble(p.elements, shaft_disks)
