@@ -77,7 +77,8 @@ def fault_differences(name: str, f_hz: np.ndarray) -> dict[str, float]:
 def unbalance_change(name: str, seed: int) -> dict:
     """:func:`~amb_env.model.fault_report.loose_nut_unbalance_change` with the residual
     unbalance (G2.5) and the fit shift's phase of disturbance run ``seed``."""
-    from amb_env.sim.disturbances import DisturbanceConfig, DisturbanceGenerator, loose_fit_phase
+    from amb_env.sim.disturbances import DisturbanceConfig, DisturbanceGenerator
+    from amb_env.sim.fit_shift import loose_fit_phase
 
     p = rig(name)
     f0 = complex(DisturbanceGenerator(p, p.nominal, DisturbanceConfig(), seed).coef1[0])

@@ -22,7 +22,7 @@ from amb_env.model.faults import apply_fault
 from amb_env.model.joint import HubJointParams, add_body, fit_eccentricity, planar_joint
 from amb_env.model.rigs import rig
 from amb_env.model.rotor import Disk
-from amb_env.sim.disturbances import add_loose_fit_unbalance, loose_fit_unbalance
+from amb_env.sim.fit_shift import add_loose_fit_unbalance, loose_fit_unbalance
 
 
 def _two_body(kr: float, kt: float, m1: float, j1: float, body: Disk) -> tuple[np.ndarray, np.ndarray]:
@@ -134,7 +134,8 @@ def test_add_loose_fit_unbalance_is_a_function_of_the_sample_index():
 
 
 def test_rig_simulator_adds_the_fit_shift_only_while_loose():
-    from amb_env.sim.disturbances import DisturbanceConfig, loose_fit_phase
+    from amb_env.sim.disturbances import DisturbanceConfig
+    from amb_env.sim.fit_shift import loose_fit_phase
     from amb_env.sim.rig_simulator import RigSimulator
     from amb_env.sim.scenario import FaultEvent, Scenario
     from amb_env.sim.signals import make_test_signal

@@ -39,10 +39,8 @@ from amb_env.sim.disturbance_batch import DisturbanceBatch
 from amb_env.sim.disturbances import (
     DisturbanceConfig,
     DisturbanceGenerator,
-    add_loose_fit_unbalance,
-    loose_fit_phase,
-    loose_nut_severity,
 )
+from amb_env.sim.fit_shift import add_loose_fit_unbalance, loose_fit_phase, loose_nut_severity
 from amb_env.sim.periodic import PeriodicInput, PeriodicResponse, restrict_inputs
 from amb_env.sim.rig_simulator import plant_schedule
 from amb_env.sim.scenario import FaultEvent, Scenario

@@ -13,7 +13,7 @@ state          parameter change at severity ``s``                              r
 ``loose_nut``  hub joint looseness ``s``: stiffness ``k_clamped^(1-s)           the nut backs off: the
                k_loose^s``, loss factor ``eta_loose s``                        hub face loses contact
                (:mod:`amb_env.model.joint`); the impeller shifts on its fit    stiffness and slips
-               by ``s c / 2`` (:func:`~amb_env.sim.disturbances.               (friction damping)
+               by ``s c / 2`` (:func:`~amb_env.sim.fit_shift.                  (friction damping)
                loose_fit_unbalance`)
 =============  ==============================================================  =======================
 """

@@ -22,8 +22,8 @@ runout                      ``rig.sensor.runout`` at 1x, half of it at 2x,      
 ==========================  ====================================================  ===============
 
 With a loose shaft nut the impeller's shift on its fit adds a 1x force of its own phase
-(:func:`loose_fit_unbalance`, :func:`add_loose_fit_unbalance`; the simulator and the
-environment add it where the truth says ``loose_nut``).
+(:mod:`amb_env.sim.fit_shift`; the simulator and the environment add it to this
+generator's output where the truth says ``loose_nut``).
 
 Everything is deterministic from the seed. The random parts (hydraulic force, sensor
 noise) are drawn sequentially from the run's own :class:`numpy.random.Generator` stream
@@ -42,23 +42,19 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 from functools import cache, lru_cache
-from typing import Any
 
 import numba
 import numpy as np
 import scipy.signal
 
-from amb_env.channels import FAULT_STATES
-from amb_env.model.joint import fit_unbalance_force
 from amb_env.model.rigs import REFERENCE_TEMPERATURE_C, OperatingPoint, RigParams
 from amb_env.model.water import water_ratios
 from amb_env.sim._pcg64 import fill_standard_normal, get_state, set_state, standard_normal
 
-__all__ = ["DisturbanceConfig", "DisturbanceGenerator", "add_loose_fit_unbalance", "generate_batch",
-           "hydraulic_rms", "loose_fit_phase", "loose_nut_severity", "loose_fit_unbalance", "unbalance_force"]
+__all__ = ["DisturbanceConfig", "DisturbanceGenerator", "generate_batch", "hydraulic_rms",
+           "unbalance_force"]
 
 N_DISTURBANCES = 6  # f_imp_x, f_imp_y, n_sens_x1, n_sens_y1, n_sens_x2, n_sens_y2
-LOOSE_NUT_INDEX = FAULT_STATES.index("loose_nut")
 ANCHOR = 500  # samples between exact evaluations of the rotating phasor
 
 
@@ -401,53 +397,3 @@ def generate_batch(gens: list[DisturbanceGenerator], n_samples: int,
         g.generate_into(out[r], start)
     return out
 
-
-# -- loose impeller on its fit (loose_nut): an added 1x unbalance ----------------------------------------------
-
-def loose_fit_unbalance(params: RigParams, speed_rpm: float, severity: float | np.ndarray) -> float | np.ndarray:
-    """Amplitude of the added 1x force of an impeller shifted on its fit [N]:
-    :func:`amb_env.model.joint.fit_unbalance_force`, ``m_imp (s c / 2) Omega^2``."""
-    return fit_unbalance_force(params, speed_rpm, severity)
-
-
-def loose_fit_phase(seed: int) -> float:
-    """Angular position of the impeller's shift on its fit [rad]: uniform, from the run's seed
-    alone (its own stream, so the other disturbances of the run are unchanged)."""
-    return float(np.random.default_rng([int(seed) % 2**63, 0x1005E]).uniform(0.0, 2 * np.pi))
-
-
-def add_loose_fit_unbalance(out: np.ndarray, params: RigParams, speed_rpm: float, phase_rad: float,
-                            severity: np.ndarray, start_sample: int, fs: float = 1e4) -> None:
-    """Add the loose-fit 1x force to ``out[:, 0]`` (``f_imp_x``) and ``out[:, 1]`` (``f_imp_y``), in place.
-
-    Parameters
-    ----------
-    out : ndarray, shape (n, >= 2)
-        Disturbance block [N in the first two columns].
-    params : RigParams
-        The plant (impeller mass, fit clearance).
-    speed_rpm : float
-        Shaft speed [rpm].
-    phase_rad : float
-        Angular position of the shift [rad] (:func:`loose_fit_phase`).
-    severity : ndarray, shape (n,)
-        loose_nut severity per sample (0 where the nut is tight).
-    start_sample : int
-        Absolute index of the block's first sample (the force is a function of it alone).
-    fs : float
-        Sample rate [Hz].
-    """
-    amp = loose_fit_unbalance(params, speed_rpm, severity)
-    arg = 2 * np.pi * speed_rpm / 60.0 * (start_sample + np.arange(len(out))) / fs + phase_rad
-    out[:, 0] += amp * np.cos(arg)
-    out[:, 1] += amp * np.sin(arg)
-
-
-def loose_nut_severity(scenario: Any, start_sample: int, n: int, fs: float = 1e4) -> np.ndarray | None:
-    """loose_nut severity per sample of a block (0 elsewhere), or ``None`` if the scenario
-    (a :class:`~amb_env.sim.scenario.Scenario`) has no loose_nut event."""
-    if not any(e.state == "loose_nut" for e in scenario.events):
-        return None
-    t = (start_sample + np.arange(n)) / fs
-    loose = scenario.state_at(t) == LOOSE_NUT_INDEX
-    return np.where(loose, scenario.severity_at(t), 0.0)

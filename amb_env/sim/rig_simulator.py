@@ -30,11 +30,9 @@ from amb_env.records import MeasurementRecord, RecordTruth
 from amb_env.sim.disturbances import (
     DisturbanceConfig,
     DisturbanceGenerator,
-    add_loose_fit_unbalance,
     generate_batch,
-    loose_fit_phase,
-    loose_nut_severity,
 )
+from amb_env.sim.fit_shift import add_loose_fit_unbalance, loose_fit_phase, loose_nut_severity
 from amb_env.sim.scenario import FaultEvent, Scenario
 from amb_env.sim.signals import ExcitationSignal
 from amb_env.sim.simulator import BlockSimulator
