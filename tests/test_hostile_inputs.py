@@ -375,6 +375,13 @@ CASES = [
         parameters={"delay_s": NAN})})), ModelFileError, "found nan"),
     Case("model-parameter-refused", _model(effects=_effect(parameters={"delay_s": -5.0})), ModelFileError,
          "parameter 'delay_s' = -5 s is outside its physical range"),
+    # the impeller hub joint (loose_nut)
+    Case("joint-looseness-above-1", lambda c: replace(rig("A").joint, looseness=1.5), ValueError,
+         "HubJointParams.looseness = 1.5: must be in [0, 1]"),
+    Case("joint-stiffness-nan", lambda c: replace(rig("B").joint, loose_radial_stiffness=NAN), ValueError,
+         "HubJointParams.loose_radial_stiffness = nan: must be finite and > 0"),
+    Case("joint-fit-clearance-negative", lambda c: replace(rig("A").joint, fit_clearance=-1e-6), ValueError,
+         "HubJointParams.fit_clearance = -1e-06: must be finite and >= 0"),
 ]
 
 
