@@ -52,6 +52,11 @@ from amb_env.model.analysis import (  # noqa: E402
     stable_on_grid,
 )
 from amb_env.model.build import build_model, full_loop  # noqa: E402
+from amb_env.model.fault_report import (  # noqa: E402
+    fault_reduction_errors,
+    loose_nut_unbalance_change,
+    mode_shifts,
+)
 from amb_env.model.reduction import hinf_rel_error  # noqa: E402
 from amb_env.model.rigs import rig  # noqa: E402
 from amb_env.model.rotor import free_free_bending_hz  # noqa: E402
@@ -72,6 +77,17 @@ def fault_differences(name: str, f_hz: np.ndarray) -> dict[str, float]:
         den = np.abs(np.diagonal(ref, axis1=1, axis2=2))
         out[st] = float(np.max(num / den))
     return out
+
+
+def unbalance_change(name: str, seed: int) -> dict:
+    """:func:`~amb_env.model.fault_report.loose_nut_unbalance_change` with the residual
+    unbalance (G2.5) and the fit shift's phase of disturbance run ``seed``."""
+    from amb_env.sim.disturbances import DisturbanceConfig, DisturbanceGenerator
+    from amb_env.sim.fit_shift import loose_fit_phase
+
+    p = rig(name)
+    f0 = complex(DisturbanceGenerator(p, p.nominal, DisturbanceConfig(), seed).coef1[0])
+    return dict(seed=seed, **loose_nut_unbalance_change(name, f0, loose_fit_phase(seed)))
 
 
 def report(name: str, geometry: bool) -> dict:
@@ -105,6 +121,10 @@ def report(name: str, geometry: bool) -> dict:
         "linear_range": {st: linear_range(p, st, 1.0, "multisine") for st in FAULT_STATES},
         "actuator": asdict(p.actuator),
         "disturbance_lines_hz": disturbance_lines(p),
+        # per fault at s = 1; modes paired by MAC (amb_env.model.fault_report)
+        "mode_shifts_hz": {st: mode_shifts(name, st, 1.0) for st in FAULT_STATES[1:]},
+        "loose_nut_unbalance_change": unbalance_change(name, seed=0),
+        "fault_reduction_error": fault_reduction_errors(name),
     }
     if geometry:
         out["geometry"] = {
@@ -194,6 +214,14 @@ def print_table(r: dict) -> None:
     for st, lr in r["linear_range"].items():
         print(f"  linear up to a multisine of {lr['amplitude_a']:.2f} A, {st} (current {lr['current_limited_a']:.2f} A,"
               f" voltage {lr['voltage_limited_a']:.2f} A)")
+    for st, err in r["fault_reduction_error"].items():
+        shifts = [m["shift_rel"] for m in r["mode_shifts_hz"][st] if m["shift_rel"] is not None]
+        print(f"  {st:10s} reduction error {err:.2e}, largest mode shift below 1.2 kHz "
+              f"{100 * max(shifts, key=abs):+.1f} %")
+    u = r["loose_nut_unbalance_change"]
+    for key in ("s=0.5", "s=1"):
+        print(f"  loose_nut 1x change at {key} (seed {u['seed']}): amplitude x {u[key]['amplitude_ratio']:.3f}, "
+              f"phase {u[key]['phase_deg']:+.1f} deg")
 
 
 @main_guard

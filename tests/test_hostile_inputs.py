@@ -432,6 +432,13 @@ CASES = [
          TwinFileError, "key 'effects[0].parameters.delay_s'"),
     Case("twin-via-unit", _twin(via="unit", version=3), ValueError, "key 'version' = 3"),
     Case("twin-via-model", _twin(via="model", values=[1]), TwinFileError, "key 'values'"),
+    # the impeller hub joint (loose_nut)
+    Case("joint-looseness-above-1", lambda c: replace(rig("A").joint, looseness=1.5), ValueError,
+         "HubJointParams.looseness = 1.5: must be in [0, 1]"),
+    Case("joint-stiffness-nan", lambda c: replace(rig("B").joint, loose_radial_stiffness=NAN), ValueError,
+         "HubJointParams.loose_radial_stiffness = nan: must be finite and > 0"),
+    Case("joint-fit-clearance-negative", lambda c: replace(rig("A").joint, fit_clearance=-1e-6), ValueError,
+         "HubJointParams.fit_clearance = -1e-06: must be finite and >= 0"),
 ]
 
 

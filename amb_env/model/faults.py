@@ -1,6 +1,24 @@
 """The fault states as multiplicative parameter changes with a severity ``s`` in (0, 1].
 
-=============  =============================================================  ================
+==============  ==============================================================  =======================
+state           parameter change at severity ``s``                              reasoning
+==============  ==============================================================  =======================
+``reference``   none                                                            healthy pump
+``dry_run``     seal fill ``1 - s``; impeller fluid added mass ``x (1 - s)``;   no liquid in the gap: no
+                developed head, broadband and blade-pass force ``x (1 - s)``    Lomakin forces, no
+                (:mod:`amb_env.model.hydraulics`)                               entrained fluid, no
+                                                                                liquid-borne forcing
+``wear``        seal clearance ``x (1 + 1.5 s)`` (2.5x at ``s = 1``); the       worn wear ring; Lomakin
+                impeller delivers flow + leakage: head, seal ``dP`` and the     stiffness and damping
+                hydraulic excitation follow the pump curve                      fall, leakage rises
+                (:mod:`amb_env.model.hydraulics`)
+``loose_nut``   hub joint looseness ``s``: stiffness ``k_clamped^(1-s)          the nut backs off: the
+                k_loose^s``, loss factor ``eta_loose s``                        hub face loses contact
+                (:mod:`amb_env.model.joint`); the impeller shifts on its fit    stiffness and slips
+                by ``s c / 2`` (:func:`~amb_env.sim.fit_shift.                  (friction damping)
+                loose_fit_unbalance`)
+==============  ==============================================================  =======================
+
 The test-only faults of the AMB components (sensor gain drift, amplifier degradation,
 coil short) are in :mod:`amb_env.model.component_faults`; :func:`apply_fault` applies them too.
 """
@@ -14,8 +32,6 @@ from amb_env.model.component_faults import apply_component_fault
 from amb_env.model.rigs import RigParams
 
 WEAR_CLEARANCE_GAIN = 1.5
-NUT_STIFFNESS_LOSS = 0.6
-NUT_DAMPING_GAIN = 4e-5  # [s]
 
 
 def check_fault(state: str, severity: float) -> None:
@@ -46,8 +62,4 @@ def apply_fault(params: RigParams, state: str, severity: float = 1.0) -> RigPara
         design = seal.clearance if seal.design_clearance is None else seal.design_clearance
         return replace(params, seal=replace(seal, clearance=seal.clearance * (1 + WEAR_CLEARANCE_GAIN * s),
                                             design_clearance=design))
-    hub = params.hub_element
-    el = params.elements[hub]
-    elements = list(params.elements)
-    elements[hub] = replace(el, stiffness_factor=el.stiffness_factor * (1 - NUT_STIFFNESS_LOSS * s))
-    return replace(params, elements=tuple(elements), joint_damping=params.joint_damping + NUT_DAMPING_GAIN * s)
+    return replace(params, joint=replace(params.joint, looseness=s))

@@ -6,7 +6,8 @@ The blocks are python-control state-space systems with named signals, joined wit
 ``i_ref_* -> [amplifier] -> i_* -> [eddy lag] -> i_eff_* -> [rotor+bearings] -> d_* ->
 [sensor] -> s_*``, with the impeller force ``f_imp_x, f_imp_y`` as a second rotor input.
 
-The rotor block includes the negative bearing stiffness ``ks``, the seal forces, the
+The rotor block includes the impeller as a rigid body on its hub joint
+(:mod:`amb_env.model.joint`), the negative bearing stiffness ``ks``, the seal forces, the
 housing mode (eq. 4-5) and gyroscopics at the given speed. Its displacement outputs are
 taken in the sensor planes, relative to the housing the sensors are mounted on.
 """
@@ -22,8 +23,9 @@ import numpy as np
 from amb_env.channels import AXES
 from amb_env.model.component_faults import MAGNET_AXIS_FACTOR, SENSOR_AXIS_GAIN, axis_factors
 from amb_env.model.hydraulics import pump_point
+from amb_env.model.joint import BODY_DOF, add_body, split_disks
 from amb_env.model.rigs import REFERENCE_TEMPERATURE_C, OperatingPoint, RigParams
-from amb_env.model.rotor import assemble, free_free_bending_hz, plane_indices
+from amb_env.model.rotor import assemble, free_free_bending_hz
 from amb_env.model.water import water_ratios
 
 
@@ -31,33 +33,32 @@ def mechanical_matrices(p: RigParams, op: OperatingPoint,
                         theta: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Second-order matrices ``M, D, K`` (speed terms included), and force/output maps.
 
-    ``theta`` overrides the impeller coefficients of ``op`` (:func:`impeller_coefficients`:
-    seal ``K, k, C, c, M`` and the fluid added mass), e.g. to differentiate the loop with
-    respect to them.
+    DOF order: the shaft nodes (4 each), the impeller body (4, :mod:`amb_env.model.joint`),
+    then the housing (1, if enabled). ``theta`` overrides the impeller coefficients of
+    ``op`` (:func:`impeller_coefficients`: seal ``K, k, C, c, M`` and the fluid added mass),
+    e.g. to differentiate the loop with respect to them.
 
     Returns
     -------
     dict
-        ``M, D, K`` (n, n); ``B_bearing`` (n, 4) per N of axis force; ``B_imp`` (n, 2);
-        ``C_sensor`` (4, n) sensor-plane displacement relative to the housing.
+        ``M, D, K`` (n, n); ``B_bearing`` (n, 4) per N of axis force; ``B_imp`` (n, 2) on
+        the impeller body; ``C_sensor`` (4, n) sensor-plane displacement relative to the
+        housing.
     """
-    rm = _rotor_matrices(p.elements, p.disks)
-    n_r = rm.n_dof
+    shaft_disks, body = split_disks(p.disks, p.node("impeller"))
+    rm = _rotor_matrices(p.elements, shaft_disks)
+    n_r, nh = rm.n_dof, rm.n_dof + BODY_DOF  # shaft DOF, then the impeller body's, then the housing's
     has_h = p.housing.enabled
-    n = n_r + (1 if has_h else 0)
-    M, K, D = np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n))
-    M[:n_r, :n_r], K[:n_r, :n_r] = rm.M, rm.K
+    n = nh + (1 if has_h else 0)
+    M, K, D, G = np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n))
+    M[:n_r, :n_r], K[:n_r, :n_r], G[:n_r, :n_r] = rm.M, rm.K, rm.G
     w1 = 2 * math.pi * _first_bending_hz(p.elements, p.disks)
     D[:n_r, :n_r] = (2 * p.shaft_damping / w1) * rm.K
-    if p.joint_damping > 0:
-        Ke = p.elements[p.hub_element].planar_K()
-        for xy in ("x", "y"):
-            idx = plane_indices(p.hub_element, xy)
-            D[np.ix_(idx, idx)] += p.joint_damping * Ke
+    add_body(p.joint, body, p.node("impeller"), n_r, w1, M, D, K, G)
     omega = (op.speed_rpm if p.gyro_speed_rpm is None else p.gyro_speed_rpm) * 2 * math.pi / 60
     if p.gyroscopic:
-        D[:n_r, :n_r] += omega * rm.G
-    _add_impeller(p, impeller_coefficients(p, op) if theta is None else np.asarray(theta, float), M, D, K)
+        D += omega * G
+    _add_impeller(p, impeller_coefficients(p, op) if theta is None else np.asarray(theta, float), M, D, K, n_r)
     B = np.zeros((n, 4))
     C = np.zeros((4, n))
     gain = p.sensor.gain * axis_factors(p, SENSOR_AXIS_GAIN)
@@ -74,20 +75,19 @@ def mechanical_matrices(p: RigParams, op: OperatingPoint,
         if has_h and plane == p.housing.plane:
             e = _housing_direction(p)[dof]
             # bearing acts on the relative displacement x_r - e h (energy -ks/2 (x_r - e h)^2)
-            K[ib, n_r] += ks[a] * e
-            K[n_r, ib] += ks[a] * e
-            K[n_r, n_r] -= ks[a] * e * e
-            B[n_r, a] = -e
-            C[a, n_r] = -gain[a] * e
+            K[ib, nh] += ks[a] * e
+            K[nh, ib] += ks[a] * e
+            K[nh, nh] -= ks[a] * e * e
+            B[nh, a] = -e
+            C[a, nh] = -gain[a] * e
     if has_h:
         h = p.housing
         wh = 2 * math.pi * h.f0_hz
-        M[n_r, n_r] += h.modal_mass
-        K[n_r, n_r] += h.modal_mass * wh**2
-        D[n_r, n_r] += 2 * h.damping * wh * h.modal_mass
+        M[nh, nh] += h.modal_mass
+        K[nh, nh] += h.modal_mass * wh**2
+        D[nh, nh] += 2 * h.damping * wh * h.modal_mass
     B_imp = np.zeros((n, 2))
-    imp = p.node("impeller")
-    B_imp[4 * imp, 0] = B_imp[4 * imp + 1, 1] = 1.0
+    B_imp[n_r, 0] = B_imp[n_r + 1, 1] = 1.0  # on the impeller body
     return dict(M=M, D=D, K=K, B_bearing=B, B_imp=B_imp, C_sensor=C)
 
 
@@ -138,18 +138,23 @@ def impeller_coefficients(p: RigParams, op: OperatingPoint) -> np.ndarray:
     return np.array([sc.K, sc.k, sc.C, sc.c, sc.M, added], dtype=float)
 
 
-def _add_impeller(p: RigParams, theta: np.ndarray, M: np.ndarray, D: np.ndarray, K: np.ndarray) -> None:
+def _add_impeller(p: RigParams, theta: np.ndarray, M: np.ndarray, D: np.ndarray, K: np.ndarray,
+                  nb: int) -> None:
     """Stamp the impeller coefficients ``theta`` (:func:`impeller_coefficients`): seal forces
-    at the seal node, fluid added mass at the impeller."""
+    at the seal node, fluid added mass on the impeller body (first DOF ``nb``).
+
+    The seal stays on the shaft node, as in the model the geometry was calibrated with
+    (on the impeller body at the same axial position it would move the third bending
+    pair by -0.6 % (A) and -0.5 % (B) through the shaft's local bending).
+    """
     sk, sk_x, sc, sc_x, sm, added = (float(v) for v in theta)
     s = 4 * p.node("seal")
     ix = [s, s + 1]
     K[np.ix_(ix, ix)] += np.array([[sk, sk_x], [-sk_x, sk]])
     D[np.ix_(ix, ix)] += np.array([[sc, sc_x], [-sc_x, sc]])
     M[np.ix_(ix, ix)] += sm * np.eye(2)
-    imp = 4 * p.node("impeller")
-    M[imp, imp] += added
-    M[imp + 1, imp + 1] += added
+    M[nb, nb] += added
+    M[nb + 1, nb + 1] += added
 
 
 #: Mechanical modes up to this frequency are kept as states; the rest act quasi-statically.
@@ -158,22 +163,50 @@ RITZ_CUTOFF_HZ = 10_000.0
 
 @lru_cache(maxsize=64)
 def ritz_basis(p: RigParams, cutoff_hz: float = RITZ_CUTOFF_HZ) -> np.ndarray:
-    """Undamped modes of the rig's *reference* mechanics at 0 rpm below ``cutoff_hz``.
+    """Undamped modes of the rig's *reference* mechanics at 0 rpm below ``cutoff_hz``,
+    enriched with the static attachment modes of the places the faults change.
 
     Every fault variant and speed of a rig is projected on this one basis, so that all
     variants share the same physical coordinates (needed for continuous fault switching).
     Modes of the bearing-supported rotor (``K`` includes ``-ks``) are real; unstable
-    (negative ``omega^2``) ones are kept as well. Cached per parameter set (read-only
-    array), so the variants of a unit compute it once.
+    (negative ``omega^2``) ones are kept as well. The faults change the mechanics locally:
+    the seal's forces (dry_run, wear), the impeller's added mass (dry_run) and the hub
+    joint (loose_nut). The static responses ``K^-1 F`` to unit forces at the seal node and
+    on the impeller body, and to unit force and moment pairs across the joint, are added
+    (Craig & Bampton's constraint-mode idea; a local change ``dK`` has its modes in the span
+    of the low modes and these vectors, to first order), and the enriched space is
+    re-diagonalised (Rayleigh-Ritz), so the basis stays ``M``-orthonormal. Cached per
+    parameter set (read-only array), so the variants of a unit compute it once.
     """
     from scipy.linalg import eigh
 
     mm = mechanical_matrices(p, OperatingPoint(0.0, p.nominal.flow_m3h))
-    w2, phi = eigh(mm["K"], mm["M"])
-    keep = w2 < (2 * math.pi * cutoff_hz) ** 2
-    out = phi[:, keep]
+    M, K = mm["M"], mm["K"]
+    w2, phi = eigh(K, M)
+    modes = phi[:, w2 < (2 * math.pi * cutoff_hz) ** 2]
+    static = np.linalg.solve(K, _attachment_loads(p, K.shape[0]))
+    # M-orthogonalise the static vectors against the modes, then Rayleigh-Ritz on the span
+    static -= modes @ (modes.T @ (M @ static))
+    q, r = np.linalg.qr(static)
+    q = q[:, np.abs(np.diag(r)) > 1e-10 * np.abs(np.diag(r)).max()]
+    span = np.hstack([modes, q])
+    w2r, zr = eigh(span.T @ K @ span, span.T @ M @ span)
+    out = span @ zr
     out.flags.writeable = False
     return out
+
+
+def _attachment_loads(p: RigParams, n: int) -> np.ndarray:
+    """Unit loads (n, 10): x, y at the seal node; x, y on the impeller body; radial and
+    tilt pairs across the hub joint in both planes."""
+    seal, seat, nb = 4 * p.node("seal"), 4 * p.node("impeller"), 4 * p.n_nodes
+    F = np.zeros((n, 10))
+    F[seal, 0] = F[seal + 1, 1] = 1.0
+    F[nb, 2] = F[nb + 1, 3] = 1.0
+    for k in range(4):  # x, y, phi_x, phi_y: +1 on the body, -1 on the seat
+        F[nb + k, 4 + k], F[seat + k, 4 + k] = 1.0, -1.0
+    F[nb + 2, 8] = F[nb + 3, 9] = 1.0  # moments on the body alone
+    return F
 
 
 def rotor_block(p: RigParams, op: OperatingPoint, basis: np.ndarray | None = None,

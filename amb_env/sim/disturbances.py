@@ -34,6 +34,10 @@ pump curve. Records (:class:`~amb_env.sim.rig_simulator.RigSimulator`) and the
 environment (:class:`~amb_env.envs.core.PumpBatch`) pass the same schedule, so both see
 the same disturbances.
 
+With a loose shaft nut the impeller's shift on its fit adds a 1x force of its own phase
+(:mod:`amb_env.sim.fit_shift`; the simulator and the environment add it to this
+generator's output where the truth says ``loose_nut``).
+
 Everything is deterministic from the seed. The random parts (hydraulic force, sensor
 noise) are drawn sequentially from the run's own :class:`numpy.random.Generator` stream
 and filtered with carried filter state, and the periodic parts are functions of the
@@ -401,3 +405,4 @@ def generate_batch(gens: list[DisturbanceGenerator], n_samples: int,
     for r, g in enumerate(gens):
         g.generate_into(out[r], start)
     return out
+
