@@ -154,23 +154,33 @@ class Fleet:
                        noise_rms_m=plant.params.sensor.noise_rms * noise_scale)
 
 
-_THETA: dict[tuple, np.ndarray] = {}  # (id(unit params), state, severity, op) -> impeller coefficients
-_ALIVE: dict[int, RigParams] = {}  # the units behind _THETA's ids, so that no id is reused while cached
+_THETA: dict[tuple, np.ndarray] = {}  # (id(unit), seal, added mass, op) -> impeller coefficients
+_FAULTED: dict[tuple, RigParams] = {}  # (id(unit), state, severity) -> the faulted parameters
+_ALIVE: dict[int, RigParams] = {}  # the units behind the ids, so that no id is reused while cached
 
 
 def _theta(plant: RigParams, state: str, severity: float, op: OperatingPoint) -> np.ndarray:
-    """Impeller coefficients of the faulted unit at ``op``, memoised on the unit's identity
-    (hashing a RigParams costs more than the coefficients; the fleet keeps its units alive,
-    and the memo holds a reference so an id is never reused while it is cached)."""
-    key = (id(plant), state, severity, op.speed_rpm, op.flow_m3h, op.temperature_c)
+    """Impeller coefficients of the faulted unit at ``op``, memoised.
+
+    The faulted parameters are kept per unit identity, state and severity (hashing a
+    RigParams costs more than the coefficients; the memo holds the unit, so an id is never
+    reused while cached), the coefficients per unit, seal, added mass and operating point:
+    the variants that leave the seal and the impeller's fluid alone (reference, loose_nut)
+    share them. :func:`prepare_fleet` fills it for the world's grid.
+    """
+    fkey = (id(plant), state, severity)
+    params = _FAULTED.get(fkey)
+    if params is None:
+        if len(_THETA) > 500_000:
+            _THETA.clear()
+            _FAULTED.clear()
+            _ALIVE.clear()
+        params = _FAULTED[fkey] = apply_fault(plant, state, severity) if state != "reference" else plant
+        _ALIVE[id(plant)] = plant
+    key = (id(plant), params.seal, params.fluid_added_mass, op.speed_rpm, op.flow_m3h, op.temperature_c)
     got = _THETA.get(key)
     if got is None:
-        if len(_THETA) > 100_000:
-            _THETA.clear()
-            _ALIVE.clear()
-        params = apply_fault(plant, state, severity) if state != "reference" else plant
         got = _THETA[key] = impeller_coefficients(params, op)
-        _ALIVE[id(plant)] = plant
     return got
 
 
@@ -306,7 +316,12 @@ def prepare_fleet(cfg: EnvConfig, params: RigParams, progress: bool | None = Non
     fleet = Fleet(cfg, params)
     plants = [fleet._plants[fleet.unit_key(u)].params for u in (fleet.ids or (cfg.unit,))]
     jobs = [(p, k, s) for p in plants for s in cfg.speeds_rpm for k in fleet_variant_keys(cfg)]
+    flows = flow_grid_m3h(params.nominal.flow_m3h, cfg.flows_rel)
     for p, (state, sev), speed in tqdm(jobs, desc=f"fleet variants rig {cfg.rig}", unit="variant",
                                        disable=progress is False, delay=0.5, leave=False):
-        variant_sensitivity(p, state, sev if state != "reference" else 1.0, speed)
+        sev = sev if state != "reference" else 1.0
+        variant_sensitivity(p, state, sev, speed)
+        for q in flows:  # and the impeller coefficients of every grid operating point
+            for t in cfg.temperatures_c:
+                _theta(p, state, sev, OperatingPoint(speed, q, t))
     return len(jobs)
