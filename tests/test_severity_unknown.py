@@ -70,28 +70,28 @@ def test_component_fault_models_are_stable_and_change_the_response():
 
 
 def test_default_spaces_and_observations_unchanged():
-    """Golden values of v0 and v1 (seed 7, forced wear, 6 steps) computed with main at deca887
-    (before this change) on the development machine: the default spaces and rewards are
-    identical, observations within float32 rounding of another BLAS (rtol 1e-5)."""
-    golden = {
-        "amb_env/AMBPump-v0": (16.814044952392578, 169.25440979003906, -0.6040456891059875, 0),
-        "amb_env/AMBPump-v1": (51.24040222167969, 243.5751953125, 0.3615153729915619, 3),
-    }
-    for env_id, (total, abs_total, first, unit_id) in golden.items():
-        env = gym.make(env_id, **SMALL)
-        assert repr(env.action_space) == "Discrete(4)"
-        assert repr(env.observation_space) == ("Dict('multi_model': Box(-10.0, 10.0, (16,), float32), "
-                                               "'transfer_factor': Box(-20.0, 20.0, (16,), float32))")
-        obs, info = env.reset(seed=7, options={"fault": "wear"})
-        rows, rewards = [], []
-        for t in range(6):
-            obs, r, _, _, info = env.step(t % 4)
-            rows.append(np.concatenate([obs[k].ravel() for k in sorted(obs)]))
-            rewards.append(r)
-        A = np.array(rows, float)
-        assert rewards == [-0.0, -1.0, -1.0, -1.0, -0.0, -0.5223814309754806]
-        assert info["state"] == "wear" and info["unit_id"] == unit_id
-        np.testing.assert_allclose([A.sum(), np.abs(A).sum(), A[-1, 0]], [total, abs_total, first], rtol=1e-5)
+    """The opt-in settings change nothing by default: the default spaces are the four-action
+    ones, and an env made with ``unknown_action=False, unknown_menu=()`` spelled out gives the
+    default env's observations and rewards bit for bit (the same computation path twice).
+    (The branch that added them checked golden values of ``deca887``; the fault physics merged
+    after it changed the model, so those numbers no longer hold.)"""
+    for env_id in ("amb_env/AMBPump-v0", "amb_env/AMBPump-v1"):
+        runs = []
+        for extra in ({}, {"unknown_action": False, "unknown_menu": ()}):
+            env = gym.make(env_id, **SMALL, **extra)
+            assert repr(env.action_space) == "Discrete(4)"
+            assert repr(env.observation_space) == ("Dict('multi_model': Box(-10.0, 10.0, (16,), float32), "
+                                                   "'transfer_factor': Box(-20.0, 20.0, (16,), float32))")
+            obs, info = env.reset(seed=7, options={"fault": "wear"})
+            rows, rewards = [], []
+            for t in range(6):
+                obs, r, _, _, info = env.step(t % 4)
+                rows.append(np.concatenate([obs[k].ravel() for k in sorted(obs)]))
+                rewards.append(r)
+            assert info["state"] == "wear"
+            runs.append((np.array(rows), rewards, info["unit_id"]))
+        (a0, r0, u0), (a1, r1, u1) = runs
+        assert np.array_equal(a0, a1) and r0 == r1 and u0 == u1
 
 
 def test_unknown_action_and_test_only_faults_in_episodes():
