@@ -116,7 +116,7 @@ def test_reference_temperature_is_todays_model_and_temperature_acts_on_seal_and_
     assert repr(OperatingPoint(2500.0, 18.0)) == "OperatingPoint(speed_rpm=2500.0, flow_m3h=18.0)"
     assert OperatingPoint(2500.0, 18.0) == OperatingPoint(2500.0, 18.0, 20.0)
     cold, ref, hot = (mechanical_matrices(p, OperatingPoint(2500.0, 18.0, t)) for t in (10.0, 20.0, 60.0))
-    imp, seal = 4 * p.node("impeller"), 4 * p.node("seal")
+    imp, seal = 4 * p.n_nodes, 4 * p.node("seal")  # the added mass sits on the impeller body's first DOF
     r60 = water_ratios(60.0)[0]
     added = p.fluid_added_mass
     assert hot["M"][imp, imp] - ref["M"][imp, imp] == pytest.approx(added * (r60 - 1), rel=1e-6)

@@ -228,11 +228,11 @@ def test_an_unstable_fleet_variant_names_unit_fault_and_operating_point(monkeypa
     def unstable(*args, **kwargs):
         raise UnstableLoopError("closed loop of rig B is unstable")
 
-    monkeypatch.setattr(world_mod, "build_model", unstable)
+    monkeypatch.setattr(world_mod, "variant_model", unstable)
     p = rig("B")
     w = world_mod.World(("id", 3), 3, p.nominal)
     with pytest.raises(UnstableLoopError, match="unit 3 with amplifier_degradation at severity 0.9, OperatingPoint"):
-        world_mod.VariantCache._build(w, p, "amplifier_degradation", 0.9)
+        world_mod.VariantCache._build(w, p, ("amplifier_degradation", 0.9), True)
 
 
 def test_vector_env_takes_the_unknown_action():
