@@ -304,8 +304,8 @@ def prepare_fleet(cfg: EnvConfig, params: RigParams, progress: bool | None = Non
     A fleet world builds its variants lazily, one exact model and its derivatives per unit,
     variant and speed (:func:`variant_model`); a long run reaches its steady state once all
     of them are in memory. This does that up front, with a progress bar: for the default
-    world 8 units x 5 speeds x 31 variants = 1240 (about 0.25 s each cold, 10 ms each from
-    the disk cache). ``params``: the plant of ``unit=None`` (the nominal or augmented
+    world 8 units x 5 speeds x 31 variants = 1240 (0.4-1.2 s each cold on this 2-core
+    machine, 10 ms each from the disk cache). ``params``: the plant of ``unit=None`` (the nominal or augmented
     model). Returns the number of variants. Nothing to do for ``operating_model="exact"``
     (every operating point is its own model) or outside a fleet world.
     """
