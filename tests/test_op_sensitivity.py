@@ -17,6 +17,7 @@ from amb_env.model.fleet import unit
 from amb_env.model.op_sensitivity import (
     ACCEPT_ABS,
     ACCEPT_REL,
+    CHECK_BLOCKS,
     OperatingSensitivity,
     first_order_error,
     variant_sensitivity,
@@ -24,7 +25,7 @@ from amb_env.model.op_sensitivity import (
 from amb_env.model.plant import impeller_coefficients, ritz_basis
 from amb_env.model.rigs import OperatingPoint
 
-F_HZ = np.geomspace(20.0, 1000.0, 50)
+F_HZ = np.geomspace(1.0, 1000.0, 61)
 SPEED = 3000.0
 
 
@@ -101,8 +102,9 @@ def test_first_order_check_over_the_operating_box(rig, uid, state, sev, speed):
         model = variant_model(base, (state, sev), op)
         if sens.exact_only:
             assert c["exact"] and "operating_model" not in model.meta  # built exactly
-        else:  # on a finer grid than the check's, an accepted piece holds its bound
-            assert c["error"] <= max(ACCEPT_ABS, ACCEPT_REL * c["effect"]) * 1.5, c
+        else:  # on a finer grid than the check's, an accepted piece holds its bound in every block
+            bound = dict((name, b) for name, _, _, b in CHECK_BLOCKS)[c["block"]] if c["block"] else ACCEPT_ABS
+            assert c["error"] <= max(bound, ACCEPT_REL * c["effect"]) * 1.5, c
             assert model.meta["operating_model"] == "first_order"
 
 
@@ -128,3 +130,32 @@ def test_variant_model_first_order_and_exact_paths():
     H_lin, H_ex = lin.frequency_response(F_HZ)[:, :4, :4], ex.frequency_response(F_HZ)[:, :4, :4]
     # both within their errors of the same loop: first order (<= 2e-3 on rig A) + reduction (5e-3 tolerance)
     assert np.abs(H_lin - H_ex).max() <= 6e-3 * np.abs(H_ex).max()
+
+
+def test_clusters_are_exact_blocks_at_the_anchor():
+    """A near-degenerate cluster (:mod:`amb_env.model.op_clusters`) re-diagonalised at zero
+    change gives back the kept modes it replaces: the same eigenvalues and the same
+    input-output contribution, although in another eigenvector basis (rounding: the
+    cluster's eigenvectors are ill-conditioned, hence 1e-6 of the contribution's peak)."""
+    from dataclasses import replace
+
+    sens = _case("A", 3, "reference", 1.0)[2].pieces[0][1]
+    assert sens.clusters, "rig A's closed loop has near-degenerate controller modes"
+    (c,), (pos,) = sens.clusters, sens.cluster_pos
+    lam, Bm, Cm, Vm, Wm = c.at(np.zeros(len(sens.theta0)))
+    b = sens.base
+    assert np.allclose(np.sort_complex(lam), np.sort_complex(b.lam[pos]), atol=1e-7)
+    zero_d = np.zeros_like(b.D)
+    part = replace(b, lam=b.lam[pos], Bm=b.Bm[pos], Cm=b.Cm[:, pos], Vm=b.Vm[:, pos], Wm=b.Wm[pos], D=zero_d)
+    again = replace(b, lam=lam, Bm=Bm, Cm=Cm, Vm=Vm, Wm=Wm, D=zero_d)
+    ref, got = part.frequency_response(F_HZ[::4]), again.frequency_response(F_HZ[::4])
+    assert np.abs(got - ref).max() <= 1e-6 * np.abs(ref).max()
+
+
+def test_first_order_checks_every_channel_block():
+    """The check covers the coil currents and the disturbance paths, not only test ->
+    displacement: a failing piece names its worst block."""
+    names = [name for name, *_ in CHECK_BLOCKS]
+    assert names[0] == "test->displacement" and {"noise->current", "force->current"} <= set(names)
+    rows = first_order_error(unit("A", 2, 1.0).params, "wear", 1.0, 2500.0, F_HZ, ((0.5, 10.0), (1.3, 60.0)))
+    assert all(r["block"] in names for r in rows if not r["exact"])
