@@ -293,3 +293,28 @@ def test_evicting_variants_does_not_change_episodes(monkeypatch, fleet_env):
             assert np.array_equal(oa["multi_model"], ob["multi_model"])
     assert len(small.unwrapped._batch.models) <= 12
     small.close()
+
+
+def test_first_order_current_margin_matches_exact():
+    """The default first-order plant against exact builds at the same unit, flow and
+    temperature (seed 0 of rig A: wear with an onset inside the episode, so the run also
+    switches variants). Before the eighth session's fixes the first order gave a coil-current
+    margin of -3.5 here against +0.67 exact; what remains is the first order's error, about
+    1e-3 of the margin (measured 6e-5), and below 2 % on the features (measured 0.8 %)."""
+    runs = {}
+    for om in ("first_order", "exact"):
+        env = gym.make(FLEET_ENV_ID, rig="A", fleet_size=2, operating_model=om, **SMALL)
+        env.reset(seed=0)
+        margins, feats = [], []
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            for _ in range(12):
+                obs, _, _, _, info = env.step(0)
+                margins.append(float(np.min(info["coil_current_margin"])))
+                feats.append(np.concatenate([np.ravel(obs[k]) for k in sorted(obs)]))
+        runs[om] = (info["state"], info["flow_m3h"], info["temperature_c"], np.array(margins), np.array(feats))
+        env.close()
+    (s1, q1, t1, m1, f1), (s0, q0, t0, m0, f0) = runs["first_order"], runs["exact"]
+    assert (s1, q1, t1) == (s0, q0, t0) and s0 != "reference"
+    assert np.abs(m1 - m0).max() <= 2e-3
+    assert np.abs(f1 - f0).max() <= 2e-2 * np.abs(f0).max()

@@ -112,11 +112,11 @@ class AMBPumpEnv(gym.Env):
     speed x flow x temperature x variant is its own exact model, see
     :mod:`amb_env.envs.world`),
     ``tolerance_scale`` (1.0; 0 = every unit nominal), ``flow_range_rel`` (x nominal flow),
-    ``temperature_range_c`` [degC], ``operating_model`` (``"exact"``, the default: an
-    exact build per operating point, 60-90 ms each; ``"first_order"``: experimental, flow
-    and temperature through first-order models in the seal and added-mass coefficients,
-    :mod:`amb_env.model.op_sensitivity`, fast but with known errors in the coil currents,
-    ``docs/fleet_world.md``), ``ideal`` (True: the v0 world whatever the fleet kwargs
+    ``temperature_range_c`` [degC], ``operating_model`` (``"first_order"``, the default:
+    flow and temperature through first-order models in the seal and added-mass
+    coefficients, :mod:`amb_env.model.op_sensitivity`, checked on every channel block;
+    ``"exact"``: an exact build per operating point, 60-90 ms each; ``docs/fleet_world.md``),
+    ``ideal`` (True: the v0 world whatever the fleet kwargs
     say). The detectors stay built on the nominal model (or ``model``): in v1 the plant
     differs from the model they know, as in a real fleet.
     ``gym.make_vec(..., vectorization_mode="vector_entry_point")`` also takes

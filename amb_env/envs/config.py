@@ -170,11 +170,11 @@ def _unit(name: str, value: object, *, random_ok: bool = True) -> int | str | No
     return path
 
 
-#: How a fleet world's plant follows flow and temperature: ``"exact"`` (the default: an exact
-#: build per operating point) or ``"first_order"`` (experimental: exact models per unit, variant,
-#: speed and part of the operating box, then their first-order operating-point models,
-#: :mod:`amb_env.model.op_sensitivity`; checked on test -> displacement only, its coil currents
-#: and mid-episode switches are known to be wrong, see docs/fleet_world.md).
+#: How a fleet world's plant follows flow and temperature: ``"first_order"`` (the default: exact
+#: models per unit, variant, speed and part of the operating box, then their first-order
+#: operating-point models, :mod:`amb_env.model.op_sensitivity`, checked on every channel block
+#: against the unreduced loop; parts that fail are built exactly) or ``"exact"`` (an exact build
+#: per operating point, 60-90 ms each; the reference for tests and comparisons).
 OPERATING_MODELS = ("first_order", "exact")
 
 #: One checker per kwarg: ``check(name, value) -> normalised value`` (raises ValueError).
@@ -247,7 +247,7 @@ class EnvConfig:
     flow_range_rel: tuple[float, float] = IDEAL_WORLD["flow_range_rel"]
     temperature_range_c: tuple[float, float] = IDEAL_WORLD["temperature_range_c"]
     ideal: bool = False
-    operating_model: str = "exact"
+    operating_model: str = "first_order"
     blas_threads: int | None = 1
     malloc_tuning: bool = True
 

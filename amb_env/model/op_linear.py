@@ -273,8 +273,7 @@ def linearize(params: RigParams, op0: OperatingPoint, base: DiscreteModalModel, 
                dVm=np.zeros((N_THETA, n_phys, n), complex), dWm=np.zeros((N_THETA, n, n_phys), complex))
     R = np.linalg.inv(np.eye(drop.size) - T[np.ix_(drop, drop)])  # static gain of the truncated block
     dBts, dCts = [], []
-    for j, (P, (_, dB, dC, dDm)) in enumerate(zip(Ps, diffs, strict=True)):
-        E = _rotation(lam, T, P, groups, drop)
+    for j, (P, E, (_, dB, dC, dDm)) in enumerate(zip(Ps, _rotations(lam, T, Ps, groups, drop), diffs, strict=True)):
         dBt, dCt = W @ dB - E @ Bt, dC @ V + Ct @ E
         dBts.append(dBt)
         dCts.append(dCt)
@@ -305,38 +304,44 @@ def linearize(params: RigParams, op0: OperatingPoint, base: DiscreteModalModel, 
                                 out["dWm"], clusters=tuple(mcs), cluster_pos=tuple(pos))
 
 
-def _rotation(lam: np.ndarray, T: np.ndarray, P: np.ndarray, groups: list[np.ndarray],
-              drop: np.ndarray) -> np.ndarray:
-    """First-order change ``E`` of the block basis (``V -> V (I + E)``) for the perturbation ``P``.
+def _rotations(lam: np.ndarray, T: np.ndarray, Ps: list[np.ndarray], groups: list[np.ndarray],
+               drop: np.ndarray) -> list[np.ndarray]:
+    """First-order change ``E`` of the block basis (``V -> V (I + E)``) for each perturbation ``P``.
 
     Between blocks ``a != b`` it solves ``T_a E_ab - E_ab T_b = -P_ab``: for two scalar modes
     ``E_ab = P_ab / (lam_b - lam_a)``, with a cluster's dense block a small linear or
-    Sylvester equation. Zero inside a block and between two truncated modes (the truncated
-    set is differentiated as one block).
+    Sylvester equation (batched over the modes and the coefficients). Zero inside a block
+    and between two truncated modes (the truncated set is differentiated as one block).
     """
-    from scipy.linalg import solve_sylvester
-
-    n = lam.size
+    n, nj = lam.size, len(Ps)
     gap = lam[None, :] - lam[:, None]  # gap[a, b] = lam_b - lam_a
     np.fill_diagonal(gap, 1.0)
-    E = P / gap
-    np.fill_diagonal(E, 0.0)
-    E[np.ix_(drop, drop)] = 0.0
+    Es = [P / gap for P in Ps]
+    P3 = np.stack(Ps, axis=-1)  # (n, n, nj)
+    is_drop = np.isin(np.arange(n), drop)
     in_group = np.zeros(n, bool)
     for g in groups:
         in_group[g] = True
-    scal = np.flatnonzero(~in_group)
-    is_drop = np.isin(np.arange(n), drop)
     for g in groups:
-        Ag, eye = T[np.ix_(g, g)], np.eye(g.size)
-        E[np.ix_(g, g)] = 0.0
-        for k in scal:
-            if is_drop[k] and is_drop[g[0]]:
-                continue
-            M = lam[k] * eye - Ag
-            E[g, k] = np.linalg.solve(M, P[g, k])
-            E[k, g] = -np.linalg.solve(M.T, P[k, g])
+        scal = np.flatnonzero(~in_group & ~(is_drop & is_drop[g[0]]))
+        M = lam[scal, None, None] * np.eye(g.size) - T[np.ix_(g, g)][None]  # (K, m, m)
+        right = np.linalg.solve(M, np.moveaxis(P3[np.ix_(g, scal)], 1, 0))  # E[g, k] = M_k^-1 P[g, k]
+        left = -np.linalg.solve(np.swapaxes(M, 1, 2), P3[np.ix_(scal, g)])  # E[k, g] = -P[k, g] M_k^-1
         for h in groups:
-            if h is not g and not (is_drop[g[0]] and is_drop[h[0]]):
-                E[np.ix_(g, h)] = solve_sylvester(Ag, -T[np.ix_(h, h)], -P[np.ix_(g, h)])
-    return E
+            if h is g or (is_drop[g[0]] and is_drop[h[0]]):
+                continue
+            # T_g X - X T_h = -P_gh  <=>  (I (x) T_g - T_h^T (x) I) vec(X) = -vec(P_gh), column-major vec
+            K = np.kron(np.eye(h.size), T[np.ix_(g, g)]) - np.kron(T[np.ix_(h, h)].T, np.eye(g.size))
+            rhs = -P3[np.ix_(g, h)].reshape(g.size * h.size, nj, order="F")
+            X = np.linalg.solve(K, rhs).reshape(g.size, h.size, nj, order="F")
+            for j in range(nj):
+                Es[j][np.ix_(g, h)] = X[:, :, j]
+        for j in range(nj):
+            Es[j][np.ix_(g, scal)] = right[:, :, j].T
+            Es[j][np.ix_(scal, g)] = left[:, :, j]
+    for E in Es:
+        np.fill_diagonal(E, 0.0)
+        E[np.ix_(drop, drop)] = 0.0
+        for g in groups:
+            E[np.ix_(g, g)] = 0.0
+    return Es
