@@ -26,8 +26,9 @@ Prints one JSON object (``--json``) or a short table:
   largest operating-point effect from the anchors, each relative to the peak test ->
   displacement response;
 * ``new_unit_first_episode_s``: wall time to draw an uncached unit and build what its
-  first episode needs in the fleet world (reference + one fault at one severity: the
-  exact models and their first-order derivatives) with an empty temporary
+  first episode needs in the fleet world (reference + one fault at one severity, at a
+  corner of the operating box: the exact models and their first-order derivatives on the
+  path to that point) with an empty temporary
   ``AMB_ENV_CACHE`` (``..._cpu_s``: its CPU time, which a loaded machine does not
   inflate); ``..._exact_s`` the exact models alone (direct assembly), ``..._interconnect_s``
   the same with the interconnect assembly and no cached controller, in the same run.
@@ -81,6 +82,9 @@ SEVERITIES = (0.2, 0.5, 1.0)
 FLOWS_REL = (0.5, 0.7, 0.9, 1.1, 1.3)
 TEMPERATURES_C = (10.0, 25.0, 40.0, 60.0)
 FIRST_EPISODE = (("reference", 1.0), ("wear", 0.5))
+#: The first episode's operating point (flow / nominal flow [-], temperature [degC]): a corner
+#: of the operating box, where the refinement of the first-order models goes deepest.
+FIRST_EPISODE_POINT = (0.5, 10.0)
 TIMING_UNIT_BASE = 900_000  # unit ids used for the cold-build timing (never built by the report itself)
 
 
@@ -207,8 +211,9 @@ def first_episode_s(name: str, unit_id: int, method: str) -> tuple[float, float]
             t0, c0 = time.perf_counter(), time.process_time()
             params = unit(name, unit_id).params
             for state, sev in FIRST_EPISODE:
-                if method == "first_order":  # the fleet world's path: exact model + its derivatives
-                    variant_sensitivity(params, state, sev, params.nominal.speed_rpm)
+                if method == "first_order":  # the fleet world's path: exact model + its derivatives,
+                    # the boxes on the path to the episode's operating point (FIRST_EPISODE_POINT)
+                    variant_sensitivity(params, state, sev, params.nominal.speed_rpm).piece(*FIRST_EPISODE_POINT)
                 else:
                     build_model(params, state, sev, method=method)
             return time.perf_counter() - t0, time.process_time() - c0

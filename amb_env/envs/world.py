@@ -320,7 +320,7 @@ def prepare_fleet(cfg: EnvConfig, params: RigParams, progress: bool | None = Non
     for p, (state, sev), speed in tqdm(jobs, desc=f"fleet variants rig {cfg.rig}", unit="variant",
                                        disable=progress is False, delay=0.5, leave=False):
         sev = sev if state != "reference" else 1.0
-        variant_sensitivity(p, state, sev, speed)
+        _ = variant_sensitivity(p, state, sev, speed).pieces  # the whole tiling, not only the first box
         for q in flows:  # and the impeller coefficients of every grid operating point
             for t in cfg.temperatures_c:
                 _theta(p, state, sev, OperatingPoint(speed, q, t))

@@ -21,7 +21,8 @@ against the first order.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from collections.abc import Callable
+from dataclasses import replace
 from functools import lru_cache
 from typing import Any
 
@@ -79,29 +80,73 @@ SPLITS = ("flow", "flow", "temperature", "flow")
 Box = tuple[float, float, float, float]  # flow_lo, flow_hi [-], temperature_lo, temperature_hi [degC]
 
 
-@dataclass(frozen=True, eq=False)
+def _halves(box: Box, depth: int) -> tuple[Box, Box]:
+    """The two halves of ``box`` at refinement level ``depth`` (:data:`SPLITS`)."""
+    q0, q1, t0, t1 = box
+    if SPLITS[depth] == "flow":
+        qm = round(0.5 * (q0 + q1), 6)
+        return (q0, qm, t0, t1), (qm, q1, t0, t1)
+    tm = round(0.5 * (t0 + t1), 6)
+    return (q0, q1, t0, tm), (q0, q1, tm, t1)
+
+
 class PiecewiseSensitivity:
     """A variant's first-order models over the operating box, refined where one is not enough.
 
-    ``pieces``: ``(box, sensitivity)`` pairs covering the box; each sensitivity is anchored at
-    its box's centre and passed its check at the box's corners, or is ``exact_only`` (the
-    refinement ran out: that part of the box is built exactly).
+    Each box gets a model anchored at its centre and checked at its corners; a box that
+    fails is split (:data:`SPLITS`), down to the last split, after which a failing box is
+    ``exact_only`` (built exactly). The tree is resolved lazily: :meth:`piece` builds only
+    the boxes on the path to the operating point asked for (a new unit's first episode pays
+    for its own operating points only), :attr:`pieces` the whole tiling. Every box's model
+    depends on the box alone, so the order of requests never changes a result.
+
+    Parameters
+    ----------
+    build : callable
+        ``build(box) -> OperatingSensitivity``, the anchored, checked model of one box.
     """
 
-    pieces: tuple[tuple[Box, OperatingSensitivity], ...]
+    def __init__(self, build: Callable[[Box], OperatingSensitivity]) -> None:
+        self._build = build
+        self._nodes: dict[Box, OperatingSensitivity] = {}
+
+    def _node(self, box: Box) -> OperatingSensitivity:
+        got = self._nodes.get(box)
+        if got is None:
+            got = self._nodes[box] = self._build(box)
+        return got
 
     def piece(self, flow_rel: float, temperature_c: float) -> OperatingSensitivity:
-        """The piece whose box holds the operating point (the nearest box outside the range)."""
-        def dist(b: Box) -> float:
-            return (max(b[0] - flow_rel, 0.0, flow_rel - b[1]) / 0.1
-                    + max(b[2] - temperature_c, 0.0, temperature_c - b[3]) / 10.0)
-        return min(self.pieces, key=lambda p: dist(p[0]))[1]
+        """The piece whose box holds the operating point (outside the range: the nearest)."""
+        box: Box = (*FLOW_BOX_REL, *TEMPERATURE_BOX_C)
+        q = min(max(flow_rel, box[0]), box[1])
+        t = min(max(temperature_c, box[2]), box[3])
+        for depth in range(len(SPLITS) + 1):
+            sens = self._node(box)
+            if not sens.exact_only or depth == len(SPLITS):
+                return sens
+            lo, hi = _halves(box, depth)
+            box = lo if (q <= lo[1] if SPLITS[depth] == "flow" else t <= lo[3]) else hi
+        raise AssertionError("unreachable")
+
+    @property
+    def pieces(self) -> tuple[tuple[Box, OperatingSensitivity], ...]:
+        """Every leaf ``(box, sensitivity)``, tiling the operating box (builds all of them)."""
+        def leaves(box: Box, depth: int) -> list[tuple[Box, OperatingSensitivity]]:
+            sens = self._node(box)
+            if not sens.exact_only or depth == len(SPLITS):
+                return [(box, sens)]
+            lo, hi = _halves(box, depth)
+            return leaves(lo, depth + 1) + leaves(hi, depth + 1)
+
+        return tuple(leaves((*FLOW_BOX_REL, *TEMPERATURE_BOX_C), 0))
 
     @property
     def exact_share(self) -> float:
         """Fraction of the box's area built exactly [-]."""
-        area = [(b[1] - b[0]) * (b[3] - b[2]) for b, _ in self.pieces]
-        return sum(a for a, (_, s) in zip(area, self.pieces, strict=True) if s.exact_only) / sum(area)
+        pieces = self.pieces
+        area = [(b[1] - b[0]) * (b[3] - b[2]) for b, _ in pieces]
+        return sum(a for a, (_, s) in zip(area, pieces, strict=True) if s.exact_only) / sum(area)
 
 
 def variant_sensitivity(unit_params: RigParams, state: str, severity: float, speed_rpm: float,
@@ -111,7 +156,8 @@ def variant_sensitivity(unit_params: RigParams, state: str, severity: float, spe
     One model anchored at the centre of the operating box (:data:`FLOW_BOX_REL` x
     :data:`TEMPERATURE_BOX_C`), checked at the box's corners; a box that fails is split
     (:data:`SPLITS`) and each half gets its own anchored, checked model, down to the last
-    split, after which a failing box is ``exact_only``. Cached in memory
+    split, after which a failing box is ``exact_only``; resolved lazily (only the boxes an
+    operating point asked for needs are built). Cached in memory
     (:func:`functools.lru_cache` of 4096 variants) and each piece on disk (``opsens_*.npz``
     beside the models, keyed like them and on the box).
     """
@@ -121,20 +167,7 @@ def variant_sensitivity(unit_params: RigParams, state: str, severity: float, spe
 @lru_cache(maxsize=4096)
 def _variant_sensitivity(unit_params: RigParams, state: str, severity: float, speed_rpm: float,
                          use_disk: bool) -> PiecewiseSensitivity:
-    def refine(box: Box, depth: int) -> list[tuple[Box, OperatingSensitivity]]:
-        sens = _piece(unit_params, state, severity, speed_rpm, box, use_disk)
-        if not sens.exact_only or depth == len(SPLITS):
-            return [(box, sens)]
-        q0, q1, t0, t1 = box
-        if SPLITS[depth] == "flow":
-            qm = round(0.5 * (q0 + q1), 6)
-            halves: tuple[Box, Box] = ((q0, qm, t0, t1), (qm, q1, t0, t1))
-        else:
-            tm = round(0.5 * (t0 + t1), 6)
-            halves = ((q0, q1, t0, tm), (q0, q1, tm, t1))
-        return refine(halves[0], depth + 1) + refine(halves[1], depth + 1)
-
-    return PiecewiseSensitivity(tuple(refine((*FLOW_BOX_REL, *TEMPERATURE_BOX_C), 0)))
+    return PiecewiseSensitivity(lambda box: _piece(unit_params, state, severity, speed_rpm, box, use_disk))
 
 
 def _piece(unit_params: RigParams, state: str, severity: float, speed_rpm: float, box: Box,
