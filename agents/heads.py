@@ -105,6 +105,7 @@ class UnknownHead:
 
     def __init__(self, keys: tuple[str, ...], k: int = 5, false_unknown_rate: float = 0.02) -> None:
         self.keys, self.k, self.false_unknown_rate = tuple(keys), int(k), float(false_unknown_rate)
+        self.centres = self.precisions = np.zeros(0)
         self.mean: np.ndarray | None = None
         self.scale: np.ndarray | None = None
         self.bank: np.ndarray | None = None
@@ -144,6 +145,55 @@ class UnknownHead:
         h = cls(tuple(str(k) for k in s["keys"]), int(s["k"]), float(s["rate"]))
         h.mean, h.scale, h.bank = (np.asarray(s[k], float) for k in ("mean", "scale", "bank"))
         h.threshold = float(s["threshold"])
+        return h
+
+
+class GaussianUnknown(UnknownHead):
+    """``unknown`` score: the smallest squared Mahalanobis distance to a known state's Gaussian.
+
+    One Gaussian per known state (reference and each menu fault) on the full, standardised
+    feature vector, its covariance shrunk by Ledoit-Wolf (:class:`sklearn.covariance.LedoitWolf`:
+    32 dimensions against a few hundred blocks per state); threshold as :class:`UnknownHead`.
+    """
+
+    kind = "unknown_gaussian"
+
+    def fit(self, obs_fit: dict[str, np.ndarray], obs_cal: dict[str, np.ndarray],
+            state: np.ndarray | None = None) -> GaussianUnknown:
+        """Fit on the known blocks ``obs_fit`` of states ``state``, threshold on ``obs_cal``."""
+        from sklearn.covariance import LedoitWolf
+
+        if state is None:
+            raise ValueError("GaussianUnknown.fit: state (the known state of every fit block) is required")
+        X = head_inputs(obs_fit, self.keys)
+        self.mean, self.scale = X.mean(axis=0), np.maximum(X.std(axis=0), 1e-9)
+        Z, st = (X - self.mean) / self.scale, np.asarray(state)
+        groups = [Z[st == s] for s in np.unique(st) if (st == s).sum() > Z.shape[1] // 4 + 2]
+        if not groups:
+            raise ValueError(f"GaussianUnknown.fit: {len(Z)} blocks; need more than {Z.shape[1] // 4 + 2} per state")
+        self.centres = np.stack([g.mean(axis=0) for g in groups])
+        self.precisions = np.stack([LedoitWolf().fit(g).precision_ for g in groups])
+        self.bank = self.centres
+        self.threshold = float(np.quantile(self.score(obs_cal), 1 - self.false_unknown_rate))
+        return self
+
+    def score(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """Smallest squared Mahalanobis distance over the known states, shape (n,)."""
+        if self.bank is None:
+            raise RuntimeError("GaussianUnknown: not fitted; call fit() first")
+        Z = self._std(obs)
+        return np.min([np.einsum("ij,jk,ik->i", Z - m, P, Z - m) for m, P in zip(
+            self.centres, self.precisions, strict=True)], axis=0)
+
+    def state(self) -> dict[str, Any]:
+        return {**super().state(), "centres": self.centres, "precisions": self.precisions}
+
+    @classmethod
+    def from_state(cls, s: dict[str, Any]) -> GaussianUnknown:
+        h = cls(tuple(str(k) for k in s["keys"]), int(s["k"]), float(s["rate"]))
+        h.mean, h.scale, h.centres, h.precisions = (np.asarray(s[k], float) for k in (
+            "mean", "scale", "centres", "precisions"))
+        h.bank, h.threshold = h.centres, float(s["threshold"])
         return h
 
 
@@ -358,7 +408,7 @@ class OwnUnknown:
         return h
 
 
-HEADS: dict[str, Any] = {c.kind: c for c in (UnknownHead, OwnUnknown, BankSeverity, EnsembleSeverity)}
+HEADS: dict[str, Any] = {c.kind: c for c in (UnknownHead, GaussianUnknown, OwnUnknown, BankSeverity, EnsembleSeverity)}
 
 
 def head_from_state(s: dict[str, Any], agent: Any = None) -> Any:

@@ -33,6 +33,8 @@ from agents.episodes import FAULT_STATES, EpisodeSpec, eval_seed, flat_blocks, s
 from agents.heads import UnknownHead
 from agents.open_set import FALSE_UNKNOWN_RATE, _sub, settled_scores, split_blocks, unknown_metrics
 from agents.sweep import run_episodes
+from agents.unknown_study import FLEET_UNITS, run_unknown_study
+from amb_env.model.fleet import unit_ids
 
 COMPONENT_FAULTS = ("sensor_gain_drift", "amplifier_degradation", "coil_short")
 #: Detectors of the unknown benchmark (those with an unknown head).
@@ -41,11 +43,39 @@ DETECTORS = ("minimum_residual", "nearest_mean", "ci_multi_model", "ci_transfer_
 NOVEL_SEED_OFFSET = 1
 
 
-def novel_specs(n: int, seed: int, env_kw: dict[str, Any]) -> list[EpisodeSpec]:
-    """The component-fault evaluation episodes: ``unknown_menu`` set, faults in turn, evaluation seeds."""
+def novel_specs(n: int, seed: int, env_kw: dict[str, Any], units: tuple[int, ...] = ()) -> list[EpisodeSpec]:
+    """The component-fault evaluation episodes: ``unknown_menu`` set, faults in turn, evaluation seeds;
+    with ``units``, episode ``i`` runs on unit ``units[(i // 3) % len(units)]`` (the unknown study's
+    ``baseline_normalized`` needs each episode's unit)."""
     kw = dict(env_kw, unknown_menu=COMPONENT_FAULTS)
-    return [EpisodeSpec(i, eval_seed(seed + NOVEL_SEED_OFFSET, i), {"fault": COMPONENT_FAULTS[i % 3]}, kw)
-            for i in range(int(n))]
+    if units:
+        kw.update(unit="random", fleet_split="train", fleet_size=len(units))
+    return [EpisodeSpec(i, eval_seed(seed + NOVEL_SEED_OFFSET, i), {"fault": COMPONENT_FAULTS[i % 3]} | (
+        {"unit": units[(i // 3) % len(units)]} if units else {}), kw) for i in range(int(n))]
+
+
+def stable_specs(specs: list[EpisodeSpec]) -> tuple[list[EpisodeSpec], list[dict[str, Any]]]:
+    """The specs whose closed loops are stable, and the others with the reason.
+
+    A degraded amplifier can make a unit's loop unstable (rig B: units 1 and 7 of the training
+    split above about 0.72 / 0.57 severity at their worst operating point, ``docs`` of
+    :mod:`amb_env.model.component_faults`). That is a real consequence of the fault: the
+    bearing would lose the rotor, a trip any monitor detects. A linear simulation of it is
+    meaningless, so each episode is reset here first (cheap: its models are built, then read
+    from the disk cache by the workers); an unstable one is left out of the scores and listed
+    (``unstable_episodes``: index, seed, fault, message), counted as detected.
+    """
+    from agents.episodes import get_env
+    from amb_env.model.closed_loop import UnstableLoopError
+
+    kept, dropped = [], []
+    for s in specs:
+        try:
+            get_env(s.env_kwargs).reset(seed=s.seed, options=s.options)
+            kept.append(s)
+        except UnstableLoopError as e:
+            dropped.append({"index": s.index, "seed": s.seed, "fault": s.options["fault"], "message": str(e)})
+    return kept, dropped
 
 
 def _out_of_menu(head: UnknownHead, known: dict, novel: dict) -> dict[str, Any]:
@@ -80,8 +110,14 @@ def run_unknown_benchmark(rig: str = "A", episodes: int = 24, unknown_episodes: 
                           train_episodes: int = 32, out_dir: str | None = None, executor: str = "local",
                           workers: int = 2, address: str | None = None, episode_blocks: int | None = None,
                           progress: bool = True, env_overrides: dict[str, Any] | None = None,
-                          supervised_train_episodes: int | None = None) -> dict[str, Any]:
-    """Run the benchmark (module docstring); returns ``{"detectors": {name: metrics}, ...}``."""
+                          supervised_train_episodes: int | None = None,
+                          strategies: tuple[str, ...] = ("nominal", "baseline_normalized"),
+                          aggregate_blocks: tuple[int, ...] = (1, 8, 20)) -> dict[str, Any]:
+    """Run the benchmark (module docstring); returns ``{"detectors": {name: metrics}, "study": ...}``.
+
+    ``strategies`` and ``aggregate_blocks``: of the full-vector study (:mod:`agents.unknown_study`;
+    ``baseline_normalized`` needs the fleet world, ``unit="random"``); ``()``: no study.
+    """
     t0 = time.perf_counter()
     env_kw = env_kwargs_for(rig, episode_blocks, env_overrides)
     sweep: dict[str, Any] = {"out_dir": out_dir, "executor": executor, "workers": workers, "address": address,
@@ -90,7 +126,13 @@ def run_unknown_benchmark(rig: str = "A", episodes: int = 24, unknown_episodes: 
     dets = fitted_baselines(env_kw, train_episodes, seed, sweep, names=DETECTORS, supervised_train_episodes=n_sup)
     train = records(env_kw, max(train_episodes, n_sup), seed, True, sweep)  # resumed from the sweep cache
     known = records(env_kw, episodes, seed, False, sweep)
-    novel = stack_records(run_episodes(novel_specs(unknown_episodes, seed, env_kw), desc="novel episodes", **sweep))
+    fleet = env_kw.get("unit") == "random"
+    if "baseline_normalized" in strategies and not fleet:
+        raise ValueError("strategy baseline_normalized needs the fleet world (unit='random'); use --world fleet "
+                         "or drop it from --strategies")
+    units = tuple(unit_ids("train", FLEET_UNITS)) if fleet else ()
+    nspecs, unstable = stable_specs(novel_specs(unknown_episodes, seed, env_kw, units))
+    novel = stack_records(run_episodes(nspecs, desc="novel episodes", **sweep))
     results = {}
     for name, agent in dets.items():
         if "unknown" not in agent.heads:
@@ -100,6 +142,8 @@ def run_unknown_benchmark(rig: str = "A", episodes: int = 24, unknown_episodes: 
         res["leave_one_out"] = leave_one_out(agent, {k: v[:n] for k, v in train.items()}, known)
         res["threshold"] = float(agent.heads["unknown"].threshold)
         results[name] = res
+    study = (run_unknown_study(env_kw, train_episodes, episodes, nspecs, seed, sweep, strategies, aggregate_blocks)
+             if strategies else {})
     return {"rig": rig, "episodes": int(episodes), "unknown_episodes": int(unknown_episodes), "seed": int(seed),
             "train_episodes": int(train_episodes), "supervised_train_episodes": n_sup,
             "false_unknown_rate": FALSE_UNKNOWN_RATE, "env_kwargs": env_kw,
@@ -107,4 +151,5 @@ def run_unknown_benchmark(rig: str = "A", episodes: int = 24, unknown_episodes: 
                       "known": [eval_seed(seed, 0), eval_seed(seed, episodes - 1)],
                       "novel": [eval_seed(seed + NOVEL_SEED_OFFSET, 0),
                                 eval_seed(seed + NOVEL_SEED_OFFSET, unknown_episodes - 1)]},
+            "unstable_episodes": unstable, "study": study,
             "wall_time_s": time.perf_counter() - t0, "detectors": results}

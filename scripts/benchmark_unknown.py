@@ -5,7 +5,7 @@ Usage::
     python scripts/benchmark_unknown.py --rig A [--json] [--world fleet|ideal] [--episodes N]
         [--unknown-episodes K] [--seed S] [--train-episodes M] [--supervised-train-episodes M2]
         [--episode-blocks T] [--env-kwargs JSON] [--executor local|dask] [--address tcp://HOST:PORT]
-        [--workers W] [--out DIR]
+        [--workers W] [--out DIR] [--strategies nominal,baseline_normalized] [--aggregate-blocks 1,8,20]
 
 The baselines (minimum_residual, nearest_mean, ci_multi_model, ci_transfer_factor on ``M``
 training episodes, supervised on ``M2``, default ``3 M``; training seeds, menu faults only)
@@ -20,7 +20,12 @@ detectors on the nominal model; ``--world ideal`` the ideal world of v0. Prints 
 ``unknown_recall_at_2pct``, ``leave_one_out`` ...) on stdout; progress on stderr. ``--out``
 (default ``results/unknown_rig<R>``) receives unknown.json and the per-episode records (the same folder as
 benchmark_detectors.py --out reuses its training and evaluation records)
-(resume after an interrupt).
+(resume after an interrupt). ``--strategies`` / ``--aggregate-blocks``: the full-vector
+study of :mod:`agents.unknown_study` (a class-conditional Gaussian on every feature, per
+block and over the last ``k`` settled blocks, as observed and re-centred on each unit's
+commissioning record); ``--strategies none`` skips it. Component-fault episodes whose loop
+is unstable (a degraded amplifier on some rig B units) are left out and listed in
+``unstable_episodes``.
 """
 
 from __future__ import annotations
@@ -35,6 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a check
 from scripts import _cli as cli  # noqa: E402
 
 WORLDS = ("fleet", "ideal")
+STUDY_STRATEGIES = ("nominal", "baseline_normalized")
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -58,8 +64,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                     help="output directory (default results/unknown_rig<R>)")
     ap.add_argument("--env-kwargs", type=cli.json_object, default=None,
                     help='extra gym.make kwargs as JSON (on top of --world), e.g. \'{"fleet_size": 4}\'')
+    ap.add_argument("--strategies", default="nominal,baseline_normalized",
+                    help="strategies of the full-vector study, comma-separated (nominal, baseline_normalized), "
+                         "or none")
+    ap.add_argument("--aggregate-blocks", default="1,8,20",
+                    help="settled blocks averaged by the study's score, comma-separated integers 1..30")
     a = ap.parse_args(argv)
     cli.check_sweep_options(a)
+    a.strategies = parse_strategies(a.strategies, a.world)
+    a.aggregate_blocks = parse_blocks(a.aggregate_blocks)
     for key in ("unknown_menu", "fault_menu"):
         cli.check(key not in (a.env_kwargs or {}), "--env-kwargs", key, "is set by the benchmark",
                   "drop it: the menus are the benchmark's (menu faults, then the component faults)")
@@ -67,6 +80,32 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         a.out = cli.as_option("--out", cli.writable_dir, f"results/unknown_rig{a.rig}")
     cli.check_env_overrides(a.rig, a.episode_blocks, world_kwargs(a.world, a.env_kwargs))
     return a
+
+
+def parse_strategies(text: str, world: str) -> tuple[str, ...]:
+    """``--strategies``: names of :data:`STUDY_STRATEGIES`, comma-separated, each once; ``none``: ()."""
+    if text.strip() == "none":
+        return ()
+    names = tuple(t.strip() for t in text.split(","))
+    for n in names:
+        cli.check(n in STUDY_STRATEGIES, "--strategies", n, "is not a strategy",
+                  f"use names of {STUDY_STRATEGIES} separated by commas, or none")
+    cli.check(len(set(names)) == len(names), "--strategies", text, "repeats a name", "give each once")
+    cli.check(world == "fleet" or "baseline_normalized" not in names, "--strategies", text,
+              "baseline_normalized needs the fleet world", "use --world fleet or --strategies nominal")
+    return names
+
+
+def parse_blocks(text: str) -> tuple[int, ...]:
+    """``--aggregate-blocks``: comma-separated integers 1..30 (a settled stretch is at most ~30 blocks)."""
+    out = []
+    for t in text.split(","):
+        t = t.strip()
+        cli.check(t.isdigit() and 1 <= int(t) <= 30, "--aggregate-blocks", t, "is not an integer in 1..30",
+                  "e.g. --aggregate-blocks 1,8,20")
+        out.append(int(t))
+    cli.check(len(set(out)) == len(out), "--aggregate-blocks", text, "repeats a value", "give each once")
+    return tuple(out)
 
 
 def world_kwargs(world: str, extra: dict | None) -> dict:
@@ -107,7 +146,8 @@ def main(argv: list[str] | None = None) -> int:
                                 train_episodes=a.train_episodes, out_dir=str(out), executor=a.executor,
                                 workers=a.workers, address=a.address, episode_blocks=a.episode_blocks,
                                 progress=not a.no_progress, env_overrides=world_kwargs(a.world, a.env_kwargs),
-                                supervised_train_episodes=a.supervised_train_episodes)
+                                supervised_train_episodes=a.supervised_train_episodes,
+                                strategies=a.strategies, aggregate_blocks=a.aggregate_blocks)
     res["world"] = a.world
     res["detector_model"] = "nominal"
     text = json.dumps(public(res), allow_nan=False, default=str)

@@ -1,0 +1,155 @@
+"""Unknown scores on the full feature vector, per block and over ``k`` settled blocks, with and
+without the transfer issue's ``baseline_normalized`` re-centring (issue 20).
+
+The detectors' own unknown heads (:mod:`agents.unknown_benchmark`) score one block. This
+study asks whether the observation carries the component faults at all, with the score the
+issue names: a class-conditional Gaussian on the *full* feature vector
+(:class:`agents.heads.GaussianUnknown`: every ``multi_model`` residual and every
+``transfer_factor`` line), fitted on settled training blocks of the known states.
+
+Strategies (``strategies``)
+    ``nominal``: the features as observed (detectors on the nominal model).
+    ``baseline_normalized``: the features minus the unit's healthy commissioning centre
+    (:func:`agents.transfer.recentre.unit_centre`: 400 healthy blocks at 2500 rpm, nominal
+    flow, 20 degC, commissioning seeds of :func:`agents.transfer.worlds.commission_seed`),
+    the best non-truth strategy of the transfer issue. It needs each episode's unit, so every
+    episode set of the study forces its unit: episode ``i`` runs on training-split unit
+    ``units[(i // m) % n]`` (``m`` the size of its menu), as the transfer benchmark's fleet
+    training does.
+
+Aggregation (``aggregate_blocks``)
+    ``k = 1``: one block. ``k > 1``: the mean of the features of the last ``k`` consecutive
+    settled blocks of an episode (an episode-level score: the environment delivers a block
+    stream, so a monitor may average it; the score of a block then uses the ``k - 1`` blocks
+    before it). Training, thresholds and evaluation all use the same ``k``.
+
+Threshold: the 98th percentile of the scores of the settled known blocks of the held-out
+quarter of the training episodes (:func:`agents.open_set.split_blocks`), so a stated 2 %
+false-unknown rate; the evaluation seeds (known set ``seed``, component faults ``seed + 1``)
+are never used to fit or tune anything.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from agents.baselines import stationary_mask
+from agents.episodes import FAULT_STATES, EpisodeSpec, episode_fault, eval_seed, obs_of, stack_records, train_seed
+from agents.heads import GaussianUnknown
+from agents.open_set import FALSE_UNKNOWN_RATE, split_blocks, unknown_metrics
+from agents.sweep import run_episodes
+from amb_env.channels import COMPONENT_FAULTS
+
+KEYS = ("multi_model", "transfer_factor")
+STRATEGIES = ("nominal", "baseline_normalized")
+FLEET_UNITS = 8
+
+
+def unit_specs(n: int, seed: int, env_kw: dict[str, Any], menu: tuple[str, ...], units: tuple[int, ...],
+               train: bool) -> list[EpisodeSpec]:
+    """Episode ``i``: state ``menu[i % m]`` on unit ``units[(i // m) % len(units)]`` (module docstring)."""
+    if train and set(menu) - set(FAULT_STATES):
+        raise ValueError(f"menu {menu}: test-only faults never enter training")
+    f = train_seed if train else eval_seed
+    m = len(menu)
+    return [EpisodeSpec(i, f(seed, i), {"fault": episode_fault(i, menu), "unit": units[(i // m) % len(units)]},
+                        env_kw) for i in range(int(n))]
+
+
+def settled_windows(X: np.ndarray, batch: dict[str, np.ndarray], k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Means of ``X`` (E, T, d) over every run of ``k`` consecutive settled blocks of an episode.
+
+    Returns
+    -------
+    rows : ndarray (n, d)
+    episode : ndarray (n,) of int
+        Episode of each row.
+    state : ndarray (n,) of int
+        State of the window's last block.
+    """
+    E, T = batch["state"].shape
+    truth = {key: batch[key].reshape(-1) for key in ("state", "severity", "fault_severity", "time_since_onset_s")}
+    st = stationary_mask(truth).reshape(E, T)
+    # a window ends at t when blocks t-k+1..t are settled: a running count of settled blocks
+    run = np.zeros((E, T), int)
+    for t in range(T):
+        run[:, t] = np.where(st[:, t], (run[:, t - 1] if t else 0) + 1, 0)
+    csum = np.concatenate([np.zeros((E, 1, X.shape[2])), np.cumsum(X, axis=1)], axis=1)
+    e, t = np.nonzero(run >= k)
+    rows = (csum[e, t + 1] - csum[e, t + 1 - k]) / k
+    return rows, e, batch["state"][e, t]
+
+
+def features(batch: dict[str, np.ndarray], centres: dict[int, np.ndarray] | None,
+             units: np.ndarray) -> np.ndarray:
+    """(E, T, d) full feature vectors, minus each episode's unit centre with ``centres``."""
+    obs = obs_of(batch)
+    E, T = batch["state"].shape
+    X = np.concatenate([np.asarray(obs[k], float).reshape(E, T, -1) for k in KEYS], axis=2)
+    if centres is not None:
+        X = X - np.stack([centres[int(u)] for u in units])[:, None]
+    return X
+
+
+def study_scores(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, np.ndarray] | None, k: int,
+                 rate: float = FALSE_UNKNOWN_RATE) -> dict[str, Any]:
+    """Fit :class:`GaussianUnknown` on the training windows, score known and novel windows."""
+    win = {name: settled_windows(features(b, centres, u), b, k) for name, (b, u) in sets.items()}
+    rows, ep, state = win["train"]
+    train_batch = sets["train"][0]
+    E, T = train_batch["state"].shape
+    fit_ep, cal_ep = (np.unique(np.nonzero(m.reshape(E, T))[0]) for m in split_blocks(
+        {key: train_batch[key].reshape(-1) for key in ("state", "severity", "fault_severity",
+                                                       "time_since_onset_s", "time_s")}))
+    fit, cal = np.isin(ep, fit_ep), np.isin(ep, cal_ep)
+    head = GaussianUnknown(("x",), false_unknown_rate=rate).fit({"x": rows[fit]}, {"x": rows[cal]}, state[fit])
+    known = head.score({"x": win["known"][0]})
+    nrows, _, nstate = win["novel"]
+    novel = head.score({"x": nrows}) if len(nrows) else np.zeros(0)
+    res = unknown_metrics(known, novel, head.threshold, rate)
+    res["by_fault"] = {f: unknown_metrics(known, novel[nstate == 4 + j], head.threshold, rate)
+                       for j, f in enumerate(COMPONENT_FAULTS)}
+    return res
+
+
+def commissioning_centres(ctx: Any, units: tuple[int, ...]) -> dict[int, np.ndarray]:
+    """Each unit's healthy centre of the :data:`KEYS` entries (concatenated), from its commissioning record."""
+    from agents.transfer.recentre import unit_centre
+
+    out = {}
+    for u in units:
+        c = unit_centre(ctx.commissioning_record(u, u, "unknown_study"))
+        out[u] = np.concatenate([np.ravel(c[k]) for k in KEYS])
+    return out
+
+
+def run_unknown_study(env_kw: dict[str, Any], train_episodes: int, episodes: int, novel_specs_: list[EpisodeSpec],
+                      seed: int, sweep: dict[str, Any], strategies: tuple[str, ...] = STRATEGIES,
+                      aggregate_blocks: tuple[int, ...] = (1, 8, 20)) -> dict[str, Any]:
+    """The study (module docstring): ``{strategy: {"k=<k>": metrics}}`` plus the units and seeds.
+
+    ``novel_specs_``: the component-fault episodes (already checked for a stable loop by the
+    caller); their options must name a unit (:func:`unit_specs`).
+    """
+    from agents.transfer.worlds import TransferContext
+    from amb_env.model.fleet import unit_ids
+
+    units = tuple(unit_ids("train", FLEET_UNITS))
+    kw = dict(env_kw, unit="random", fleet_split="train", fleet_size=FLEET_UNITS)
+    sets: dict[str, tuple[dict, np.ndarray]] = {}
+    for name, specs in (("train", unit_specs(train_episodes, seed, kw, FAULT_STATES, units, True)),
+                        ("known", unit_specs(episodes, seed, kw, FAULT_STATES, units, False)),
+                        ("novel", novel_specs_)):
+        b = stack_records(run_episodes(specs, desc=f"study {name}", **sweep))
+        sets[name] = (b, np.array([s.options["unit"] for s in sorted(specs, key=lambda s: s.index)]))
+    centres = None
+    out: dict[str, Any] = {"units": list(units), "keys": list(KEYS), "aggregate_blocks": list(aggregate_blocks)}
+    for strategy in strategies:
+        if strategy == "baseline_normalized" and centres is None:
+            ctx = TransferContext(str(env_kw["rig"]), seed, kw, 0, units, 0, sweep)
+            centres = commissioning_centres(ctx, units)
+        c = centres if strategy == "baseline_normalized" else None
+        out[strategy] = {f"k={k}": study_scores(sets, c, k) for k in aggregate_blocks}
+    return out
