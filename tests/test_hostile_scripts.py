@@ -138,6 +138,12 @@ CASES = [
     ("benchmark_unknown", ["--address", "tcp://127.0.0.1:1"], "needs --executor dask"),
     ("benchmark_unknown", ["--out", "{file}"], "not a directory"),
     ("benchmark_unknown", ["--env-kwargs", '{"unknown_menu": ["coil_short"]}'], "is set by the benchmark"),
+    ("benchmark_unknown", ["--strategies", "oracle"], "--strategies: oracle: is not a strategy"),
+    ("benchmark_unknown", ["--strategies", "nominal,nominal"], "repeats a name"),
+    ("benchmark_unknown", ["--world", "ideal", "--strategies", "baseline_normalized"], "needs the fleet world"),
+    ("benchmark_unknown", ["--aggregate-blocks", "0"], "--aggregate-blocks: 0: is not an integer in 1..30"),
+    ("benchmark_unknown", ["--aggregate-blocks", "1,x"], "--aggregate-blocks: x: is not an integer"),
+    ("benchmark_unknown", ["--aggregate-blocks", "8,8"], "repeats a value"),
     # the rest of scripts/
     ("reproduce_paper", ["--rig", "C"], "invalid choice"),
     ("reproduce_paper", ["--plots", "{file}"], "not a directory"),

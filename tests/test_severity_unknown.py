@@ -246,3 +246,92 @@ def test_vector_env_takes_the_unknown_action():
     with pytest.raises(ValueError, match="each must be in 0..4"):
         v.step(np.array([5, 0]))
     v.close()
+
+
+def test_gaussian_unknown_on_a_toy_problem_and_its_state_round_trip():
+    """Class-conditional Gaussians (Ledoit-Wolf) on the full vector: an unknown direction is found,
+    the training threshold holds its stated 2 % on fresh known blocks, and the state reloads."""
+    from agents.heads import GaussianUnknown, head_from_state
+
+    rng = np.random.default_rng(3)
+    obs, st, _ = _synthetic(300, rng)
+    cal, _, _ = _synthetic(300, rng)
+    test, _, _ = _synthetic(600, rng)
+    far, _, _ = _synthetic(100, rng, shift=1.0)
+    head = GaussianUnknown(("feat",)).fit(obs, cal, st)
+    m = unknown_metrics(head.score(test), head.score(far), head.threshold)
+    assert m["unknown_auroc"] > 0.99 and m["unknown_recall_at_2pct"] > 0.95
+    assert m["false_unknown_rate"] == pytest.approx(0.02, abs=0.015)
+    again = head_from_state(head.state())
+    assert np.array_equal(again.score(test), head.score(test))  # same arrays, same computation
+    with pytest.raises(ValueError, match="state"):
+        GaussianUnknown(("feat",)).fit(obs, cal)
+
+
+def test_settled_windows_are_the_means_of_k_consecutive_settled_blocks():
+    from agents.unknown_study import settled_windows
+
+    rng = np.random.default_rng(4)
+    E, T, k = 3, 24, 3
+    X = rng.normal(size=(E, T, 2))
+    tso = np.tile(np.arange(T) * 0.05 - 0.2, (E, 1))  # onset at block 4; settled from 0.6 s after it
+    state = np.where(tso >= 0, 2, 0)
+    state[1] = 0  # a reference episode: every block settled
+    batch = {"state": state, "severity": np.where(state > 0, 0.5, 0.0), "fault_severity": np.full((E, T), 0.5),
+             "time_since_onset_s": np.where(state > 0, tso, -1.0)}
+    rows, ep, st = settled_windows(X, batch, k)
+    expect = []
+    for e in range(E):
+        ok = (state[e] == 0) | (tso[e] >= 0.6 - 1e-9)
+        for t in range(k - 1, T):
+            if ok[t - k + 1:t + 1].all():
+                expect.append((X[e, t - k + 1:t + 1].mean(axis=0), e, state[e, t]))
+    assert len(rows) == len(expect)
+    np.testing.assert_allclose(rows, [r for r, _, _ in expect], rtol=0, atol=1e-12)  # cumsum vs direct mean
+    assert ep.tolist() == [e for _, e, _ in expect] and st.tolist() == [s for _, _, s in expect]
+    assert {0, 2} <= set(ep[st == 0].tolist()) and 2 in st  # pre-onset and settled-fault windows both exist
+
+
+def test_study_episodes_name_their_unit_and_keep_test_only_faults_out_of_training():
+    from agents.unknown_study import unit_specs
+
+    units = (1, 2, 3)
+    tr = unit_specs(24, 0, {"rig": "A"}, ("reference", "dry_run", "wear", "loose_nut"), units, True)
+    assert [s.options["unit"] for s in tr[:12:4]] == [1, 2, 3] and all(s.seed >= TRAIN_SEED_BASE for s in tr)
+    with pytest.raises(ValueError, match="never enter training"):
+        unit_specs(4, 0, {"rig": "A"}, ("reference", "coil_short"), units, True)
+    nv = novel_specs(6, 0, {"rig": "A"}, units)
+    assert [s.options["unit"] for s in nv] == [1, 1, 1, 2, 2, 2] and nv[0].env_kwargs["fleet_size"] == 3
+    assert not {s.seed for s in nv} & {s.seed for s in tr}
+
+
+def test_unstable_component_fault_episodes_are_left_out_and_listed(monkeypatch):
+    """An episode whose loop is unstable (rig B, a degraded amplifier) does not stop the benchmark:
+    it is left out of the scores and listed with the reason."""
+    from agents import episodes
+    from agents.unknown_benchmark import stable_specs
+    from amb_env.model.closed_loop import UnstableLoopError
+
+    class Env:
+        def reset(self, seed, options):
+            if (seed - 100_000) % 3 == 1:  # novel episodes 1 and 4 (seeds of set 1)
+                raise UnstableLoopError(f"unit 7 with {options['fault']}: unstable poles at 337.8 Hz")
+
+    monkeypatch.setattr(episodes, "get_env", lambda kw: Env())
+    kept, dropped = stable_specs(novel_specs(6, 0, {"rig": "B"}))
+    assert [s.index for s in kept] == [0, 2, 3, 5]
+    assert [(d["index"], d["fault"]) for d in dropped] == [(1, "amplifier_degradation"), (4, "amplifier_degradation")]
+    assert "337.8 Hz" in dropped[0]["message"]
+
+
+def test_rig_b_degraded_amplifier_is_unstable_where_the_benchmark_found_it():
+    """The unstable case the rig B benchmark met (unit 7, 2250 rpm, 0.9 x nominal flow, severity 0.7),
+    against the stable limit of the stability scan (0.57 at its worst corner): stable at 0.5."""
+    from amb_env.model.closed_loop import closed_loop_direct
+    from amb_env.model.fleet import unit_params
+
+    p = unit_params("B", 7)
+    op = OperatingPoint(2250.0, 94.5)
+    rho = {s: np.abs(np.linalg.eigvals(closed_loop_direct(apply_fault(p, "amplifier_degradation", s), op,
+                                                          check=False).A)).max() for s in (0.5, 0.7)}
+    assert rho[0.5] < 1 < rho[0.7]
