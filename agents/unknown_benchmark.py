@@ -18,6 +18,12 @@ training episodes *without* ``f`` (whole episodes dropped, so ``f`` never enters
 settled known blocks of the other states are compared with the settled blocks of ``f``.
 The unknown head depends on the detector's features only (not on its classifier), so
 only the head is refitted.
+
+Unstable loops: a component-fault episode whose loop is unstable (a degraded amplifier on
+some rig B units) is reset first, left out of the scores and listed in ``unstable_episodes``
+(:func:`stable_specs`). In the fleet world the component-fault episodes name their unit
+(training-split units in turn), and :mod:`agents.unknown_study` adds the full-vector
+Gaussian score per strategy (``nominal``, ``baseline_normalized``) and aggregation.
 """
 
 from __future__ import annotations

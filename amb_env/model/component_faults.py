@@ -26,6 +26,17 @@ Per-axis changes are carried in :attr:`RigParams.extra <amb_env.model.rigs.RigPa
 as ``(name, (f_x1, f_y1, f_x2, f_y2))`` pairs (:data:`SENSOR_AXIS_GAIN`,
 :data:`MAGNET_AXIS_FACTOR`) and read by the plant (:func:`axis_factors`), so the nominal
 parameter sets, their ``repr`` and so their model cache keys are unchanged.
+
+Stability. A degraded amplifier adds phase lag at the loop's crossover and can make a
+unit's loop unstable: a real consequence of the fault (the bearing loses the rotor and the
+machine trips), not a modelling error, so the severity scale is left as the issue states it.
+Computed with :func:`~amb_env.model.closed_loop.closed_loop_direct` (bisection on ``s``, the
+largest ``s`` with every pole inside the unit circle, over 2000/2500/3000 rpm x 0.5/1.3 x
+nominal flow x 10/60 degC): rig A's nominal model and training-split units (1-4, 6-9) stay stable up
+to ``s = 1`` at these corners; rig B's nominal model and units 2, 3, 4, 6, 8, 9 up to
+``s = 1``, unit 1 up to 0.72 and unit 7 up to 0.57. Corners are not the whole box, so the
+unknown benchmark also resets each component-fault episode first and lists an unstable one instead of scoring it
+(:func:`agents.unknown_benchmark.stable_specs`, test ``tests/test_severity_unknown.py``).
 """
 
 from __future__ import annotations
