@@ -74,8 +74,8 @@ def settled_windows(X: np.ndarray, batch: dict[str, np.ndarray], k: int) -> tupl
     st = stationary_mask(truth).reshape(E, T)
     # a window ends at t when blocks t-k+1..t are settled: a running count of settled blocks
     run = np.zeros((E, T), int)
-    for t in range(T):
-        run[:, t] = np.where(st[:, t], (run[:, t - 1] if t else 0) + 1, 0)
+    for j in range(T):
+        run[:, j] = np.where(st[:, j], (run[:, j - 1] if j else 0) + 1, 0)
     csum = np.concatenate([np.zeros((E, 1, X.shape[2])), np.cumsum(X, axis=1)], axis=1)
     e, t = np.nonzero(run >= k)
     rows = (csum[e, t + 1] - csum[e, t + 1 - k]) / k
