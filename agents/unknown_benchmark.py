@@ -122,7 +122,8 @@ def run_unknown_benchmark(rig: str = "A", episodes: int = 24, unknown_episodes: 
     """Run the benchmark (module docstring); returns ``{"detectors": {name: metrics}, "study": ...}``.
 
     ``strategies`` and ``aggregate_blocks``: of the full-vector study (:mod:`agents.unknown_study`;
-    ``baseline_normalized`` needs the fleet world, ``unit="random"``); ``()``: no study.
+    ``baseline_normalized`` needs the fleet world, ``unit="random"``); ``()``: no study. The study
+    trains on its own ``supervised_train_episodes`` training episodes (each naming its unit).
     """
     t0 = time.perf_counter()
     env_kw = env_kwargs_for(rig, episode_blocks, env_overrides)
@@ -148,7 +149,7 @@ def run_unknown_benchmark(rig: str = "A", episodes: int = 24, unknown_episodes: 
         res["leave_one_out"] = leave_one_out(agent, {k: v[:n] for k, v in train.items()}, known)
         res["threshold"] = float(agent.heads["unknown"].threshold)
         results[name] = res
-    study = (run_unknown_study(env_kw, train_episodes, episodes, nspecs, seed, sweep, strategies, aggregate_blocks)
+    study = (run_unknown_study(env_kw, n_sup, episodes, nspecs, seed, sweep, strategies, aggregate_blocks)
              if strategies else {})
     return {"rig": rig, "episodes": int(episodes), "unknown_episodes": int(unknown_episodes), "seed": int(seed),
             "train_episodes": int(train_episodes), "supervised_train_episodes": n_sup,

@@ -23,6 +23,10 @@ Aggregation (``aggregate_blocks``)
     stream, so a monitor may average it; the score of a block then uses the ``k - 1`` blocks
     before it). Training, thresholds and evaluation all use the same ``k``.
 
+Severity (:func:`study_severity`): the supervised classifier and its ensemble severity head
+trained on the study's training set per strategy, scored as the detector benchmark scores
+severity (settled, correctly diagnosed fault blocks of the known evaluation set).
+
 Threshold: the 98th percentile of the scores of the settled known blocks of the held-out
 quarter of the training episodes (:func:`agents.open_set.split_blocks`), so a stated 2 %
 false-unknown rate; the evaluation seeds (known set ``seed``, component faults ``seed + 1``)
@@ -114,21 +118,76 @@ def study_scores(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, np
     return res
 
 
-def commissioning_centres(ctx: Any, units: tuple[int, ...]) -> dict[int, np.ndarray]:
-    """Each unit's healthy centre of the :data:`KEYS` entries (concatenated), from its commissioning record."""
+def recentred_batch(batch: dict[str, np.ndarray], centres: dict[int, dict[str, np.ndarray]],
+                    units: np.ndarray) -> dict[str, np.ndarray]:
+    """A stacked batch with its :data:`KEYS` entries minus each episode's unit centre, plus the
+    centre as ``obs/commissioning`` (:func:`agents.transfer.recentre.recentre`, per episode)."""
+    from agents.transfer.recentre import CENTRE_KEY, recentre
+
+    obs = obs_of(batch)
+    E, T = batch["state"].shape
+    per = [recentre({k: obs[k][e] for k in KEYS}, centres[int(u)]) for e, u in enumerate(units)]
+    out = {k: v for k, v in batch.items() if not k.startswith("obs/")}
+    out.update({f"obs/{k}": np.stack([p[k] for p in per]) for k in (*KEYS, CENTRE_KEY)})
+    return out
+
+
+def study_severity(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, dict[str, np.ndarray]] | None,
+                   space: Any, seed: int) -> dict[str, Any]:
+    """Severity of the supervised way on one strategy's inputs, scored as the detector benchmark does.
+
+    A :class:`~agents.supervised.SupervisedClassifier` and its
+    :class:`~agents.heads.EnsembleSeverity` head (fit on three quarters of the training
+    episodes, conformal on the held-out quarter) on the study's training set;
+    :func:`agents.open_set.severity_metrics` on the known evaluation set (settled, correctly
+    diagnosed fault blocks). ``centres``: ``baseline_normalized`` (re-centred inputs and the
+    centre, as the transfer issue's supervised detector), ``None``: ``nominal``.
+    """
+    from agents.episodes import flat_blocks
+    from agents.heads import EnsembleSeverity
+    from agents.open_set import episode_details, severity_metrics
+    from agents.supervised import SupervisedClassifier, episode_ids
+    from agents.transfer.recentre import CENTRE_KEY
+
+    train, known = sets["train"], sets["known"]
+    keys: tuple[str, ...] = KEYS
+    tb, kb = train[0], known[0]
+    if centres is not None:
+        keys = (*KEYS, CENTRE_KEY)
+        tb, kb = recentred_batch(tb, centres, train[1]), recentred_batch(kb, centres, known[1])
+    obs, truth = flat_blocks(tb)
+    sup = SupervisedClassifier("supervised", space, keys=keys, seed=seed).fit(
+        {k: obs[k] for k in keys}, truth["state"], groups=episode_ids(truth["time_s"]))
+    fit, cal = split_blocks(truth)
+    sub = {k: {key: obs[key][m] for key in keys} for k, m in (("fit", fit), ("cal", cal))}
+    sup.heads["severity"] = EnsembleSeverity(keys, seed=seed).fit(
+        sub["fit"], truth["state"][fit], truth["severity"][fit],
+        sub["cal"], truth["state"][cal], truth["severity"][cal])
+    pred, info = episode_details(sup, kb)
+    m = severity_metrics(pred, info, kb, FAULT_STATES[1:])
+    m.pop("_severity_points", None)  # the per-block arrays (plots) stay out of the JSON
+    m["accuracy"] = float(np.mean(pred == kb["state"]))
+    return m
+
+
+def commissioning_centres(ctx: Any, units: tuple[int, ...]) -> dict[int, dict[str, np.ndarray]]:
+    """Each unit's healthy centre (:func:`agents.transfer.recentre.unit_centre`) from its commissioning record."""
     from agents.transfer.recentre import unit_centre
 
-    out = {}
-    for u in units:
-        c = unit_centre(ctx.commissioning_record(u, u, "unknown_study"))
-        out[u] = np.concatenate([np.ravel(c[k]) for k in KEYS])
-    return out
+    return {u: unit_centre(ctx.commissioning_record(u, u, "unknown_study")) for u in units}
+
+
+def _flat_centres(centres: dict[int, dict[str, np.ndarray]]) -> dict[int, np.ndarray]:
+    return {u: np.concatenate([np.ravel(c[k]) for k in KEYS]) for u, c in centres.items()}
 
 
 def run_unknown_study(env_kw: dict[str, Any], train_episodes: int, episodes: int, novel_specs_: list[EpisodeSpec],
                       seed: int, sweep: dict[str, Any], strategies: tuple[str, ...] = STRATEGIES,
-                      aggregate_blocks: tuple[int, ...] = (1, 8, 20)) -> dict[str, Any]:
-    """The study (module docstring): ``{strategy: {"k=<k>": metrics}}`` plus the units and seeds.
+                      aggregate_blocks: tuple[int, ...] = (1, 8, 20), severity: bool = True) -> dict[str, Any]:
+    """The study (module docstring): ``{strategy: {"k=<k>": metrics, "severity": ...}}`` plus the units.
+
+    ``severity``: also :func:`study_severity` per strategy (the supervised classifier and its
+    severity head trained on the study's training set).
 
     ``novel_specs_``: the component-fault episodes (already checked for a stable loop by the
     caller); their options must name a unit (:func:`unit_specs`).
@@ -144,6 +203,9 @@ def run_unknown_study(env_kw: dict[str, Any], train_episodes: int, episodes: int
                         ("novel", novel_specs_)):
         b = stack_records(run_episodes(specs, desc=f"study {name}", **sweep))
         sets[name] = (b, np.array([s.options["unit"] for s in sorted(specs, key=lambda s: s.index)]))
+    from agents.episodes import get_env
+
+    space = get_env(kw).observation_space
     centres = None
     out: dict[str, Any] = {"units": list(units), "keys": list(KEYS), "aggregate_blocks": list(aggregate_blocks)}
     for strategy in strategies:
@@ -151,5 +213,7 @@ def run_unknown_study(env_kw: dict[str, Any], train_episodes: int, episodes: int
             ctx = TransferContext(str(env_kw["rig"]), seed, kw, 0, units, 0, sweep)
             centres = commissioning_centres(ctx, units)
         c = centres if strategy == "baseline_normalized" else None
-        out[strategy] = {f"k={k}": study_scores(sets, c, k) for k in aggregate_blocks}
+        out[strategy] = {f"k={k}": study_scores(sets, _flat_centres(c) if c else None, k) for k in aggregate_blocks}
+        if severity:
+            out[strategy]["severity"] = study_severity(sets, c, space, seed)
     return out
