@@ -335,3 +335,17 @@ def test_rig_b_degraded_amplifier_is_unstable_where_the_benchmark_found_it():
     rho = {s: np.abs(np.linalg.eigvals(closed_loop_direct(apply_fault(p, "amplifier_degradation", s), op,
                                                           check=False).A)).max() for s in (0.5, 0.7)}
     assert rho[0.5] < 1 < rho[0.7]
+
+
+def test_recentred_batch_subtracts_each_episodes_unit_centre():
+    from agents.unknown_study import recentred_batch
+
+    rng = np.random.default_rng(5)
+    batch = {"obs/multi_model": rng.normal(size=(2, 5, 16)).astype(np.float32),
+             "obs/transfer_factor": rng.normal(size=(2, 5, 16)).astype(np.float32), "state": np.zeros((2, 5), int)}
+    centres = {u: {"multi_model": np.full(16, float(u)), "transfer_factor": np.full(16, -float(u))} for u in (3, 7)}
+    out = recentred_batch(batch, centres, np.array([7, 3]))
+    np.testing.assert_array_equal(out["obs/multi_model"][0], batch["obs/multi_model"][0].astype(float) - 7.0)
+    np.testing.assert_array_equal(out["obs/transfer_factor"][1], batch["obs/transfer_factor"][1].astype(float) + 3.0)
+    assert out["obs/commissioning"].shape == (2, 5, 32) and np.all(out["obs/commissioning"][1, :, :16] == 3.0)
+    assert out["state"] is batch["state"]
