@@ -112,6 +112,9 @@ class UnknownHead:
         self.threshold = float("nan")
 
     def _std(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """Standardised inputs of ``obs``; a clear error before :meth:`fit`."""
+        if self.bank is None:
+            raise RuntimeError(f"{type(self).__name__}: not fitted; call fit() first")
         return (head_inputs(obs, self.keys) - self.mean) / self.scale
 
     def fit(self, obs_fit: dict[str, np.ndarray], obs_cal: dict[str, np.ndarray]) -> UnknownHead:
@@ -124,9 +127,8 @@ class UnknownHead:
 
     def score(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         """Unknown score of every block (larger: farther from every known state), shape (n,)."""
-        if self.bank is None:
-            raise RuntimeError("UnknownHead: not fitted; call fit() first")
         Z = self._std(obs)
+        assert self.bank is not None  # checked by _std
         out = np.empty(len(Z))
         b2 = (self.bank**2).sum(axis=1)
         for i in range(0, len(Z), 512):  # (chunk, bank) distances without a (n, bank, d) array
@@ -179,8 +181,6 @@ class GaussianUnknown(UnknownHead):
 
     def score(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         """Smallest squared Mahalanobis distance over the known states, shape (n,)."""
-        if self.bank is None:
-            raise RuntimeError("GaussianUnknown: not fitted; call fit() first")
         Z = self._std(obs)
         return np.min([np.einsum("ij,jk,ik->i", Z - m, P, Z - m) for m, P in zip(
             self.centres, self.precisions, strict=True)], axis=0)
