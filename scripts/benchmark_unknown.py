@@ -135,7 +135,23 @@ def table_text(res: dict) -> str:
                      *[loo[f]["unknown_auroc"] for f in faults]])
     txt = [[str(c) if not isinstance(c, float) else f"{c:.3f}" for c in r] for r in [head, *rows]]
     w = [max(len(r[i]) for r in txt) for i in range(len(head))]
-    return "\n".join("  ".join(c.ljust(w[i]) for i, c in enumerate(r)) for r in txt)
+    lines = ["  ".join(c.ljust(w[i]) for i, c in enumerate(r)) for r in txt]
+    study = res.get("study") or {}
+
+    def f(v: float | None) -> str:
+        return "-" if v is None else f"{v:.3f}"
+
+    for st in STUDY_STRATEGIES:
+        for key, m in study.get(st, {}).items():
+            if key.startswith("k="):
+                lines.append(f"study {st} {key}: AUROC {f(m['unknown_auroc'])}, "
+                             f"recall@2% {f(m['unknown_recall_at_2pct'])}")
+            elif key == "severity":
+                lines.append(f"study {st} severity MAE s>=0.3 {f(m['severity_mae'].get('s_ge_0.3'))}, coverage "
+                             f"{f(m['severity_interval_coverage'].get('all'))}")
+    lines += [f"unstable (left out): episode {u['index']} {u['fault']}: {u['message'][:80]}"
+              for u in res.get("unstable_episodes", [])]
+    return "\n".join(lines)
 
 
 @cli.main_guard
