@@ -43,18 +43,14 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from detectors.balancing import (
-    BalancingFilter,
-    design_balancing_filter,
-    design_noise_balancing_filter,
-)
+from detectors.balancing import BalancingFilter
+from detectors.bin_weights import BinWeights, bank_balancing
 from detectors.classify import ClassifierConfig, ConfidenceClassifier, fit_classifier
 from detectors.defaults import BLOCK, FS_HZ
 from detectors.identification import identify_experiment
 from detectors.multimodel import residual_power
 from detectors.significant import select_frequencies
 from detectors.statespace import DiscreteStateSpace
-from detectors.synchronous import remove_speed_harmonics
 from detectors.training import (
     STATES,
     candidate_tones,
@@ -98,10 +94,12 @@ class PipelineConfig:
         block_features`: ``"power"`` the balanced residual power per model, summed over
         the axes (:func:`detectors.multimodel.residual_power`, 4 features; default, see
         there why), ``"log"`` the ``log`` std per model and axis as they are (16).
-    balancing : {"noise", "model"}
-        Design of the bank's balancing filter: ``"noise"`` whitens the residual noise,
-        estimated from the monitoring records
-        (:func:`detectors.balancing.design_noise_balancing_filter`; default), ``"model"``
+    balancing : {"bins", "noise", "model"}
+        Design of the bank's balancing filter: ``"bins"`` one weight per test bin and
+        axis that whitens the noise of the bank's own estimate exactly
+        (:func:`detectors.bin_weights.design_bank_noise_weights`), ``"noise"`` an IIR
+        filter that whitens the smoothed residual noise of the monitoring records
+        (:func:`detectors.balancing.design_noise_balancing_filter`), ``"model"``
         flattens the identified reference model's response
         (:func:`detectors.balancing.design_balancing_filter`, the identification's
         weighting filter).
@@ -120,6 +118,10 @@ class PipelineConfig:
         50 Hz and its harmonics): fitted where off the block grid; on-grid ones (e.g.
         100, 200, 300 Hz on the 20 Hz grid) are dropped from the residual bins and from
         the candidate transfer-factor tones.
+    guard_hz : float
+        Half width of the band around 1x, 2x, 3x whose test bins the bank and the
+        candidate transfer-factor tones leave out [Hz] (0: only the least squares'
+        variance-inflation criterion, :class:`detectors.synchronous.SynchronousBank`).
     """
 
     fs: float = FS_HZ
@@ -137,6 +139,7 @@ class PipelineConfig:
     noise_records: str = "harmonic_free"
     harmonics: tuple[int, ...] = (1, 2, 3)
     lines_hz: tuple[float, ...] = ()
+    guard_hz: float = 25.0
 
     def key(self) -> str:
         """Stable JSON of the settings."""
@@ -151,7 +154,7 @@ class FeatureExtractor:
     config : PipelineConfig
     models : dict str → DiscreteStateSpace
         Identified model per state, at ``fs`` (``frequency_response(f) -> (n_f, 4, 4)``).
-    balancing : BalancingFilter
+    balancing : BalancingFilter or BinWeights
     u_period : ndarray, shape (block, 4)
         One period of the monitoring multisine [A].
     freqs : tuple of float
@@ -162,7 +165,7 @@ class FeatureExtractor:
     """
 
     def __init__(self, config: PipelineConfig, models: Mapping[str, DiscreteStateSpace],
-                 balancing: BalancingFilter | None, u_period: FloatArray, freqs: Sequence[float],
+                 balancing: BalancingFilter | BinWeights | None, u_period: FloatArray, freqs: Sequence[float],
                  mm_classifier: ConfidenceClassifier | None = None,
                  tf_classifier: ConfidenceClassifier | None = None) -> None:
         self.config, self.models, self.balancing = config, dict(models), balancing
@@ -193,7 +196,7 @@ class FeatureExtractor:
             Default ``config.n_avg``.
         speed_rpm : float, optional
             Default ``config.speed_rpm``.
-        balancing : BalancingFilter or None, optional
+        balancing : BalancingFilter, BinWeights or None, optional
             Override of the balancing filter (``None``: no filter).
         skip : int
             Leading blocks dropped.
@@ -209,7 +212,8 @@ class FeatureExtractor:
         W = self.balancing if isinstance(balancing, str) else balancing
         mm, T = synchronous_features(list(self.models.values()), W, self.u_period, self.freqs,
                                      np.asarray(y, float), n_avg or c.n_avg,
-                                     speed_rpm or c.speed_rpm, skip, lines=(c.harmonics, c.lines_hz))
+                                     speed_rpm or c.speed_rpm, skip, lines=(c.harmonics, c.lines_hz),
+                                     guard_hz=c.guard_hz)
         return mm, tf_features(T, self.tf_scale)
 
     def mm_classifier_features(self, mm: FloatArray) -> FloatArray:
@@ -280,25 +284,10 @@ class FeatureExtractor:
                 W = info["balancing"] if W is None else W
         models = dict(models)
         u_period = next(iter(monitoring.values()))[0][0][: c.block]
-        if c.balancing == "noise":  # the identification keeps its model-based weighting
-            recs = [y for rs in monitoring.values() for _, y in rs]
-            if c.noise_records == "harmonic_free":  # what the bank's residual keeps
-                recs = [remove_speed_harmonics(y, c.block, c.speed_rpm, c.fs, c.harmonics, c.lines_hz)
-                        for y in recs]
-            elif c.noise_records != "raw":
-                raise ValueError(f"PipelineConfig.noise_records must be 'harmonic_free' or 'raw', "
-                                 f"got {c.noise_records!r}")
-            W = design_noise_balancing_filter(recs, u_period, c.speed_rpm, c.fs, c.band)
-        elif c.balancing != "model":
-            raise ValueError(f"PipelineConfig.balancing must be 'noise' or 'model', "
-                             f"got {c.balancing!r}")
-        elif W is None:
-            ref = next(iter(models.values()))
-            fd = np.linspace(5.0, 2000.0, 800)
-            W = design_balancing_filter(ref.frequency_response(fd), fd, c.fs, c.band)
-        cand = candidate_tones(u_period, c.speed_rpm, c.fs, exclude_hz=c.lines_hz)
+        W = bank_balancing(c, models, W, monitoring, u_period)
+        cand = candidate_tones(u_period, c.speed_rpm, c.fs, guard_hz=c.guard_hz, exclude_hz=c.lines_hz)
         _, T = features_by_state(list(models.values()), W, u_period, cand, monitoring, c.n_avg,
-                                 c.speed_rpm, lines=(c.harmonics, c.lines_hz))
+                                 c.speed_rpm, lines=(c.harmonics, c.lines_hz), guard_hz=c.guard_hz)
         sig = select_frequencies(T, cand, k=c.n_significant)
         ex = cls(c, models, W, u_period, sig.freqs)
         ccfg = ClassifierConfig(level=c.level)
@@ -324,8 +313,11 @@ class FeatureExtractor:
         if self.balancing is None:
             raise ValueError("FeatureExtractor.save: balancing is None, but the file stores the "
                              "balancing filter (W_b, W_a); build the extractor with a BalancingFilter")
-        arrs: dict[str, np.ndarray] = {"u_period": self.u_period, "freqs": np.array(self.freqs),
-                                       "W_b": self.balancing.b, "W_a": self.balancing.a}
+        arrs: dict[str, np.ndarray] = {"u_period": self.u_period, "freqs": np.array(self.freqs)}
+        if isinstance(self.balancing, BinWeights):
+            arrs.update(W_f=self.balancing.f, W_w=self.balancing.w)
+        else:
+            arrs.update(W_b=self.balancing.b, W_a=self.balancing.a)
         for i, m in enumerate(self.models.values()):
             for k in "ABCD":
                 arrs[f"m{i}_{k}"] = getattr(m, k)
@@ -346,7 +338,8 @@ class FeatureExtractor:
             c = {"mm_features": "log", "balancing": "model", "noise_records": "raw", **meta["config"]}
             cfg = PipelineConfig(**{**c, "band": tuple(c["band"]), "orders": tuple(c["orders"]),
                                     "harmonics": tuple(c.get("harmonics", (1, 2, 3))),
-                                    "lines_hz": tuple(c.get("lines_hz", ()))})
+                                    "lines_hz": tuple(c.get("lines_hz", ())),
+                                    "guard_hz": float(c.get("guard_hz", 25.0))})
             models = {s: DiscreteStateSpace(z[f"m{i}_A"], z[f"m{i}_B"], z[f"m{i}_C"], z[f"m{i}_D"], 1 / cfg.fs)
                       for i, s in enumerate(meta["states"])}
             ccfg = ClassifierConfig(**meta["classifier_config"])
@@ -355,7 +348,8 @@ class FeatureExtractor:
                 if f"{tag}_means" in z:
                     clf[tag] = ConfidenceClassifier(tuple(meta["states"]), z[f"{tag}_means"], z[f"{tag}_inv_covs"],
                                                     z[f"{tag}_stds"], z[f"{tag}_threshold"], ccfg)
-            W = BalancingFilter(z["W_b"], z["W_a"], cfg.fs)
+            W = (BinWeights(z["W_f"], z["W_w"], cfg.fs) if "W_f" in z
+                 else BalancingFilter(z["W_b"], z["W_a"], cfg.fs))
             return cls(cfg, models, W, z["u_period"], z["freqs"], clf.get("mm"), clf.get("tf"))
 
 

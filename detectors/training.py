@@ -37,7 +37,7 @@ STATES = ("reference", "dry_run", "wear", "loose_nut")
 def synchronous_features(
     models: Sequence, balancing, u_period: FloatArray, freqs: Sequence[float] | FloatArray, y: FloatArray,
     n_avg: int, speed_rpm: float, skip: int = 4,
-    lines: tuple[Sequence[int], Sequence[float]] = ((1, 2, 3), ()),
+    lines: tuple[Sequence[int], Sequence[float]] = ((1, 2, 3), ()), guard_hz: float = 25.0,
 ) -> tuple[FloatArray, NDArray[np.complex128]]:
     """Per-block SynchronousBank features of one record (the environment's path).
 
@@ -56,6 +56,8 @@ def synchronous_features(
     lines : (sequence of int, sequence of float)
         Speed orders and fixed lines [Hz] the bank removes (``harmonics``, ``lines_hz``
         of :class:`~detectors.synchronous.SynchronousBank`).
+    guard_hz : float
+        Half width of the band around 1x-3x left out [Hz] (the bank's ``ls_guard_hz``).
 
     Returns
     -------
@@ -65,7 +67,7 @@ def synchronous_features(
         Goertzel transfer factors [m/A].
     """
     bank = SynchronousBank(models, balancing, u_period, freqs, n_runs=1, n_avg=n_avg, harmonics=lines[0],
-                           lines_hz=lines[1])
+                           lines_hz=lines[1], ls_guard_hz=guard_hz)
     bank.set_speed(np.array([0]), np.array([speed_rpm]))
     n = len(u_period)
     nb = len(y) // n
@@ -82,13 +84,14 @@ def synchronous_features(
 def features_by_state(
     models: Sequence, balancing, u_period: FloatArray, freqs: Sequence[float] | FloatArray,
     records: Mapping[str, list[tuple[FloatArray, FloatArray]]], n_avg: int, speed_rpm: float,
-    lines: tuple[Sequence[int], Sequence[float]] = ((1, 2, 3), ()),
+    lines: tuple[Sequence[int], Sequence[float]] = ((1, 2, 3), ()), guard_hz: float = 25.0,
 ) -> tuple[dict[str, FloatArray], dict[str, NDArray[np.complex128]]]:
     """:func:`synchronous_features` of every record, stacked per state."""
     mm: dict[str, FloatArray] = {}
     tf: dict[str, NDArray[np.complex128]] = {}
     for s, recs in records.items():
-        f = [synchronous_features(models, balancing, u_period, freqs, y, n_avg, speed_rpm, lines=lines)
+        f = [synchronous_features(models, balancing, u_period, freqs, y, n_avg, speed_rpm, lines=lines,
+                                  guard_hz=guard_hz)
              for _, y in recs]
         mm[s] = np.concatenate([a for a, _ in f])
         tf[s] = np.concatenate([b for _, b in f])

@@ -1,12 +1,13 @@
 """Reproduce the paper's detector claims on the simulated rig (Schaede et al., Figs. 7, 9, 10).
 
-Usage: ``python scripts/reproduce_paper.py --rig A [--json] [--plots DIR]``. Prints one
+Usage: ``python scripts/reproduce_paper.py --rig A [--json] [--plots DIR] [--test-amplitude A]``. Prints one
 JSON object on stdout (only that with ``--json``); progress goes to stderr. Seeded and
 deterministic.
 
 Models: one broadband identification experiment per state (seed 100 + i,
 :func:`amb_env.envs.extractor.simulate_identification`). Classifiers: monitoring records of
-seeds 0..23 (20 blocks, 40 at n_avg = 12); evaluation on held-out seeds 100..102 (own
+seeds 0..23 (20 blocks, 40 at n_avg = 12; multisine of ``PAPER_AMPLITUDE_A`` of the rig or
+``--test-amplitude``); evaluation on held-out seeds 100..102 (own
 unbalance phase and noise). All
 multi-model and Goertzel features go through :class:`detectors.synchronous.SynchronousBank`
 (the environment's feature path), at ``n_avg`` = 4 (main keys, ``multimodel_window_blocks``)
@@ -26,7 +27,14 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
 
-from scripts._cli import main_guard, parser, precheck, writable_dir  # noqa: E402
+from scripts._cli import finite_float, main_guard, parser, precheck, writable_dir  # noqa: E402
+
+#: Monitoring test-signal amplitude per rig [A] (multisine, per axis). Rig B's rotor is
+#: heavier: its test response per ampere is 40 % smaller (median |H_aa| 2.8 against 4.7 um/A
+#: over 20-1000 Hz), and at 0.25 A no pair of Goertzel tones separates reference and wear
+#: in a 4-block average (docs/paper_reproduction.md); 0.5 A restores rig A's level and stays
+#: well inside rig B's linear range (1.82 A in its worst state, model_report ``linear_range``).
+PAPER_AMPLITUDE_A = {"A": 0.25, "B": 0.5}
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -35,6 +43,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--rig", default="A", choices=("A", "B"))
     p.add_argument("--json", action="store_true", help="only the JSON object on stdout")
     p.add_argument("--plots", type=writable_dir, default=None, help="directory for the figures")
+    p.add_argument("--test-amplitude", type=finite_float(0.0, 1.5, lo_open=True, unit="A"), default=None,
+                   help="monitoring multisine amplitude per axis [A] (default: the rig's PAPER_AMPLITUDE_A)")
     return p.parse_args(argv)
 
 
@@ -74,17 +84,19 @@ def _log(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
-def switching_run(rig, schedule, seed: int, disturbances=None, spec: str = "multisine"):
+def switching_run(rig, schedule, seed: int, disturbances=None, spec: str = "multisine",
+                  amplitude_a: float = 0.25):
     """One run through ``schedule`` [(state, n_blocks), ...]; returns u, x, state per block.
 
-    ``spec`` is the test signal (:func:`amb_env.sim.signals.make_test_signal`, 0.25 A).
+    ``spec`` is the test signal (:func:`amb_env.sim.signals.make_test_signal`) of
+    ``amplitude_a`` [A].
     """
     events, t = [], 0.0
     for state, nb in schedule:
         if t > 0 or state != "reference":
             events.append(FaultEvent(state, 1.0, t))
         t += nb * N / 1e4
-    ts = make_test_signal(spec, amplitude_a=0.25, seed=0)
+    ts = make_test_signal(spec, amplitude_a=amplitude_a, seed=0)
     n = N * sum(b for _, b in schedule)
     u, x = simulate_runs(rig, ts, [Scenario(events=tuple(events))], [seed], n, disturbances)
     labels = [s for s, nb in schedule for _ in range(nb)]
@@ -110,8 +122,9 @@ def accuracy(ex: FeatureExtractor, test, n_avg: int) -> tuple[float, float, floa
     return hit_mm / tot, hit_tf / tot, hit_res / tot
 
 
-def fit_at(rig, models, sev: float, n_avg: int, cfg0: PipelineConfig):
-    """Classifiers at severity ``sev`` and ``n_avg`` (models given); held-out accuracy.
+def fit_at(rig, models, sev: float, n_avg: int, cfg0: PipelineConfig, amplitude_a: float = 0.25):
+    """Classifiers at severity ``sev`` and ``n_avg`` (models given), on monitoring records
+    with a multisine of ``amplitude_a`` [A]; held-out accuracy.
 
     Returns the extractor, the test records, the accuracies of :func:`accuracy` and the
     multi-model accuracy with the classifier on the ``log`` std per model and axis
@@ -119,22 +132,24 @@ def fit_at(rig, models, sev: float, n_avg: int, cfg0: PipelineConfig):
     """
     cfg = PipelineConfig(**{**cfg0.__dict__, "n_avg": n_avg})
     train = simulate_monitoring(rig, severity=sev, n_blocks=20 if n_avg <= 4 else 40,
-                                seeds=TRAIN_SEEDS)
+                                seeds=TRAIN_SEEDS, amplitude_a=amplitude_a)
     ex = FeatureExtractor.fit({}, train, cfg, models=models)
-    test = simulate_monitoring(rig, severity=sev, n_blocks=40, seeds=TEST_SEEDS)
+    test = simulate_monitoring(rig, severity=sev, n_blocks=40, seeds=TEST_SEEDS, amplitude_a=amplitude_a)
     ex_log = FeatureExtractor.fit({}, train, dataclasses.replace(cfg, mm_features="log"),
                                   models=models)
     return ex, test, accuracy(ex, test, n_avg), accuracy(ex_log, test, n_avg)[0]
 
 
-def snr_db(rig) -> tuple[float, np.ndarray, np.ndarray]:
-    """Test-response power over disturbance power at the sensors [dB].
+def snr_db(rig, amplitude_a: float = 0.25) -> tuple[float, np.ndarray, np.ndarray]:
+    """Test-response power over disturbance power at the sensors [dB], multisine of
+    ``amplitude_a`` [A].
 
     Returns the broadband value and, per DFT bin of one block (axis x1), the ratio of the
     test-response power to the disturbance power: ``(snr, f, snr_per_bin)``.
     """
-    u, y, _ = switching_run(rig, [("reference", 40)], seed=1)
-    _, y0, _ = switching_run(rig, [("reference", 40)], seed=1, disturbances=DisturbanceConfig.none())
+    u, y, _ = switching_run(rig, [("reference", 40)], seed=1, amplitude_a=amplitude_a)
+    _, y0, _ = switching_run(rig, [("reference", 40)], seed=1, disturbances=DisturbanceConfig.none(),
+                             amplitude_a=amplitude_a)
     sl = slice(4 * N, None)
     total = float(10 * np.log10(np.mean(y0[sl] ** 2) / np.mean((y[sl] - y0[sl]) ** 2)))
     yb0, nb = y0[sl, 0].reshape(-1, N), (y[sl, 0] - y0[sl, 0]).reshape(-1, N)
@@ -300,10 +315,11 @@ def run(args: argparse.Namespace) -> dict:
     t0 = time.perf_counter()
     rig = get_rig(args.rig)
     cfg = pipeline_config(rig)  # blade-pass order and mains lines removed with the speed harmonics
-    out: dict = {"rig": args.rig}
+    amp = PAPER_AMPLITUDE_A[args.rig] if args.test_amplitude is None else args.test_amplitude
+    out: dict = {"rig": args.rig, "test_amplitude_a": amp}
     _log("identification experiments ...")
     ident = simulate_identification(rig)
-    ex0 = FeatureExtractor.fit(ident, simulate_monitoring(rig, n_blocks=20, seeds=TRAIN_SEEDS),
+    ex0 = FeatureExtractor.fit(ident, simulate_monitoring(rig, n_blocks=20, seeds=TRAIN_SEEDS, amplitude_a=amp),
                                cfg)
     models = ex0.models
     hinf, tone = frf_errors(ex0, rig)
@@ -320,7 +336,7 @@ def run(args: argparse.Namespace) -> dict:
     for sev, tag in ((1.0, ""), (0.25, "_s025")):
         for n_avg in (4, 12):
             _log(f"classifiers: severity {sev}, n_avg {n_avg} ...")
-            ex, test, (a_mm, a_tf, a_res), a_log = fit_at(rig, models, sev, n_avg, cfg)
+            ex, test, (a_mm, a_tf, a_res), a_log = fit_at(rig, models, sev, n_avg, cfg, amp)
             sfx = tag + ("" if n_avg == 4 else "_navg12")
             out[f"multimodel_block_accuracy{sfx}"] = a_mm
             out[f"multimodel_block_accuracy_logstd{sfx}"] = a_log
@@ -345,7 +361,7 @@ def run(args: argparse.Namespace) -> dict:
     out["balancing_worst_pair"] = [list(sw.worst_pair), list(sn.worst_pair)]
     out["balancing_separation_gain_logstd"] = separation(feats).worst / separation(feats_nf).worst
     _log("Goertzel vs LMS ...")
-    total, fb, snr_bin = snr_db(rig)
+    total, fb, snr_bin = snr_db(rig, amp)
     out["snr_db_at_significant_x1_per_block"] = {
         f"{f:g}": float(np.interp(f, fb, snr_bin)) for f in ex.freqs}
     out["snr_db"] = total
@@ -360,7 +376,7 @@ def run(args: argparse.Namespace) -> dict:
     out.update(lg)
     if args.plots is not None:
         _log("plots ...")
-        u, y, labels = switching_run(rig, [(s, 40) for s in STATES], seed=3)
+        u, y, labels = switching_run(rig, [(s, 40) for s in STATES], seed=3, amplitude_a=amp)
         mm, _ = ex.block_features(u, y, skip=0)
         plots(args.plots, ex, rig, (mm, labels[ex.config.n_avg - 1 :]), fig10, fl)
     out["runtime_s"] = time.perf_counter() - t0

@@ -141,6 +141,8 @@ CASES = [
     # the rest of scripts/
     ("reproduce_paper", ["--rig", "C"], "invalid choice"),
     ("reproduce_paper", ["--plots", "{file}"], "not a directory"),
+    ("reproduce_paper", ["--test-amplitude", "0"], "--test-amplitude: 0: out of range"),
+    ("reproduce_paper", ["--test-amplitude", "nan"], "--test-amplitude: nan: not finite"),
     ("model_report", ["--plots", "{file}"], "not a directory"),
     ("fleet_report", ["--units", "0"], "--units: 0: out of range"),
     ("fleet_report", ["--tolerance-scale", "-1"], "--tolerance-scale: -1"),

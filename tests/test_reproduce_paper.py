@@ -29,3 +29,14 @@ def test_reproduce_paper_json():
     assert d["multimodel_window_blocks"] == 4  # the environment's default average
     assert d["multimodel_block_accuracy"] >= 0.99
     assert d["balancing_separation_gain"] > 1 and d["sysid_pole_error"] <= 0.02
+
+
+@pytest.mark.slow
+def test_reproduce_paper_rig_b_block_accuracy():
+    """Rig B with the tones on (issue 17): both classifiers >= 0.99 at s = 1, 4 blocks (~20 min)."""
+    out = subprocess.run([sys.executable, str(ROOT / "scripts/reproduce_paper.py"), "--rig", "B",
+                          "--json"], capture_output=True, text=True, check=True, timeout=3600)
+    d = json.loads(out.stdout)
+    assert d["test_amplitude_a"] == 0.5
+    assert d["multimodel_block_accuracy"] >= 0.99
+    assert d["goertzel_block_accuracy"] >= 0.99

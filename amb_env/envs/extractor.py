@@ -134,10 +134,13 @@ def known_modes(rig: str | RigParams, states: Sequence[str] = STATES) -> dict[st
 def pipeline_config(rig: str | RigParams, **overrides) -> PipelineConfig:
     """The rig's :class:`~detectors.pipeline.PipelineConfig`: the speed orders 1x, 2x, 3x and
     the blade-pass order ``z`` (``RigParams.blade_count``), and the mains lines of the default
-    disturbances (50 Hz and harmonics), removed by the detectors' least squares; ``overrides``
-    replace any field."""
+    disturbances (50 Hz and harmonics), removed by the detectors' least squares; the bank
+    weights every test bin by its own noise (``balancing="bins"``) and keeps the bins next
+    to 1x-3x (``guard_hz=0``: rig B's wear shows at 20-140 Hz, docs/paper_reproduction.md);
+    ``overrides`` replace any field."""
     params = get_rig(rig) if isinstance(rig, str) else rig
-    fields = dict(harmonics=(1, 2, 3, params.blade_count), lines_hz=tuple(mains_hz(DEFAULT_DISTURBANCES, FS_HZ)))
+    fields = dict(harmonics=(1, 2, 3, params.blade_count), lines_hz=tuple(mains_hz(DEFAULT_DISTURBANCES, FS_HZ)),
+                  balancing="bins", guard_hz=0.0)
     return PipelineConfig(**{**fields, **overrides})
 
 

@@ -64,7 +64,7 @@ class FeatureMap:
         c = extractor.config  # the speed orders (blade pass included) and mains lines it was fitted with
         self.bank = SynchronousBank(list(extractor.models.values()), extractor.balancing, test_block,
                                     extractor.freqs, n_runs=n_runs, n_avg=cfg.average_blocks,
-                                    harmonics=c.harmonics, lines_hz=c.lines_hz)
+                                    harmonics=c.harmonics, lines_hz=c.lines_hz, ls_guard_hz=c.guard_hz)
         self.n_models = len(self.bank.models)
         self.n_raw = BLOCK // cfg.raw_decimation
         self.set_test_block(test_block, extractor.freqs)
