@@ -12,11 +12,15 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def _run(rig: str, timeout_s: float) -> dict:
+    out = subprocess.run([sys.executable, str(ROOT / "scripts/reproduce_paper.py"), "--rig", rig,
+                          "--json"], capture_output=True, text=True, check=True, timeout=timeout_s)
+    return json.loads(out.stdout)
+
+
 @pytest.mark.slow
 def test_reproduce_paper_json():
-    out = subprocess.run([sys.executable, str(ROOT / "scripts/reproduce_paper.py"), "--rig", "A",
-                          "--json"], capture_output=True, text=True, check=True, timeout=600)
-    d = json.loads(out.stdout)
+    d = _run("A", 600)
     assert d["goertzel_first_estimate_samples"] == 500
     for k in ("lms_settling_samples", "lms_to_goertzel_std_ratio", "balancing_separation_gain",
               "multimodel_block_accuracy", "goertzel_block_accuracy", "sysid_pole_error",
@@ -34,9 +38,7 @@ def test_reproduce_paper_json():
 @pytest.mark.slow
 def test_reproduce_paper_rig_b_block_accuracy():
     """Rig B with the tones on (issue 17): both classifiers >= 0.99 at s = 1, 4 blocks (~20 min)."""
-    out = subprocess.run([sys.executable, str(ROOT / "scripts/reproduce_paper.py"), "--rig", "B",
-                          "--json"], capture_output=True, text=True, check=True, timeout=3600)
-    d = json.loads(out.stdout)
+    d = _run("B", 3600)
     assert d["test_amplitude_a"] == 0.5
     assert d["multimodel_block_accuracy"] >= 0.99
     assert d["goertzel_block_accuracy"] >= 0.99
