@@ -26,7 +26,8 @@ bin). Over 4 blocks the fit is well conditioned (rig A test signal: inflation of
 bin variance <= 1.006 except one bin next to a harmonic, 3.3 at 40 Hz / 2500 rpm).
 Bins whose inflation exceeds ``max_inflation`` are left out, and so, by default, are
 the bins within ``guard_hz`` of a harmonic, as without the fit (measured: including
-them lowers the multi-model accuracy, docs/paper_reproduction.md); harmonics on the
+them lowers the multi-model accuracy with a smooth IIR balancing filter, and raises it
+with per-bin noise weights, :mod:`detectors.bin_weights`; docs/paper_reproduction.md); harmonics on the
 block grid (periodic in the block, e.g. 2x at 3000 rpm = 100 Hz) cannot be told from
 the test response: they are not fitted and the excited bin they fall on is left out.
 

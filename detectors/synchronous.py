@@ -86,7 +86,9 @@ class SynchronousBank:
         Half width of the excluded band around each speed harmonic 1x, 2x, 3x [Hz].
         Kept with the least squares too (default ``ls_guard_hz``): measured, the bins
         next to the harmonics hurt the multi-model classifiers even without leakage
-        (docs/paper_reproduction.md).
+        when the balancing filter is a smooth IIR; with per-bin noise weights
+        (:mod:`detectors.bin_weights`) they help, and the rigs' pipeline sets
+        ``ls_guard_hz = 0`` (docs/paper_reproduction.md).
     remove_harmonics : bool
         Fit and remove the speed harmonics (module docstring); ``False``: the plain
         average with the ``guard_hz`` band.
