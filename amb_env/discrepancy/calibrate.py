@@ -112,13 +112,16 @@ def _row_parameter(t: Tolerance) -> CalParameter:
 
 def _active(name: str, base: RigParams) -> bool:
     """Rows that act on the closed-loop response of ``base`` (not the disturbances; not
-    the parts of an effect the nominal has switched off)."""
+    the parts of an effect the nominal has switched off; not the loose-joint rows of a
+    clamped hub, whose response they leave bitwise unchanged)."""
     if name.startswith("disturbance.") or name == "controller.delay_samples":
         return False
     if name.startswith("amplifier."):
         return base.amplifier.bandwidth_hz is not None
     if name.startswith("housing."):
         return bool(base.housing.enabled)
+    if name.startswith("joint.loose_") or name == "joint.fit_clearance":
+        return base.joint.looseness > 0  # a clamped hub: the loose-joint rows and the fit do not act
     return True
 
 

@@ -9,8 +9,8 @@ delay ``D(z)``, the test signal enters as ``i_ref = D C x + u``, so::
 
 The controller and delay responses are cached per controller; the mechanical Ritz basis
 is the nominal's (as in :func:`amb_env.model.build.full_loop`, up to the basis choice), so one
-evaluation costs one plant assembly and one matrix exponential (~0.1 s instead of ~0.6 s
-for :func:`amb_env.model.build.build_model`).
+evaluation costs one plant assembly (as matrices, no python-control interconnection) and one
+eigendecomposition (~15 ms on one core, against ~0.6 s for :func:`amb_env.model.build.build_model`).
 """
 
 from __future__ import annotations
@@ -19,11 +19,11 @@ from dataclasses import replace
 from functools import lru_cache
 
 import numpy as np
-from scipy.linalg import expm
 
+from amb_env.channels import AXES
 from amb_env.model.components import ControllerParams, PIDParams
 from amb_env.model.controller import delay_tf, pid_discrete
-from amb_env.model.plant import plant, ritz_basis
+from amb_env.model.plant import amplifier_block, eddy_block, ritz_basis, rotor_block, sensor_block
 from amb_env.model.rigs import RigParams
 
 
@@ -75,20 +75,28 @@ def _plant_frf(p: RigParams, op: tuple, f: np.ndarray, basis: np.ndarray) -> np.
 
 def _plant_frf_uncached(p: RigParams, op: tuple, f: np.ndarray,
                         basis: np.ndarray) -> np.ndarray:
+    """The plant's blocks joined as matrices (:func:`~amb_env.model.closed_loop.connect`, the
+    same blocks and wiring as :func:`~amb_env.model.plant.plant`), then the ZOH response from
+    one eigendecomposition of the continuous ``A = V diag(lam) V^-1``: ``Ad = V diag(e^(lam dt))
+    V^-1``, ``Bd = V diag((e^(lam dt) - 1) / lam) V^-1 B``, so ``Pd(z) = C V diag(1 / (z -
+    e^(lam dt))) V^-1 Bd + D`` (the plant's poles are distinct; no matrix exponential)."""
     from amb_env.model.build import operating_point
+    from amb_env.model.closed_loop import connect
 
-    P = plant(p, operating_point(p, *op), basis)
-    A, B, C, D = (np.asarray(m) for m in (P.A, P.B, P.C, P.D))
+    blocks = [amplifier_block(p), eddy_block(p), rotor_block(p, operating_point(p, *op), basis), sensor_block(p)]
+    wiring = {n: [n] for b in blocks for n in b.input_labels}
+    i_ref = [f"i_ref_{a}" for a in AXES]
+    outs = {**{f"s_{a}": [f"s_{a}"] for a in AXES}, **{f"i_{a}": [f"i_{a}"] for a in AXES}}
+    A, B, C, D = connect(blocks, wiring, [*i_ref, "f_imp_x", "f_imp_y"], outs)
     B, D = B[:, :4], D[:, :4]
-    n, dt = A.shape[0], p.controller.dt
-    M = np.zeros((n + 4, n + 4))
-    M[:n, :n], M[:n, n:] = A * dt, B * dt
-    E = expm(M)
-    Ad, Bd = E[:n, :n], E[:n, n:]
-    lam, V = np.linalg.eig(Ad)
-    CV, WB = C @ V, np.linalg.solve(V, Bd)
+    dt = p.controller.dt
+    lam, V = np.linalg.eig(A)
+    ld = lam * dt
+    small = np.abs(ld) < 1e-8
+    zoh = np.where(small, dt, np.expm1(ld) / np.where(small, 1.0, lam))  # (e^(lam dt) - 1) / lam
+    CV, WB = C @ V, zoh[:, None] * np.linalg.solve(V, B)
     z = np.exp(2j * np.pi * f * dt)
-    return np.einsum("om,km,mi->koi", CV, 1.0 / (z[:, None] - lam[None, :]), WB) + D
+    return np.einsum("om,km,mi->koi", CV, 1.0 / (z[:, None] - np.exp(ld)[None, :]), WB) + D
 
 
 def closed_loop_frf(p: RigParams, speed_rpm: float, f_hz: np.ndarray,
