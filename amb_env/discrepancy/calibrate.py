@@ -220,6 +220,11 @@ class Calibration:
         Its eigenvectors (columns, same order); the first ``n_determined`` are fitted.
     delay_margin : float
         ``Phi`` of the second-best delay's fit minus the chosen one's.
+    by_delay : dict
+        The MAP ``t`` of the fit at each whole-sample delay of the table (the naming
+        starts an effect that trades against a sample of delay from the other fit).
+    jac, jac0 : ndarray
+        Data Jacobian in ``t`` at the estimate and at the prior mean ``t = 0``.
     """
 
     problem: Problem
@@ -233,6 +238,8 @@ class Calibration:
     n_evals: int = 0
     basis: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     jac: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    by_delay: dict[int, np.ndarray] = field(default_factory=dict)
+    jac0: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
 
     @property
     def params(self) -> RigParams:
@@ -343,6 +350,7 @@ def calibrate(ev: Evaluator, base: RigParams, flow_m3h: float | None = None,
         t, z = gauss_newton(prob, basis, t0, J0, n_iter)
         fits.append((objective(z, t) + delay_prior(prob), d, t, z))
     fits.sort(key=lambda f: f[0])
+    by_delay = {d: tt for _, d, tt, _ in fits}
     _, prob.delay_samples, t, z = fits[0]
     margin = fits[1][0] - fits[0][0] if len(fits) > 1 else margin
     J1 = prob.data_jacobian(t, z)
@@ -350,7 +358,7 @@ def calibrate(ev: Evaluator, base: RigParams, flow_m3h: float | None = None,
     t, z = map_fit(prob, basis, t, J1 @ basis, 3)  # polish with the Jacobian at the estimate
     inflation = max(1.0, float(np.mean(np.abs(z) ** 2)))
     cov = inflation * np.linalg.inv(J1.T @ J1 + np.eye(len(pars)))
-    return Calibration(prob, t, cov, z, lam, V, n_det, margin, ev.n_evals - n0, basis, J1)
+    return Calibration(prob, t, cov, z, lam, V, n_det, margin, ev.n_evals - n0, basis, J1, by_delay, J0)
 
 
 __all__ = ["IDENTIFIABLE_SD", "LAMBDA_MIN", "OP_FLOW", "OP_TEMPERATURE", "CalParameter", "Calibration", "Problem",

@@ -26,22 +26,22 @@ Selection stops when the residual is consistent with noise
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from amb_env.discrepancy import locate
 from amb_env.discrepancy.calibrate import FD_STEP, Calibration, _stack, chord_fit, delay_options, delay_prior, objective
-from amb_env.discrepancy.fit import DELTA_BIC_MIN, Evaluator, refine_effect, screen_effect, to_phys, to_unit
+from amb_env.discrepancy.fit import DELTA_BIC_MIN, Evaluator, to_phys, to_unit
 from amb_env.discrepancy.locate import consistent
+from amb_env.discrepancy.profile import Coarse, Profile, coarse, refine
 from amb_env.model.effects import Effect
 from amb_env.model.rigs import RigParams
 
 SHARE_MIN = 0.5  # a named effect removes at least half of the excess gap left before its step
-N_JOINT = 2  # candidates re-fitted jointly with the calibration per step
+N_REFINE = 4  # coarse screens (effect, delay, linearisation point) refined per step
+N_JOINT = 3  # candidates (best profiled BIC over all screens) re-fitted jointly with the calibration per step
 FD_EFFECT = 2e-3  # forward-difference step of an effect's normalised coordinate
-#: effects that trade against the table's whole-sample computation delay: screened at every delay
-DELAY_LIKE = ("computation_delay",)
 
 
 @dataclass
@@ -165,16 +165,14 @@ def joint_fit(cal: Calibration, t0: np.ndarray, named: list[Named], n_iter: int 
     return State(t, out, z, bic, cov[:t0.size, :t0.size])
 
 
-def _candidates(ev: Evaluator, cal: Calibration, st: State, names: list[str],
-                effects: dict[str, Effect]) -> list[Named]:
-    """Screened and refined candidates on the current model, best :data:`N_JOINT` first."""
-    prob = cal.problem
-    params, flow, temp = prob.model(st.t)
-    params = _apply(st.named, [n.values for n in st.named])(params)
-    ev.flow_m3h, ev.temperature_c = flow, temp
-    screens = sorted((screen_effect(ev, effects[n], params, st.z) for n in names), key=lambda s: s.cost)
-    fits = [refine_effect(ev, s, params, 2 if s.starts and len(s.starts[0]) > 1 else 1) for s in screens[:N_JOINT]]
-    return [Named(f.effect, f.values, f.ci95) for f in sorted(fits, key=lambda f: f.bic)]
+def _coarse(cal: Calibration, st: State, names: list[str], effects: dict[str, Effect],
+            jac: np.ndarray | None = None) -> list[Coarse]:
+    """Coarse stage of every effect in ``names`` on the current model (:mod:`.profile`:
+    each fitted with the calibration and the named effects re-fitted, linearised with
+    ``jac`` at ``st.t``)."""
+    params = _apply(st.named, [n.values for n in st.named])(cal.problem.model(st.t)[0])
+    prof = Profile(cal, st.t, [(n.effect, n.values) for n in st.named], jac)
+    return [coarse(prof, effects[n], params, st.z) for n in names]
 
 
 def name_effects(ev: Evaluator, cal: Calibration, effects: dict[str, Effect], max_effects: int = 2) -> State:
@@ -202,7 +200,7 @@ def name_effects(ev: Evaluator, cal: Calibration, effects: dict[str, Effect], ma
         names = [n for n in effects if n not in {x.effect.name for x in st.named}]
         if not names:
             break
-        trials = [_trial(cal, st, c, d) for c, d in _delay_candidates(ev, cal, st, names, effects)]
+        trials = [_trial(cal, st, c, d, t0) for c, d, t0 in _delay_candidates(cal, st, names, effects)]
         best = min(trials, key=lambda s: s.bic)
         prob.delay_samples = best.delay_samples
         best = _redelay(cal, best)
@@ -216,32 +214,52 @@ def name_effects(ev: Evaluator, cal: Calibration, effects: dict[str, Effect], ma
     return st
 
 
-def _delay_candidates(ev: Evaluator, cal: Calibration, st: State, names: list[str],
-                      effects: dict[str, Effect]) -> list[tuple[Named, int]]:
-    """Candidates with the delay they were screened at: all at the current delay, and the
-    :data:`DELAY_LIKE` effects also at every other delay of the table (an extra delay of
-    0.6 samples is screened against the calibration's 2 samples as well as against 1)."""
+def _delay_candidates(cal: Calibration, st: State, names: list[str],
+                      effects: dict[str, Effect]) -> list[tuple[Named, int, np.ndarray]]:
+    """The best :data:`N_JOINT` candidates over all screens, with the delay and start ``t``
+    they were screened at.
+
+    Before any name, every effect is screened at every whole-sample delay of the table,
+    since a lag (an eddy-current corner, an amplifier corner, an extra delay) trades against
+    one sample, which the calibration chose without it; and from two linearisation points
+    per delay: the calibration's own fit at that delay and the prior mean ``t = 0`` (with
+    the Jacobian there), since a calibration that has absorbed part of a large effect (a
+    moved sensor: shaft stiffness and density tens of prior sd off) is a poor point to
+    linearise at, while the truth lies within a few prior sd of the mean. Once an effect is
+    named (and the delay re-chosen with it), the current model is the only screen. The
+    :data:`N_REFINE` best coarse screens are refined (:func:`~.profile.refine`)."""
     prob = cal.problem
     cur = prob.delay_samples
-    out = [(c, cur) for c in _candidates(ev, cal, st, names, effects)]
-    like = [n for n in names if n in DELAY_LIKE]
-    for d in delay_options(prob):
-        if d != cur and like:
-            prob.delay_samples = d
-            try:
-                out += [(c, d) for c in _candidates(ev, cal, st, like, effects)]
-            finally:
-                prob.delay_samples = cur
-    return out
+    screens: list[tuple[Coarse, int, np.ndarray]] = []
+    delays = sorted(delay_options(prob), key=lambda d: d != cur) if not st.named else [cur]
+    for d in delays:
+        prob.delay_samples = d
+        starts = [(st.t, None)] if st.named else [(cal.by_delay.get(d, st.t), None), (np.zeros_like(st.t), cal.jac0)]
+        try:
+            for t0, jac in starts:
+                here = st if t0 is st.t else replace(st, t=t0, z=prob.z(t0))
+                screens += [(c, d, t0) for c in _coarse(cal, here, names, effects, jac)]
+        finally:
+            prob.delay_samples = cur
+    screens.sort(key=lambda s: s[0].bic)
+    fine = []
+    for c, d, t0 in screens[:N_REFINE]:
+        prob.delay_samples = d
+        try:
+            fine.append((refine(c), d, t0))
+        finally:
+            prob.delay_samples = cur
+    fine.sort(key=lambda f: f[0].bic)
+    return [(Named(c.effect, c.values, {}), d, t0) for c, d, t0 in fine[:N_JOINT]]
 
 
-def _trial(cal: Calibration, st: State, cand: Named, delay: int) -> State:
-    """Joint fit of ``cand`` with the named effects and the calibration at ``delay``."""
+def _trial(cal: Calibration, st: State, cand: Named, delay: int, t0: np.ndarray) -> State:
+    """Joint fit of ``cand`` with the named effects and the calibration at ``delay`` from ``t0``."""
     prob = cal.problem
     cur = prob.delay_samples
     prob.delay_samples = delay
     try:
-        return _with_prior(prob, joint_fit(cal, st.t, [*st.named, cand]))
+        return _with_prior(prob, joint_fit(cal, t0, [*st.named, cand]))
     finally:
         prob.delay_samples = cur
 
