@@ -95,6 +95,26 @@ def shaft_harmonics(rec: MeasurementRecord, n_harmonics: int = N_HARMONICS) -> n
     return f[f < 0.5 * rec.fs]
 
 
+def tonal_lines(blade_count: int, speed_rpm: float, fs: float, mains_hz: float = 50.0,
+                n_mains: int | None = None) -> tuple[float, ...]:
+    """The tonal lines of a pump record besides the shaft harmonics [Hz], below ``fs / 2``.
+
+    Blade pass ``z n`` and its second harmonic, and the mains harmonics ``mains_hz k``
+    (``k`` up to ``n_mains``, by default as many as the default
+    :class:`~amb_env.sim.disturbance_config.DisturbanceConfig` models). The mains frequency is the
+    site's (50 Hz by default); the record does not hold it.
+    """
+    from amb_env.sim.disturbance_config import DisturbanceConfig
+
+    if n_mains is None:
+        cfg = DisturbanceConfig()
+        n_mains = max(len(cfg.mains_sensor_m), len(cfg.mains_current_a))
+    bp = blade_count * speed_rpm / 60.0
+    f = [bp, 2 * bp] if bp > 0 else []
+    f += [mains_hz * (k + 1) for k in range(n_mains)]
+    return tuple(float(x) for x in f if x < 0.5 * fs)
+
+
 def remove_synchronous(y: np.ndarray, fs: float, f_h: np.ndarray) -> np.ndarray:
     """``y`` (N, C) minus its least-squares fit of sines/cosines at ``f_h`` [Hz] and a mean.
 
@@ -184,7 +204,7 @@ def _floor(sigma: np.ndarray) -> np.ndarray:
 
 
 def estimate(rec: MeasurementRecord, block: int = 500, skip: int | None = None,
-             mode: str = "auto") -> Observation:
+             mode: str = "auto", lines_hz: tuple[float, ...] = ()) -> Observation:
     """Closed-loop responses of a record on its excited bins, with uncertainty.
 
     Parameters
@@ -199,6 +219,11 @@ def estimate(rec: MeasurementRecord, block: int = 500, skip: int | None = None,
     mode : {"auto", "frf", "response"}
         ``"auto"``: ``"frf"`` when the excitation varies between blocks with rank 4 on
         every excited bin, else ``"response"``.
+    lines_hz : tuple of float
+        Further tonal lines [Hz] (blade pass, mains pickup: :func:`tonal_lines`); an excited
+        bin on one is dropped like one on a shaft harmonic (a tone periodic in the block is
+        coherent with the test signal there, so it biases the response instead of adding
+        spread).
 
     Returns
     -------
@@ -218,7 +243,8 @@ def estimate(rec: MeasurementRecord, block: int = 500, skip: int | None = None,
     bins = _excited_bins(U)
     f = bins * rec.fs / block
     tol = 2.0 * rec.fs / rec.n_samples  # two resolutions of the whole record
-    clash = np.array([np.any(np.abs(fk - f_h) < tol) for fk in f], dtype=bool)
+    lines = np.concatenate([f_h, np.asarray(lines_hz, dtype=float)])
+    clash = np.array([np.any(np.abs(fk - lines) < tol) for fk in f], dtype=bool)
     if clash.any() and (~clash).sum() >= 3:  # harmonic on an excited bin: drop the bin
         bins, f = bins[~clash], f[~clash]
     U, Y = U[:, bins, :], Y[:, bins, :]

@@ -83,13 +83,13 @@ def _apply(named: list[Named], values: list[dict[str, float]]):
     return extra
 
 
-def _jacobian(resid, x: np.ndarray, d: int, hi: np.ndarray) -> np.ndarray:
+def _jacobian(resid, x: np.ndarray, d: int, hi: np.ndarray, t_cols: np.ndarray | None = None) -> np.ndarray:
     """Forward-difference Jacobian of ``resid`` at ``x``: calibration directions (step
-    :data:`~amb_env.discrepancy.calibrate.FD_STEP`), then effect coordinates (:data:`FD_EFFECT`,
-    backwards at the upper bound)."""
+    :data:`~amb_env.discrepancy.calibrate.FD_STEP`; or ``t_cols`` if given), then effect
+    coordinates (:data:`FD_EFFECT`, backwards at the upper bound)."""
     r0 = resid(x)
-    cols = []
-    for j in range(x.size):
+    cols = [] if t_cols is None else list(t_cols.T)
+    for j in range(0 if t_cols is None else d, x.size):
         h = FD_STEP if j < d else (FD_EFFECT if x[j] + FD_EFFECT <= hi[j] else -FD_EFFECT)
         xx = x.copy()
         xx[j] += h
@@ -138,8 +138,9 @@ def joint_fit(cal: Calibration, t0: np.ndarray, named: list[Named], n_iter: int 
     x = np.concatenate([np.zeros(B.shape[1]), xe0])
     lo = np.concatenate([np.full(B.shape[1], -np.inf), np.zeros(len(slots))])
     hi = np.concatenate([np.full(B.shape[1], np.inf), np.ones(len(slots))])
-    for _outer in range(n_outer):  # Gauss-Newton: the Jacobian at the start of each pass
-        jac = _jacobian(resid, x, B.shape[1], hi)
+    chord = np.concatenate([cal.jac @ B, B], axis=0)  # the calibration's Jacobian: the first pass's t columns
+    for outer in range(n_outer):  # Gauss-Newton: the Jacobian at the start of each pass
+        jac = _jacobian(resid, x, B.shape[1], hi, chord if outer == 0 else None)
         x, _ = chord_fit(resid, x, jac, lo, hi, n_iter)
     j_t = np.concatenate([cal.jac, np.eye(t0.size)], axis=0)  # d r / d t (data rows, prior rows)
     j_e = jac[:, B.shape[1]:]
@@ -211,7 +212,38 @@ def name_effects(ev: Evaluator, cal: Calibration, effects: dict[str, Effect], ma
         best.named[-1].delta_bic, best.named[-1].share = float(gain), float(min(share, 1e6))
         st = best
     prob.delay_samples = st.delay_samples
+    if st.named:
+        st.cov_t = laplace(cal, st)
     return st
+
+
+def laplace(cal: Calibration, st: State) -> np.ndarray:
+    """Laplace covariance of all ``t`` at the final model (effects' coordinates marginalised).
+
+    The joint fits reuse the calibration's Jacobian for ``t``, taken without the effects;
+    an effect changes the sensitivities (an eddy lag the bearing force path), so the
+    intervals are taken from a forward-difference Jacobian at the final estimate:
+    ``(J^T J + diag(1_t, 0_e))^-1``, inflated by the gap when it exceeds 1.
+    """
+    prob = cal.problem
+    slots = [(k, p) for k, n in enumerate(st.named) for p in _free(n.effect)]
+    vals = [dict(n.values) for n in st.named]
+    r0 = _stack(st.z)
+    cols = []
+    for i in range(st.t.size):
+        t = st.t.copy()
+        t[i] += FD_STEP
+        cols.append((_stack(prob.z(t, _apply(st.named, vals))) - r0) / FD_STEP)
+    for k, p in slots:
+        x = to_unit(p, vals[k][p.name])
+        h = FD_EFFECT if x + FD_EFFECT <= 1.0 else -FD_EFFECT
+        moved = [dict(v) for v in vals]
+        moved[k][p.name] = to_phys(p, x + h)
+        cols.append((_stack(prob.z(st.t, _apply(st.named, moved))) - r0) / h)
+    J = np.stack(cols, axis=1)
+    prior = np.diag(np.concatenate([np.ones(st.t.size), np.zeros(len(slots))]))
+    infl = max(1.0, float(np.mean(np.abs(st.z) ** 2)))
+    return infl * np.linalg.pinv(J.T @ J + prior)[:st.t.size, :st.t.size]
 
 
 def _delay_candidates(cal: Calibration, st: State, names: list[str],

@@ -19,7 +19,7 @@ from amb_env.discrepancy.fit import (
     refine_effect,
     screen_effect,
 )
-from amb_env.discrepancy.frf import estimate
+from amb_env.discrepancy.frf import estimate, tonal_lines
 from amb_env.discrepancy.locate import consistent
 from amb_env.model.effects import EFFECTS, without_effects
 from amb_env.model.rigs import RIGS, RigParams, rig
@@ -128,8 +128,8 @@ def run_workflow(rec: MeasurementRecord, rig_name: str, nominal_without: Sequenc
     base = without_effects(rig(rig_name), list(nominal_without))
     plausible = check_plausible(rec, base, source=source, resample=resample)
     rec = plausible.record
-    obs = estimate(rec)
     speed = float(np.mean(rec.speed_rpm))
+    obs = estimate(rec, lines_hz=tonal_lines(base.blade_count, speed, rec.fs))
     q, temp = _op_input(flow_m3h, rec, "flow_m3h"), _op_input(temperature_c, rec, "temperature_c")
     ev = Evaluator(obs, speed, base, flow_m3h=q, temperature_c=temp)
     h0 = ev.h_test(base)
