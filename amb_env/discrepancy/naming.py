@@ -1,13 +1,16 @@
 """Naming on top of calibration: an effect is named only if the data need it.
 
 After :func:`~amb_env.discrepancy.calibrate.calibrate`, forward selection over the
-catalog. At each step, every candidate effect is screened and refined on the current
-model (the calibrated unit with the effects named so far, :mod:`.fit`), then the best
-:data:`N_JOINT` are re-fitted **jointly** with the calibration directions and the earlier
-effects (:func:`joint_fit`, Gauss-Newton with the prior rows of the calibration). The best
-candidate is named only if both hold (the whole-sample delay of the calibration is re-chosen
-with each named effect, and :data:`DELAY_LIKE` effects are screened at every delay of the
-table, since an extra computation delay and one more sample are nearly the same signature):
+catalog. At each step every candidate effect is screened with the calibration (and the
+effects named so far) **profiled out** (:mod:`.profile`: the linearised calibration is
+re-fitted at every trial value of the effect's parameters, so an effect that the
+tolerances can partly mimic is judged on what they cannot make); before the first name,
+at every whole-sample delay of the table and from two linearisation points
+(:func:`_delay_candidates`). The best :data:`N_REFINE` screens are refined, the best
+:data:`N_JOINT` re-fitted **jointly** and without linearisation with the calibration
+directions and the earlier effects (:func:`joint_fit`, Gauss-Newton with the prior rows of
+the calibration), and the whole-sample delay is re-chosen with them. The best candidate is
+named only if both hold:
 
 * **evidence**: ``BIC = Phi + n_eff ln(n)`` (``Phi = 2 sum |z|^2 + |t|^2``, the MAP objective
   of the calibration; ``n_eff`` the effects' fitted parameters; ``n = 2 K C`` real
@@ -251,22 +254,23 @@ def _delay_candidates(cal: Calibration, st: State, names: list[str],
     """The best :data:`N_JOINT` candidates over all screens, with the delay and start ``t``
     they were screened at.
 
-    Before any name, every effect is screened at every whole-sample delay of the table,
-    since a lag (an eddy-current corner, an amplifier corner, an extra delay) trades against
-    one sample, which the calibration chose without it; and from two linearisation points
-    per delay: the calibration's own fit at that delay and the prior mean ``t = 0`` (with
-    the Jacobian there), since a calibration that has absorbed part of a large effect (a
-    moved sensor: shaft stiffness and density tens of prior sd off) is a poor point to
-    linearise at, while the truth lies within a few prior sd of the mean. Once an effect is
-    named (and the delay re-chosen with it), the current model is the only screen. The
-    :data:`N_REFINE` best coarse screens are refined (:func:`~.profile.refine`)."""
+    Every effect is screened at every whole-sample delay of the table, since a lag (an
+    eddy-current corner, an amplifier corner, an extra delay) trades against one sample,
+    which the calibration chose without it; and from two linearisation points per delay:
+    the current estimate (the calibration's own fit at a delay other than the current one)
+    and the prior mean ``t = 0`` (with the Jacobian there), since a calibration that has
+    absorbed part of a large effect (a moved sensor: shaft stiffness and density tens of
+    prior sd off) is a poor point to linearise at, while the truth lies within a few prior
+    sd of the mean. The named effects are held at their values in each screen and profiled
+    with the calibration. The :data:`N_REFINE` best coarse screens are refined
+    (:func:`~.profile.refine`)."""
     prob = cal.problem
     cur = prob.delay_samples
     screens: list[tuple[Coarse, int, np.ndarray]] = []
-    delays = sorted(delay_options(prob), key=lambda d: d != cur) if not st.named else [cur]
-    for d in delays:
+    for d in sorted(delay_options(prob), key=lambda d: d != cur):
         prob.delay_samples = d
-        starts = [(st.t, None)] if st.named else [(cal.by_delay.get(d, st.t), None), (np.zeros_like(st.t), cal.jac0)]
+        t_here = st.t if st.named and d == cur else cal.by_delay.get(d, st.t)
+        starts = [(t_here, None), (np.zeros_like(st.t), cal.jac0)]
         try:
             for t0, jac in starts:
                 here = st if t0 is st.t else replace(st, t=t0, z=prob.z(t0))
