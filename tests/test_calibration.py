@@ -140,7 +140,8 @@ def test_workflow_keys_and_twin_round_trip(case, twin):
     assert u.unit_id == TWIN_UNIT_ID and u.params == tw.params == load_augmented(out / "twin.json")
     assert u.params.elements[0].E == pytest.approx(cal["shaft.E"]["estimate"], rel=1e-12)
     with np.load(out / "twin.npz", allow_pickle=False) as z:
-        assert z["h_calibrated"].shape == (50, 8, 4) and np.array_equal(z["f_hz"], res["_arrays"]["obs"].f_hz)
+        f = res["_arrays"]["obs"].f_hz  # the mains bins (100, 200, 300 Hz) left out
+        assert z["h_calibrated"].shape == (47, 8, 4) and np.array_equal(z["f_hz"], f) and 200.0 not in f
     assert {"twin.json", "twin.npz", "calibration.png", "report.md"} <= {p.name for p in out.iterdir()}
 
 
@@ -170,3 +171,21 @@ def test_malformed_twin_is_refused_with_the_key(twin, tmp_path, change, key):
     with pytest.raises(TwinFileError, match=re.escape(f"key '{key or 'format'}'")) as e:
         load_twin(bad)
     assert str(bad) in str(e.value) and "Fix:" in str(e.value)
+
+
+def test_effect_the_calibration_mimics_is_named(case):
+    """An eddy-current lag on the hand-built unit: the calibration alone absorbs part of it
+    (its lag trades against the delay and the pole areas), so it is screened with the
+    calibration profiled out and named; the unit's deviations are still recovered."""
+    from amb_env.model.effects import EFFECTS
+
+    truth, _ = apply_values(case["base"], case["truth"])
+    truth = EFFECTS["eddy_current_lag"].apply(truth, corner_hz=1500.0)
+    rec = synth_record(truth, 20.0, seed=5, signal="zippered")
+    res = run_workflow(rec, "A", list(STUDY_OFF), flow_m3h=case["base"].nominal.flow_m3h)
+    assert [e["name"] for e in res["named_effects"]] == ["eddy_current_lag"], res["named_effects"]
+    lo, hi = res["named_effects"][0]["ci95"]["corner_hz"]
+    assert lo <= 1500.0 <= hi and hi / lo < 1.5
+    assert res["gap_after"] < 1.5 and res["gap_after_calibration"] > 10 * res["gap_after"], res["gap_after"]
+    rows = {r["parameter"]: r for r in res["calibrated"]}
+    assert rows["sensor.gain"]["ci95"][0] <= case["truth"]["sensor.gain"] <= rows["sensor.gain"]["ci95"][1]

@@ -154,3 +154,24 @@ def test_joint_refit_removes_bias():
     assert np.mean(np.abs(out[-1].z) ** 2) < 1.5
     lo, hi = out[0].ci95["corner_hz"]
     assert lo < out[0].values["corner_hz"] < hi
+
+
+def test_tonal_lines_on_excited_bins_are_dropped(rec):
+    """A mains-like tone on an excited bin is coherent with the test signal: it biases the
+    response there (the true model's z-score is large); :func:`tonal_lines` drops the bin."""
+    from amb_env.discrepancy import locate
+    from amb_env.discrepancy.frf import tonal_lines
+
+    lines = tonal_lines(5, 2500.0, rec.fs)
+    assert {50.0, 100.0, 300.0} <= set(lines) and lines[:2] == pytest.approx((5 * 2500 / 60, 10 * 2500 / 60))
+    t = np.arange(rec.n_samples) / rec.fs
+    cur = rec.current + 2e-3 * np.sin(2 * np.pi * 200.0 * t + 0.3)[:, None]  # 2 mA pickup at 4 x 50 Hz
+    toned = MeasurementRecord(fs=rec.fs, test_signal=rec.test_signal, displacement=rec.displacement,
+                              current=cur, speed_rpm=rec.speed_rpm)
+    ev = Evaluator(estimate(toned), 2500.0, rig("A"))
+    k = int(np.flatnonzero(ev.obs.f_hz == 200.0)[0])
+    z = ev.z(rig("A"))
+    assert np.abs(z[k]).max() > 5 * np.abs(np.delete(z, k, axis=0)).max()
+    obs = estimate(toned, lines_hz=lines)
+    assert 200.0 not in obs.f_hz and 100.0 not in obs.f_hz and 220.0 in obs.f_hz
+    assert locate.gap(Evaluator(obs, 2500.0, rig("A")).z(rig("A"))) < 1.5

@@ -28,6 +28,7 @@ Selection stops when the residual is consistent with noise
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass, replace
 
@@ -41,9 +42,10 @@ from amb_env.discrepancy.profile import Coarse, Profile, coarse, refine
 from amb_env.model.effects import Effect
 from amb_env.model.rigs import RigParams
 
+_LOG = logging.getLogger(__name__)
 SHARE_MIN = 0.5  # a named effect removes at least half of the excess gap left before its step
-N_REFINE = 4  # coarse screens (effect, delay, linearisation point) refined per step
-N_JOINT = 3  # candidates (best profiled BIC over all screens) re-fitted jointly with the calibration per step
+N_REFINE = 5  # coarse screens (effect, delay, linearisation point) refined per step
+N_JOINT = 3  # distinct effects (best profiled BIC over all screens) re-fitted jointly per step
 FD_EFFECT = 2e-3  # forward-difference step of an effect's normalised coordinate
 
 
@@ -100,7 +102,8 @@ def _jacobian(resid, x: np.ndarray, d: int, hi: np.ndarray, t_cols: np.ndarray |
     return np.stack(cols, axis=1)
 
 
-def joint_fit(cal: Calibration, t0: np.ndarray, named: list[Named], n_iter: int = 4, n_outer: int = 2) -> State:
+def joint_fit(cal: Calibration, t0: np.ndarray, named: list[Named], n_iter: int = 4, n_outer: int = 4,
+              jac_t: np.ndarray | None = None) -> State:
     """Joint MAP fit of the calibration directions and the named effects' parameters.
 
     Parameters
@@ -115,7 +118,11 @@ def joint_fit(cal: Calibration, t0: np.ndarray, named: list[Named], n_iter: int 
     n_iter : int
         Chord iterations per pass (:func:`~amb_env.discrepancy.calibrate.chord_fit`).
     n_outer : int
-        Passes, each with a new forward-difference Jacobian (Gauss-Newton).
+        Most passes, each with a new forward-difference Jacobian (Gauss-Newton); they stop
+        when a pass lowers the cost by less than 0.1 %.
+    jac_t : ndarray, optional
+        Data Jacobian in ``t`` for the first pass's calibration columns (default the
+        calibration's at its estimate; a screen linearised elsewhere passes its own).
 
     Returns
     -------
@@ -141,10 +148,15 @@ def joint_fit(cal: Calibration, t0: np.ndarray, named: list[Named], n_iter: int 
     x = np.concatenate([np.zeros(B.shape[1]), xe0])
     lo = np.concatenate([np.full(B.shape[1], -np.inf), np.zeros(len(slots))])
     hi = np.concatenate([np.full(B.shape[1], np.inf), np.ones(len(slots))])
-    chord = np.concatenate([cal.jac @ B, B], axis=0)  # the calibration's Jacobian: the first pass's t columns
+    chord = np.concatenate([(cal.jac if jac_t is None else jac_t) @ B, B], axis=0)  # the first pass's t columns
+    cost = math.inf
     for outer in range(n_outer):  # Gauss-Newton: the Jacobian at the start of each pass
         jac = _jacobian(resid, x, B.shape[1], hi, chord if outer == 0 else None)
-        x, _ = chord_fit(resid, x, jac, lo, hi, n_iter)
+        x, r = chord_fit(resid, x, jac, lo, hi, n_iter)
+        new_cost = float(r @ r)
+        if outer > 0 and cost - new_cost < 1e-3 * new_cost:
+            break
+        cost = new_cost
     j_t = np.concatenate([cal.jac, np.eye(t0.size)], axis=0)  # d r / d t (data rows, prior rows)
     j_e = jac[:, B.shape[1]:]
     t, vals = unpack(x)
@@ -204,12 +216,17 @@ def name_effects(ev: Evaluator, cal: Calibration, effects: dict[str, Effect], ma
         names = [n for n in effects if n not in {x.effect.name for x in st.named}]
         if not names:
             break
-        trials = [_trial(cal, st, c, d, t0) for c, d, t0 in _delay_candidates(cal, st, names, effects)]
-        best = min(trials, key=lambda s: s.bic)
+        cands = _delay_candidates(cal, st, names, effects)
+        # each candidate's joint fit, then its whole-sample delay re-chosen with it
+        trials = [(_redelay(cal, _trial(cal, named, c, d, t0, jac)), d, t0) for c, d, t0, named, jac in cands]
+        best, d0, t0 = min(trials, key=lambda s: s[0].bic)
+        st = _null(cal, st, d0, t0)
         prob.delay_samples = best.delay_samples
-        best = _redelay(cal, best)
         gain = st.bic - best.bic
         share = (st.gap - best.gap) / (st.gap - 1.0) if st.gap > 1.0 else math.inf
+        _LOG.debug("step %d: best %s (delay %d) gain %.1f share %.3f gap %.3f -> %.3f; others %s", len(st.named),
+                   best.named[-1].effect.name, best.delay_samples, gain, share, st.gap, best.gap,
+                   [(t.named[-1].effect.name, round(st.bic - t.bic, 1)) for t, _, _ in trials])
         if gain <= DELTA_BIC_MIN or share < SHARE_MIN:
             break
         best.named[-1].delta_bic, best.named[-1].share = float(gain), float(min(share, 1e6))
@@ -218,6 +235,22 @@ def name_effects(ev: Evaluator, cal: Calibration, effects: dict[str, Effect], ma
     if st.named:
         st.cov_t = laplace(cal, st)
     return st
+
+
+def _null(cal: Calibration, st: State, delay: int, t0: np.ndarray) -> State:
+    """The current model re-fitted from the best candidate's start (``delay``, ``t0``), kept
+    if it fits better: a candidate is credited only with what it adds, not with a better
+    optimum of the calibration and the named effects that its start happened to reach
+    (without this, a sensor offset at its present value, i.e. no change, was once named)."""
+    prob = cal.problem
+    cur = prob.delay_samples
+    prob.delay_samples = delay
+    try:
+        alt = _with_prior(prob, joint_fit(cal, t0, st.named))
+    finally:
+        prob.delay_samples = cur
+    alt = _redelay(cal, alt)
+    return alt if alt.bic < st.bic else st
 
 
 def laplace(cal: Calibration, st: State) -> np.ndarray:
@@ -250,9 +283,10 @@ def laplace(cal: Calibration, st: State) -> np.ndarray:
 
 
 def _delay_candidates(cal: Calibration, st: State, names: list[str],
-                      effects: dict[str, Effect]) -> list[tuple[Named, int, np.ndarray]]:
-    """The best :data:`N_JOINT` candidates over all screens, with the delay and start ``t``
-    they were screened at.
+                      effects: dict[str, Effect]) -> list[tuple[Named, int, np.ndarray, list[Named], np.ndarray]]:
+    """The best :data:`N_JOINT` candidates over all screens, with the delay they were
+    screened at and the joint fit's start: ``t`` and the named effects at the linearised
+    optimum of their screen (:meth:`~.profile.Profile.shift`).
 
     Every effect is screened at every whole-sample delay of the table, since a lag (an
     eddy-current corner, an amplifier corner, an extra delay) trades against one sample,
@@ -266,7 +300,7 @@ def _delay_candidates(cal: Calibration, st: State, names: list[str],
     (:func:`~.profile.refine`)."""
     prob = cal.problem
     cur = prob.delay_samples
-    screens: list[tuple[Coarse, int, np.ndarray]] = []
+    screens: list[tuple[Coarse, int, Profile]] = []
     for d in sorted(delay_options(prob), key=lambda d: d != cur):
         prob.delay_samples = d
         t_here = st.t if st.named and d == cur else cal.by_delay.get(d, st.t)
@@ -274,28 +308,41 @@ def _delay_candidates(cal: Calibration, st: State, names: list[str],
         try:
             for t0, jac in starts:
                 here = st if t0 is st.t else replace(st, t=t0, z=prob.z(t0))
-                screens += [(c, d, t0) for c in _coarse(cal, here, names, effects, jac)]
+                screens += [(c, d, c.prof) for c in _coarse(cal, here, names, effects, jac)]
         finally:
             prob.delay_samples = cur
     screens.sort(key=lambda s: s[0].bic)
     fine = []
-    for c, d, t0 in screens[:N_REFINE]:
+    for c, d, prof in screens[:N_REFINE]:
         prob.delay_samples = d
         try:
-            fine.append((refine(c), d, t0))
+            fine.append((refine(c), d, prof))
         finally:
             prob.delay_samples = cur
     fine.sort(key=lambda f: f[0].bic)
-    return [(Named(c.effect, c.values, {}), d, t0) for c, d, t0 in fine[:N_JOINT]]
+    best: dict[str, tuple] = {}
+    for f in fine:  # the best screen of each effect: the joint fits try distinct effects
+        best.setdefault(f[0].effect.name, f)
+    out = []
+    for c, d, prof in list(best.values())[:N_JOINT]:  # start at the profiled optimum (linearised)
+        prob.delay_samples = d
+        try:
+            t0, vals = prof.shift(c.effect, c.values)
+        finally:
+            prob.delay_samples = cur
+        named = [Named(n.effect, v, n.ci95, n.delta_bic, n.share) for n, v in zip(st.named, vals, strict=True)]
+        out.append((Named(c.effect, c.values, {}), d, t0, named, prof.jac))
+    return out
 
 
-def _trial(cal: Calibration, st: State, cand: Named, delay: int, t0: np.ndarray) -> State:
-    """Joint fit of ``cand`` with the named effects and the calibration at ``delay`` from ``t0``."""
+def _trial(cal: Calibration, named: list[Named], cand: Named, delay: int, t0: np.ndarray,
+           jac_t: np.ndarray | None = None) -> State:
+    """Joint fit of ``cand`` with the ``named`` effects and the calibration at ``delay`` from ``t0``."""
     prob = cal.problem
     cur = prob.delay_samples
     prob.delay_samples = delay
     try:
-        return _with_prior(prob, joint_fit(cal, t0, [*st.named, cand]))
+        return _with_prior(prob, joint_fit(cal, t0, [*named, cand], jac_t=jac_t))
     finally:
         prob.delay_samples = cur
 
@@ -311,13 +358,15 @@ def _redelay(cal: Calibration, best: State) -> State:
     amplifier corner, an extra delay) trades against one sample of computation delay,
     which the calibration alone chose without it."""
     prob = cal.problem
-    chosen = prob.delay_samples
-    for d in delay_options(prob):
-        if d == chosen:
-            continue
-        prob.delay_samples = d
-        alt = _with_prior(prob, joint_fit(cal, best.t, best.named))
-        if alt.bic < best.bic:
-            best = alt
-    prob.delay_samples = best.delay_samples
+    cur, chosen = prob.delay_samples, best.delay_samples
+    try:
+        for d in delay_options(prob):
+            if d == chosen:
+                continue
+            prob.delay_samples = d
+            alt = _with_prior(prob, joint_fit(cal, best.t, best.named))
+            if alt.bic < best.bic:
+                best = alt
+    finally:
+        prob.delay_samples = cur
     return best

@@ -74,19 +74,21 @@ class Profile:
     def __init__(self, cal: Calibration, t: np.ndarray, named: list[tuple[Effect, dict[str, float]]],
                  jac: np.ndarray | None = None) -> None:
         self.cal, self.t, self.named = cal, t, named
+        self.jac = cal.jac if jac is None else jac
         B = cal.basis
-        cols = [np.vstack([(cal.jac if jac is None else jac) @ B, B])]
+        cols = [np.vstack([self.jac @ B, B])]
         r0 = self.stacked_data([])
-        for k, (e, vals) in enumerate(named):
-            for p in [p for p in e.parameters if p.fitted] if e.snap_fn is None else []:
-                x = float(np.clip(to_unit(p, vals[p.name]), 0.0, 1.0))
-                h = FD_NAMED if x + FD_NAMED <= 1.0 else -FD_NAMED
-                moved = [(ee, dict(vv)) for ee, vv in named]
-                moved[k][1][p.name] = to_phys(p, x + h)
-                col = (self._data(moved, []) - r0) / h
-                cols.append(np.concatenate([col, np.zeros(t.size)])[:, None])
+        self.slots = [(k, p) for k, (e, _) in enumerate(named) if e.snap_fn is None for p in e.parameters if p.fitted]
+        for k, p in self.slots:
+            x = float(np.clip(to_unit(p, named[k][1][p.name]), 0.0, 1.0))
+            h = FD_NAMED if x + FD_NAMED <= 1.0 else -FD_NAMED
+            moved = [(e, dict(v)) for e, v in named]
+            moved[k][1][p.name] = to_phys(p, x + h)
+            col = (self._data(moved, []) - r0) / h
+            cols.append(np.concatenate([col, np.zeros(t.size)])[:, None])
         self.n = int(r0.size)
-        self.q = np.linalg.qr(np.hstack(cols))[0]
+        self.m = np.hstack(cols)
+        self.q = np.linalg.qr(self.m)[0]
 
     def _data(self, named: list[tuple[Effect, dict[str, float]]], extra: list[tuple[Effect, dict[str, float]]]
               ) -> np.ndarray:
@@ -107,6 +109,17 @@ class Profile:
         except ValueError:  # a value a component refuses, or an unstable loop
             return np.full(self.n + self.t.size, 1e6)
         return v - self.q @ (self.q.T @ v)
+
+    def shift(self, effect: Effect, values: dict[str, float]) -> tuple[np.ndarray, list[dict[str, float]]]:
+        """The linearised optimum of the profiled parameters with ``effect`` at ``values``:
+        ``t`` and the named effects' values (a start for the joint fit, one evaluation)."""
+        v = np.concatenate([self.stacked_data([(effect, values)]), self.t])
+        a = np.linalg.lstsq(self.m, -v, rcond=None)[0]
+        d = self.cal.basis.shape[1]
+        named = [dict(vals) for _, vals in self.named]
+        for (k, p), da in zip(self.slots, a[d:], strict=True):
+            named[k][p.name] = to_phys(p, float(np.clip(to_unit(p, named[k][p.name]) + da, 0.0, 1.0)))
+        return self.t + self.cal.basis @ a[:d], named
 
     def phi(self, effect: Effect, values: dict[str, float]) -> float:
         """Profiled objective of the current model plus ``effect`` at ``values``."""
@@ -141,8 +154,9 @@ def coarse(prof: Profile, effect: Effect, params: RigParams, z_res: np.ndarray) 
     effect = widened(effect, params)
     free = [p for p in effect.parameters if p.fitted]
     n_log = math.log(prof.n)
-    if effect.snap_fn is not None:
-        phi, vals = min(((prof.phi(effect, v), v) for v in _discrete_candidates(effect, params)), key=lambda c: c[0])
+    if effect.snap_fn is not None:  # enumerated, without the present value (no change)
+        options = [v for v in _discrete_candidates(effect, params) if v != effect.current(params)]
+        phi, vals = min(((prof.phi(effect, v), v) for v in options), key=lambda c: c[0])
         cand = Candidate(effect, vals, phi, phi + len(free) * n_log)
         return Coarse(prof, effect, free, [], phi, cand.bic, cand)
     obs = prof.cal.problem.ev.obs

@@ -144,12 +144,12 @@ def run_case(case: dict, duration_s: float = 20.0, signal_spec: str = "multisine
     rec, _ = simulate_record(truth, Scenario((), speed_rpm=case.get("speed_rpm", 2500.0), flow_m3h=flow),
                              duration_s, signal, seed=case["seed"], disturbances=DisturbanceConfig(),
                              progress=False)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     res = run_workflow(rec, "A", list(STUDY_OFF), candidates=list(CATALOG),
                        calibrate=case.get("calibrate", True))
-    seconds = time.perf_counter() - t0
+    seconds, cpu_seconds = time.perf_counter() - t0, time.process_time() - c0
     named = [e["name"] for e in res["named_effects"]]
-    out = {**case, "truth": applied, "named": named, "seconds": seconds,
+    out = {**case, "truth": applied, "named": named, "seconds": seconds, "cpu_seconds": cpu_seconds,
            "named_effects": res["named_effects"], "unexplained": res["unexplained"],
            "gap_before": res["gap_before"], "gap_after": res["gap_after"],
            "gap_reduction": res["gap_reduction"], "residual_shape": res["residual_shape"],
@@ -187,5 +187,7 @@ def summarise(rows: list[dict]) -> dict:
         "coverage_identifiable_none": frac([c for r in by["none"] for c in r.get("coverage", {}).values()]),
         "median_seconds": med([r["seconds"] for r in rows]),
         "max_seconds": max((r["seconds"] for r in rows), default=math.nan),
+        "median_cpu_seconds": med([r["cpu_seconds"] for r in rows if "cpu_seconds" in r]),
+        "max_cpu_seconds": max((r["cpu_seconds"] for r in rows if "cpu_seconds" in r), default=math.nan),
         "confusion": conf,
     }
