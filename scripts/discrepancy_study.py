@@ -166,20 +166,33 @@ def main(argv: list[str] | None = None) -> int:
     todo = sorted((c for c in wanted if _key(c) not in have), key=lambda c: (c["index"], c["kind"]))
     a.out.parent.mkdir(parents=True, exist_ok=True)
     fresh = not a.out.exists() or a.out.stat().st_size == 0
-    with ProcessPoolExecutor(a.workers, initializer=_init_worker) as pool, a.out.open("a") as fh:
-        if fresh:
-            fh.write(json.dumps(head) + "\n")
-        elif not a.out.read_bytes().endswith(b"\n"):
-            fh.write("\n")  # end a line cut by an interruption before appending
-        fh.flush()
-        futs = [pool.submit(run_case, c, a.duration, a.signal) for c in todo]
-        for fut in tqdm(as_completed(futs), total=len(futs), desc="study", file=sys.stderr,
-                        initial=0, unit="case"):
-            row = fut.result()
-            fh.write(json.dumps(row, allow_nan=True) + "\n")
+    failed = 0
+    pool = ProcessPoolExecutor(a.workers, initializer=_init_worker)
+    try:
+        with a.out.open("a") as fh:
+            if fresh:
+                fh.write(json.dumps(head) + "\n")
+            elif not a.out.read_bytes().endswith(b"\n"):
+                fh.write("\n")  # end a line cut by an interruption before appending
             fh.flush()
-            done.append(row)
+            futs = {pool.submit(run_case, c, a.duration, a.signal): c for c in todo}
+            for fut in tqdm(as_completed(futs), total=len(futs), desc="study", file=sys.stderr,
+                            initial=0, unit="case"):
+                try:
+                    row = fut.result()
+                except Exception as exc:  # one failing case must not stop (or silently stall) the others
+                    failed += 1
+                    c = futs[fut]
+                    print(f"warning: case {c['kind']} {c['index']} (seed {c['seed']}) failed: {exc!r}; "
+                          "not written, so a resume retries it", file=sys.stderr)
+                    continue
+                fh.write(json.dumps(row, allow_nan=True) + "\n")
+                fh.flush()
+                done.append(row)
+    finally:  # an interruption cancels the queued cases instead of running them unrecorded
+        pool.shutdown(wait=True, cancel_futures=True)
     summary = json_safe(summarise(done))
+    summary["failed_cases"] = failed
     print(json.dumps(summary, indent=None if a.json else 2, allow_nan=False))
     return 0
 

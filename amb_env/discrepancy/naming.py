@@ -98,7 +98,11 @@ def _jacobian(resid, x: np.ndarray, d: int, hi: np.ndarray, t_cols: np.ndarray |
         h = FD_STEP if j < d else (FD_EFFECT if x[j] + FD_EFFECT <= hi[j] else -FD_EFFECT)
         xx = x.copy()
         xx[j] += h
-        cols.append((resid(xx) - r0) / h)
+        try:
+            cols.append((resid(xx) - r0) / h)
+        except ValueError:  # a value a component refuses (a seal clearance <= 0): the other side
+            xx[j] -= 2 * h
+            cols.append((r0 - resid(xx)) / h)
     return np.stack(cols, axis=1)
 
 
@@ -148,6 +152,11 @@ def joint_fit(cal: Calibration, t0: np.ndarray, named: list[Named], n_iter: int 
     x = np.concatenate([np.zeros(B.shape[1]), xe0])
     lo = np.concatenate([np.full(B.shape[1], -np.inf), np.zeros(len(slots))])
     hi = np.concatenate([np.full(B.shape[1], np.inf), np.ones(len(slots))])
+    try:
+        resid(x)
+    except ValueError:  # a start a component refuses (a linearised start far out): this trial loses
+        return State(t0, [Named(n.effect, dict(n.values), {}, n.delta_bic, n.share) for n in named], prob.z(cal.t),
+                     math.inf, None)
     chord = np.concatenate([(cal.jac if jac_t is None else jac_t) @ B, B], axis=0)  # the first pass's t columns
     cost = math.inf
     for outer in range(n_outer):  # Gauss-Newton: the Jacobian at the start of each pass

@@ -185,8 +185,8 @@ def refine(c: Coarse) -> Candidate:
         if float(opt.fun) < phi:
             x, phi = np.array([opt.x]), float(opt.fun)
     else:
-        for x0 in c.starts[:N_LOCAL]:
-            res = least_squares(lambda xx: prof.residual(effect, _values(effect, free, xx)), x0,
+        for start in c.starts[:N_LOCAL]:
+            res = least_squares(lambda xx: prof.residual(effect, _values(effect, free, xx)), start,
                                 bounds=(0.0, 1.0), diff_step=1e-3, max_nfev=10, x_scale=0.05, xtol=1e-4, ftol=1e-4)
             if 2.0 * res.cost < phi:
                 x, phi = res.x, 2.0 * float(res.cost)
