@@ -81,6 +81,7 @@ CASES = [
     (STUDY, ["--workers", "0", "--out", "{d}/s.jsonl"], "--workers: 0"),
     (STUDY, ["--duration", "5", "--out", "{study}"], "--duration: 5.0: the resume file"),
     (STUDY, ["--out", "{old_study}"], "has no study header"),
+    (STUDY, ["--out", "{d}/study_v2.jsonl"], "(file format): 3: the resume file"),  # rows of an older format
     (STUDY, ["--tolerance-scale", "-1", "--out", "{d}/s.jsonl"], "--tolerance-scale: -1"),
     (STUDY, ["--tolerance-scale", "inf", "--out", "{d}/s.jsonl"], "--tolerance-scale: inf"),
     (STUDY, ["--tolerance-scale", "0", "--out", "{study}"], "--tolerance-scale: 0.0: the resume file"),
@@ -179,8 +180,11 @@ def places(tmp_path_factory):
     (d / "keep").mkdir()
     (d / "keep" / "my_notes.txt").write_text("precious")
     (d / "ro" / "sub").mkdir(parents=True)  # writable, but in a read-only parent
-    (d / "study.jsonl").write_text(json.dumps({"study_header": {"format": 2, "duration": 20.0, "tolerance_scale": 1.0,
-                                                                "signal": "zippered"}}) + "\n")
+    from scripts.discrepancy_study import STUDY_FORMAT
+
+    for name, fmt in (("study.jsonl", STUDY_FORMAT), ("study_v2.jsonl", 2)):
+        (d / name).write_text(json.dumps({"study_header": {"format": fmt, "duration": 20.0, "tolerance_scale": 1.0,
+                                                           "signal": "zippered"}}) + "\n")
     (d / "old_study.jsonl").write_text(json.dumps({"kind": "single", "index": 0, "seed": 1}) + "\n")
     ckpt = d / "train" / "checkpoints"
     ckpt.mkdir(parents=True)
