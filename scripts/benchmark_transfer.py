@@ -3,14 +3,16 @@
 Usage::
 
     python scripts/benchmark_transfer.py --rig A --units N --episodes-per-unit E --seed S
-        [--strategies nominal fleet_randomized baseline_normalized oracle]
+        [--strategies nominal fleet_randomized baseline_normalized calibrated_twin oracle]
+        [--agents FILE ...]
         [--conditions main off_range [effects]] [--effects NAME ...]
         [--train-episodes M] [--fleet-units K] [--fleet-train-episodes F]
         [--executor local|dask] [--address tcp://HOST:PORT] [--workers W] [--out DIR] [--json]
 
 Every strategy (:mod:`agents.transfer.strategies`) commissions a detector set for each of
 the first ``N`` units of the fleet's test split, from what it may use of the unit (nothing,
-one 20 s healthy commissioning record, or the truth), and is scored on the same ``E``
+one 20 s healthy commissioning record, or the truth), its headline detector chosen before
+evaluation on held-out training data (:mod:`agents.transfer.select`),, and is scored on the same ``E``
 evaluation episodes of that unit (seeds of ``S``, disjoint from training and commissioning)
 per condition: ``main`` (flow 0.7-1.3 Qn, 10-40 degC, the training range), ``off_range``
 (0.5 Qn, 60 degC) and, on request, ``effects`` (one condition per catalog effect hidden in
@@ -33,8 +35,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a check
 from scripts import _cli as cli  # noqa: E402
 
 #: Strategy names (tests check them against agents.transfer.strategies: STRATEGIES and PLANNED).
-STRATEGY_CHOICES = ("nominal", "fleet_randomized", "baseline_normalized", "oracle", "calibrated_twin")
-DEFAULT_STRATEGIES = ("nominal", "fleet_randomized", "baseline_normalized", "oracle")
+STRATEGY_CHOICES = ("nominal", "fleet_randomized", "baseline_normalized", "calibrated_twin", "oracle")
+DEFAULT_STRATEGIES = ("nominal", "fleet_randomized", "baseline_normalized", "calibrated_twin", "oracle")
 CONDITION_CHOICES = ("main", "off_range", "effects")
 #: agents.transfer.worlds.DEFAULT_EFFECTS (checked by the tests).
 DEFAULT_EFFECTS = ("computation_delay", "eddy_current_lag", "amplifier_bandwidth", "housing_mode",
@@ -62,6 +64,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                     help="training episodes over the fleet")
     ap.add_argument("--episode-blocks", type=cli.int_range(20, 100_000), default=None,
                     help="blocks per episode (default 40)")
+    ap.add_argument("--agents", nargs="*", default=[],
+                    help="saved agents (*.agent files) trained on the fleet's training split, e.g. "
+                         "scripts/train_agent.py --env-kwargs '{\"unit\": \"random\", ...}'; scored as rows of "
+                         "fleet_randomized")
     ap.add_argument("--executor", default="local", choices=("local", "dask"))
     ap.add_argument("--address", default=None, help="Dask scheduler, e.g. tcp://127.0.0.1:8786")
     ap.add_argument("--workers", type=cli.nonneg_int, default=0,
@@ -72,9 +78,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--json", action="store_true", help="print only the JSON object on stdout")
     ap.add_argument("--no-progress", action="store_true")
     a = ap.parse_args(argv)
-    cli.check("calibrated_twin" not in a.strategies, "--strategies", "calibrated_twin",
-              "needs amb_env.discrepancy.calibrate (issue 18), which this version does not have",
-              f"choose from {', '.join(DEFAULT_STRATEGIES)}")
+    for p in map(Path, a.agents):
+        cli.as_option("--agents", cli.readable_file, str(p))
+    cli.check(not a.agents or "fleet_randomized" in a.strategies, "--agents", " ".join(a.agents),
+              "saved agents are scored as rows of fleet_randomized, which is not in --strategies",
+              "add fleet_randomized to --strategies")
     for need in ("nominal", "oracle"):
         cli.check(need in a.strategies, "--strategies", " ".join(a.strategies), f"{need!r} is needed for gap_closed",
                   f"add {need}")
@@ -90,11 +98,33 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 if __name__ == "__main__":
     cli.precheck(parse_args)
 
+from agents import AgentFileError, IncompatibleSpaceError, load_agent  # noqa: E402
 from agents.benchmark import env_kwargs_for  # noqa: E402
+from agents.episodes import get_env  # noqa: E402
 from agents.transfer import TransferContext, conditions  # noqa: E402
 from agents.transfer.report import public, table_text, write_plots, write_tables  # noqa: E402
 from agents.transfer.run import run_transfer  # noqa: E402
+from agents.transfer.worlds import TRAIN_WORLD  # noqa: E402
 from amb_env.model.fleet import unit_ids  # noqa: E402
+
+
+def load_fleet_agents(ctx: TransferContext, paths: list[str]) -> dict:
+    """The ``--agents``, loaded and checked against the fleet world's observation space (before any
+    episode is rolled out)."""
+    if not paths:
+        return {}
+    space = get_env(ctx.env(TRAIN_WORLD, "random")).observation_space
+    out = {}
+    for p in paths:
+        try:
+            ag = load_agent(p, observation_space=space)
+        except (AgentFileError, IncompatibleSpaceError, OSError, ValueError) as e:
+            raise cli.CliError("--agents", p, f"cannot be used ({e})",
+                               "pass an *.agent file that scripts/train_agent.py wrote with the benchmark's "
+                               "env kwargs") from None
+        cli.check(ag.name not in out, "--agents", p, f"a second agent named {ag.name!r}", "give each agent once")
+        out[ag.name] = ag
+    return out
 
 
 @cli.main_guard
@@ -105,6 +135,7 @@ def main(argv: list[str] | None = None) -> int:
                           train_episodes=a.train_episodes, fleet_units=tuple(unit_ids("train", a.fleet_units)),
                           fleet_train_episodes=a.fleet_train_episodes,
                           sweep=cli.sweep_options(a, out, not a.no_progress))
+    ctx.agents = load_fleet_agents(ctx, a.agents)
     res = run_transfer(ctx, tuple(a.strategies), conditions(tuple(a.conditions), tuple(a.effects)),
                        unit_ids("test", a.units), a.episodes_per_unit, out, progress=not a.no_progress)
     res["executor"] = a.executor

@@ -15,11 +15,19 @@ import pytest
 import agents.transfer.run as run_mod
 import agents.transfer.worlds as worlds
 from agents import AlwaysReference, NearestMean
-from agents.episodes import FAULT_STATES, TRAIN_SEED_BASE, TRUTH_KEYS, EpisodeSpec, stack_records
+from agents.episodes import FAULT_STATES, TRAIN_SEED_BASE, TRUTH_KEYS, EpisodeSpec, obs_of, stack_records
 from agents.transfer import STRATEGIES, DetectorSet, Strategy, TransferContext, check_strategies, conditions
 from agents.transfer.recentre import CENTRE_KEY, Recentred, recentre, recentre_blocks, unit_centre
 from agents.transfer.run import aggregate, run_transfer
-from agents.transfer.worlds import COMMISSION_SEED_BASE, TRAIN_WORLD, commission_seed
+from agents.transfer.select import choose, fit_and_choose, score, split_episodes, split_units, take
+from agents.transfer.worlds import (
+    COMMISSION_SEED_BASE,
+    TRAIN_WORLD,
+    IdentificationRecord,
+    commission_seed,
+    fleet_owner,
+    identification_seed,
+)
 from amb_env.model.fleet import load_unit, split_of, unit, unit_ids, with_effects
 
 SIG = {"type": "Dict", "spaces": {}}
@@ -160,13 +168,87 @@ def test_interrupted_run_resumes_at_the_next_unit(tmp_path, fake, monkeypatch):
     assert json.dumps(again["strategies"], sort_keys=True) == json.dumps(clean["strategies"], sort_keys=True)
 
 
-def test_calibrated_twin_is_reserved_with_a_clear_error():
-    with pytest.raises(ValueError, match=r"needs amb_env\.discrepancy\.calibrate \(issue 18\)"):
-        check_strategies(("nominal", "calibrated_twin", "oracle"))
+def test_strategy_names_are_checked_with_a_clear_error():
+    assert "calibrated_twin" in STRATEGIES and check_strategies(("nominal", "calibrated_twin", "oracle"))
     with pytest.raises(ValueError, match="'oracle' is needed"):
         check_strategies(("nominal", "fleet_randomized"))
     with pytest.raises(ValueError, match="unknown"):
         check_strategies(("nominal", "oracle", "twin"))
+
+
+def test_headline_rule_caps_false_alarms_then_maximises_accuracy():
+    scores = {"a": {"accuracy": 0.9, "false_alarm_rate": 0.05}, "b": {"accuracy": 0.8, "false_alarm_rate": 0.02},
+              "c": {"accuracy": 0.7, "false_alarm_rate": 0.0}}
+    assert choose(scores) == "b"  # a is more accurate but alarms too often
+    assert choose(scores, max_false_alarm=0.1) == "a"
+    assert choose({k: {**v, "false_alarm_rate": v["false_alarm_rate"] + 0.5} for k, v in scores.items()}) == "c"
+    with pytest.raises(ValueError):
+        choose({})
+
+
+def test_headline_holdout_is_training_data_only_and_disjoint():
+    batch = stack_records([fake_record(EpisodeSpec(i, TRAIN_SEED_BASE + i, {"fault": FAULT_STATES[i % 4]},
+                                                   {"episode_blocks": 10})) for i in range(24)])
+    batch["obs/multi_model"] += (5.0 * batch["state"] - batch["episode_fault"])[..., None]  # separated states
+    fit_rows, held = split_episodes(batch)
+    assert set(fit_rows).isdisjoint(held) and len(held) == 6 and set(fit_rows) | set(held) == set(range(24))
+    owner = fleet_owner(batch, 3)  # units 0, 1, 2 in blocks of 4 episodes
+    fit_rows, held = split_units(owner, 3)
+    assert set(owner[held]) == {2} and set(owner[fit_rows]) == {0, 1}  # whole units held out
+    with pytest.raises(ValueError, match="at least 2"):
+        split_units(owner[:4] * 0, 1)
+    fits: list = []
+
+    def fit(rows):
+        fits.append(rows)
+        return {"nm": NearestMean("nm", SIG).fit({k: v[rows].reshape(-1, 16) for k, v in obs_of(batch).items()},
+                                                 batch["state"][rows].ravel()),
+                "always": AlwaysReference("always", SIG)}
+
+    dets, info = fit_and_choose(fit, lambda a: score(a, take(batch, held)), (fit_rows, held), 24)
+    assert [len(f) for f in fits] == [len(fit_rows), 24]  # fitted without the held-out units, then re-fitted
+    assert info["headline"] == "nm" and set(info["holdout"]) == {"nm", "always"}
+    assert info["holdout"]["always"]["false_alarm_rate"] == 0.0
+
+
+def test_headline_is_each_units_own_choice_and_gap_uses_the_best_references():
+    per = _per_unit({"nominal": 0.5, "mine": 0.75, "oracle": 1.0})[5]
+    per["pred__main__mine__other"] = per["pred__main__nominal__det"]  # a worse second detector
+    per["pred__main__nominal__other"] = per["pred__main__mine__det"]  # nominal's best is now 0.75
+    per["info__main__mine"] = np.asarray(json.dumps({"headline": "other"}))
+    out = aggregate({5: per}, ("nominal", "mine", "oracle"), conditions(("main",)))
+    m = out["mine"]["main"]
+    assert m["headline"] == "other" and m["accuracy"] == pytest.approx(0.5)  # the choice, not the best
+    assert m["best_detector"] == "det" and out["nominal"]["main"]["reference_detectors"]["nominal"] == "other"
+    assert m["gap_closed"] == pytest.approx((0.5 - 0.75) / (1.0 - 0.75))  # against nominal's best (0.75)
+    assert m["detectors"]["other"]["gap_closed"] is None  # same-detector gap: oracle has no "other"
+    assert m["headline_metrics"]["per_unit"]["5"]["detector"] == "other"
+
+
+def test_twin_strategy_receives_only_the_identification_record(tmp_path, fake, monkeypatch):
+    import agents.transfer.twin as twin_mod
+
+    made: list = []
+
+    def fake_identification(path, seed):
+        made.append((str(path), seed))
+        return {"raw record of": str(path)}
+
+    monkeypatch.setattr(twin_mod, "identification_record", fake_identification)
+    twin = spy("calibrated_twin", "commissioning_record")
+    twin.record = "identification"
+    monkeypatch.setitem(STRATEGIES, "calibrated_twin", twin)
+    for n, u in (("nominal", "nothing"), ("oracle", "truth")):
+        monkeypatch.setitem(STRATEGIES, n, spy(n, u))
+    ids = unit_ids("test", 2)
+    run_transfer(context(tmp_path), ("nominal", "calibrated_twin", "oracle"), conditions(("main",)), ids, 4,
+                 tmp_path, progress=False)
+    assert [s for _, s in made] == [identification_seed(3, u) for u in ids]
+    for (factory, rec), u in zip(twin.calls, ids, strict=True):
+        assert factory is None and isinstance(rec, IdentificationRecord)
+        assert rec.record == {"raw record of": made[ids.index(u)][0]} and f"unit_A_{u}" in str(rec.out_dir)
+    assert {identification_seed(3, u) for u in ids}.isdisjoint({commission_seed(3, u) for u in ids})
+    assert not any(a["purpose"] == "commissioning" for a in context(tmp_path).audit)
 
 
 def test_recentred_detector_acts_on_raw_observations():
@@ -246,7 +328,8 @@ def test_outputs_json_csv_and_plots(tmp_path, fake, monkeypatch):
     doc = json.loads((tmp_path / "results.json").read_text())
     assert doc == json.loads(json.dumps(public(res), allow_nan=False))
     assert {"strategies", "commissioning_s", "units", "wall_time_s"} <= set(doc) and doc["units"] == [5, 10]
-    assert len((tmp_path / "results.csv").read_text().splitlines()) == 1 + 2 * 2  # strategies x conditions
+    # strategies x conditions x (headline row + one detector)
+    assert len((tmp_path / "results.csv").read_text().splitlines()) == 1 + 2 * 2 * 2
     assert len((tmp_path / "per_unit.csv").read_text().splitlines()) == 1 + 2 * 2 * 2
     for png in ("accuracy_false_alarms.png", "gap_closed_per_unit.png"):
         assert (tmp_path / png).stat().st_size > 0

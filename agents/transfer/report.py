@@ -25,23 +25,27 @@ def table_rows(result: dict[str, Any], detector: str | None = None) -> list[list
     rows: list[list[Any]] = [["strategy", "condition", "detector", *ROW_KEYS]]
     for s, conds in result["strategies"].items():
         for c, entry in conds.items():
+            if detector in (None, "headline"):
+                rows.append([s, c, f"headline ({entry['headline']})",
+                             *(_fmt(entry["headline_metrics"].get(k)) for k in ROW_KEYS)])
             for d, m in entry["detectors"].items():
-                if detector is None or d == detector or (detector == "headline" and d == entry["headline"]):
+                if detector is None or d == detector:
                     rows.append([s, c, d, *(_fmt(m.get(k)) for k in ROW_KEYS)])
     return rows
 
 
 def table_text(result: dict[str, Any]) -> str:
-    """Plain-text table of each strategy's headline detector per condition, and the commissioning cost."""
+    """Plain-text table of each strategy's headline detector per condition (chosen before evaluation;
+    gap closed against the best nominal and oracle detectors), and the commissioning cost."""
     keys = ("accuracy", "macro_f1", "false_alarm_rate", "missed_detection_rate", "accuracy_severity_ge_0.5",
             "gap_closed")
-    head = ["strategy", "condition", "detector", "acc", "macroF1", "FA rate", "missed", "acc sev>=0.5", "gap closed",
-            "commission [s]"]
+    head = ["strategy", "condition", "headline detector", "acc", "macroF1", "FA rate", "missed", "acc sev>=0.5",
+            "gap closed", "x oracle", "commission [s]"]
     rows = [head]
     for s, conds in result["strategies"].items():
         for c, entry in conds.items():
-            m = entry["detectors"][entry["headline"]]
-            rows.append([s, c, entry["headline"], *(_fmt(m.get(k)) for k in keys),
+            m = entry["headline_metrics"]
+            rows.append([s, c, entry["headline"], *(_fmt(m.get(k)) for k in keys), _fmt(entry.get("ratio_to_oracle")),
                          _fmt(result["commissioning_s"].get(s))])
     w = [max(len(str(r[i])) for r in rows) for i in range(len(head))]
     return "\n".join("  ".join(str(x).ljust(w[i]) for i, x in enumerate(r)) for r in rows)
@@ -86,7 +90,7 @@ def write_plots(result: dict[str, Any], out: Path) -> None:
     fig, ax = plt.subplots(figsize=(7, 4))
     for s in strategies:
         entry = result["strategies"][s].get("main") or next(iter(result["strategies"][s].values()))
-        pu = entry["detectors"][entry["headline"]]["per_unit"]
+        pu = entry["headline_metrics"]["per_unit"]
         ax.plot(list(pu), [np.nan if v["gap_closed"] is None else v["gap_closed"] for v in pu.values()],
                 marker="o", label=s)
     ax.axhline(0.9, color="grey", ls=":", lw=1)

@@ -32,14 +32,23 @@ from typing import Any
 import numpy as np
 
 from agents.episodes import TRUTH_KEYS
-from agents.evaluation import accuracy_at_severity, predict_episodes, summarize
+from agents.evaluation import predict_episodes
 from agents.sweep import env_code_fingerprint
-from agents.transfer.strategies import HEADLINE, STRATEGIES, Strategy, UnitEnvFactory, check_strategies
-from agents.transfer.worlds import BLOCK_S, COMMISSION_BLOCKS, COMMISSION_POINT, Condition, TransferContext, unit_file
+from agents.transfer.aggregate import aggregate
+from agents.transfer.strategies import STRATEGIES, DetectorSet, Strategy, UnitEnvFactory, check_strategies
+from agents.transfer.twin import IDENTIFICATION_S, IDENTIFICATION_SIGNAL
+from agents.transfer.worlds import (
+    BLOCK_S,
+    COMMISSION_BLOCKS,
+    COMMISSION_POINT,
+    Condition,
+    IdentificationRecord,
+    TransferContext,
+    eval_sets,
+    identification_seed,
+    unit_file,
+)
 from amb_env._io import atomic_write_bytes, atomic_write_text
-
-#: Minimum oracle - nominal accuracy for a gap closed to be defined.
-MIN_GAP = 0.01
 
 
 def _save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
@@ -57,84 +66,49 @@ def _load_npz(path: Path) -> dict[str, np.ndarray] | None:
         return None
 
 
+def _records(ctx: TransferContext, strategies: list[Strategy], path: Path, unit_id: int) -> dict[str, Any]:
+    """The unit's commissioning records the ``strategies`` need: ``features`` (the monitoring
+    record's stacked features) and/or ``identification`` (:class:`IdentificationRecord`)."""
+    kinds = {s.record for s in strategies if s.uses == "commissioning_record"}
+    out: dict[str, Any] = {}
+    if "features" in kinds:
+        out["features"] = ctx.commissioning_record(str(path), unit_id, "runner")
+    if "identification" in kinds:
+        from agents.transfer.twin import identification_record
+
+        out["identification"] = IdentificationRecord(identification_record(path, identification_seed(
+            ctx.seed, unit_id)), path.parent / path.stem)
+    return out
+
+
 def unit_results(ctx: TransferContext, strategies: list[Strategy], conds: list[Condition], unit_id: int,
                  episodes: int, out: Path) -> dict[str, np.ndarray]:
     """Predictions, truth and commissioning times of one unit for the conditions ``conds``
     (all with the same effects): ``pred__<cond>__<strategy>__<detector>`` (E, T),
-    ``truth__<cond>__<key>`` (E, T), ``commissioning_s__<strategy>`` ()."""
+    ``truth__<cond>__<key>`` (E, T), ``commissioning_s__<strategy>`` (), ``info__<cond>__<strategy>``
+    (JSON text: the headline detector and what the commissioning found)."""
     path = unit_file(out, ctx.rig, unit_id, conds[0].effects)
-    record = ctx.commissioning_record(str(path), unit_id, "runner")
+    records = _records(ctx, strategies, path, unit_id)
     res: dict[str, np.ndarray] = {}
-    batches: dict[tuple[str, str | None], dict[str, np.ndarray]] = {}
+    sets: dict[str, DetectorSet] = {}
     p = str(path)
     for s in strategies:
         factory: UnitEnvFactory | None = (lambda world: ctx.env(world, p, p)) if s.uses == "truth" else None
-        rec = record if s.uses == "commissioning_record" else None
+        rec = records[s.record] if s.uses == "commissioning_record" else None
         t0 = time.perf_counter()
-        dset = s.commission(factory, rec, ctx)
+        sets[s.name] = s.commission(factory, rec, ctx)
         res[f"commissioning_s__{s.name}"] = np.asarray(time.perf_counter() - t0)
         for c in conds:
-            key = (c.name, dset.model)
-            if key not in batches:
-                batches[key] = ctx.eval_set(c.world, str(path), dset.model, episodes,
-                                            f"unit {unit_id} {c.name} ({'own' if dset.model else 'nominal'} bank)")
-            batch = batches[key]
-            for k in TRUTH_KEYS:
-                t = res.setdefault(f"truth__{c.name}__{k}", batch[k])
-                if not np.array_equal(t, batch[k], equal_nan=True):
-                    raise RuntimeError(f"unit {unit_id}, {c.name}: the episodes of strategy {s.name!r} differ in "
-                                       f"{k!r} from the others' (same seeds and plant expected)")
-            for name, agent in dset.detectors.items():
-                res[f"pred__{c.name}__{s.name}__{name}"] = predict_episodes(agent, batch)
-    return res
-
-
-def _metrics(pred: np.ndarray, batch: dict[str, np.ndarray]) -> dict[str, Any]:
-    m = {k: v for k, v in summarize(pred, batch).items() if not k.startswith("_")}
-    m["accuracy_severity_ge_0.5"] = accuracy_at_severity(pred, batch, 0.5)
-    return m
-
-
-def _gap(acc: float, nominal: float | None, oracle: float | None) -> float | None:
-    if nominal is None or oracle is None or oracle - nominal < MIN_GAP:
-        return None
-    return (acc - nominal) / (oracle - nominal)
-
-
-def aggregate(per_unit: dict[int, dict[str, np.ndarray]], strategies: tuple[str, ...],
-              conds: list[Condition]) -> dict[str, Any]:
-    """``strategies`` entry of the result: per strategy, condition: detectors' metrics and gap closed."""
-    out: dict[str, Any] = {s: {} for s in strategies}
-    units = sorted(per_unit)
+            res[f"info__{c.name}__{s.name}"] = np.asarray(sets[s.name].info_json())
     for c in conds:
-        have = [u for u in units if f"truth__{c.name}__state" in per_unit[u]]
-        if not have:
-            continue
-        batch = {k: np.concatenate([per_unit[u][f"truth__{c.name}__{k}"] for u in have]) for k in TRUTH_KEYS}
-        acc: dict[tuple[str, str], float] = {}
-        unit_acc: dict[tuple[str, str], list[float]] = {}
-        for s in strategies:
-            dets = sorted({k.split("__")[3] for k in per_unit[have[0]] if k.startswith(f"pred__{c.name}__{s}__")})
-            entry: dict[str, Any] = {"detectors": {}}
-            for d in dets:
-                preds = [per_unit[u][f"pred__{c.name}__{s}__{d}"] for u in have]
-                entry["detectors"][d] = _metrics(np.concatenate(preds), batch)
-                acc[s, d] = entry["detectors"][d]["accuracy"]
-                unit_acc[s, d] = [float(np.mean(p == per_unit[u][f"truth__{c.name}__state"]))
-                                  for p, u in zip(preds, have, strict=True)]
-            out[s][c.name] = entry
-        for s in strategies:
-            entry = out[s][c.name]
-            for d, m in entry["detectors"].items():
-                m["gap_closed"] = _gap(m["accuracy"], acc.get(("nominal", d)), acc.get(("oracle", d)))
-                m["per_unit"] = {str(u): {"accuracy": a, "gap_closed": _gap(a, n, o)} for u, a, n, o in zip(
-                    have, unit_acc[s, d], unit_acc.get(("nominal", d), [None] * len(have)),
-                    unit_acc.get(("oracle", d), [None] * len(have)), strict=True)}
-            best = max(entry["detectors"], key=lambda d: entry["detectors"][d]["accuracy"])
-            head = HEADLINE if HEADLINE in entry["detectors"] else best
-            entry.update(headline=head, best_detector=best, units=have,
-                         **{k: entry["detectors"][head][k] for k in ("accuracy", "false_alarm_rate", "gap_closed")})
-    return out
+        models = list(dict.fromkeys(d.model for d in sets.values()))
+        batches = eval_sets(ctx, c.world, p, models, episodes, f"unit {unit_id} {c.name}")
+        for k in TRUTH_KEYS:
+            res[f"truth__{c.name}__{k}"] = batches[models[0]][k]
+        for name, dset in sets.items():
+            for det, agent in dset.detectors.items():
+                res[f"pred__{c.name}__{name}__{det}"] = predict_episodes(agent, batches[dset.model])
+    return res
 
 
 def run_tag(config: dict[str, Any]) -> str:
@@ -195,11 +169,15 @@ def run_transfer(ctx: TransferContext, strategy_names: tuple[str, ...], conds: l
             bar.update(1)
     bar.close()
     comm = {s: float(np.median(t)) for s, t in times.items()}
+    found = {s: {c.name: {str(u): json.loads(str(per_unit[u][f"info__{c.name}__{s}"])) for u in unit_ids
+                          if f"info__{c.name}__{s}" in per_unit[u]} for c in conds} for s in names}
     return {"rig": ctx.rig, "seed": ctx.seed, "episodes_per_unit": int(episodes), "units": list(unit_ids),
             "conditions": [c.name for c in conds], "strategies": aggregate(per_unit, names, conds),
-            "commissioning_s": comm, "prepare_s": prepare_s,
+            "commissioning_s": comm, "prepare_s": prepare_s, "commissioning": found,
             "commissioning_record": {"blocks": COMMISSION_BLOCKS, "duration_s": COMMISSION_BLOCKS * BLOCK_S,
-                                     "operating_point": COMMISSION_POINT, "signal": "monitoring multisine"},
+                                     "operating_point": COMMISSION_POINT, "signal": "monitoring multisine",
+                                     "identification": {"duration_s": IDENTIFICATION_S,
+                                                        "signal": IDENTIFICATION_SIGNAL + " multisine"}},
             "train_episodes": ctx.train_episodes, "fleet_units": list(ctx.fleet_units),
             "fleet_train_episodes": ctx.fleet_train_episodes, "data_audit": ctx.audit,
             "wall_time_s": time.perf_counter() - t0}

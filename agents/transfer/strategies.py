@@ -18,7 +18,9 @@ Built-in strategies (:data:`STRATEGIES`):
     The bank and every detector built and trained on the nominal model (today's practice).
 ``fleet_randomized``
     The paper's bank on the nominal model; ``nearest_mean``, ``ci_transfer_factor`` and
-    ``supervised`` trained over the training split of the fleet (domain randomisation).
+    ``supervised`` trained over the training split of the fleet (domain randomisation), plus
+    any saved agent trained on the same split (:attr:`TransferContext.agents`, e.g. PPO from
+    ``scripts/train_agent.py``).
 ``baseline_normalized``
     As ``fleet_randomized``, but on features re-centred on each unit's own healthy
     commissioning record (:mod:`agents.transfer.recentre`); ``supervised`` also sees the
@@ -27,16 +29,21 @@ Built-in strategies (:data:`STRATEGIES`):
     The bank built on the true unit (``model=<unit file>``), every detector trained on
     episodes of the true unit.
 
-``calibrated_twin`` (calibration workflow -> twin -> bank and classifiers on the twin) is
-reserved: it needs ``amb_env.discrepancy.calibrate`` (issue 18). It will be a
-``"commissioning_record"`` strategy whose :class:`DetectorSet` names the twin's model
-file. Users add strategies with :func:`register_strategy`.
+``calibrated_twin``
+    The calibration workflow on the unit's 20 s identification record -> twin -> the bank
+    built on the twin and every detector trained on the twin's simulated episodes
+    (:mod:`agents.transfer.twin`).
+
+Each strategy's headline detector is chosen in :meth:`Strategy.prepare` /
+:meth:`Strategy.commission`, before any evaluation episode exists, on held-out training
+data only (:mod:`agents.transfer.select`). Users add strategies with :func:`register_strategy`.
 """
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
@@ -45,15 +52,19 @@ from agents import Agent, SupervisedClassifier, fit_baselines
 from agents.episodes import flat_blocks, get_env
 from agents.supervised import episode_ids
 from agents.transfer.recentre import CENTRE_KEY, KEYS, Recentred, recentre_blocks, unit_centre
-from agents.transfer.worlds import TRAIN_WORLD, TransferContext
+from agents.transfer.select import fit_and_choose, score, split_episodes, split_units, take
+from agents.transfer.worlds import TRAIN_WORLD, TransferContext, fleet_owner
 
 #: Detectors of the strategies trained on one plant (the bank's ``minimum_residual`` needs no training).
 PLANT_DETECTORS = ("minimum_residual", "nearest_mean", "ci_transfer_factor", "supervised")
 #: Detectors of the fleet-trained strategies.
 FLEET_DETECTORS = ("nearest_mean", "ci_transfer_factor", "supervised")
-#: The detector each strategy's headline numbers (gap closed, README table) refer to, fixed in advance.
-HEADLINE = "supervised"
+#: Detectors of ``baseline_normalized`` (``supervised_recentred``: the re-centred features alone,
+#: without the unit's centre as an input).
+RECENTRED_DETECTORS = ("nearest_mean", "ci_transfer_factor", "supervised", "supervised_recentred")
 USES = ("nothing", "commissioning_record", "truth")
+#: Records a ``"commissioning_record"`` strategy may ask for (:attr:`Strategy.record`).
+RECORDS = ("features", "identification")
 
 
 @dataclass
@@ -67,10 +78,21 @@ class DetectorSet:
     model : str or None
         The model file the detectors' features are computed on (env kwarg ``model``);
         ``None``: the nominal model.
+    headline : str or None
+        The detector chosen before evaluation (:mod:`agents.transfer.select`).
+    info : dict
+        JSON-able facts of the commissioning (held-out scores of the choice; the twin's named
+        effects and gaps).
     """
 
     detectors: dict[str, Agent]
     model: str | None = None
+    headline: str | None = None
+    info: dict[str, Any] = field(default_factory=dict)
+
+    def info_json(self) -> str:
+        """:attr:`info` and :attr:`headline` as one JSON text (stored with the unit's results)."""
+        return json.dumps({"headline": self.headline, **self.info}, sort_keys=True, default=float)
 
 
 UnitEnvFactory = Callable[[dict[str, Any]], dict[str, Any]]
@@ -81,6 +103,10 @@ class Strategy:
 
     name: ClassVar[str] = ""
     uses: ClassVar[str] = "nothing"
+    #: ``"commissioning_record"`` strategies: the record they receive, ``"features"`` (the
+    #: monitoring record's stacked features) or ``"identification"`` (a
+    #: :class:`~agents.transfer.worlds.IdentificationRecord`).
+    record: ClassVar[str] = "features"
 
     def prepare(self, ctx: TransferContext) -> None:
         """Unit-independent work (trained once per benchmark run)."""
@@ -107,12 +133,22 @@ def _fit(ctx: TransferContext, env_kw: dict[str, Any], train: dict[str, np.ndarr
     return fit_baselines(get_env(env_kw).observation_space, obs, truth, seed=ctx.seed, names=names)
 
 
+def fit_plant(ctx: TransferContext, env_kw: dict[str, Any], train: dict[str, np.ndarray],
+              model: str | None = None) -> DetectorSet:
+    """:data:`PLANT_DETECTORS` trained on one plant's episodes, the headline chosen on the last
+    quarter of them (:func:`agents.transfer.select.split_episodes`)."""
+    rows = split_episodes(train)
+    dets, info = fit_and_choose(lambda r: _fit(ctx, env_kw, take(train, r), PLANT_DETECTORS),
+                                lambda a: score(a, take(train, rows[1])), rows, train["state"].shape[0])
+    return DetectorSet(dets, model=model, headline=info.pop("headline"), info=info)
+
+
 class Nominal(Strategy):
     name, uses = "nominal", "nothing"
 
     def prepare(self, ctx: TransferContext) -> None:
         kw = ctx.env(TRAIN_WORLD)
-        self.set = DetectorSet(_fit(ctx, kw, ctx.train_set(kw, self.name), PLANT_DETECTORS))
+        self.set = fit_plant(ctx, kw, ctx.train_set(kw, self.name))
 
     def commission(self, unit_env_factory, commissioning_record, ctx) -> DetectorSet:
         return self.set
@@ -130,8 +166,15 @@ class FleetRandomized(Strategy):
     name, uses = "fleet_randomized", "nothing"
 
     def prepare(self, ctx: TransferContext) -> None:
-        kw = ctx.env(TRAIN_WORLD, "random")
-        self.set = DetectorSet(_fit(ctx, kw, fleet_training(ctx), FLEET_DETECTORS))
+        kw, train = ctx.env(TRAIN_WORLD, "random"), fleet_training(ctx)
+        rows = split_units(fleet_owner(train, len(ctx.fleet_units)), len(ctx.fleet_units))
+        dets, info = fit_and_choose(lambda r: _fit(ctx, kw, take(train, r), FLEET_DETECTORS),
+                                    lambda a: score(a, take(train, rows[1])), rows, train["state"].shape[0])
+        space = get_env(kw).observation_space
+        for name, agent in ctx.agents.items():  # trained elsewhere on the same units: rows, never the headline
+            agent.check_space(space)
+            dets[name] = agent
+        self.set = DetectorSet(dets, headline=info.pop("headline"), info=info)
 
     def commission(self, unit_env_factory, commissioning_record, ctx) -> DetectorSet:
         return self.set
@@ -141,24 +184,49 @@ class BaselineNormalized(Strategy):
     name, uses = "baseline_normalized", "commissioning_record"
 
     def prepare(self, ctx: TransferContext) -> None:
-        train = fleet_training(ctx)
-        centres = [unit_centre(ctx.commissioning_record(u, u, self.name)) for u in ctx.fleet_units]
-        E, T = train["state"].shape
-        owner = np.repeat((np.arange(E) // 4) % len(ctx.fleet_units), T)  # see TransferContext.train_set
-        obs, truth = flat_blocks(train)
-        x = recentre_blocks(obs, centres, owner)
+        train, n = fleet_training(ctx), len(ctx.fleet_units)
+        self.centres = [unit_centre(ctx.commissioning_record(u, u, self.name)) for u in ctx.fleet_units]
+        owner = fleet_owner(train, n)
         sig = get_env(ctx.env(TRAIN_WORLD, "random")).observation_space
-        fitted = fit_baselines(sig, {k: x[k] for k in KEYS}, truth, seed=ctx.seed,
+        rows = split_units(owner, n)
+        self.inner, info = fit_and_choose(lambda r: self._fit(sig, take(train, r), owner[r], ctx.seed),
+                                          lambda a: self._holdout(a, take(train, rows[1]), owner[rows[1]]),
+                                          rows, train["state"].shape[0])
+        self.headline, self.info = info.pop("headline"), info
+
+    def _fit(self, sig, train: dict[str, np.ndarray], owner: np.ndarray, seed: int) -> dict[str, Agent]:
+        """:data:`RECENTRED_DETECTORS` on the episodes' features re-centred on their units' centres."""
+        obs, truth = flat_blocks(train)
+        x = recentre_blocks(obs, self.centres, np.repeat(owner, train["state"].shape[1]))
+        fitted = fit_baselines(sig, {k: x[k] for k in KEYS}, truth, seed=seed,
                                names=("nearest_mean", "ci_transfer_factor"))
-        sup = SupervisedClassifier("supervised", sig, keys=(*KEYS, CENTRE_KEY), seed=ctx.seed)
-        fitted["supervised"] = sup.fit(x, truth["state"], groups=episode_ids(truth["time_s"]))
-        self.inner = {n: fitted[n] for n in FLEET_DETECTORS}
+        groups = episode_ids(truth["time_s"])
+        fitted["supervised"] = SupervisedClassifier("supervised", sig, keys=(*KEYS, CENTRE_KEY), seed=seed).fit(
+            x, truth["state"], groups=groups)
+        fitted["supervised_recentred"] = SupervisedClassifier("supervised_recentred", sig, keys=KEYS,
+                                                              seed=seed).fit(x, truth["state"], groups=groups)
+        return {n: fitted[n] for n in RECENTRED_DETECTORS}
+
+    def _holdout(self, inner: dict[str, Agent], batch: dict[str, np.ndarray], owner: np.ndarray) -> dict:
+        """Held-out scores: each held-out unit's episodes diagnosed with its own centre."""
+        from agents.evaluation import predict_episodes, summarize
+
+        out = {}
+        for name, agent in inner.items():
+            pred = np.empty(batch["state"].shape, np.int64)
+            for u in np.unique(owner):
+                rows = np.flatnonzero(owner == u)
+                pred[rows] = predict_episodes(Recentred(agent, self.centres[u]), take(batch, rows))
+            m = summarize(pred, batch)
+            out[name] = {"accuracy": float(m["accuracy"]), "false_alarm_rate": float(m["false_alarm_rate"])}
+        return out
 
     def commission(self, unit_env_factory, commissioning_record, ctx) -> DetectorSet:
         if commissioning_record is None:
             raise ValueError(f"strategy {self.name!r} needs the unit's commissioning record")
         centre = unit_centre(commissioning_record)
-        return DetectorSet({n: Recentred(a, centre) for n, a in self.inner.items()})
+        return DetectorSet({n: Recentred(a, centre) for n, a in self.inner.items()}, headline=self.headline,
+                           info=dict(self.info))
 
 
 class Oracle(Strategy):
@@ -169,14 +237,30 @@ class Oracle(Strategy):
             raise ValueError(f"strategy {self.name!r} needs the true unit (unit_env_factory)")
         kw = unit_env_factory(TRAIN_WORLD)
         get_env(kw)  # the bank on the true unit, built here once (then read from the disk cache by the workers)
-        return DetectorSet(_fit(ctx, kw, ctx.train_set(kw, self.name), PLANT_DETECTORS), model=kw["model"])
+        return fit_plant(ctx, kw, ctx.train_set(kw, self.name), model=kw["model"])
 
 
-STRATEGIES: dict[str, type[Strategy]] = {c.name: c for c in (Nominal, FleetRandomized, BaselineNormalized, Oracle)}
-DEFAULT_STRATEGIES = ("nominal", "fleet_randomized", "baseline_normalized", "oracle")
-#: Reserved names and why they cannot run yet.
-PLANNED = {"calibrated_twin": "needs amb_env.discrepancy.calibrate (issue 18), which this version does not have; "
-                              "choose from the available strategies"}
+class CalibratedTwin(Strategy):
+    name, uses, record = "calibrated_twin", "commissioning_record", "identification"
+
+    def commission(self, unit_env_factory, commissioning_record, ctx) -> DetectorSet:
+        from agents.transfer.twin import calibrate_unit, twin_env
+
+        if commissioning_record is None or not hasattr(commissioning_record, "record"):
+            raise ValueError(f"strategy {self.name!r} needs the unit's identification record "
+                             f"(an IdentificationRecord), got {type(commissioning_record).__name__}")
+        cal = calibrate_unit(commissioning_record.record, ctx.rig, commissioning_record.out_dir / "twin")
+        kw = twin_env(ctx, cal["twin"])
+        dset = fit_plant(ctx, kw, ctx.train_set(kw, self.name), model=cal["twin"])
+        dset.info.update(calibration=cal)
+        return dset
+
+
+STRATEGIES: dict[str, type[Strategy]] = {c.name: c for c in (Nominal, FleetRandomized, BaselineNormalized, Oracle,
+                                                             CalibratedTwin)}
+DEFAULT_STRATEGIES = ("nominal", "fleet_randomized", "baseline_normalized", "calibrated_twin", "oracle")
+#: Reserved names and why they cannot run yet (none at present; :func:`register_strategy` clears an entry).
+PLANNED: dict[str, str] = {}
 
 
 def register_strategy(cls: type[Strategy], *, overwrite: bool = False) -> type[Strategy]:

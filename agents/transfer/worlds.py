@@ -22,7 +22,14 @@ The commissioning record
 :data:`COMMISSION_BLOCKS` = 400 blocks of 50 ms (20 s) of healthy operation with the
 monitoring test signal (the environment's multisine, 0.25 A per axis) at
 :data:`COMMISSION_POINT`: 2500 rpm, nominal flow, 20 degC. It is the only record of an
-evaluation unit a non-truth strategy receives; it has no faulty block.
+evaluation unit ``baseline_normalized`` receives; it has no faulty block.
+
+The identification record
+-------------------------
+``calibrated_twin`` receives instead one raw 20 s healthy record at the same point with the
+zippered identification multisine (:mod:`agents.transfer.twin`), seed
+:func:`identification_seed`. Each commissioning strategy thus sees exactly one healthy
+20 s record of the unit; none sees a faulty one.
 """
 
 from __future__ import annotations
@@ -53,6 +60,32 @@ COMMISSION_SEED_BASE = 2_000_000_000
 #: and ``gyroscopic`` (its parameter is a speed, set by the operating point).
 DEFAULT_EFFECTS = ("computation_delay", "eddy_current_lag", "amplifier_bandwidth", "housing_mode",
                    "sensor_noncollocation")
+
+
+def fleet_owner(train: dict[str, np.ndarray], n_units: int) -> np.ndarray:
+    """Index into the fleet units of each episode (E,) of a fleet training set
+    (:meth:`TransferContext.train_set`: unit ``(i // 4) % n`` in episode ``i``)."""
+    return (np.arange(train["state"].shape[0]) // 4) % n_units
+
+
+def identification_seed(seed: int, unit_id: int) -> int:
+    """Seed of unit ``unit_id``'s identification record (disjoint from :func:`commission_seed`'s)."""
+    return commission_seed(seed, unit_id) + SEED_STRIDE // 2
+
+
+@dataclass(frozen=True)
+class IdentificationRecord:
+    """The raw identification record of a unit handed to ``"identification"`` strategies.
+
+    Attributes
+    ----------
+    record : amb_env.records.MeasurementRecord
+    out_dir : Path
+        Where the strategy may write the unit's files (its twin).
+    """
+
+    record: Any
+    out_dir: Path
 
 
 def commission_seed(seed: int, unit_id: int) -> int:
@@ -119,6 +152,11 @@ class TransferContext:
         :func:`agents.sweep.run_episodes` options (out_dir, executor, workers, progress).
     audit : list of dict
         One entry per episode set handed out: purpose, unit, seeds, states, who got it.
+    cache : dict
+        Episode sets shared between strategies (the fleet training set).
+    agents : dict
+        Saved agents trained elsewhere on the fleet's training split (``--agents``, e.g. PPO),
+        scored as extra rows of ``fleet_randomized`` (never its headline).
     """
 
     rig: str
@@ -130,6 +168,7 @@ class TransferContext:
     sweep: dict[str, Any]
     audit: list[dict[str, Any]] = field(default_factory=list)
     cache: dict[str, Any] = field(default_factory=dict)
+    agents: dict[str, Any] = field(default_factory=dict)
 
     def env(self, world: dict[str, Any], unit: object = None, model: str | None = None) -> dict[str, Any]:
         """Environment kwargs: the base, a world, the simulated ``unit`` and the detectors' ``model``."""
@@ -178,6 +217,16 @@ class TransferContext:
         kw = self.env(world, unit, model)
         specs = [EpisodeSpec(i, eval_seed(self.seed, i), {"fault": episode_fault(i)}, kw) for i in range(n)]
         return self.rollouts(specs, "evaluation", who, f"evaluation {who}")
+
+
+def eval_sets(ctx: TransferContext, world: dict[str, Any], unit: str, models: list[str | None], n: int,
+              desc: str) -> dict[str | None, dict[str, np.ndarray]]:
+    """The ``n`` evaluation episodes of a unit with the features of every bank in ``models``.
+
+    The plant, scenario and disturbances of episode ``i`` are the same for every bank
+    (evaluation seed ``i``); only the features differ. Each bank's set is rolled out
+    (or resumed) once."""
+    return {m: ctx.eval_set(world, unit, m, n, f"{desc} ({'own' if m else 'nominal'} bank)") for m in models}
 
 
 def unit_file(out_dir: Path, rig: str, unit_id: int, effects: tuple[str, ...]) -> Path:

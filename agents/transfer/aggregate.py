@@ -1,0 +1,109 @@
+"""Metrics of the transfer benchmark, pooled over units, and the gap closed.
+
+Per strategy x condition x detector: the detector benchmark's metrics
+(:func:`agents.evaluation.summarize`, ``accuracy_severity_ge_0.5``) over all units' episodes,
+and ``gap_closed = (acc - acc_nominal) / (acc_oracle - acc_nominal)`` against the same
+detector of ``nominal`` and ``oracle`` (``None`` when the oracle is less than :data:`MIN_GAP`
+above nominal).
+
+Per strategy x condition, the *headline*: on each unit, the detector the strategy chose before
+evaluation (:mod:`agents.transfer.select`), pooled over units. Its ``gap_closed`` is measured
+against the *best* detector of ``nominal`` and of ``oracle`` in that condition, picked after the
+evaluation: the reference rows need no choice, and picking their best is the conservative
+way round (a higher nominal and a higher oracle both lower the gap closed).
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import numpy as np
+
+from agents.episodes import TRUTH_KEYS
+from agents.evaluation import accuracy_at_severity, summarize
+from agents.transfer.worlds import Condition
+
+#: Minimum oracle - nominal accuracy for a gap closed to be defined.
+MIN_GAP = 0.01
+
+
+def metrics(pred: np.ndarray, batch: dict[str, np.ndarray]) -> dict[str, Any]:
+    """The detector benchmark's metrics of diagnoses ``pred`` (E, T)."""
+    m = {k: v for k, v in summarize(pred, batch).items() if not k.startswith("_")}
+    m["accuracy_severity_ge_0.5"] = accuracy_at_severity(pred, batch, 0.5)
+    return m
+
+
+def gap(acc: float, nominal: float | None, oracle: float | None) -> float | None:
+    """``(acc - nominal) / (oracle - nominal)``; ``None`` below :data:`MIN_GAP`."""
+    if nominal is None or oracle is None or oracle - nominal < MIN_GAP:
+        return None
+    return (acc - nominal) / (oracle - nominal)
+
+
+def headline_of(res: dict[str, np.ndarray], cond: str, strategy: str) -> str | None:
+    """The detector ``strategy`` chose for a unit in condition ``cond`` (its ``info__`` entry), if recorded."""
+    key = f"info__{cond}__{strategy}"
+    return json.loads(str(res[key])).get("headline") if key in res else None
+
+
+def _unit_acc(pred: np.ndarray, truth: np.ndarray) -> float:
+    return float(np.mean(pred == truth))
+
+
+def _condition(per_unit: dict[int, dict[str, np.ndarray]], strategies: tuple[str, ...], c: Condition,
+               have: list[int]) -> dict[str, Any]:
+    batch = {k: np.concatenate([per_unit[u][f"truth__{c.name}__{k}"] for u in have]) for k in TRUTH_KEYS}
+    truth = {u: per_unit[u][f"truth__{c.name}__state"] for u in have}
+    out: dict[str, Any] = {}
+    acc: dict[tuple[str, str], float] = {}
+    uacc: dict[tuple[str, str], list[float]] = {}
+    for s in strategies:
+        dets = sorted({k.split("__")[3] for k in per_unit[have[0]] if k.startswith(f"pred__{c.name}__{s}__")})
+        entry: dict[str, Any] = {"detectors": {}, "units": have}
+        for d in dets:
+            preds = [per_unit[u][f"pred__{c.name}__{s}__{d}"] for u in have]
+            entry["detectors"][d] = metrics(np.concatenate(preds), batch)
+            acc[s, d] = entry["detectors"][d]["accuracy"]
+            uacc[s, d] = [_unit_acc(p, truth[u]) for p, u in zip(preds, have, strict=True)]
+        out[s] = entry
+    best = {r: max((d for (s, d) in acc if s == r), key=lambda d: acc[r, d], default=None)
+            for r in ("nominal", "oracle")}
+    ref = {r: (acc[r, d], uacc[r, d]) if d is not None else (None, [None] * len(have)) for r, d in best.items()}
+    for s in strategies:
+        entry = out[s]
+        for d, m in entry["detectors"].items():
+            m["gap_closed"] = gap(m["accuracy"], acc.get(("nominal", d)), acc.get(("oracle", d)))
+            m["per_unit"] = {str(u): {"accuracy": a, "gap_closed": gap(a, n, o)} for u, a, n, o in zip(
+                have, uacc[s, d], uacc.get(("nominal", d), [None] * len(have)),
+                uacc.get(("oracle", d), [None] * len(have)), strict=True)}
+        entry["best_detector"] = max(entry["detectors"], key=lambda d: entry["detectors"][d]["accuracy"])
+        chosen = {u: headline_of(per_unit[u], c.name, s) or entry["best_detector"] for u in have}
+        preds = [per_unit[u][f"pred__{c.name}__{s}__{chosen[u]}"] for u in have]
+        head = metrics(np.concatenate(preds), batch)
+        head["gap_closed"] = gap(head["accuracy"], ref["nominal"][0], ref["oracle"][0])
+        head["per_unit"] = {str(u): {"detector": chosen[u], "accuracy": a, "gap_closed": gap(a, n, o)}
+                            for u, a, n, o in zip(have, [_unit_acc(p, truth[u]) for p, u in zip(preds, have,
+                                                                                                 strict=True)],
+                                                  ref["nominal"][1], ref["oracle"][1], strict=True)}
+        names = sorted(set(chosen.values()))
+        entry.update(headline=names[0] if len(names) == 1 else "per unit: " + ", ".join(names),
+                     headline_metrics=head, reference_detectors=best,
+                     **{k: head[k] for k in ("accuracy", "false_alarm_rate", "gap_closed")})
+        entry["ratio_to_oracle"] = (head["accuracy"] / ref["oracle"][0]) if ref["oracle"][0] else None
+    return out
+
+
+def aggregate(per_unit: dict[int, dict[str, np.ndarray]], strategies: tuple[str, ...],
+              conds: list[Condition]) -> dict[str, Any]:
+    """``strategies`` entry of the result: per strategy, condition: every detector's metrics, the
+    headline's, and the gap closed (module docstring)."""
+    out: dict[str, Any] = {s: {} for s in strategies}
+    units = sorted(per_unit)
+    for c in conds:
+        have = [u for u in units if f"truth__{c.name}__state" in per_unit[u]]
+        if have:
+            for s, entry in _condition(per_unit, strategies, c, have).items():
+                out[s][c.name] = entry
+    return out

@@ -1,0 +1,102 @@
+"""The ``calibrated_twin`` strategy: calibration workflow -> twin -> bank and classifiers on the twin.
+
+Commissioning a unit (:meth:`CalibratedTwin.commission`):
+
+1. the unit's identification record (:func:`identification_record`): 20 s of healthy
+   operation at :data:`~agents.transfer.worlds.COMMISSION_POINT` (2500 rpm, nominal flow,
+   20 degC) with the zippered identification multisine (each line on one axis,
+   0.25 A per axis), the default disturbances (unbalance, hydraulic force, sensor noise,
+   runout), simulated exactly as ``scripts/make_measurement.py`` does;
+2. the calibration workflow on it (:func:`amb_env.discrepancy.workflow.run_workflow`,
+   against the rig's nominal model, the flow and water temperature given as known, every
+   catalog effect a naming candidate): tolerance parameters calibrated, effects named,
+   ``twin.json`` written;
+3. the bank built on the twin (env kwarg ``model=twin.json``) and every detector of
+   :data:`~agents.transfer.strategies.PLANT_DETECTORS` trained on episodes simulated on the
+   twin (``unit=twin.json``, training seeds), exactly as the oracle does on the truth.
+
+Nothing of the unit but that one record is used; the twin's training episodes are
+simulations. The named effects and the calibration's gaps travel in
+:attr:`~agents.transfer.strategies.DetectorSet.info`.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+from agents.episodes import get_env
+from agents.transfer.worlds import COMMISSION_POINT, TRAIN_WORLD, TransferContext
+
+#: Duration of the identification record [s].
+IDENTIFICATION_S = 20.0
+#: Test signal of the identification record (``scripts/make_measurement.py --test-signal``).
+IDENTIFICATION_SIGNAL = "zippered"
+
+
+def identification_record(unit_path: str | Path, seed: int):
+    """The unit's healthy identification record (module docstring, step 1).
+
+    Parameters
+    ----------
+    unit_path : path
+        Unit JSON (:meth:`amb_env.model.fleet.Unit.save`).
+    seed : int
+        Disturbance and test-signal seed.
+
+    Returns
+    -------
+    amb_env.records.MeasurementRecord
+    """
+    from amb_env.model.fleet import load_unit
+    from amb_env.sim.disturbances import DisturbanceConfig
+    from amb_env.sim.rig_simulator import simulate_record
+    from amb_env.sim.scenario import Scenario
+    from amb_env.sim.signals import make_test_signal
+
+    params = load_unit(unit_path).params
+    p = COMMISSION_POINT
+    scenario = Scenario((), speed_rpm=p["speed_rpm"], flow_m3h=p["flow_rel"] * params.nominal.flow_m3h)
+    signal = make_test_signal(IDENTIFICATION_SIGNAL, seed=seed % 1000)
+    rec, _ = simulate_record(params, scenario, IDENTIFICATION_S, signal, seed=seed,
+                             disturbances=DisturbanceConfig(), progress=False)
+    return rec
+
+
+def calibrate_unit(record, rig_name: str, out_dir: Path) -> dict[str, Any]:
+    """Run the calibration workflow on ``record``; the twin goes to ``out_dir/twin.json``.
+
+    Returns
+    -------
+    dict
+        ``twin`` (path), ``named_effects`` (names), ``gap_before``, ``gap_after_calibration``,
+        ``gap_after``, ``unexplained``, ``calibration_s`` (wall time [s]).
+
+    Raises
+    ------
+    RuntimeError
+        The workflow wrote no twin (nothing was calibrated).
+    """
+    from amb_env.discrepancy.workflow import run_workflow
+    from amb_env.model.effects import EFFECTS
+
+    p = COMMISSION_POINT
+    t0 = time.perf_counter()
+    res = run_workflow(record, rig_name, [], out_dir=out_dir, candidates=list(EFFECTS),
+                       temperature_c=p["temperature_c"])
+    if not res.get("twin_model"):
+        raise RuntimeError(f"calibration of {out_dir}: the workflow wrote no twin (calibrated rows: "
+                           f"{len(res.get('calibrated') or [])}); check the identification record")
+    return {"twin": res["twin_model"], "named_effects": [e["name"] for e in res["named_effects"]],
+            "gap_before": float(res["gap_before"]), "gap_after_calibration": res["gap_after_calibration"],
+            "gap_after": float(res["gap_after"]), "unexplained": bool(res["unexplained"]),
+            "calibration_s": time.perf_counter() - t0}
+
+
+def twin_env(ctx: TransferContext, twin: str) -> dict[str, Any]:
+    """Environment kwargs of the twin's training episodes (plant and bank on the twin, step 3);
+    the bank is built here once (then read from the disk cache)."""
+    kw = ctx.env(TRAIN_WORLD, twin, twin)
+    get_env(kw)
+    return kw
