@@ -113,8 +113,10 @@ CASES = [
     (BENCH, ["--world", "real"], "--world: 'real': invalid choice"),
     (BENCH, ["--world", "fleet", "--env-kwargs", '{"ideal": true}'], "would turn the fleet world back"),
     # benchmark_transfer
-    (TRANSFER, ["--strategies", "nominal", "calibrated_twin", "oracle"],
-     "needs amb_env.discrepancy.calibrate (issue 18)"),
+    (TRANSFER, ["--strategies", "nominal", "twin", "oracle"], "--strategies: 'twin': invalid choice"),
+    (TRANSFER, ["--agents", "{d}/missing.agent"], "missing.agent: no such file"),
+    (TRANSFER, ["--agents", "{d}"], "not a regular file"),
+    (TRANSFER, ["--agents", "{file}", "--strategies", "nominal", "oracle"], "not in --strategies"),
     (TRANSFER, ["--strategies", "nominal", "fleet_randomized"], "'oracle' is needed for gap_closed"),
     (TRANSFER, ["--strategies", "nominal", "oracle", "oracle"], "a strategy is repeated"),
     (TRANSFER, ["--strategies", "ppo"], "--strategies: 'ppo': invalid choice"),

@@ -22,12 +22,17 @@ simulations. The named effects and the calibration's gaps travel in
 
 from __future__ import annotations
 
+import hashlib
+import json
 import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from agents.episodes import get_env
 from agents.transfer.worlds import COMMISSION_POINT, TRAIN_WORLD, TransferContext
+from amb_env._io import atomic_write_text
 
 #: Duration of the identification record [s].
 IDENTIFICATION_S = 20.0
@@ -64,8 +69,20 @@ def identification_record(unit_path: str | Path, seed: int):
     return rec
 
 
+def record_key(record) -> str:
+    """SHA-1 of a record's signals (test signal, displacement, current, speed): what a saved
+    calibration is tied to."""
+    h = hashlib.sha1()
+    for a in (record.test_signal, record.displacement, record.current, record.speed_rpm):
+        h.update(np.ascontiguousarray(np.asarray(a, np.float64)).tobytes())
+    return h.hexdigest()
+
+
 def calibrate_unit(record, rig_name: str, out_dir: Path) -> dict[str, Any]:
     """Run the calibration workflow on ``record``; the twin goes to ``out_dir/twin.json``.
+
+    The summary is saved as ``out_dir/calibration.json`` with :func:`record_key`; a later call on
+    the same record reuses it (an interrupted benchmark resumes without calibrating again).
 
     Returns
     -------
@@ -81,6 +98,14 @@ def calibrate_unit(record, rig_name: str, out_dir: Path) -> dict[str, Any]:
     from amb_env.discrepancy.workflow import run_workflow
     from amb_env.model.effects import EFFECTS
 
+    key, saved = record_key(record), Path(out_dir) / "calibration.json"
+    if saved.exists():
+        try:
+            doc = json.loads(saved.read_text())
+            if doc.get("record_sha1") == key and Path(doc["twin"]).exists():
+                return {k: v for k, v in doc.items() if k != "record_sha1"}
+        except (OSError, ValueError, KeyError, TypeError):
+            pass  # damaged: calibrate again
     p = COMMISSION_POINT
     t0 = time.perf_counter()
     res = run_workflow(record, rig_name, [], out_dir=out_dir, candidates=list(EFFECTS),
@@ -88,10 +113,12 @@ def calibrate_unit(record, rig_name: str, out_dir: Path) -> dict[str, Any]:
     if not res.get("twin_model"):
         raise RuntimeError(f"calibration of {out_dir}: the workflow wrote no twin (calibrated rows: "
                            f"{len(res.get('calibrated') or [])}); check the identification record")
-    return {"twin": res["twin_model"], "named_effects": [e["name"] for e in res["named_effects"]],
-            "gap_before": float(res["gap_before"]), "gap_after_calibration": res["gap_after_calibration"],
-            "gap_after": float(res["gap_after"]), "unexplained": bool(res["unexplained"]),
-            "calibration_s": time.perf_counter() - t0}
+    out = {"twin": res["twin_model"], "named_effects": [e["name"] for e in res["named_effects"]],
+           "gap_before": float(res["gap_before"]), "gap_after_calibration": res["gap_after_calibration"],
+           "gap_after": float(res["gap_after"]), "unexplained": bool(res["unexplained"]),
+           "calibration_s": time.perf_counter() - t0}
+    atomic_write_text(saved, json.dumps({**out, "record_sha1": key}, indent=1, default=float) + "\n")
+    return out
 
 
 def twin_env(ctx: TransferContext, twin: str) -> dict[str, Any]:
