@@ -334,3 +334,22 @@ def test_outputs_json_csv_and_plots(tmp_path, fake, monkeypatch):
     for png in ("accuracy_false_alarms.png", "gap_closed_per_unit.png"):
         assert (tmp_path / png).stat().st_size > 0
     assert "oracle" in table_text(res)
+
+
+def test_gated_detector_alarms_like_the_gate_and_names_like_the_namer():
+    from agents.transfer.gated import GATED, gated
+
+    class Fixed(AlwaysReference):
+        def __init__(self, name, out):
+            super().__init__(name, SIG)
+            self.out = np.asarray(out)
+
+        def _act(self, obs, state):
+            return self.out, state
+
+    gate = Fixed("ci_transfer_factor", [0, 1, 1, 2, 0])
+    namer = Fixed("supervised", [3, 2, 0, 3, 1])
+    dets = gated({"ci_transfer_factor": gate, "supervised": namer})
+    act, state = dets[GATED].predict({"x": np.zeros((5, 1))}, episode_start=np.ones(5, bool))
+    assert act.tolist() == [0, 2, 1, 3, 0]  # no alarm without the gate; the namer's fault where it names one
+    assert gated({"supervised": namer}) == {"supervised": namer}

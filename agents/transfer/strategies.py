@@ -51,11 +51,13 @@ import numpy as np
 from agents import Agent, SupervisedClassifier, fit_baselines
 from agents.episodes import flat_blocks, get_env
 from agents.supervised import episode_ids
+from agents.transfer.gated import gated
 from agents.transfer.recentre import CENTRE_KEY, KEYS, Recentred, recentre_blocks, unit_centre
 from agents.transfer.select import fit_and_choose, score, split_episodes, split_units, take
 from agents.transfer.worlds import TRAIN_WORLD, TransferContext, fleet_owner
 
 #: Detectors of the strategies trained on one plant (the bank's ``minimum_residual`` needs no training).
+#: Every strategy also gets ``ci_gated_supervised`` (:mod:`agents.transfer.gated`) from two of them.
 PLANT_DETECTORS = ("minimum_residual", "nearest_mean", "ci_transfer_factor", "supervised")
 #: Detectors of the fleet-trained strategies.
 FLEET_DETECTORS = ("nearest_mean", "ci_transfer_factor", "supervised")
@@ -130,7 +132,7 @@ class Strategy:
 def _fit(ctx: TransferContext, env_kw: dict[str, Any], train: dict[str, np.ndarray],
          names: tuple[str, ...]) -> dict[str, Agent]:
     obs, truth = flat_blocks(train)
-    return fit_baselines(get_env(env_kw).observation_space, obs, truth, seed=ctx.seed, names=names)
+    return gated(fit_baselines(get_env(env_kw).observation_space, obs, truth, seed=ctx.seed, names=names))
 
 
 def fit_plant(ctx: TransferContext, env_kw: dict[str, Any], train: dict[str, np.ndarray],
@@ -205,7 +207,7 @@ class BaselineNormalized(Strategy):
             x, truth["state"], groups=groups)
         fitted["supervised_recentred"] = SupervisedClassifier("supervised_recentred", sig, keys=KEYS,
                                                               seed=seed).fit(x, truth["state"], groups=groups)
-        return {n: fitted[n] for n in RECENTRED_DETECTORS}
+        return gated({n: fitted[n] for n in RECENTRED_DETECTORS})
 
     def _holdout(self, inner: dict[str, Agent], batch: dict[str, np.ndarray], owner: np.ndarray) -> dict:
         """Held-out scores: each held-out unit's episodes diagnosed with its own centre."""
