@@ -353,3 +353,32 @@ def test_gated_detector_alarms_like_the_gate_and_names_like_the_namer():
     act, state = dets[GATED].predict({"x": np.zeros((5, 1))}, episode_start=np.ones(5, bool))
     assert act.tolist() == [0, 2, 1, 3, 0]  # no alarm without the gate; the namer's fault where it names one
     assert gated({"supervised": namer}) == {"supervised": namer}
+
+
+def test_calibration_is_reused_only_for_the_same_record(tmp_path, monkeypatch):
+    import amb_env.discrepancy.workflow as wf
+    from agents.transfer.twin import calibrate_unit
+    from amb_env.records import MeasurementRecord
+
+    calls: list = []
+
+    def fake_workflow(rec, rig_name, nominal_without, out_dir=None, **kw):
+        calls.append(kw)
+        (out_dir / "twin.json").parent.mkdir(parents=True, exist_ok=True)
+        (out_dir / "twin.json").write_text("{}")
+        return {"twin_model": str(out_dir / "twin.json"), "named_effects": [{"name": "eddy_current_lag"}],
+                "gap_before": 9.0, "gap_after_calibration": 2.0, "gap_after": 1.0, "unexplained": False,
+                "calibrated": [{}]}
+
+    monkeypatch.setattr(wf, "run_workflow", fake_workflow)
+    rng = np.random.default_rng(0)
+    rec = MeasurementRecord(fs=1e4, test_signal=rng.normal(size=(1000, 4)), displacement=rng.normal(size=(1000, 4)),
+                            current=rng.normal(size=(1000, 4)), speed_rpm=2500.0)
+    first = calibrate_unit(rec, "A", tmp_path / "twin")
+    assert first["named_effects"] == ["eddy_current_lag"] and calls[0]["temperature_c"] == 20.0
+    again = calibrate_unit(rec, "A", tmp_path / "twin")
+    assert len(calls) == 1 and again == json.loads(json.dumps(first))  # resumed, not recalibrated
+    other = MeasurementRecord(fs=1e4, test_signal=rec.test_signal, displacement=rec.displacement + 1e-9,
+                              current=rec.current, speed_rpm=2500.0)
+    calibrate_unit(other, "A", tmp_path / "twin")
+    assert len(calls) == 2  # another record: calibrated again
