@@ -2,7 +2,7 @@
 
 Usage::
 
-    python scripts/benchmark_transfer.py --rig A --units N --episodes-per-unit E --seed S
+    python scripts/benchmark_transfer.py --rig A --units N [--unit-start K] --episodes-per-unit E --seed S
         [--strategies nominal fleet_randomized baseline_normalized calibrated_twin oracle]
         [--agents FILE ...]
         [--conditions main off_range [effects]] [--effects NAME ...]
@@ -49,6 +49,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap = cli.parser(__doc__.split("\n\n")[0])
     ap.add_argument("--rig", default="A", choices=("A", "B"))
     ap.add_argument("--units", type=cli.int_range(1, 1000), default=8, help="test-split units evaluated")
+    ap.add_argument("--unit-start", type=cli.int_range(0, 1000), default=0,
+                    help="skip this many test-split units first: several processes with the same options and --out "
+                         "can share the units (per-unit results go to the same run folder), and a last run over "
+                         "all of them resumes every unit and writes the tables")
     ap.add_argument("--episodes-per-unit", type=cli.positive_int, default=20, help="evaluation episodes per unit")
     ap.add_argument("--seed", type=cli.int_range(0, MAX_SEED), default=0, help="episode-set seed")
     ap.add_argument("--strategies", nargs="+", default=list(DEFAULT_STRATEGIES), choices=STRATEGY_CHOICES)
@@ -137,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
                           sweep=cli.sweep_options(a, out, not a.no_progress))
     ctx.agents = load_fleet_agents(ctx, a.agents)
     res = run_transfer(ctx, tuple(a.strategies), conditions(tuple(a.conditions), tuple(a.effects)),
-                       unit_ids("test", a.units), a.episodes_per_unit, out, progress=not a.no_progress)
+                       unit_ids("test", a.units, a.unit_start), a.episodes_per_unit, out, progress=not a.no_progress)
     res["executor"] = a.executor
     write_tables(res, out)
     write_plots(res, out)
