@@ -17,7 +17,8 @@ plus ``gap_closed = (acc - acc_nominal) / (acc_oracle - acc_nominal)`` (same det
 when the oracle is less than 0.01 above nominal). ``commissioning_s`` is the median over
 units of a strategy's :meth:`~agents.transfer.strategies.Strategy.commission` wall time (the
 record itself is a 20 s recording on a real pump and is not counted); ``prepare_s`` the
-one-off, unit-independent training.
+one-off, unit-independent training (run only when some unit is not yet saved, so a run over
+units that other processes computed, ``--unit-start``, only collects them).
 """
 
 from __future__ import annotations
@@ -145,11 +146,17 @@ def run_transfer(ctx: TransferContext, strategy_names: tuple[str, ...], conds: l
     folder = out / "transfer" / run_tag(config)
     atomic_write_text(folder / "config.json", json.dumps(config, indent=1, default=str) + "\n")
     strategies = [STRATEGIES[n]() for n in names]
-    prepare_s = {}
-    for strategy in strategies:
-        t1 = time.perf_counter()
-        strategy.prepare(ctx)
-        prepare_s[strategy.name] = time.perf_counter() - t1
+    prepare_s: dict[str, float] = {}
+
+    def prepared() -> list[Strategy]:
+        """The strategies, prepared on first need (a run whose units are all saved re-trains nothing)."""
+        if not prepare_s:
+            for strategy in strategies:
+                t1 = time.perf_counter()
+                strategy.prepare(ctx)
+                prepare_s[strategy.name] = time.perf_counter() - t1
+        return strategies
+
     groups: dict[tuple[str, ...], list[Condition]] = {}
     for c in conds:
         groups.setdefault(c.effects, []).append(c)
@@ -161,7 +168,7 @@ def run_transfer(ctx: TransferContext, strategy_names: tuple[str, ...], conds: l
             path = folder / f"unit_{u}{'_' + '_'.join(effects) if effects else ''}.npz"
             res = _load_npz(path) if path.exists() else None
             if res is None:
-                res = unit_results(ctx, strategies, cs, u, episodes, out)
+                res = unit_results(ctx, prepared(), cs, u, episodes, out)
                 _save_npz(path, res)
             per_unit[u].update(res)
             for s in names:
