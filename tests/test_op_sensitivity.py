@@ -153,9 +153,23 @@ def test_clusters_are_exact_blocks_at_the_anchor():
 
 
 def test_first_order_checks_every_channel_block():
-    """The check covers the coil currents and the disturbance paths, not only test ->
-    displacement: a failing piece names its worst block."""
+    """The check covers the coil currents, not only test -> displacement (the seventh session's
+    check, which passed first-order models whose currents were wrong by several times their
+    peak): a model whose current outputs alone move three times too fast with the operating
+    point fails the check, and the failing block is a current block."""
+    from dataclasses import replace
+
+    from amb_env.model.op_sensitivity import corner_errors
+
     names = [name for name, *_ in CHECK_BLOCKS]
     assert names[0] == "test->displacement" and {"noise->current", "force->current"} <= set(names)
-    rows = first_order_error(unit("A", 2, 1.0).params, "wear", 1.0, 2500.0, F_HZ, ((0.5, 10.0), (1.3, 60.0)))
-    assert all(r["block"] in names for r in rows if not r["exact"])
+    base, params, pw = _case("A", 2, "wear", 1.0)
+    sens = pw.piece(0.9, 35.0)
+    corners = ((0.5, 10.0), (1.3, 60.0))
+    good = corner_errors(sens, params, ritz_basis(base), F_HZ[::3], corners)
+    assert all(r["passed"] for r in good), good
+    dCm = sens.dCm.copy()
+    dCm[:, 4:8] *= 3.0  # the current rows (amb_env.channels.IDX_CURR)
+    bad = corner_errors(replace(sens, dCm=dCm), params, ritz_basis(base), F_HZ[::3], corners)
+    assert not all(r["passed"] for r in bad)
+    assert all(r["block"].endswith("->current") for r in bad if not r["passed"]), bad
