@@ -201,8 +201,11 @@ def _clear_memory_caches(controller: bool) -> None:
 
 def first_episode_s(name: str, unit_id: int, method: str) -> tuple[float, float]:
     """Wall and CPU time [s] to draw unit ``unit_id`` and build its first episode's models, cold
-    (empty disk cache, empty model caches; the process has built the nominal model before,
-    as an environment has)."""
+    (empty disk cache, empty model caches; the process has built the nominal model and loaded
+    its numba kernels before, as an environment has)."""
+    from amb_env.model.loop_frf import state_space_frf
+
+    state_space_frf(np.eye(2) * 0.5, np.ones((2, 1)), np.ones((1, 2)), np.zeros((1, 1)), np.ones(1, complex))
     old = os.environ.get("AMB_ENV_CACHE")
     with tempfile.TemporaryDirectory(prefix="amb_fleet_cache_") as tmp:
         os.environ["AMB_ENV_CACHE"] = tmp

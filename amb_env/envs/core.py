@@ -86,7 +86,7 @@ class PumpBatch:
 
     def __init__(self, cfg: EnvConfig, params: RigParams, n_runs: int, test_block: np.ndarray) -> None:
         self.cfg, self.params, self.n_runs = cfg, params, int(n_runs)
-        self._periodic: dict[tuple[int, int], PeriodicResponse] = {}  # (variant, test key)
+        self._periodic: dict[int, dict[int, PeriodicResponse]] = {}  # variant -> test key -> steady state
         self._u_periods: dict[int, PeriodicInput] = {}  # test key -> full-input period
         self._u_test_views: dict[tuple[int, int], np.ndarray] = {}  # (runs, test key) -> view
         self.set_test_block(test_block)
@@ -138,8 +138,7 @@ class PumpBatch:
         for g, m in zip(idx.tolist(), models, strict=True):
             if g < len(self.models):
                 self.models[g] = m
-                for key in [k for k in self._periodic if k[0] == g]:
-                    del self._periodic[key]
+                self._periodic.pop(g, None)
             else:
                 self.models.append(m)
         return idx
@@ -242,10 +241,11 @@ class PumpBatch:
         """Periodic steady state of variant ``m`` under the test signal ``key`` (default:
         the current one), cached."""
         key = self._test_key if key is None else key
-        if (m, key) not in self._periodic:
-            self._periodic[m, key] = PeriodicResponse.of(self.models[m], self._u_periods[key], self.outputs,
-                                                         fast=self.fleet is not None)
-        return self._periodic[m, key]
+        of_m = self._periodic.setdefault(m, {})
+        if key not in of_m:
+            of_m[key] = PeriodicResponse.of(self.models[m], self._u_periods[key], self.outputs,
+                                            fast=self.fleet is not None)
+        return of_m[key]
 
     def _switch_shift(self, old: int, new: int, k: int) -> np.ndarray:
         """Change of the deviation at a switch ``old -> new`` at sample ``k`` of a block:

@@ -36,7 +36,7 @@ from amb_env.model.closed_loop import UnstableLoopError
 from amb_env.model.faults import apply_fault
 from amb_env.model.fleet import load_unit, unit, unit_ids
 from amb_env.model.modal import DiscreteModalModel
-from amb_env.model.op_sensitivity import variant_sensitivity
+from amb_env.model.op_sensitivity import PiecewiseSensitivity, variant_sensitivity
 from amb_env.model.plant import impeller_coefficients
 from amb_env.model.rigs import OperatingPoint, RigParams
 from amb_env.model.tolerances import UnitDisturbances
@@ -157,6 +157,7 @@ class Fleet:
 _THETA: dict[tuple, np.ndarray] = {}  # (id(unit), seal, added mass, op) -> impeller coefficients
 _FAULTED: dict[tuple, RigParams] = {}  # (id(unit), state, severity) -> the faulted parameters
 _ALIVE: dict[int, RigParams] = {}  # the units behind the ids, so that no id is reused while cached
+_SENS: dict[tuple, PiecewiseSensitivity] = {}  # (id(unit), state, severity, speed) -> its first-order pieces
 
 
 def _theta(plant: RigParams, state: str, severity: float, op: OperatingPoint) -> np.ndarray:
@@ -174,6 +175,7 @@ def _theta(plant: RigParams, state: str, severity: float, op: OperatingPoint) ->
         if len(_THETA) > 500_000:
             _THETA.clear()
             _FAULTED.clear()
+            _SENS.clear()
             _ALIVE.clear()
         params = _FAULTED[fkey] = apply_fault(plant, state, severity) if state != "reference" else plant
         _ALIVE[id(plant)] = plant
@@ -200,8 +202,12 @@ def variant_model(plant: RigParams, key: VariantKey, op: OperatingPoint,
     state, sev = key
     sev = sev if state != "reference" else 1.0
     if first_order:
-        sens = variant_sensitivity(plant, state, sev, op.speed_rpm).piece(op.flow_m3h / plant.nominal.flow_m3h,
-                                                                          op.temperature_c)
+        skey = (id(plant), state, sev, op.speed_rpm)
+        pw = _SENS.get(skey) if _ALIVE.get(id(plant)) is plant else None
+        if pw is None:  # (the memo saves hashing the unit's parameters, as in _theta)
+            pw = _SENS[skey] = variant_sensitivity(plant, state, sev, op.speed_rpm)
+            _ALIVE[id(plant)] = plant
+        sens = pw.piece(op.flow_m3h / plant.nominal.flow_m3h, op.temperature_c)
         if not sens.exact_only:
             theta = _theta(plant, state, sev, op)
             meta = dict(flow_m3h=op.flow_m3h, temperature_c=op.temperature_c, operating_model="first_order")

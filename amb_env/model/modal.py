@@ -109,3 +109,23 @@ class DiscreteModalModel:
         for k, zk in enumerate(z):
             out[k] = C @ np.linalg.solve(zk * np.eye(n) - A, B) + D
         return out
+
+    def diagonal_response(self, f_hz: np.ndarray) -> np.ndarray:
+        """:meth:`frequency_response` straight from the diagonal form, shape (len(f), n_out, n_in).
+
+        A stored pair ``(lam, b, c)`` (``c`` doubled) stands for the modes ``lam`` and
+        ``conj(lam)`` with the residues ``c b / 2`` and their conjugate, a real mode for
+        ``c b``; so ``H(z) = sum_m r_m / (z - lam_m) + D`` costs ``n x n_out x n_in`` per
+        frequency instead of a dense solve. Equal to :meth:`frequency_response` to
+        rounding (``tests/test_loop_frf.py``).
+        """
+        z = np.exp(2j * np.pi * np.asarray(f_hz, dtype=float) * self.dt)
+        half = np.where(self.is_pair, 0.5, 1.0)
+        Cb = self.Cm * half  # (n_out, n)
+        G = 1.0 / (z[:, None] - self.lam[None, :])  # (n_f, n)
+        H = np.einsum("om,fm,mi->foi", Cb, G, self.Bm)
+        pair = self.is_pair
+        if pair.any():
+            Gc = 1.0 / (z[:, None] - np.conj(self.lam[pair])[None, :])
+            H = H + np.einsum("om,fm,mi->foi", np.conj(Cb[:, pair]), Gc, np.conj(self.Bm[pair]))
+        return H + np.asarray(self.D, dtype=float)[None]

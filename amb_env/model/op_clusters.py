@@ -31,6 +31,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg.lapack import dgeev as _dgeev
 
 #: Two modes form a cluster when ``max_j |P_j,ik| |d theta_j| / |lambda_k - lambda_i|``
 #: exceeds this over the piece's operating box: first order would rotate one eigenvector
@@ -158,20 +159,30 @@ class ModeCluster:
         def step(x: np.ndarray, dx: np.ndarray) -> np.ndarray:
             return x + (d @ dx.reshape(dx.shape[0], -1)).reshape(x.shape)
 
-        mu, T = np.linalg.eig(step(self.A, self.P))  # real: real eigenvalues have imag exactly 0
-        Ti = np.linalg.inv(T)
-        Bc = Ti @ step(self.Bt, self.dBt)
-        Cc = step(self.Ct, self.dCt) @ T
-        Vc, Wc = self.V @ T, Ti @ self.W
-        up, real = mu.imag > 0, mu.imag == 0
-        keep = np.flatnonzero(up | real)
-        fold = np.where(up[keep], 2.0, 1.0)
-        lam_k = mu[keep].astype(complex)
-        B_k, C_k = Bc[keep].astype(complex), (Cc[:, keep] * fold).astype(complex)
-        V_k, W_k = (Vc[:, keep] * fold).astype(complex), Wc[keep].astype(complex)
-        r = real[keep]
-        if r.any():  # real eigenvalues of a real matrix have real eigenvectors: drop rounding
-            B_k[r], C_k[:, r], V_k[:, r], W_k[r] = B_k[r].real, C_k[:, r].real, V_k[:, r].real, W_k[r].real
+        # LAPACK's real form (dgeev): a pair's eigenvectors are R[:, j] +- 1j R[:, j + 1], the
+        # member with Im > 0 first. With T = R S (S: blocks [[1, 1], [1j, -1j]]), the rows of
+        # T^-1 are those of S^-1 R^-1, so one real inverse gives the kept rows: a pair's is
+        # (Rinv[j] - 1j Rinv[j + 1]) / 2, a real mode's Rinv[j].
+        wr, wi, _, R, info = _dgeev(step(self.A, self.P), compute_vl=0)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"ModeCluster.at: dgeev did not converge (info = {info})")
+        Rinv = np.linalg.inv(R)
+        keep = np.flatnonzero(wi >= 0)  # a pair's first member (Im > 0) and every real mode
+        pair = wi[keep] > 0
+        nxt = np.minimum(keep + 1, wr.size - 1)  # a pair's second column (unused for real modes)
+        im = np.where(pair, 1.0, 0.0)
+        half = np.where(pair, 0.5, 1.0)[:, None]
+        fold = np.where(pair, 2.0, 1.0)
+
+        def right(X: np.ndarray) -> np.ndarray:  # X @ T on the kept columns, from the real X @ R
+            return (X[:, keep] + 1j * im * X[:, nxt]) * fold
+
+        def left(X: np.ndarray) -> np.ndarray:  # T^-1 X on the kept rows, from the real R^-1 X
+            return half * (X[keep] - 1j * im[:, None] * X[nxt])
+
+        lam_k = wr[keep] + 1j * wi[keep]
+        B_k, W_k = left(Rinv @ step(self.Bt, self.dBt)), left(Rinv @ self.W)
+        C_k, V_k = right(step(self.Ct, self.dCt) @ R), right(self.V @ R)
         return lam_k, B_k, C_k, V_k, W_k
 
     def arrays(self, prefix: str) -> dict[str, np.ndarray]:

@@ -40,8 +40,7 @@ other mode. A first-order eigenvalue on or outside the unit circle makes
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from functools import cached_property
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -100,6 +99,9 @@ class OperatingSensitivity:
     cluster_pos: tuple[np.ndarray, ...] = ()
     check_error: float = 0.0
     exact_only: bool = False
+    _fused: np.ndarray = field(init=False, repr=False)  # (6, K): dlam, dBm, dCm, dVm, dWm side by side
+    _fused_slices: tuple[slice, ...] = field(init=False, repr=False)
+    _rest: np.ndarray = field(init=False, repr=False)
 
     def at(self, theta: np.ndarray, meta: dict | None = None) -> DiscreteModalModel:
         """The first-order model at impeller coefficients ``theta`` (the base itself at ``theta0``).
@@ -113,14 +115,11 @@ class OperatingSensitivity:
         if not d.any():
             return self.base
         b = self.base
-
-        def step(x: np.ndarray, dx: np.ndarray) -> np.ndarray:
-            return x + (d @ dx.reshape(dx.shape[0], -1)).reshape(x.shape)
-
-        lam = b.lam + d @ self.dlam
+        step = d @ self._fused  # every complex derivative in one product
+        lam, Bm, Cm, Vm, Wm = (x + step[sl].reshape(x.shape)
+                               for x, sl in zip((b.lam, b.Bm, b.Cm, b.Vm, b.Wm), self._fused_slices, strict=True))
         lam = np.where(b.lam.imag == 0, lam.real + 0j, lam)  # a real mode stays real (its derivative is real)
-        Bm, Cm, D = step(b.Bm, self.dBm), step(b.Cm, self.dCm), step(np.asarray(b.D, float), self.dD)
-        Vm, Wm = step(b.Vm, self.dVm), step(b.Wm, self.dWm)
+        D = np.asarray(b.D, float) + (d @ self.dD.reshape(N_THETA, -1)).reshape(np.shape(b.D))
         if self.clusters:
             lam, Bm, Cm, Vm, Wm = self._with_clusters(d, lam, Bm, Cm, Vm, Wm)
         if np.any(np.abs(lam) >= 1.0):
@@ -128,6 +127,21 @@ class OperatingSensitivity:
                              f">= 1 at theta = {theta!r}; build the model exactly")
         return DiscreteModalModel(lam=lam, Bm=Bm, Cm=Cm, D=D, Vm=Vm, Wm=Wm, dt=b.dt, inputs=b.inputs,
                                   outputs=b.outputs, meta=dict(b.meta, **(meta or {})))
+
+    def __post_init__(self) -> None:
+        # one (6, K) array holds the complex derivatives, the fields are views of it: ``at`` makes
+        # a single product instead of five, with no second copy in memory
+        parts = (self.dlam, self.dBm, self.dCm, self.dVm, self.dWm)
+        sizes = np.cumsum([0] + [p[0].size for p in parts])
+        fused = np.concatenate([np.asarray(p, complex).reshape(N_THETA, -1) for p in parts], axis=1)
+        slices = tuple(slice(int(a), int(e)) for a, e in zip(sizes[:-1], sizes[1:], strict=True))
+        for name, p, sl in zip(("dlam", "dBm", "dCm", "dVm", "dWm"), parts, slices, strict=True):
+            object.__setattr__(self, name, fused[:, sl].reshape(p.shape))
+        object.__setattr__(self, "_fused", fused)
+        object.__setattr__(self, "_fused_slices", slices)
+        rest = np.setdiff1d(np.arange(self.base.lam.size), np.concatenate(self.cluster_pos)) if self.cluster_pos \
+            else np.arange(self.base.lam.size)
+        object.__setattr__(self, "_rest", rest)  # the kept modes outside every cluster
 
     def _with_clusters(self, d, lam, Bm, Cm, Vm, Wm):
         """Replace each cluster's kept modes by its re-diagonalised block (their count may change)."""
@@ -137,11 +151,6 @@ class OperatingSensitivity:
         return (np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]),
                 np.concatenate([p[2] for p in parts], axis=1), np.concatenate([p[3] for p in parts], axis=1),
                 np.concatenate([p[4] for p in parts]))
-
-    @cached_property
-    def _rest(self) -> np.ndarray:
-        """Positions of the kept modes outside every cluster."""
-        return np.setdiff1d(np.arange(self.base.lam.size), np.concatenate(self.cluster_pos))
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The derivative arrays (for an ``.npz`` file; the base model is stored apart)."""

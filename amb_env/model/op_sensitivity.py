@@ -30,6 +30,7 @@ import numpy as np
 
 from amb_env._io import atomic_write, cache_dir, cache_key
 from amb_env.model.closed_loop import closed_loop_direct
+from amb_env.model.loop_frf import state_space_frf
 from amb_env.model.modal import DiscreteModalModel
 from amb_env.model.op_linear import REL_STEP, OperatingSensitivity, linearize
 from amb_env.model.plant import impeller_coefficients, ritz_basis
@@ -217,9 +218,7 @@ BOX_CORNERS: tuple[tuple[float, float], ...] = ((0.5, 10.0), (0.5, 60.0), (1.3, 
 def _loop_frf(params: RigParams, op: OperatingPoint, basis: np.ndarray, f_hz: np.ndarray) -> np.ndarray:
     """Response of the unreduced loop at ``op``, all channels, shape (n_f, n_out, n_in)."""
     lp = closed_loop_direct(params, op, basis=basis, check=False)
-    A, B, C, D = (np.asarray(m) for m in (lp.A, lp.B, lp.C, lp.D))
-    eye = np.eye(A.shape[0])
-    return np.array([C @ np.linalg.solve(np.exp(2j * np.pi * f * lp.dt) * eye - A, B) + D for f in f_hz])
+    return state_space_frf(lp.A, lp.B, lp.C, lp.D, np.exp(2j * np.pi * np.asarray(f_hz, dtype=float) * lp.dt))
 
 
 def corner_errors(sens: OperatingSensitivity, params: RigParams, basis: np.ndarray, f_hz: np.ndarray,
@@ -237,7 +236,7 @@ def corner_errors(sens: OperatingSensitivity, params: RigParams, basis: np.ndarr
     meta = sens.base.meta
     speed, qn = float(meta.get("speed_rpm", params.nominal.speed_rpm)), params.nominal.flow_m3h
     op0 = OperatingPoint(speed, float(meta.get("flow_m3h", qn)), float(meta.get("temperature_c", 20.0)))
-    ref, h_base = _loop_frf(params, op0, basis, f_hz), sens.base.frequency_response(f_hz)
+    ref, h_base = _loop_frf(params, op0, basis, f_hz), sens.base.diagonal_response(f_hz)
     out = []
     for q, t in corners:
         op = OperatingPoint(speed, q * qn, t)
@@ -247,7 +246,7 @@ def corner_errors(sens: OperatingSensitivity, params: RigParams, basis: np.ndarr
             continue
         exact = _loop_frf(params, op, basis, f_hz)
         try:
-            change = sens.at(theta).frequency_response(f_hz) - h_base
+            change = sens.at(theta).diagonal_response(f_hz) - h_base
         except ValueError:  # a first-order pole on the unit circle
             change = np.full_like(exact, np.inf)
         worst = None

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from amb_env.model.loop_frf import state_space_frf
 from amb_env.model.modal import DiscreteModalModel
 
 BAND_HZ = (1.0, 1000.0)
@@ -22,11 +23,7 @@ BAND_HZ = (1.0, 1000.0)
 
 def _channel_scales(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, z: np.ndarray):
     """Peak |H| per input column and per output row of the full model on the grid ``z``."""
-    n = A.shape[0]
-    peaks = np.zeros((C.shape[0], B.shape[1]))
-    for zk in z:
-        H = C @ np.linalg.solve(zk * np.eye(n) - A, B) + D
-        peaks = np.maximum(peaks, np.abs(H))
+    peaks = np.abs(state_space_frf(A, B, C, D, z)).max(axis=0)
     peaks = np.where(peaks > 0, peaks, 1.0)
     return 1.0 / np.sqrt(peaks.max(axis=0)), 1.0 / np.sqrt(peaks.max(axis=1))
 
@@ -127,13 +124,15 @@ def hinf_rel_error(full: tuple, red: DiscreteModalModel, f_hz: np.ndarray, rows=
     return num / den
 
 
-def scaled_rel_error(full: tuple, red: DiscreteModalModel, f_hz: np.ndarray) -> float:
-    """Largest relative error over all channels, each channel scaled by its own peak gain."""
-    A, B, C, D = full
-    n = A.shape[0]
-    z = np.exp(2j * np.pi * np.asarray(f_hz) * red.dt)
-    Hf = np.array([C @ np.linalg.solve(zk * np.eye(n) - A, B) + D for zk in z])
-    Hr = red.frequency_response(f_hz)
+def scaled_rel_error(full: tuple, red: DiscreteModalModel, f_hz: np.ndarray, Hf: np.ndarray | None = None) -> float:
+    """Largest relative error over all channels, each channel scaled by its own peak gain.
+
+    ``Hf``: the full model's response on ``f_hz`` if already known (shape (n_f, n_out, n_in)).
+    """
+    if Hf is None:
+        A, B, C, D = full
+        Hf = state_space_frf(A, B, C, D, np.exp(2j * np.pi * np.asarray(f_hz) * red.dt))
+    Hr = red.diagonal_response(f_hz)
     peak = np.maximum(np.abs(Hf).max(axis=0), 1e-300)
     rows = np.sqrt(peak.max(axis=1))[:, None]
     cols = np.sqrt(peak.max(axis=0))[None, :]
@@ -150,8 +149,13 @@ def reduce_to_tolerance(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarr
     """
     f = np.geomspace(*band_hz, 40)
     n = min(n_min, A.shape[0])
+    Hf = None  # the full model's response, once
     while True:
         red = modal_reduce(A, B, C, D, dt, n_states=n, band_hz=band_hz, meta=meta)
-        if n >= A.shape[0] or scaled_rel_error((A, B, C, D), red, f) <= tol:
+        if n >= A.shape[0]:
+            return red
+        if Hf is None:
+            Hf = state_space_frf(A, B, C, D, np.exp(2j * np.pi * f * dt))
+        if scaled_rel_error((A, B, C, D), red, f, Hf) <= tol:
             return red
         n = min(n + step, A.shape[0])

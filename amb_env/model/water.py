@@ -17,6 +17,7 @@ reference temperature is exactly today's and the temperature trend is the correl
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 #: Temperatures the correlations are used for [degC] (the pumps' operating range).
 T_MIN_C, T_MAX_C = 0.0, 100.0
@@ -52,7 +53,16 @@ def kinematic_viscosity(temperature_c: float) -> float:
 
 
 def water_ratios(temperature_c: float, reference_c: float = 20.0) -> tuple[float, float]:
-    """``(rho(T) / rho(T_ref), nu(T) / nu(T_ref))`` [-]; exactly ``(1.0, 1.0)`` at the reference."""
+    """``(rho(T) / rho(T_ref), nu(T) / nu(T_ref))`` [-]; exactly ``(1.0, 1.0)`` at the reference.
+
+    Memoised per temperature pair: a fleet world asks for its few grid temperatures once per
+    episode and seal evaluation.
+    """
+    return _water_ratios(float(temperature_c), float(reference_c))
+
+
+@lru_cache(maxsize=1024)
+def _water_ratios(temperature_c: float, reference_c: float) -> tuple[float, float]:
     if float(temperature_c) == float(reference_c):
         return 1.0, 1.0
     return (density(temperature_c) / density(reference_c),

@@ -95,6 +95,7 @@ class BlockSimulator:
         n = max(max(m.lam.size for m in models), int(n_modes or 0))
         self._allocate(n)
         self._maps: dict[tuple[int, int], np.ndarray] = {}
+        self._maps_of: dict[int, set[tuple[int, int]]] = {}  # variant -> the cached maps from or to it
         self._x_re = np.zeros((self.n_runs, n))
         self._x_im = np.zeros((self.n_runs, n))
         self._model = np.zeros(self.n_runs, dtype=np.int64)
@@ -178,8 +179,9 @@ class BlockSimulator:
                 all_models[g] = m
         self.models = tuple(all_models)
         if slots is not None:  # transitions from or to an overwritten variant are stale
-            replaced = set(idx.tolist())
-            self._maps = {k: v for k, v in self._maps.items() if replaced.isdisjoint(k)}
+            for g in idx.tolist():
+                for k in self._maps_of.pop(g, ()):
+                    self._maps.pop(k, None)
         n = max(self.n_modes, *(m.lam.size for m in models))
         if n > self.n_modes:
             self._relayout(n)
@@ -320,6 +322,8 @@ class BlockSimulator:
                 raise ValueError(f"variants {old} -> {new}: physical state sets differ ({v_old.shape[0]} vs "
                                  f"{w_new.shape[1]} states); switch only between variants of one parameter set")
             self._maps[new, old] = w_new @ np.hstack([v_old.real, -v_old.imag])
+            self._maps_of.setdefault(new, set()).add((new, old))
+            self._maps_of.setdefault(old, set()).add((new, old))
         return self._maps[new, old]
 
     def _switch(self, runs: np.ndarray, new: int, shift: np.ndarray | None = None) -> None:
