@@ -8,6 +8,8 @@ import scipy.signal
 
 from amb_env.model.loop_frf import state_space_frf
 
+pytestmark = pytest.mark.numerics  # different computation paths of one response
+
 
 def _random_stable(n: int, n_in: int, n_out: int, seed: int):
     rng = np.random.default_rng(seed)

@@ -48,12 +48,14 @@ def _eliminate(M: np.ndarray, X: np.ndarray) -> None:
 def _back_substitute(M: np.ndarray, X: np.ndarray) -> None:
     """``X <- M^-1 X`` for upper triangular ``M``, in place."""
     n, m = X.shape
-    for i in range(n - 1, -1, -1):
+    for i in range(n - 1, -1, -1):  # row i from the rows below it (contiguous in the right-hand sides)
+        for c in range(i + 1, n):
+            mic = M[i, c]
+            for j in range(m):
+                X[i, j] -= mic * X[c, j]
+        d = M[i, i]
         for j in range(m):
-            s = X[i, j]
-            for c in range(i + 1, n):
-                s -= M[i, c] * X[c, j]
-            X[i, j] = s / M[i, i]
+            X[i, j] /= d
 
 
 @njit(cache=True, nogil=True)

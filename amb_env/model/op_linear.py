@@ -82,7 +82,8 @@ class OperatingSensitivity:
         Positions in ``base``'s kept modes of each cluster's kept representatives.
     check_error : float
         Largest error of the first order at the corners of its operating box, relative to
-        each channel block's peak response (:func:`amb_env.model.op_sensitivity.corner_errors`).
+        each channel block's peak response (:func:`amb_env.model.op_sensitivity.corner_errors`);
+        for a box that failed, the error at its first failing corner.
     exact_only : bool
         The check failed: callers build this variant's models exactly.
     """

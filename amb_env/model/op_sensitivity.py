@@ -199,7 +199,9 @@ def _piece(unit_params: RigParams, state: str, severity: float, speed_rpm: float
     with threadpool_limits(1, user_api="blas"):  # small matrices: see amb_env.model.build._build_direct
         sens = linearize(params, op0, base, ritz_basis(unit_params),
                          h_scale=impeller_coefficients(unit_params, op0), dtheta=dtheta)
-        rows = corner_errors(sens, params, ritz_basis(unit_params), CHECK_F_HZ, corners)
+        # a failing box is split: its other corners need no check (its check_error is then the
+        # first failing corner's, a lower bound of the largest)
+        rows = corner_errors(sens, params, ritz_basis(unit_params), CHECK_F_HZ, corners, stop_at_failure=True)
         sens = replace(sens, check_error=max((r["error"] for r in rows), default=0.0),
                        exact_only=not all(r["passed"] for r in rows))
     if use_disk:
@@ -222,7 +224,7 @@ def _loop_frf(params: RigParams, op: OperatingPoint, basis: np.ndarray, f_hz: np
 
 
 def corner_errors(sens: OperatingSensitivity, params: RigParams, basis: np.ndarray, f_hz: np.ndarray,
-                  corners: tuple[tuple[float, float], ...] = BOX_CORNERS) -> list[dict]:
+                  corners: tuple[tuple[float, float], ...] = BOX_CORNERS, stop_at_failure: bool = False) -> list[dict]:
     """First-order model ``sens`` of ``params`` against the unreduced loop at each of ``corners``.
 
     For every channel block of :data:`CHECK_BLOCKS`, ``error`` is the largest difference over
@@ -231,7 +233,8 @@ def corner_errors(sens: OperatingSensitivity, params: RigParams, basis: np.ndarr
     ``effect`` the loop's change ``|H_loop(op) - H_loop(op0)|``, both divided by the block's
     peak ``|H_loop(op)|`` [-]. Returned per corner: the block with the largest ratio of
     ``error`` to its bound ``max(bound, ACCEPT_REL x effect)`` (``block``, ``error``,
-    ``effect``) and ``passed``, whether every block is within its bound.
+    ``effect``) and ``passed``, whether every block is within its bound. ``stop_at_failure``:
+    return after the first corner that fails (the box is split anyway; the refinement's use).
     """
     meta = sens.base.meta
     speed, qn = float(meta.get("speed_rpm", params.nominal.speed_rpm)), params.nominal.flow_m3h
@@ -260,6 +263,8 @@ def corner_errors(sens: OperatingSensitivity, params: RigParams, basis: np.ndarr
         assert worst is not None
         out.append(dict(flow_rel=q, temperature_c=t, block=worst[1], error=worst[2], effect=worst[3],
                         passed=bool(worst[0] <= 1.0)))
+        if stop_at_failure and not out[-1]["passed"]:
+            break
     return out
 
 
