@@ -15,4 +15,4 @@ BLOCK: int = 500
 #: On-disk cache schema per kind: ``model`` (reduced closed loops), ``opsens`` (their
 #: first-order operating-point derivatives), ``extractor``
 #: (fitted feature pipelines), ``episodes`` (benchmark episode records).
-CACHE_VERSIONS: dict[str, int] = {"model": 5, "extractor": 12, "episodes": 4, "opsens": 4}
+CACHE_VERSIONS: dict[str, int] = {"model": 5, "extractor": 12, "episodes": 5, "opsens": 4}

@@ -166,3 +166,30 @@ def test_mains_table_and_config_checks():
             DisturbanceConfig(**bad)
     with pytest.raises(ValueError, match="blade_count"):
         DisturbanceGenerator(replace(rig("A"), blade_count=0), OperatingPoint(2500.0, 18.0), cfg, 1)
+
+
+def test_env_currents_carry_the_mains_pickup():
+    """The environment's measured coil currents include the direct mains pickup, as records do.
+
+    With the sensor mains off (so the loop itself sees no mains), two same-seed batches that
+    differ only in the mains switch differ in their currents by exactly the pickup table of
+    those samples (every other stream is identical); the displacements are equal."""
+    import gymnasium as gym
+
+    import amb_env  # noqa: F401  (registers the ids)
+
+    outs = []
+    for cfg_of in (lambda d: replace(d, mains_sensor_m=(0.0,) * len(d.mains_sensor_m)),
+                   lambda d: replace(d, mains=False)):
+        env = gym.make("amb_env/AMBPump-v0", rig="A", features=("multi_model", "raw"), raw_decimation=25,
+                       speed_range_rpm=(2500.0, 2500.0), episode_blocks=12, fault_menu=("dry_run",))
+        batch = env.unwrapped._batch
+        batch.dist_cfg = cfg_of(batch.dist_cfg)
+        env.reset(seed=3)
+        pos = batch.position.copy()
+        sig = batch.step()
+        outs.append((sig, batch._dist.current_pickup(np.arange(batch.n_runs), pos, sig["i"].shape[1])))
+    (on, pickup), (off, _) = outs
+    assert np.abs(pickup).max() > 0
+    assert np.array_equal(on["x"], off["x"])
+    np.testing.assert_allclose(on["i"] - off["i"], pickup, rtol=0, atol=1e-12 * np.abs(on["i"]).max())

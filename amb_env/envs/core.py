@@ -287,9 +287,6 @@ class PumpBatch:
             signals["i"] = y[:, :, IDX_CURR] + self._dist.current_pickup(sel, self.position[sel], BLOCK)
         self.position[sel] += BLOCK
         truth = self._truth(sel, (self.position[sel] - 1) / FS)
-        signals = dict(u_test=self._u_test(sel.size), x=y[:, :, IDX_DISP])
-        if self.with_currents:
-            signals["i"] = y[:, :, IDX_CURR]
         return dict(**signals, **truth, **self._margins(sel, y[:, :, IDX_CURR]))
 
     def _margins(self, sel: np.ndarray, current: np.ndarray) -> dict[str, np.ndarray]:
