@@ -35,6 +35,7 @@ are never used to fit or tune anything.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -46,7 +47,10 @@ from agents.open_set import FALSE_UNKNOWN_RATE, split_blocks, unknown_metrics
 from agents.sweep import run_episodes
 from amb_env.channels import COMPONENT_FAULTS
 
-KEYS = ("multi_model", "transfer_factor")
+#: The study's features: the paper's two (displacement only) and the test -> coil-current factors
+#: (:mod:`agents.unknown_physics`: a drifting probe gain or a shorted coil scales the
+#: displacement-to-current ratio, which the displacement features alone hardly see).
+KEYS = ("multi_model", "transfer_factor", "current_factor")
 STRATEGIES = ("nominal", "baseline_normalized")
 FLEET_UNITS = 8
 
@@ -121,14 +125,17 @@ def study_scores(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, np
 def recentred_batch(batch: dict[str, np.ndarray], centres: dict[int, dict[str, np.ndarray]],
                     units: np.ndarray) -> dict[str, np.ndarray]:
     """A stacked batch with its :data:`KEYS` entries minus each episode's unit centre, plus the
-    centre as ``obs/commissioning`` (:func:`agents.transfer.recentre.recentre`, per episode)."""
-    from agents.transfer.recentre import CENTRE_KEY, recentre
+    centre as ``obs/commissioning`` (as :func:`agents.transfer.recentre.recentre`, on every study key)."""
+    from agents.transfer.recentre import CENTRE_KEY
 
     obs = obs_of(batch)
     E, T = batch["state"].shape
-    per = [recentre({k: obs[k][e] for k in KEYS}, centres[int(u)]) for e, u in enumerate(units)]
     out = {k: v for k, v in batch.items() if not k.startswith("obs/")}
-    out.update({f"obs/{k}": np.stack([p[k] for p in per]) for k in (*KEYS, CENTRE_KEY)})
+    for k in KEYS:
+        out[f"obs/{k}"] = np.asarray(obs[k], float) - np.stack([centres[int(u)][k] for u in units])[:, None]
+    flat = _flat_centres(centres)
+    out[f"obs/{CENTRE_KEY}"] = np.broadcast_to(np.stack([flat[int(u)] for u in units])[:, None],
+                                               (E, T, flat[int(units[0])].size)).copy()
     return out
 
 
@@ -171,10 +178,19 @@ def study_severity(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, 
 
 
 def commissioning_centres(ctx: Any, units: tuple[int, ...]) -> dict[int, dict[str, np.ndarray]]:
-    """Each unit's healthy centre (:func:`agents.transfer.recentre.unit_centre`) from its commissioning record."""
-    from agents.transfer.recentre import unit_centre
+    """Each unit's healthy centre on every study key: the mean of the healthy blocks of its
+    commissioning record after the first :data:`~agents.transfer.recentre.SKIP_BLOCKS`
+    (:func:`agents.transfer.recentre.unit_centre`, which centres the paper's two keys only)."""
+    from agents.transfer.recentre import SKIP_BLOCKS, unit_centre
 
-    return {u: unit_centre(ctx.commissioning_record(u, u, "unknown_study")) for u in units}
+    out = {}
+    for u in units:
+        rec = ctx.commissioning_record(u, u, "unknown_study")
+        unit_centre(rec)  # its checks: a healthy record, long enough
+        obs = obs_of(rec)
+        out[u] = {k: np.asarray(obs[k], float).reshape(-1, *obs[k].shape[2:])[SKIP_BLOCKS:].mean(axis=0)
+                  for k in KEYS}
+    return out
 
 
 def _flat_centres(centres: dict[int, dict[str, np.ndarray]]) -> dict[int, np.ndarray]:
@@ -196,11 +212,12 @@ def run_unknown_study(env_kw: dict[str, Any], train_episodes: int, episodes: int
     from amb_env.model.fleet import unit_ids
 
     units = tuple(unit_ids("train", FLEET_UNITS))
-    kw = dict(env_kw, unit="random", fleet_split="train", fleet_size=FLEET_UNITS)
+    kw = dict(env_kw, unit="random", fleet_split="train", fleet_size=FLEET_UNITS, features=KEYS)
+    novel = [replace(s, env_kwargs=dict(s.env_kwargs, features=KEYS)) for s in novel_specs_]
     sets: dict[str, tuple[dict, np.ndarray]] = {}
     for name, specs in (("train", unit_specs(train_episodes, seed, kw, FAULT_STATES, units, True)),
                         ("known", unit_specs(episodes, seed, kw, FAULT_STATES, units, False)),
-                        ("novel", novel_specs_)):
+                        ("novel", novel)):
         b = stack_records(run_episodes(specs, desc=f"study {name}", **sweep))
         sets[name] = (b, np.array([s.options["unit"] for s in sorted(specs, key=lambda s: s.index)]))
     from agents.episodes import get_env

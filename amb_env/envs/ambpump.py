@@ -45,7 +45,9 @@ class AMBPumpEnv(gym.Env):
       significant frequencies on 4 axes, relative to the reference magnitude, as
       ``[Re, Im]`` (``tf_format="re_im"``) or ``[|T|, angle/pi]`` (``"mag_phase"``);
     * ``raw`` (12, 500 / raw_decimation) in [-100, 100]: the block's test signal
-      (/ amplitude), displacements (/ 10 um) and currents (/ 1 A), block-averaged.
+      (/ amplitude), displacements (/ 10 um) and currents (/ 1 A), block-averaged;
+    * ``current_factor`` (16,) in [-20, 20] (opt-in): the test signal's transfer factors to
+      the measured coil currents at the same two frequencies [A/A], in ``tf_format``.
 
     ## Action Space
 
