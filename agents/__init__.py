@@ -69,7 +69,7 @@ def load_agent(path: str | Path, observation_space=None, trust_pickle: bool = Fa
             cls._init_defaults(agent)
         (agent._load_legacy_state if legacy else agent._load_state)(state)
         if isinstance(state, dict) and state.get("_heads"):
-            from agents.heads import head_from_state
+            from agents.unknown_heads import head_from_state
 
             agent.heads = {str(k): head_from_state(v, agent) for k, v in state["_heads"].items()}
     except AgentFileError as e:  # raised by a state loader (SB3 zip), which does not know the path

@@ -1,19 +1,10 @@
-"""Heads on top of a fitted detector: an ``unknown`` score and a severity estimate with a 90 % interval.
+"""Severity heads on top of a fitted detector: an estimate with a 90 % interval (the unknown
+scores are in :mod:`agents.unknown_heads`).
 
-Both are fitted on *training* episodes only (training seeds, ``fault_menu`` faults; test-only
+Both ways are fitted on *training* episodes only (training seeds, ``fault_menu`` faults; test-only
 faults never enter, :mod:`agents.episodes`), split by whole episodes
 (:func:`agents.supervised.validation_mask`): the head is fitted on three quarters and
 calibrated on the held-out quarter, so the calibration sees blocks the fit did not.
-
-Unknown score (:class:`UnknownHead`)
-    Distance of a block's features (standardised by the training blocks' std) to the
-    known states: the mean Euclidean distance to its ``k`` nearest stationary training
-    blocks of the known states (reference and the menu faults at every training severity,
-    speed, unit, flow and temperature). A nearest-neighbour distance, not a Gaussian per
-    class, because a known state is a curved, multi-modal set in feature space (a fault
-    at ten severities, five speeds, a fleet of units). The threshold is the
-    ``1 - false_unknown_rate`` quantile of the scores of the held-out quarter's stationary
-    known blocks: ``score > threshold`` flags ``unknown`` at that stated false-unknown rate.
 
 Severity, the paper's way (:class:`BankSeverity`)
     A bank over the severity grid: per fault, the mean feature vector of the stationary
@@ -86,115 +77,6 @@ def frf_features(raw: np.ndarray, rel_threshold: float = 0.2) -> np.ndarray:
     sel = mag >= rel_threshold * mag.max(axis=1, keepdims=True)
     H = np.concatenate([X[:, a, sel[a]] / U[:, a, sel[a]] for a in range(4)], axis=1)
     return np.concatenate([np.log(np.abs(H) + 1e-12), np.angle(H)], axis=1)
-
-
-class UnknownHead:
-    """``unknown`` score: mean distance to the ``k`` nearest known training blocks (module docstring).
-
-    Parameters
-    ----------
-    keys : tuple of str
-        Observation entries (``"frf"``: from ``raw``).
-    k : int
-        Neighbours averaged.
-    false_unknown_rate : float
-        Stated rate of known stationary blocks flagged ``unknown`` (on the calibration quarter).
-    """
-
-    kind = "unknown_knn"
-
-    def __init__(self, keys: tuple[str, ...], k: int = 5, false_unknown_rate: float = 0.02) -> None:
-        self.keys, self.k, self.false_unknown_rate = tuple(keys), int(k), float(false_unknown_rate)
-        self.centres = self.precisions = np.zeros(0)
-        self.mean: np.ndarray | None = None
-        self.scale: np.ndarray | None = None
-        self.bank: np.ndarray | None = None
-        self.threshold = float("nan")
-
-    def _std(self, obs: dict[str, np.ndarray]) -> np.ndarray:
-        """Standardised inputs of ``obs``; a clear error before :meth:`fit`."""
-        if self.bank is None:
-            raise RuntimeError(f"{type(self).__name__}: not fitted; call fit() first")
-        return (head_inputs(obs, self.keys) - self.mean) / self.scale
-
-    def fit(self, obs_fit: dict[str, np.ndarray], obs_cal: dict[str, np.ndarray]) -> UnknownHead:
-        """Fit on the known stationary blocks ``obs_fit``, threshold on ``obs_cal`` (held out)."""
-        X = head_inputs(obs_fit, self.keys)
-        self.mean, self.scale = X.mean(axis=0), np.maximum(X.std(axis=0), 1e-9)
-        self.bank = (X - self.mean) / self.scale
-        self.threshold = float(np.quantile(self.score(obs_cal), 1 - self.false_unknown_rate))
-        return self
-
-    def score(self, obs: dict[str, np.ndarray]) -> np.ndarray:
-        """Unknown score of every block (larger: farther from every known state), shape (n,)."""
-        Z = self._std(obs)
-        assert self.bank is not None  # checked by _std
-        out = np.empty(len(Z))
-        b2 = (self.bank**2).sum(axis=1)
-        for i in range(0, len(Z), 512):  # (chunk, bank) distances without a (n, bank, d) array
-            z = Z[i:i + 512]
-            d2 = np.maximum((z**2).sum(axis=1)[:, None] + b2[None] - 2 * z @ self.bank.T, 0.0)
-            k = min(self.k, d2.shape[1])
-            out[i:i + 512] = np.sqrt(np.partition(d2, k - 1, axis=1)[:, :k]).mean(axis=1)
-        return out
-
-    def state(self) -> dict[str, Any]:
-        return {"kind": self.kind, "keys": list(self.keys), "k": self.k, "rate": self.false_unknown_rate,
-                "mean": self.mean, "scale": self.scale, "bank": self.bank, "threshold": self.threshold}
-
-    @classmethod
-    def from_state(cls, s: dict[str, Any]) -> UnknownHead:
-        h = cls(tuple(str(k) for k in s["keys"]), int(s["k"]), float(s["rate"]))
-        h.mean, h.scale, h.bank = (np.asarray(s[k], float) for k in ("mean", "scale", "bank"))
-        h.threshold = float(s["threshold"])
-        return h
-
-
-class GaussianUnknown(UnknownHead):
-    """``unknown`` score: the smallest squared Mahalanobis distance to a known state's Gaussian.
-
-    One Gaussian per known state (reference and each menu fault) on the full, standardised
-    feature vector, its covariance shrunk by Ledoit-Wolf (:class:`sklearn.covariance.LedoitWolf`:
-    32 dimensions against a few hundred blocks per state); threshold as :class:`UnknownHead`.
-    """
-
-    kind = "unknown_gaussian"
-
-    def fit(self, obs_fit: dict[str, np.ndarray], obs_cal: dict[str, np.ndarray],
-            state: np.ndarray | None = None) -> GaussianUnknown:
-        """Fit on the known blocks ``obs_fit`` of states ``state``, threshold on ``obs_cal``."""
-        from sklearn.covariance import LedoitWolf
-
-        if state is None:
-            raise ValueError("GaussianUnknown.fit: state (the known state of every fit block) is required")
-        X = head_inputs(obs_fit, self.keys)
-        self.mean, self.scale = X.mean(axis=0), np.maximum(X.std(axis=0), 1e-9)
-        Z, st = (X - self.mean) / self.scale, np.asarray(state)
-        groups = [Z[st == s] for s in np.unique(st) if (st == s).sum() > Z.shape[1] // 4 + 2]
-        if not groups:
-            raise ValueError(f"GaussianUnknown.fit: {len(Z)} blocks; need more than {Z.shape[1] // 4 + 2} per state")
-        self.centres = np.stack([g.mean(axis=0) for g in groups])
-        self.precisions = np.stack([LedoitWolf().fit(g).precision_ for g in groups])
-        self.bank = self.centres
-        self.threshold = float(np.quantile(self.score(obs_cal), 1 - self.false_unknown_rate))
-        return self
-
-    def score(self, obs: dict[str, np.ndarray]) -> np.ndarray:
-        """Smallest squared Mahalanobis distance over the known states, shape (n,)."""
-        Z = self._std(obs)
-        return np.min([np.einsum("ij,jk,ik->i", Z - m, P, Z - m) for m, P in zip(
-            self.centres, self.precisions, strict=True)], axis=0)
-
-    def state(self) -> dict[str, Any]:
-        return {**super().state(), "centres": self.centres, "precisions": self.precisions}
-
-    @classmethod
-    def from_state(cls, s: dict[str, Any]) -> GaussianUnknown:
-        h = cls(tuple(str(k) for k in s["keys"]), int(s["k"]), float(s["rate"]))
-        h.mean, h.scale, h.centres, h.precisions = (np.asarray(s[k], float) for k in (
-            "mean", "scale", "centres", "precisions"))
-        h.bank, h.threshold = h.centres, float(s["threshold"])
-        return h
 
 
 def _whitener(R: np.ndarray, ridge: float = RIDGE) -> np.ndarray:
@@ -367,54 +249,3 @@ class EnsembleSeverity(_Interval):
         h.sigma0, h.q = float(s["sigma0"]), np.asarray(s["q"], float)
         h.models = [[decode_model(m) for m in ms] for ms in s["models"]]
         return h
-
-
-class OwnUnknown:
-    """``unknown`` score of the detector itself (its ``unknown_distance``: the bank's smallest
-    residual, the nearest class mean, the paper's confidence regions), with a threshold at a
-    stated false-unknown rate on held-out known blocks (as :class:`UnknownHead`).
-
-    Parameters
-    ----------
-    agent : Agent
-        A fitted detector with ``unknown_distance(obs) -> (n,)``.
-    keys : tuple of str
-        The entries it reads (for the leave-one-out refit, which uses :class:`UnknownHead`).
-    false_unknown_rate : float
-    """
-
-    kind = "unknown_own"
-
-    def __init__(self, agent: Any, keys: tuple[str, ...], false_unknown_rate: float = 0.02) -> None:
-        self.agent, self.keys, self.false_unknown_rate = agent, tuple(keys), float(false_unknown_rate)
-        self.threshold = float("nan")
-
-    def fit(self, obs_fit: dict[str, np.ndarray], obs_cal: dict[str, np.ndarray]) -> OwnUnknown:
-        """Threshold on ``obs_cal`` (``obs_fit`` is unused: the detector is fitted already)."""
-        self.threshold = float(np.quantile(self.score(obs_cal), 1 - self.false_unknown_rate))
-        return self
-
-    def score(self, obs: dict[str, np.ndarray]) -> np.ndarray:
-        return np.asarray(self.agent.unknown_distance(obs), float)
-
-    def state(self) -> dict[str, Any]:
-        return {"kind": self.kind, "keys": list(self.keys), "rate": self.false_unknown_rate,
-                "threshold": self.threshold}
-
-    @classmethod
-    def from_state(cls, s: dict[str, Any], agent: Any = None) -> OwnUnknown:
-        h = cls(agent, tuple(str(k) for k in s["keys"]), float(s["rate"]))
-        h.threshold = float(s["threshold"])
-        return h
-
-
-HEADS: dict[str, Any] = {c.kind: c for c in (UnknownHead, GaussianUnknown, OwnUnknown, BankSeverity, EnsembleSeverity)}
-
-
-def head_from_state(s: dict[str, Any], agent: Any = None) -> Any:
-    """A head from its :meth:`state` (after :func:`agents.agent_file.unpack`); ``agent``: the
-    detector an :class:`OwnUnknown` head scores with."""
-    kind = str(s.get("kind"))
-    if kind not in HEADS:
-        raise ValueError(f"head kind {kind!r}: unknown; known kinds {sorted(HEADS)}")
-    return OwnUnknown.from_state(s, agent) if kind == OwnUnknown.kind else HEADS[kind].from_state(s)

@@ -13,9 +13,9 @@ supervised          :class:`UnknownHead` (k nearest neighbours)  :class:`Ensembl
 always_reference    none                                         none
 ==================  ===========================================  ===========================================
 
-"own" scores are :class:`~agents.heads.OwnUnknown` (the detector's ``unknown_distance``).
+"own" scores are :class:`~agents.unknown_heads.OwnUnknown` (the detector's ``unknown_distance``).
 The leave-one-out of :mod:`agents.unknown_benchmark` refits the detector-independent
-:class:`~agents.heads.UnknownHead` on the same entries (the detector itself is not refitted).
+:class:`~agents.unknown_heads.UnknownHead` on the same entries (the detector itself is not refitted).
 
 Metric definitions (all on *settled* blocks, :func:`agents.baselines.stationary_mask`: a
 fault at full severity at least ``SETTLE_S`` after its onset, and reference blocks):
@@ -42,8 +42,9 @@ import numpy as np
 from agents.base import Agent
 from agents.baselines import stationary_mask
 from agents.episodes import obs_of
-from agents.heads import BankSeverity, EnsembleSeverity, OwnUnknown, UnknownHead
+from agents.heads import BankSeverity, EnsembleSeverity
 from agents.supervised import episode_ids
+from agents.unknown_heads import OwnUnknown, UnknownHead
 
 FALSE_UNKNOWN_RATE = 0.02
 #: Lowest true severity of the ``s_ge_0.3`` MAE (the issue's target range) [-].

@@ -36,9 +36,9 @@ import numpy as np
 from agents.base import Agent
 from agents.benchmark import env_kwargs_for, fitted_baselines, records, supervised_episodes
 from agents.episodes import FAULT_STATES, EpisodeSpec, eval_seed, flat_blocks, stack_records, train_seed
-from agents.heads import UnknownHead
 from agents.open_set import FALSE_UNKNOWN_RATE, _sub, settled_scores, split_blocks, unknown_metrics
 from agents.sweep import run_episodes
+from agents.unknown_heads import UnknownHead
 from agents.unknown_study import FLEET_UNITS, run_unknown_study
 from amb_env.model.fleet import unit_ids
 

@@ -34,6 +34,7 @@ import numpy as np
 
 from agents.episodes import FAULT_STATES, EpisodeSpec, rollout
 from amb_env.channels import COMPONENT_FAULTS
+from amb_env.model.closed_loop import UnstableLoopError
 
 FEATURES = ("transfer_factor", "current_factor")
 #: The quantities compared: test -> displacement, test -> current, and their ratio.
@@ -96,7 +97,11 @@ def observability(rig: str = "A", unit_id: int = 1, severities: tuple[float, ...
     for state in (*FAULT_STATES[1:], *COMPONENT_FAULTS):
         moves[state] = {}
         for s in severities:
-            last = {q: v[-1] for q, v in _run(rig, unit_id, state, s, 0.0, blocks, seed).items()}
+            try:
+                last = {q: v[-1] for q, v in _run(rig, unit_id, state, s, 0.0, blocks, seed).items()}
+            except UnstableLoopError as e:  # a degraded amplifier on some rig B units: the machine trips
+                moves[state][f"{s:g}"] = {"unstable": str(e)[:200]}
+                continue
             moves[state][f"{s:g}"] = {q: {"rel": float(np.max(np.abs(last[q] / ref[q] - 1))),
                                           "z_noise": z(last[q] - ref[q], noise_sd[q]),
                                           "z_fleet": z(last[q] - ref[q], fleet_sd[q])} for q in QUANTITIES}

@@ -4,7 +4,7 @@ without the transfer issue's ``baseline_normalized`` re-centring (issue 20).
 The detectors' own unknown heads (:mod:`agents.unknown_benchmark`) score one block. This
 study asks whether the observation carries the component faults at all, with the score the
 issue names: a class-conditional Gaussian on the *full* feature vector
-(:class:`agents.heads.GaussianUnknown`: every ``multi_model`` residual and every
+(:class:`agents.unknown_heads.GaussianUnknown`: every ``multi_model`` residual and every
 ``transfer_factor`` line), fitted on settled training blocks of the known states.
 
 Strategies (``strategies``)
@@ -42,9 +42,9 @@ import numpy as np
 
 from agents.baselines import stationary_mask
 from agents.episodes import FAULT_STATES, EpisodeSpec, episode_fault, eval_seed, obs_of, stack_records, train_seed
-from agents.heads import GaussianUnknown
 from agents.open_set import FALSE_UNKNOWN_RATE, split_blocks, unknown_metrics
 from agents.sweep import run_episodes
+from agents.unknown_heads import GaussianUnknown
 from amb_env.channels import COMPONENT_FAULTS
 
 #: The study's features: the paper's two (displacement only) and the test -> coil-current factors

@@ -9,10 +9,11 @@ import pytest
 import amb_env  # noqa: F401  (registers the ids)
 from agents.episodes import ALL_STATES as AGENT_STATES
 from agents.episodes import TRAIN_SEED_BASE, episode_specs
-from agents.heads import BankSeverity, EnsembleSeverity, UnknownHead, conformal_quantile, severity_interval
+from agents.heads import BankSeverity, EnsembleSeverity, conformal_quantile, severity_interval
 from agents.open_set import auroc, fit_heads, unknown_metrics
 from agents.unknown_benchmark import COMPONENT_FAULTS as BENCH_FAULTS
 from agents.unknown_benchmark import novel_specs
+from agents.unknown_heads import UnknownHead
 from amb_env.channels import ALL_STATES, COMPONENT_FAULTS
 from amb_env.envs.costs import UNKNOWN_ACTION, CostConfig
 from amb_env.model import component_faults as cf
@@ -194,7 +195,7 @@ def test_heads_are_saved_with_the_agent_and_give_the_same_details(tmp_path):
     from gymnasium import spaces
 
     from agents import NearestMean, load_agent
-    from agents.heads import OwnUnknown
+    from agents.unknown_heads import OwnUnknown
 
     rng = np.random.default_rng(2)
     obs, st, sev = _synthetic(60, rng)
@@ -251,7 +252,7 @@ def test_vector_env_takes_the_unknown_action():
 def test_gaussian_unknown_on_a_toy_problem_and_its_state_round_trip():
     """Class-conditional Gaussians (Ledoit-Wolf) on the full vector: an unknown direction is found,
     the training threshold holds its stated 2 % on fresh known blocks, and the state reloads."""
-    from agents.heads import GaussianUnknown, head_from_state
+    from agents.unknown_heads import GaussianUnknown, head_from_state
 
     rng = np.random.default_rng(3)
     obs, st, _ = _synthetic(300, rng)
