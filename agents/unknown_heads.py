@@ -137,6 +137,107 @@ class GaussianUnknown(UnknownHead):
         return h
 
 
+class ManifoldUnknown(UnknownHead):
+    """``unknown`` score: the smallest squared Mahalanobis distance to a known state's severity curve.
+
+    A menu fault is not a blob but a one-parameter family: its features move along a curve
+    as the severity grows, and they shift with the shaft speed (which a monitor measures:
+    the bank's harmonic fit uses it). Per known state ``c`` the mean is a polynomial in
+    severity ``s`` and speed ``v = (n - 2500 rpm) / 500 rpm``, fitted by least squares on the
+    standardised features of its training blocks,
+
+    * reference: ``mu_0(v) = b_0 + b_1 v + b_2 v^2``;
+    * fault: ``mu_c(s, v) = b_0 + b_1 s + b_2 s^2 + b_3 v + b_4 v^2 + b_5 s v``,
+
+    and the residual scatter (unit tolerances or what the commissioning baseline leaves of
+    them, flow, temperature, noise) is one covariance pooled over the states, ridge
+    ``RIDGE tr(C) / d`` added. The score of a block at speed ``v`` is
+    ``min_c min_s (x - mu_c(s, v))^T C^-1 (x - mu_c(s, v))`` over the states and over
+    :data:`SEVERITY_SEARCH` for the faults: distance to the nearest known state *at its
+    best-fitting severity*, so a severe known fault is not an outlier of a Gaussian that
+    mixes all its severities. Threshold as :class:`UnknownHead`.
+
+    Observations carry the speed as ``obs["speed_rpm"]`` [rpm] next to ``keys``.
+    """
+
+    kind = "unknown_manifold"
+    #: Severities searched for the fault curves [-] (the fault grid's range, 0.05 steps).
+    SEVERITY_SEARCH = np.round(np.arange(0.1, 1.0001, 0.05), 6)
+    RIDGE = 1e-3
+
+    @staticmethod
+    def _basis(s: np.ndarray | float, v: np.ndarray, fault: bool) -> np.ndarray:
+        v = np.asarray(v, float)
+        if not fault:
+            return np.stack([np.ones_like(v), v, v**2], axis=-1)
+        s = np.broadcast_to(np.asarray(s, float), v.shape)
+        return np.stack([np.ones_like(v), s, s**2, v, v**2, s * v], axis=-1)
+
+    @staticmethod
+    def _speed(obs: dict[str, np.ndarray]) -> np.ndarray:
+        if "speed_rpm" not in obs:
+            raise ValueError("ManifoldUnknown: obs has no 'speed_rpm' entry (the measured shaft speed [rpm] of "
+                             "every block); add it next to the feature keys")
+        return (np.asarray(obs["speed_rpm"], float).reshape(-1) - 2500.0) / 500.0
+
+    def fit(self, obs_fit: dict[str, np.ndarray], obs_cal: dict[str, np.ndarray],
+            state: np.ndarray | None = None, severity: np.ndarray | None = None) -> ManifoldUnknown:
+        """Fit on known blocks ``obs_fit`` of ``state`` (0 reference, 1-3 faults) at ``severity``,
+        threshold on ``obs_cal``."""
+        if state is None or severity is None:
+            raise ValueError("ManifoldUnknown.fit: state and severity of every fit block are required")
+        X = head_inputs(obs_fit, self.keys)
+        v, st, sev = self._speed(obs_fit), np.asarray(state), np.asarray(severity, float)
+        self.mean, self.scale = X.mean(axis=0), np.maximum(X.std(axis=0), 1e-9)
+        Z = (X - self.mean) / self.scale
+        self.states = np.unique(st)
+        coefs, resid = [], []
+        for c in self.states:
+            m = st == c
+            B = self._basis(sev[m], v[m], c != 0)
+            if m.sum() < B.shape[1] + 2:
+                raise ValueError(f"ManifoldUnknown.fit: {int(m.sum())} blocks of state {int(c)}; need at least "
+                                 f"{B.shape[1] + 2}")
+            coef = np.linalg.lstsq(B, Z[m], rcond=None)[0]
+            coefs.append(np.pad(coef, ((0, 6 - len(coef)), (0, 0))))
+            resid.append(Z[m] - B @ coef)
+        R = np.concatenate(resid)
+        C = np.cov(R.T) + self.RIDGE * np.trace(np.cov(R.T)) / R.shape[1] * np.eye(R.shape[1])
+        self.coefs, self.precision = np.stack(coefs), np.linalg.inv(C)
+        self.bank = self.coefs
+        self.threshold = float(np.quantile(self.score(obs_cal), 1 - self.false_unknown_rate))
+        return self
+
+    def distances(self, obs: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """Per state ``(d2 (n_states, n), best severity (n_states, n))`` (reference: severity 0)."""
+        Z, v = self._std(obs), self._speed(obs)
+        d2 = np.empty((len(self.states), len(Z)))
+        best = np.zeros_like(d2)
+        for j, c in enumerate(self.states):
+            grid = self.SEVERITY_SEARCH if c != 0 else np.zeros(1)
+            D = np.stack([Z - self._basis(s, v, c != 0) @ self.coefs[j][: 6 if c != 0 else 3] for s in grid])
+            q = np.einsum("gni,ij,gnj->gn", D, self.precision, D)
+            k = np.argmin(q, axis=0)
+            d2[j], best[j] = q[k, np.arange(len(Z))], grid[k]
+        return d2, best
+
+    def score(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """Smallest squared Mahalanobis distance over the known states and severities, shape (n,)."""
+        return self.distances(obs)[0].min(axis=0)
+
+    def state(self) -> dict[str, Any]:
+        return {**super().state(), "states": self.states, "coefs": self.coefs, "precision": self.precision}
+
+    @classmethod
+    def from_state(cls, s: dict[str, Any]) -> ManifoldUnknown:
+        h = cls(tuple(str(k) for k in s["keys"]), int(s["k"]), float(s["rate"]))
+        h.mean, h.scale, h.coefs, h.precision = (np.asarray(s[k], float) for k in (
+            "mean", "scale", "coefs", "precision"))
+        h.states = np.asarray(s["states"], np.int64)
+        h.bank, h.threshold = h.coefs, float(s["threshold"])
+        return h
+
+
 class OwnUnknown:
     """``unknown`` score of the detector itself (its ``unknown_distance``: the bank's smallest
     residual, the nearest class mean, the paper's confidence regions), with a threshold at a
@@ -176,7 +277,8 @@ class OwnUnknown:
         return h
 
 
-HEADS: dict[str, Any] = {c.kind: c for c in (UnknownHead, GaussianUnknown, OwnUnknown, BankSeverity, EnsembleSeverity)}
+HEADS: dict[str, Any] = {c.kind: c for c in (UnknownHead, GaussianUnknown, ManifoldUnknown, OwnUnknown,
+                                                 BankSeverity, EnsembleSeverity)}
 
 
 def head_from_state(s: dict[str, Any], agent: Any = None) -> Any:

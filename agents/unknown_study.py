@@ -44,7 +44,7 @@ from agents.baselines import stationary_mask
 from agents.episodes import FAULT_STATES, EpisodeSpec, episode_fault, eval_seed, obs_of, stack_records, train_seed
 from agents.open_set import FALSE_UNKNOWN_RATE, split_blocks, unknown_metrics
 from agents.sweep import run_episodes
-from agents.unknown_heads import GaussianUnknown
+from agents.unknown_heads import GaussianUnknown, ManifoldUnknown
 from amb_env.channels import COMPONENT_FAULTS
 
 #: The study's features: the paper's two (displacement only) and the test -> coil-current factors
@@ -66,6 +66,19 @@ def unit_specs(n: int, seed: int, env_kw: dict[str, Any], menu: tuple[str, ...],
                         env_kw) for i in range(int(n))]
 
 
+def window_ends(batch: dict[str, np.ndarray], k: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(episode, block)`` of the last block of every run of ``k`` consecutive settled blocks."""
+    E, T = batch["state"].shape
+    truth = {key: batch[key].reshape(-1) for key in ("state", "severity", "fault_severity", "time_since_onset_s")}
+    st = stationary_mask(truth).reshape(E, T)
+    # a window ends at t when blocks t-k+1..t are settled: a running count of settled blocks
+    run = np.zeros((E, T), int)
+    for j in range(T):
+        run[:, j] = np.where(st[:, j], (run[:, j - 1] if j else 0) + 1, 0)
+    e, t = np.nonzero(run >= k)
+    return e, t
+
+
 def settled_windows(X: np.ndarray, batch: dict[str, np.ndarray], k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Means of ``X`` (E, T, d) over every run of ``k`` consecutive settled blocks of an episode.
 
@@ -77,15 +90,8 @@ def settled_windows(X: np.ndarray, batch: dict[str, np.ndarray], k: int) -> tupl
     state : ndarray (n,) of int
         State of the window's last block.
     """
-    E, T = batch["state"].shape
-    truth = {key: batch[key].reshape(-1) for key in ("state", "severity", "fault_severity", "time_since_onset_s")}
-    st = stationary_mask(truth).reshape(E, T)
-    # a window ends at t when blocks t-k+1..t are settled: a running count of settled blocks
-    run = np.zeros((E, T), int)
-    for j in range(T):
-        run[:, j] = np.where(st[:, j], (run[:, j - 1] if j else 0) + 1, 0)
-    csum = np.concatenate([np.zeros((E, 1, X.shape[2])), np.cumsum(X, axis=1)], axis=1)
-    e, t = np.nonzero(run >= k)
+    e, t = window_ends(batch, k)
+    csum = np.concatenate([np.zeros((X.shape[0], 1, X.shape[2])), np.cumsum(X, axis=1)], axis=1)
     rows = (csum[e, t + 1] - csum[e, t + 1 - k]) / k
     return rows, e, batch["state"][e, t]
 
@@ -102,23 +108,45 @@ def features(batch: dict[str, np.ndarray], centres: dict[int, np.ndarray] | None
 
 
 def study_scores(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, np.ndarray] | None, k: int,
-                 rate: float = FALSE_UNKNOWN_RATE) -> dict[str, Any]:
-    """Fit :class:`GaussianUnknown` on the training windows, score known and novel windows."""
-    win = {name: settled_windows(features(b, centres, u), b, k) for name, (b, u) in sets.items()}
-    rows, ep, state = win["train"]
+                 rate: float = FALSE_UNKNOWN_RATE, head: str = "manifold") -> dict[str, Any]:
+    """Fit the unknown score on the training windows, score known and novel windows.
+
+    ``head``: ``"manifold"`` (:class:`~agents.unknown_heads.ManifoldUnknown`: per known state a
+    curve over severity and speed, one pooled covariance) or ``"gaussian"``
+    (:class:`~agents.unknown_heads.GaussianUnknown`: one Gaussian per known state).
+    """
+    win = {}
+    for name, (b, u) in sets.items():
+        rows, ep, state = settled_windows(features(b, centres, u), b, k)
+        e, t = window_ends(b, k)
+        win[name] = (rows, ep, state, b["severity"][e, t], b["speed_rpm"][e, t])
+    rows, ep, state, sev, speed = win["train"]
     train_batch = sets["train"][0]
     E, T = train_batch["state"].shape
     fit_ep, cal_ep = (np.unique(np.nonzero(m.reshape(E, T))[0]) for m in split_blocks(
         {key: train_batch[key].reshape(-1) for key in ("state", "severity", "fault_severity",
                                                        "time_since_onset_s", "time_s")}))
     fit, cal = np.isin(ep, fit_ep), np.isin(ep, cal_ep)
-    head = GaussianUnknown(("x",), false_unknown_rate=rate).fit({"x": rows[fit]}, {"x": rows[cal]}, state[fit])
-    known = head.score({"x": win["known"][0]})
-    nrows, _, nstate = win["novel"]
-    novel = head.score({"x": nrows}) if len(nrows) else np.zeros(0)
-    res = unknown_metrics(known, novel, head.threshold, rate)
-    res["by_fault"] = {f: unknown_metrics(known, novel[nstate == 4 + j], head.threshold, rate)
+
+    def obs(w: tuple, m: np.ndarray | slice = slice(None)) -> dict[str, np.ndarray]:
+        return {"x": w[0][m], "speed_rpm": w[4][m]}
+
+    tr = win["train"]
+    if head == "gaussian":
+        h: Any = GaussianUnknown(("x",), false_unknown_rate=rate).fit(obs(tr, fit), obs(tr, cal), state[fit])
+    elif head == "manifold":
+        h = ManifoldUnknown(("x",), false_unknown_rate=rate).fit(obs(tr, fit), obs(tr, cal), state[fit], sev[fit])
+    else:
+        raise ValueError(f"head = {head!r}: allowed values are ('manifold', 'gaussian')")
+    known = h.score(obs(win["known"]))
+    nstate = win["novel"][2]
+    novel = h.score(obs(win["novel"])) if len(nstate) else np.zeros(0)
+    res = unknown_metrics(known, novel, h.threshold, rate)
+    res["head"] = head
+    res["by_fault"] = {f: unknown_metrics(known, novel[nstate == 4 + j], h.threshold, rate)
                        for j, f in enumerate(COMPONENT_FAULTS)}
+    res["_scores"] = {"known": known, "novel": novel, "novel_state": nstate, "novel_severity": win["novel"][3],
+                      "known_state": win["known"][2]}
     return res
 
 
@@ -197,40 +225,60 @@ def _flat_centres(centres: dict[int, dict[str, np.ndarray]]) -> dict[int, np.nda
     return {u: np.concatenate([np.ravel(c[k]) for k in KEYS]) for u, c in centres.items()}
 
 
-def run_unknown_study(env_kw: dict[str, Any], train_episodes: int, episodes: int, novel_specs_: list[EpisodeSpec],
-                      seed: int, sweep: dict[str, Any], strategies: tuple[str, ...] = STRATEGIES,
-                      aggregate_blocks: tuple[int, ...] = (1, 8, 20), severity: bool = True) -> dict[str, Any]:
-    """The study (module docstring): ``{strategy: {"k=<k>": metrics, "severity": ...}}`` plus the units.
-
-    ``severity``: also :func:`study_severity` per strategy (the supervised classifier and its
-    severity head trained on the study's training set).
-
-    ``novel_specs_``: the component-fault episodes (already checked for a stable loop by the
-    caller); their options must name a unit (:func:`unit_specs`).
-    """
-    from agents.transfer.worlds import TransferContext
+def study_sets(env_kw: dict[str, Any], train_episodes: int, episodes: int, novel_specs_: list[EpisodeSpec],
+               seed: int, sweep: dict[str, Any], eval_seed_set: int | None = None
+               ) -> tuple[dict[str, tuple[dict, np.ndarray]], dict[str, Any], tuple[int, ...]]:
+    """The study's episode sets ``{"train" | "known" | "novel": (stacked batch, unit per episode)}``,
+    its env kwargs and units. Training episodes use the training seeds of set ``seed``, the known
+    evaluation episodes the evaluation seeds of set ``eval_seed_set`` (default ``seed``)."""
     from amb_env.model.fleet import unit_ids
 
     units = tuple(unit_ids("train", FLEET_UNITS))
     kw = dict(env_kw, unit="random", fleet_split="train", fleet_size=FLEET_UNITS, features=KEYS)
     novel = [replace(s, env_kwargs=dict(s.env_kwargs, features=KEYS)) for s in novel_specs_]
+    ev = seed if eval_seed_set is None else int(eval_seed_set)
     sets: dict[str, tuple[dict, np.ndarray]] = {}
     for name, specs in (("train", unit_specs(train_episodes, seed, kw, FAULT_STATES, units, True)),
-                        ("known", unit_specs(episodes, seed, kw, FAULT_STATES, units, False)),
+                        ("known", unit_specs(episodes, ev, kw, FAULT_STATES, units, False)),
                         ("novel", novel)):
         b = stack_records(run_episodes(specs, desc=f"study {name}", **sweep))
         sets[name] = (b, np.array([s.options["unit"] for s in sorted(specs, key=lambda s: s.index)]))
-    from agents.episodes import get_env
+    return sets, kw, units
 
+
+def run_unknown_study(env_kw: dict[str, Any], train_episodes: int, episodes: int, novel_specs_: list[EpisodeSpec],
+                      seed: int, sweep: dict[str, Any], strategies: tuple[str, ...] = STRATEGIES,
+                      aggregate_blocks: tuple[int, ...] = (1, 8, 20), severity: bool = True,
+                      eval_seed_set: int | None = None, heads: tuple[str, ...] = ("manifold", "gaussian")
+                      ) -> dict[str, Any]:
+    """The study (module docstring): ``{strategy: {"k=<k>": metrics, "severity": ...}}`` plus the units.
+
+    ``severity``: also :func:`study_severity` per strategy (the supervised classifier and its
+    severity head trained on the study's training set). ``heads``: the unknown scores of
+    :func:`study_scores`, the first under ``"k=<k>"``, the others under ``"<head> k=<k>"``.
+
+    ``novel_specs_``: the component-fault episodes (already checked for a stable loop by the
+    caller); their options must name a unit (:func:`unit_specs`).
+    """
+    from agents.episodes import get_env
+    from agents.transfer.worlds import TransferContext
+
+    sets, kw, units = study_sets(env_kw, train_episodes, episodes, novel_specs_, seed, sweep, eval_seed_set)
     space = get_env(kw).observation_space
     centres = None
-    out: dict[str, Any] = {"units": list(units), "keys": list(KEYS), "aggregate_blocks": list(aggregate_blocks)}
+    out: dict[str, Any] = {"units": list(units), "keys": list(KEYS), "aggregate_blocks": list(aggregate_blocks),
+                           "heads": list(heads)}
     for strategy in strategies:
         if strategy == "baseline_normalized" and centres is None:
             ctx = TransferContext(str(env_kw["rig"]), seed, kw, 0, units, 0, sweep)
             centres = commissioning_centres(ctx, units)
         c = centres if strategy == "baseline_normalized" else None
-        out[strategy] = {f"k={k}": study_scores(sets, _flat_centres(c) if c else None, k) for k in aggregate_blocks}
+        out[strategy] = {}
+        for j, head in enumerate(heads):
+            for k in aggregate_blocks:
+                r = study_scores(sets, _flat_centres(c) if c else None, k, head=head)
+                r.pop("_scores")
+                out[strategy][f"k={k}" if j == 0 else f"{head} k={k}"] = r
         if severity:
             out[strategy]["severity"] = study_severity(sets, c, space, seed)
     return out
