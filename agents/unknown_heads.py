@@ -161,6 +161,11 @@ class ManifoldUnknown(UnknownHead):
     """
 
     kind = "unknown_manifold"
+
+    def __init__(self, keys: tuple[str, ...], k: int = 5, false_unknown_rate: float = 0.02,
+                 pooled: bool = False) -> None:
+        super().__init__(keys, k, false_unknown_rate)
+        self.pooled = bool(pooled)
     #: Severities searched for the fault curves [-] (the fault grid's range, 0.05 steps).
     SEVERITY_SEARCH = np.round(np.arange(0.1, 1.0001, 0.05), 6)
     RIDGE = 1e-3
@@ -201,9 +206,15 @@ class ManifoldUnknown(UnknownHead):
             coef = np.linalg.lstsq(B, Z[m], rcond=None)[0]
             coefs.append(np.pad(coef, ((0, 6 - len(coef)), (0, 0))))
             resid.append(Z[m] - B @ coef)
-        R = np.concatenate(resid)
-        C = np.cov(R.T) + self.RIDGE * np.trace(np.cov(R.T)) / R.shape[1] * np.eye(R.shape[1])
-        self.coefs, self.precision = np.stack(coefs), np.linalg.inv(C)
+        if self.pooled:
+            R = np.concatenate(resid)
+            C = np.cov(R.T) + self.RIDGE * np.trace(np.cov(R.T)) / R.shape[1] * np.eye(R.shape[1])
+            P = np.repeat(np.linalg.inv(C)[None], len(self.states), axis=0)
+        else:
+            from sklearn.covariance import LedoitWolf
+
+            P = np.stack([LedoitWolf(assume_centered=True).fit(r).precision_ for r in resid])
+        self.coefs, self.precision = np.stack(coefs), P
         self.bank = self.coefs
         self.threshold = float(np.quantile(self.score(obs_cal), 1 - self.false_unknown_rate))
         return self
@@ -216,7 +227,7 @@ class ManifoldUnknown(UnknownHead):
         for j, c in enumerate(self.states):
             grid = self.SEVERITY_SEARCH if c != 0 else np.zeros(1)
             D = np.stack([Z - self._basis(s, v, c != 0) @ self.coefs[j][: 6 if c != 0 else 3] for s in grid])
-            q = np.einsum("gni,ij,gnj->gn", D, self.precision, D)
+            q = np.einsum("gni,ij,gnj->gn", D, self.precision[j], D)
             k = np.argmin(q, axis=0)
             d2[j], best[j] = q[k, np.arange(len(Z))], grid[k]
         return d2, best
@@ -226,11 +237,12 @@ class ManifoldUnknown(UnknownHead):
         return self.distances(obs)[0].min(axis=0)
 
     def state(self) -> dict[str, Any]:
-        return {**super().state(), "states": self.states, "coefs": self.coefs, "precision": self.precision}
+        return {**super().state(), "states": self.states, "coefs": self.coefs, "precision": self.precision,
+                "pooled": self.pooled}
 
     @classmethod
     def from_state(cls, s: dict[str, Any]) -> ManifoldUnknown:
-        h = cls(tuple(str(k) for k in s["keys"]), int(s["k"]), float(s["rate"]))
+        h = cls(tuple(str(k) for k in s["keys"]), int(s["k"]), float(s["rate"]), bool(s["pooled"]))
         h.mean, h.scale, h.coefs, h.precision = (np.asarray(s[k], float) for k in (
             "mean", "scale", "coefs", "precision"))
         h.states = np.asarray(s["states"], np.int64)

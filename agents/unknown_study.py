@@ -66,11 +66,20 @@ def unit_specs(n: int, seed: int, env_kw: dict[str, Any], menu: tuple[str, ...],
                         env_kw) for i in range(int(n))]
 
 
-def window_ends(batch: dict[str, np.ndarray], k: int) -> tuple[np.ndarray, np.ndarray]:
-    """``(episode, block)`` of the last block of every run of ``k`` consecutive settled blocks."""
+#: Blocks at the start of an episode left out of every window: the synchronous average (4
+#: blocks) and its harmonic fit fill first; a partial average has up to 2x the noise and is
+#: not the steady feature the scores are fitted on (``stationary_mask`` counts every
+#: reference block as settled, these too).
+WARMUP_BLOCKS = 4
+
+
+def window_ends(batch: dict[str, np.ndarray], k: int, warmup: int = WARMUP_BLOCKS) -> tuple[np.ndarray, np.ndarray]:
+    """``(episode, block)`` of the last block of every run of ``k`` consecutive settled blocks,
+    none of them among the first ``warmup`` of its episode."""
     E, T = batch["state"].shape
     truth = {key: batch[key].reshape(-1) for key in ("state", "severity", "fault_severity", "time_since_onset_s")}
     st = stationary_mask(truth).reshape(E, T)
+    st[:, :warmup] = False
     # a window ends at t when blocks t-k+1..t are settled: a running count of settled blocks
     run = np.zeros((E, T), int)
     for j in range(T):
@@ -79,7 +88,8 @@ def window_ends(batch: dict[str, np.ndarray], k: int) -> tuple[np.ndarray, np.nd
     return e, t
 
 
-def settled_windows(X: np.ndarray, batch: dict[str, np.ndarray], k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def settled_windows(X: np.ndarray, batch: dict[str, np.ndarray], k: int,
+                    warmup: int = WARMUP_BLOCKS) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Means of ``X`` (E, T, d) over every run of ``k`` consecutive settled blocks of an episode.
 
     Returns
@@ -90,25 +100,51 @@ def settled_windows(X: np.ndarray, batch: dict[str, np.ndarray], k: int) -> tupl
     state : ndarray (n,) of int
         State of the window's last block.
     """
-    e, t = window_ends(batch, k)
+    e, t = window_ends(batch, k, warmup)
     csum = np.concatenate([np.zeros((X.shape[0], 1, X.shape[2])), np.cumsum(X, axis=1)], axis=1)
     rows = (csum[e, t + 1] - csum[e, t + 1 - k]) / k
     return rows, e, batch["state"][e, t]
 
 
+def asymmetry(X: np.ndarray) -> np.ndarray:
+    """The x-minus-y differences of each bearing plane, (..., 48) study vector -> (..., 24).
+
+    The rotor, the seal, the impeller nut and the tolerance table are axisymmetric per plane
+    (one probe gain, one magnet constant per bearing), so a menu fault moves the x and y
+    axes of a plane alike, and a unit's tolerances do too. A drifting probe or a shorted
+    coil acts on one axis. Per plane: the ``multi_model`` residuals' differences (4), and
+    ``log |T|`` and ``angle T`` differences of the displacement and current factors at the two
+    lines (2 x 2 x 2).
+    """
+    mm, tx, ti = X[..., :16], X[..., 16:32], X[..., 32:48]
+    out = [mm[..., 0::4] - mm[..., 1::4], mm[..., 2::4] - mm[..., 3::4]]
+    for t in (tx, ti):
+        T = t[..., :8] + 1j * t[..., 8:]  # entry 4 f + a: line f, axis a
+        for a, b in ((0, 1), (2, 3)):
+            r = T[..., a::4] / np.where(np.abs(T[..., b::4]) > 1e-12, T[..., b::4], 1e-12)
+            out += [np.log(np.maximum(np.abs(r), 1e-12)), np.angle(r)]
+    return np.concatenate(out, axis=-1)
+
+
+#: Feature vectors of the study: every entry (``full``) or the plane asymmetries (:func:`asymmetry`).
+FEATURE_SETS = {"full": lambda X: X, "asymmetry": asymmetry}
+
+
 def features(batch: dict[str, np.ndarray], centres: dict[int, np.ndarray] | None,
-             units: np.ndarray) -> np.ndarray:
-    """(E, T, d) full feature vectors, minus each episode's unit centre with ``centres``."""
+             units: np.ndarray, kind: str = "full") -> np.ndarray:
+    """(E, T, d) feature vectors of :data:`FEATURE_SETS` ``kind``, minus each episode's unit's
+    (its commissioning centre through the same map) with ``centres``."""
     obs = obs_of(batch)
     E, T = batch["state"].shape
-    X = np.concatenate([np.asarray(obs[k], float).reshape(E, T, -1) for k in KEYS], axis=2)
+    f = FEATURE_SETS[kind]
+    X = f(np.concatenate([np.asarray(obs[k], float).reshape(E, T, -1) for k in KEYS], axis=2))
     if centres is not None:
-        X = X - np.stack([centres[int(u)] for u in units])[:, None]
+        X = X - np.stack([f(centres[int(u)]) for u in units])[:, None]
     return X
 
 
 def study_scores(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, np.ndarray] | None, k: int,
-                 rate: float = FALSE_UNKNOWN_RATE, head: str = "manifold") -> dict[str, Any]:
+                 rate: float = FALSE_UNKNOWN_RATE, head: str = "manifold", kind: str = "full") -> dict[str, Any]:
     """Fit the unknown score on the training windows, score known and novel windows.
 
     ``head``: ``"manifold"`` (:class:`~agents.unknown_heads.ManifoldUnknown`: per known state a
@@ -117,7 +153,7 @@ def study_scores(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, np
     """
     win = {}
     for name, (b, u) in sets.items():
-        rows, ep, state = settled_windows(features(b, centres, u), b, k)
+        rows, ep, state = settled_windows(features(b, centres, u, kind), b, k)
         e, t = window_ends(b, k)
         win[name] = (rows, ep, state, b["severity"][e, t], b["speed_rpm"][e, t])
     rows, ep, state, sev, speed = win["train"]
@@ -132,6 +168,8 @@ def study_scores(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, np
         return {"x": w[0][m], "speed_rpm": w[4][m]}
 
     tr = win["train"]
+    if head == "manifold_blocks":
+        return _block_scores(sets, centres, k, rate, (fit_ep, cal_ep), kind)
     if head == "gaussian":
         h: Any = GaussianUnknown(("x",), false_unknown_rate=rate).fit(obs(tr, fit), obs(tr, cal), state[fit])
     elif head == "manifold":
@@ -147,6 +185,46 @@ def study_scores(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, np
                        for j, f in enumerate(COMPONENT_FAULTS)}
     res["_scores"] = {"known": known, "novel": novel, "novel_state": nstate, "novel_severity": win["novel"][3],
                       "known_state": win["known"][2]}
+    return res
+
+
+def _block_scores(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, np.ndarray] | None, k: int,
+                  rate: float, episodes: tuple[np.ndarray, np.ndarray], kind: str = "full") -> dict[str, Any]:
+    """``head="manifold_blocks"``: :class:`ManifoldUnknown` fitted on single settled training
+    blocks; a window's score is ``min_c`` of the mean over its ``k`` blocks of the block's
+    distance to state ``c`` (at each block's best severity)."""
+    flat = {}
+    for name, (b, u) in sets.items():
+        flat[name] = (features(b, centres, u, kind), b)
+    Xtr, btr = flat["train"]
+    e1, t1 = window_ends(btr, 1)
+    fit_ep, cal_ep = episodes
+    fit = np.isin(e1, fit_ep)
+    h = ManifoldUnknown(("x",), false_unknown_rate=rate).fit(
+        {"x": Xtr[e1[fit], t1[fit]], "speed_rpm": btr["speed_rpm"][e1[fit], t1[fit]]},
+        {"x": Xtr[e1[~fit][:2], t1[~fit][:2]], "speed_rpm": btr["speed_rpm"][e1[~fit][:2], t1[~fit][:2]]},
+        btr["state"][e1[fit], t1[fit]], btr["severity"][e1[fit], t1[fit]])
+
+    def windows(name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        X, b = flat[name]
+        E, T, d = X.shape
+        d2 = h.distances({"x": X.reshape(E * T, d), "speed_rpm": b["speed_rpm"].reshape(-1)})[0]
+        rows, ep, st = settled_windows(d2.T.reshape(E, T, -1), b, k)
+        e, t = window_ends(b, k)
+        return rows.min(axis=1), ep, np.stack([st, b["severity"][e, t]])
+
+    tr, tr_ep, _ = windows("train")
+    threshold = float(np.quantile(tr[np.isin(tr_ep, cal_ep)], 1 - rate))
+    known, _, _ = windows("known")
+    novel, _, ns = windows("novel")
+    res = unknown_metrics(known, novel, threshold, rate)
+    res["head"] = "manifold_blocks"
+    nstate = ns[0].astype(int)
+    res["by_fault"] = {f: unknown_metrics(known, novel[nstate == 4 + j], threshold, rate)
+                       for j, f in enumerate(COMPONENT_FAULTS)}
+    kst = settled_windows(np.zeros(sets["known"][0]["state"].shape + (1,)), sets["known"][0], k)[2]
+    res["_scores"] = {"known": known, "novel": novel, "novel_state": nstate, "novel_severity": ns[1],
+                      "known_state": kst}
     return res
 
 
