@@ -245,8 +245,17 @@ def recentred_batch(batch: dict[str, np.ndarray], centres: dict[int, dict[str, n
     return out
 
 
+#: Observation entry of the measured shaft speed, ``(n - 2500 rpm) / 500 rpm`` [-] (severity inputs).
+SPEED_KEY = "speed"
+
+
+def with_speed(batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """``batch`` plus ``obs/speed``: each block's measured shaft speed, scaled (:data:`SPEED_KEY`)."""
+    return {**batch, f"obs/{SPEED_KEY}": ((np.asarray(batch["speed_rpm"], float) - 2500.0) / 500.0)[..., None]}
+
+
 def study_severity(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, dict[str, np.ndarray]] | None,
-                   space: Any, seed: int) -> dict[str, Any]:
+                   space: Any, seed: int, speed: bool = False) -> dict[str, Any]:
     """Severity of the supervised way on one strategy's inputs, scored as the detector benchmark does.
 
     A :class:`~agents.supervised.SupervisedClassifier` and its
@@ -254,7 +263,11 @@ def study_severity(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, 
     episodes, conformal on the held-out quarter) on the study's training set;
     :func:`agents.open_set.severity_metrics` on the known evaluation set (settled, correctly
     diagnosed fault blocks). ``centres``: ``baseline_normalized`` (re-centred inputs and the
-    centre, as the transfer issue's supervised detector), ``None``: ``nominal``.
+    centre, as the transfer issue's supervised detector), ``None``: ``nominal``. ``speed``: the
+    severity regressors also read the measured shaft speed (:func:`with_speed`). Off by default:
+    measured on rig A (training seeds of set 0, known evaluation set 0), it made the MAE at
+    ``s >= 0.3`` worse, 0.108 against 0.099, and the coverage 0.75 against 0.94 (the regressors
+    fit the speed of the few training episodes per fault and severity).
     """
     from agents.episodes import flat_blocks
     from agents.heads import EnsembleSeverity
@@ -268,12 +281,15 @@ def study_severity(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, 
     if centres is not None:
         keys = (*KEYS, CENTRE_KEY)
         tb, kb = recentred_batch(tb, centres, train[1]), recentred_batch(kb, centres, known[1])
+    if speed:
+        tb, kb = with_speed(tb), with_speed(kb)
     obs, truth = flat_blocks(tb)
     sup = SupervisedClassifier("supervised", space, keys=keys, seed=seed).fit(
         {k: obs[k] for k in keys}, truth["state"], groups=episode_ids(truth["time_s"]))
     fit, cal = split_blocks(truth)
-    sub = {k: {key: obs[key][m] for key in keys} for k, m in (("fit", fit), ("cal", cal))}
-    sup.heads["severity"] = EnsembleSeverity(keys, seed=seed).fit(
+    skeys = (*keys, SPEED_KEY) if speed else keys
+    sub = {k: {key: obs[key][m] for key in skeys} for k, m in (("fit", fit), ("cal", cal))}
+    sup.heads["severity"] = EnsembleSeverity(skeys, seed=seed).fit(
         sub["fit"], truth["state"][fit], truth["severity"][fit],
         sub["cal"], truth["state"][cal], truth["severity"][cal])
     pred, info = episode_details(sup, kb)
@@ -319,8 +335,9 @@ def study_sets(env_kw: dict[str, Any], train_episodes: int, episodes: int, novel
     for name, specs in (("train", unit_specs(train_episodes, seed, kw, FAULT_STATES, units, True)),
                         ("known", unit_specs(episodes, ev, kw, FAULT_STATES, units, False)),
                         ("novel", novel)):
-        b = stack_records(run_episodes(specs, desc=f"study {name}", **sweep))
-        sets[name] = (b, np.array([s.options["unit"] for s in sorted(specs, key=lambda s: s.index)]))
+        if specs:  # (no novel set: a severity-only study)
+            b = stack_records(run_episodes(specs, desc=f"study {name}", **sweep))
+            sets[name] = (b, np.array([s.options["unit"] for s in sorted(specs, key=lambda s: s.index)]))
     return sets, kw, units
 
 

@@ -280,7 +280,7 @@ def test_settled_windows_are_the_means_of_k_consecutive_settled_blocks():
     state[1] = 0  # a reference episode: every block settled
     batch = {"state": state, "severity": np.where(state > 0, 0.5, 0.0), "fault_severity": np.full((E, T), 0.5),
              "time_since_onset_s": np.where(state > 0, tso, -1.0)}
-    rows, ep, st = settled_windows(X, batch, k)
+    rows, ep, st = settled_windows(X, batch, k, warmup=0)
     expect = []
     for e in range(E):
         ok = (state[e] == 0) | (tso[e] >= 0.6 - 1e-9)
@@ -342,11 +342,13 @@ def test_recentred_batch_subtracts_each_episodes_unit_centre():
     from agents.unknown_study import recentred_batch
 
     rng = np.random.default_rng(5)
-    batch = {"obs/multi_model": rng.normal(size=(2, 5, 16)).astype(np.float32),
-             "obs/transfer_factor": rng.normal(size=(2, 5, 16)).astype(np.float32), "state": np.zeros((2, 5), int)}
-    centres = {u: {"multi_model": np.full(16, float(u)), "transfer_factor": np.full(16, -float(u))} for u in (3, 7)}
+    batch = {f"obs/{k}": rng.normal(size=(2, 5, 16)).astype(np.float32)
+             for k in ("multi_model", "transfer_factor", "current_factor")} | {"state": np.zeros((2, 5), int)}
+    centres = {u: {"multi_model": np.full(16, float(u)), "transfer_factor": np.full(16, -float(u)),
+                   "current_factor": np.full(16, 2.0 * u)} for u in (3, 7)}
     out = recentred_batch(batch, centres, np.array([7, 3]))
     np.testing.assert_array_equal(out["obs/multi_model"][0], batch["obs/multi_model"][0].astype(float) - 7.0)
     np.testing.assert_array_equal(out["obs/transfer_factor"][1], batch["obs/transfer_factor"][1].astype(float) + 3.0)
-    assert out["obs/commissioning"].shape == (2, 5, 32) and np.all(out["obs/commissioning"][1, :, :16] == 3.0)
+    np.testing.assert_array_equal(out["obs/current_factor"][1], batch["obs/current_factor"][1].astype(float) - 6.0)
+    assert out["obs/commissioning"].shape == (2, 5, 48) and np.all(out["obs/commissioning"][1, :, :16] == 3.0)
     assert out["state"] is batch["state"]

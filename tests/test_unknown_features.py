@@ -1,0 +1,131 @@
+"""The coil-current feature, the study's windows and feature maps, and the severity-curve unknown score (issue 20)."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import amb_env  # noqa: F401  (registers the ids)
+from agents.open_set import unknown_metrics
+
+
+def test_current_factor_is_the_models_test_to_current_response():
+    """Noise-free ideal world, reference: the observed ``current_factor`` (time-domain simulation,
+    synchronous average, harmonic fit, Goertzel) against the closed-loop model's frequency
+    response ``sum_b H_{i_a u_b}(f) U_b(f) / U_a(f)`` at the two lines (a different path: one
+    complex solve per line). The loop is the same model; the only differences are the decayed
+    start transient and float32 observations, hence 1e-3 relative."""
+    from amb_env.model.build import build_model
+    from amb_env.sim.signals import make_test_signal
+
+    env = gym.make("amb_env/AMBPump-v0", rig="A", episode_blocks=30, noise_scale=0.0,
+                   features=("transfer_factor", "current_factor"))
+    obs, _ = env.reset(seed=0, options={"fault": "reference", "speed_rpm": 2500.0})
+    for _ in range(29):
+        obs, *_ = env.step(0)
+    assert env.observation_space["current_factor"].shape == (16,)
+    bank = env.unwrapped._features.bank
+    freqs = np.array(bank.freqs)
+    u = make_test_signal("multisine", amplitude_a=0.25, seed=0).generate(500)  # the env's default test signal
+    np.testing.assert_array_equal(u, bank.u_period)
+    k = np.round(freqs / 20.0).astype(int)  # 500-sample block at 10 kHz: 20 Hz bins
+    U = np.fft.rfft(u, axis=0)[k]  # (2, 4)
+    H = build_model("A", speed_rpm=2500.0).frequency_response(freqs)  # (2, 8 outputs, inputs)
+    expect = np.einsum("fab,fb->fa", H[:, 4:8, :4], U) / U  # test -> current, axis a
+    got = obs["current_factor"][:8] + 1j * obs["current_factor"][8:]
+    np.testing.assert_allclose(got, expect.ravel(), rtol=1e-3, atol=1e-3 * np.abs(expect).max())
+
+
+def test_default_observation_has_no_current_factor():
+    env = gym.make("amb_env/AMBPump-v0", rig="A", episode_blocks=8)
+    assert "current_factor" not in env.observation_space.spaces
+
+
+def test_warm_up_blocks_never_enter_a_window():
+    from agents.unknown_study import WARMUP_BLOCKS, settled_windows, window_ends
+
+    E, T = 2, 12
+    batch = {"state": np.zeros((E, T), int), "severity": np.zeros((E, T)), "fault_severity": np.zeros((E, T)),
+             "time_since_onset_s": np.full((E, T), -1.0)}
+    e, t = window_ends(batch, 3)
+    assert t.min() == WARMUP_BLOCKS + 2 and len(t) == E * (T - WARMUP_BLOCKS - 2)
+    X = np.arange(E * T, dtype=float).reshape(E, T, 1)
+    rows, _, _ = settled_windows(X, batch, 3)
+    np.testing.assert_array_equal(rows[:, 0], X[e, t - 1, 0])  # mean of t-2..t = the middle block here
+
+
+def test_asymmetry_sees_one_axis_and_not_a_plane():
+    """A gain on axis x1 of every factor shows as ``log`` of it in plane 1's x-y differences; the
+    same gain on x1 and y1 (a symmetric change) leaves every difference at zero."""
+    from agents.unknown_study import asymmetry
+
+    rng = np.random.default_rng(0)
+    mm = rng.normal(size=16)
+    T = rng.normal(size=(2, 8)) + 1j * rng.normal(size=(2, 8))  # (transfer, current) x (line 4 + axis)
+    X = np.concatenate([mm, *[np.r_[t.real, t.imag] for t in T]])
+    scaled = T.copy()
+    scaled[:, [0, 4]] *= 0.85  # axis x1 of both lines
+    Xs = np.concatenate([mm, *[np.r_[t.real, t.imag] for t in scaled]])
+    d = asymmetry(Xs) - asymmetry(X)
+    assert d.shape == (24,)
+    # layout: mm plane 1 (4), mm plane 2 (4), then per factor: plane 1 log|r| (2), angle (2), plane 2 (2), (2)
+    np.testing.assert_allclose(d[[8, 9, 16, 17]], np.log(0.85), rtol=1e-12)
+    np.testing.assert_allclose(np.delete(d, [8, 9, 16, 17]), 0.0, atol=1e-12)
+    both = T.copy()
+    both[:, [0, 1, 4, 5]] *= 0.85
+    Xb = np.concatenate([mm, *[np.r_[t.real, t.imag] for t in both]])
+    np.testing.assert_allclose(asymmetry(Xb), asymmetry(X), atol=1e-12)
+
+
+def _curves(n: int, rng: np.random.Generator, novel: bool = False) -> tuple[dict, np.ndarray, np.ndarray]:
+    """Toy known states: reference at the origin, two faults along curves ``(s, 4 s (1 - s))`` (an
+    arch) and ``(-s, 2 s)`` in 6-d, speed-dependent offset, noise 0.05; novel: fault 1 at s in
+    0.4-0.6 moved into the arch by 0.5 (inside the range the fault's severities span)."""
+    st = np.ones(n, int) if novel else rng.integers(0, 3, n)
+    s = np.where(st > 0, rng.uniform(0.4, 0.6, n) if novel else rng.uniform(0.1, 1.0, n), 0.0)
+    v = rng.choice([2000.0, 2500.0, 3000.0], n)
+    X = rng.normal(scale=0.05, size=(n, 6))
+    X[:, 0] += np.where(st == 1, s, np.where(st == 2, -s, 0.0))
+    X[:, 1] += np.where(st == 1, 4 * s * (1 - s), np.where(st == 2, 2 * s, 0.0))
+    X[:, 4] += 0.3 * (v - 2500.0) / 500.0
+    if novel:
+        X[:, 1] -= 0.5
+    return {"feat": X, "speed_rpm": v}, st, s
+
+
+def test_manifold_unknown_knows_every_severity_and_flags_a_new_direction():
+    """Against one Gaussian per state (which mixes a fault's severities into one blob), the
+    severity-curve score keeps severe known faults known and finds the new direction; its
+    threshold holds its 2 % on fresh known blocks, and the state reloads bit for bit."""
+    from agents.unknown_heads import GaussianUnknown, ManifoldUnknown, head_from_state
+
+    rng = np.random.default_rng(1)
+    fit, st, s = _curves(3000, rng)
+    cal, _, _ = _curves(1500, rng)
+    test, _, _ = _curves(3000, rng)
+    far, _, _ = _curves(500, rng, novel=True)
+    head = ManifoldUnknown(("feat",)).fit(fit, cal, st, s)
+    m = unknown_metrics(head.score(test), head.score(far), head.threshold)
+    assert m["unknown_auroc"] > 0.99 and m["unknown_recall_at_2pct"] > 0.95
+    assert m["false_unknown_rate"] == pytest.approx(0.02, abs=0.012)
+    g = GaussianUnknown(("feat",)).fit({"feat": fit["feat"]}, {"feat": cal["feat"]}, st)
+    mg = unknown_metrics(g.score({"feat": test["feat"]}), g.score({"feat": far["feat"]}), g.threshold)
+    assert mg["unknown_auroc"] < 0.6 and mg["unknown_recall_at_2pct"] < 0.1  # the symptom: inside a blob
+    again = head_from_state(head.state())
+    assert np.array_equal(again.score(test), head.score(test))
+    d2, best = head.distances(test)
+    assert d2.shape == best.shape == (3, 3000) and np.all(best[0] == 0.0)
+    with pytest.raises(ValueError, match="speed_rpm"):
+        head.score({"feat": test["feat"]})
+    with pytest.raises(ValueError, match="severity"):
+        ManifoldUnknown(("feat",)).fit(fit, cal, st)
+
+
+def test_observability_quantities_are_the_factor_ratios():
+    from agents.unknown_physics import quantities
+
+    rng = np.random.default_rng(2)
+    tx, ti = rng.normal(size=(3, 16)), rng.normal(size=(3, 16))
+    q = quantities({"obs/transfer_factor": tx, "obs/current_factor": ti})
+    np.testing.assert_allclose(q["T_x/T_i"], (tx[:, :8] + 1j * tx[:, 8:]) / (ti[:, :8] + 1j * ti[:, 8:]), rtol=1e-14)
