@@ -118,27 +118,49 @@ def run_unknown_benchmark(rig: str = "A", episodes: int = 24, unknown_episodes: 
                           progress: bool = True, env_overrides: dict[str, Any] | None = None,
                           supervised_train_episodes: int | None = None,
                           strategies: tuple[str, ...] = ("nominal", "baseline_normalized"),
-                          aggregate_blocks: tuple[int, ...] = (1, 8, 20)) -> dict[str, Any]:
+                          aggregate_blocks: tuple[int, ...] = (1, 8, 16), eval_seed_set: int | None = None,
+                          detectors: bool = True) -> dict[str, Any]:
     """Run the benchmark (module docstring); returns ``{"detectors": {name: metrics}, "study": ...}``.
 
     ``strategies`` and ``aggregate_blocks``: of the full-vector study (:mod:`agents.unknown_study`;
     ``baseline_normalized`` needs the fleet world, ``unit="random"``); ``()``: no study. The study
     trains on its own ``supervised_train_episodes`` training episodes (each naming its unit).
+    ``eval_seed_set``: the set seed of the evaluation episodes, known and novel (default
+    ``seed``; the training episodes always use the training seeds of ``seed``).
+    ``detectors=False``: the study only (no detector heads, no leave-one-out).
     """
     t0 = time.perf_counter()
     env_kw = env_kwargs_for(rig, episode_blocks, env_overrides)
     sweep: dict[str, Any] = {"out_dir": out_dir, "executor": executor, "workers": workers, "address": address,
                              "progress": progress}
     n_sup = supervised_episodes(train_episodes, supervised_train_episodes)
-    dets = fitted_baselines(env_kw, train_episodes, seed, sweep, names=DETECTORS, supervised_train_episodes=n_sup)
-    train = records(env_kw, max(train_episodes, n_sup), seed, True, sweep)  # resumed from the sweep cache
-    known = records(env_kw, episodes, seed, False, sweep)
+    ev = seed if eval_seed_set is None else int(eval_seed_set)
     fleet = env_kw.get("unit") == "random"
     if "baseline_normalized" in strategies and not fleet:
         raise ValueError("strategy baseline_normalized needs the fleet world (unit='random'); use --world fleet "
                          "or drop it from --strategies")
     units = tuple(unit_ids("train", FLEET_UNITS)) if fleet else ()
-    nspecs, unstable = stable_specs(novel_specs(unknown_episodes, seed, env_kw, units))
+    nspecs, unstable = stable_specs(novel_specs(unknown_episodes, ev, env_kw, units))
+    results = _detector_results(env_kw, train_episodes, n_sup, episodes, seed, ev, nspecs, sweep) if detectors else {}
+    study = (run_unknown_study(env_kw, n_sup, episodes, nspecs, seed, sweep, strategies, aggregate_blocks,
+                               eval_seed_set=ev) if strategies else {})
+    return {"rig": rig, "episodes": int(episodes), "unknown_episodes": int(unknown_episodes), "seed": int(seed),
+            "eval_seed_set": ev, "train_episodes": int(train_episodes), "supervised_train_episodes": n_sup,
+            "false_unknown_rate": FALSE_UNKNOWN_RATE, "env_kwargs": env_kw,
+            "seeds": {"train": [train_seed(seed, 0), train_seed(seed, max(train_episodes, n_sup) - 1)],
+                      "known": [eval_seed(ev, 0), eval_seed(ev, episodes - 1)],
+                      "novel": [eval_seed(ev + NOVEL_SEED_OFFSET, 0),
+                                eval_seed(ev + NOVEL_SEED_OFFSET, unknown_episodes - 1)]},
+            "unstable_episodes": unstable, "study": study,
+            "wall_time_s": time.perf_counter() - t0, "detectors": results}
+
+
+def _detector_results(env_kw: dict[str, Any], train_episodes: int, n_sup: int, episodes: int, seed: int, ev: int,
+                      nspecs: list[EpisodeSpec], sweep: dict[str, Any]) -> dict[str, Any]:
+    """The detectors' own unknown heads: out of menu and leave-one-out (module docstring)."""
+    dets = fitted_baselines(env_kw, train_episodes, seed, sweep, names=DETECTORS, supervised_train_episodes=n_sup)
+    train = records(env_kw, max(train_episodes, n_sup), seed, True, sweep)  # resumed from the sweep cache
+    known = records(env_kw, episodes, ev, False, sweep)
     novel = stack_records(run_episodes(nspecs, desc="novel episodes", **sweep))
     results = {}
     for name, agent in dets.items():
@@ -149,14 +171,4 @@ def run_unknown_benchmark(rig: str = "A", episodes: int = 24, unknown_episodes: 
         res["leave_one_out"] = leave_one_out(agent, {k: v[:n] for k, v in train.items()}, known)
         res["threshold"] = float(agent.heads["unknown"].threshold)
         results[name] = res
-    study = (run_unknown_study(env_kw, n_sup, episodes, nspecs, seed, sweep, strategies, aggregate_blocks)
-             if strategies else {})
-    return {"rig": rig, "episodes": int(episodes), "unknown_episodes": int(unknown_episodes), "seed": int(seed),
-            "train_episodes": int(train_episodes), "supervised_train_episodes": n_sup,
-            "false_unknown_rate": FALSE_UNKNOWN_RATE, "env_kwargs": env_kw,
-            "seeds": {"train": [train_seed(seed, 0), train_seed(seed, max(train_episodes, n_sup) - 1)],
-                      "known": [eval_seed(seed, 0), eval_seed(seed, episodes - 1)],
-                      "novel": [eval_seed(seed + NOVEL_SEED_OFFSET, 0),
-                                eval_seed(seed + NOVEL_SEED_OFFSET, unknown_episodes - 1)]},
-            "unstable_episodes": unstable, "study": study,
-            "wall_time_s": time.perf_counter() - t0, "detectors": results}
+    return results

@@ -343,8 +343,9 @@ def study_sets(env_kw: dict[str, Any], train_episodes: int, episodes: int, novel
 
 def run_unknown_study(env_kw: dict[str, Any], train_episodes: int, episodes: int, novel_specs_: list[EpisodeSpec],
                       seed: int, sweep: dict[str, Any], strategies: tuple[str, ...] = STRATEGIES,
-                      aggregate_blocks: tuple[int, ...] = (1, 8, 20), severity: bool = True,
-                      eval_seed_set: int | None = None, heads: tuple[str, ...] = ("manifold", "gaussian")
+                      aggregate_blocks: tuple[int, ...] = (1, 8, 16), severity: bool = True,
+                      eval_seed_set: int | None = None,
+                      heads: tuple[str, ...] = ("manifold_blocks", "manifold", "gaussian")
                       ) -> dict[str, Any]:
     """The study (module docstring): ``{strategy: {"k=<k>": metrics, "severity": ...}}`` plus the units.
 
@@ -376,4 +377,5 @@ def run_unknown_study(env_kw: dict[str, Any], train_episodes: int, episodes: int
                 out[strategy][f"k={k}" if j == 0 else f"{head} k={k}"] = r
         if severity:
             out[strategy]["severity"] = study_severity(sets, c, space, seed)
+            out[strategy]["severity"].pop("_severity_points", None)
     return out

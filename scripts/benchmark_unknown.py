@@ -5,7 +5,8 @@ Usage::
     python scripts/benchmark_unknown.py --rig A [--json] [--world fleet|ideal] [--episodes N]
         [--unknown-episodes K] [--seed S] [--train-episodes M] [--supervised-train-episodes M2]
         [--episode-blocks T] [--env-kwargs JSON] [--executor local|dask] [--address tcp://HOST:PORT]
-        [--workers W] [--out DIR] [--strategies nominal,baseline_normalized] [--aggregate-blocks 1,8,20]
+        [--workers W] [--out DIR] [--strategies nominal,baseline_normalized] [--aggregate-blocks 1,8,16]
+        [--eval-seed S2] [--study-only]
 
 The baselines (minimum_residual, nearest_mean, ci_multi_model, ci_transfer_factor on ``M``
 training episodes, supervised on ``M2``, default ``3 M``; training seeds, menu faults only)
@@ -23,7 +24,9 @@ benchmark_detectors.py --out reuses its training and evaluation records)
 (resume after an interrupt). ``--strategies`` / ``--aggregate-blocks``: the full-vector
 study of :mod:`agents.unknown_study` (a class-conditional Gaussian on every feature, per
 block and over the last ``k`` settled blocks, as observed and re-centred on each unit's
-commissioning record); ``--strategies none`` skips it. Component-fault episodes whose loop
+commissioning record); ``--strategies none`` skips it, ``--study-only`` runs only it.
+``--eval-seed``: the evaluation sets' seed (default ``--seed``), so a run can keep the
+training episodes of one set and report on fresh evaluation episodes. Component-fault episodes whose loop
 is unstable (a degraded amplifier on some rig B units) are left out and listed in
 ``unstable_episodes``.
 """
@@ -67,11 +70,18 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--strategies", default="nominal,baseline_normalized",
                     help="strategies of the full-vector study, comma-separated (nominal, baseline_normalized), "
                          "or none")
-    ap.add_argument("--aggregate-blocks", default="1,8,20",
+    ap.add_argument("--aggregate-blocks", default="1,8,16",
                     help="settled blocks averaged by the study's score, comma-separated integers 1..30")
+    ap.add_argument("--eval-seed", type=cli.seed_int, default=None,
+                    help="set seed of the evaluation episodes, known and novel (default --seed; training "
+                         "episodes always use the training seeds of --seed)")
+    ap.add_argument("--study-only", action="store_true",
+                    help="only the full-vector study (no detector heads, no leave-one-out)")
     a = ap.parse_args(argv)
     cli.check_sweep_options(a)
     a.strategies = parse_strategies(a.strategies, a.world)
+    cli.check(not (a.study_only and not a.strategies), "--study-only", "with --strategies none",
+              "leaves nothing to run", "drop --study-only or name a strategy")
     a.aggregate_blocks = parse_blocks(a.aggregate_blocks)
     for key in ("unknown_menu", "fault_menu"):
         cli.check(key not in (a.env_kwargs or {}), "--env-kwargs", key, "is set by the benchmark",
@@ -143,9 +153,11 @@ def table_text(res: dict) -> str:
 
     for st in STUDY_STRATEGIES:
         for key, m in study.get(st, {}).items():
-            if key.startswith("k="):
-                lines.append(f"study {st} {key}: AUROC {f(m['unknown_auroc'])}, "
-                             f"recall@2% {f(m['unknown_recall_at_2pct'])}")
+            if "k=" in key:
+                per = ", ".join(f"{n[:6]} {f(v['unknown_auroc'])}/{f(v['unknown_recall_at_2pct'])}"
+                                for n, v in m["by_fault"].items())
+                lines.append(f"study {st} {m['head']} {key.split()[-1]}: AUROC {f(m['unknown_auroc'])}, "
+                             f"recall@2% {f(m['unknown_recall_at_2pct'])} ({per})")
             elif key == "severity":
                 lines.append(f"study {st} severity MAE s>=0.3 {f(m['severity_mae'].get('s_ge_0.3'))}, coverage "
                              f"{f(m['severity_interval_coverage'].get('all'))}")
@@ -163,7 +175,8 @@ def main(argv: list[str] | None = None) -> int:
                                 workers=a.workers, address=a.address, episode_blocks=a.episode_blocks,
                                 progress=not a.no_progress, env_overrides=world_kwargs(a.world, a.env_kwargs),
                                 supervised_train_episodes=a.supervised_train_episodes,
-                                strategies=a.strategies, aggregate_blocks=a.aggregate_blocks)
+                                strategies=a.strategies, aggregate_blocks=a.aggregate_blocks,
+                                eval_seed_set=a.eval_seed, detectors=not a.study_only)
     res["world"] = a.world
     res["detector_model"] = "nominal"
     text = json.dumps(public(res), allow_nan=False, default=str)

@@ -147,6 +147,9 @@ CASES = [
     ("benchmark_unknown", ["--aggregate-blocks", "0"], "--aggregate-blocks: 0: is not an integer in 1..30"),
     ("benchmark_unknown", ["--aggregate-blocks", "1,x"], "--aggregate-blocks: x: is not an integer"),
     ("benchmark_unknown", ["--aggregate-blocks", "8,8"], "repeats a value"),
+    ("benchmark_unknown", ["--eval-seed", "-1"], "--eval-seed: -1"),
+    ("benchmark_unknown", ["--eval-seed", "x"], "--eval-seed: x: not an integer"),
+    ("benchmark_unknown", ["--study-only", "--strategies", "none"], "leaves nothing to run"),
     # the rest of scripts/
     ("reproduce_paper", ["--rig", "C"], "invalid choice"),
     ("reproduce_paper", ["--plots", "{file}"], "not a directory"),
