@@ -293,8 +293,7 @@ def study_severity(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, 
         sub["fit"], truth["state"][fit], truth["severity"][fit],
         sub["cal"], truth["state"][cal], truth["severity"][cal])
     pred, info = episode_details(sup, kb)
-    m = severity_metrics(pred, info, kb, FAULT_STATES[1:])
-    m.pop("_severity_points", None)  # the per-block arrays (plots) stay out of the JSON
+    m = severity_metrics(pred, info, kb, FAULT_STATES[1:])  # its "_severity_points": the per-block arrays (plots)
     m["accuracy"] = float(np.mean(pred == kb["state"]))
     return m
 
