@@ -150,9 +150,10 @@ class ManifoldUnknown(UnknownHead):
     * fault: ``mu_c(s, v) = b_0 + b_1 s + b_2 s^2 + b_3 v + b_4 v^2 + b_5 s v``,
 
     and the residual scatter (unit tolerances or what the commissioning baseline leaves of
-    them, flow, temperature, noise) is one covariance pooled over the states, ridge
-    ``RIDGE tr(C) / d`` added. The score of a block at speed ``v`` is
-    ``min_c min_s (x - mu_c(s, v))^T C^-1 (x - mu_c(s, v))`` over the states and over
+    them, flow, temperature, noise) is each state's own covariance ``C_c``, shrunk by
+    Ledoit-Wolf (``pooled=True``: one covariance over the states, ridge ``RIDGE tr(C) / d``;
+    measured worse on rig A, the dry-run residuals are far wider than the others). The score
+    of a block at speed ``v`` is ``min_c min_s (x - mu_c(s, v))^T C_c^-1 (x - mu_c(s, v))`` over the states and over
     :data:`SEVERITY_SEARCH` for the faults: distance to the nearest known state *at its
     best-fitting severity*, so a severe known fault is not an outlier of a Gaussian that
     mixes all its severities. Threshold as :class:`UnknownHead`.
@@ -185,10 +186,10 @@ class ManifoldUnknown(UnknownHead):
                              "every block); add it next to the feature keys")
         return (np.asarray(obs["speed_rpm"], float).reshape(-1) - 2500.0) / 500.0
 
-    def fit(self, obs_fit: dict[str, np.ndarray], obs_cal: dict[str, np.ndarray],
+    def fit(self, obs_fit: dict[str, np.ndarray], obs_cal: dict[str, np.ndarray] | None,
             state: np.ndarray | None = None, severity: np.ndarray | None = None) -> ManifoldUnknown:
         """Fit on known blocks ``obs_fit`` of ``state`` (0 reference, 1-3 faults) at ``severity``,
-        threshold on ``obs_cal``."""
+        threshold on ``obs_cal`` (``None``: no threshold, NaN; the caller sets one)."""
         if state is None or severity is None:
             raise ValueError("ManifoldUnknown.fit: state and severity of every fit block are required")
         X = head_inputs(obs_fit, self.keys)
@@ -216,7 +217,8 @@ class ManifoldUnknown(UnknownHead):
             P = np.stack([LedoitWolf(assume_centered=True).fit(r).precision_ for r in resid])
         self.coefs, self.precision = np.stack(coefs), P
         self.bank = self.coefs
-        self.threshold = float(np.quantile(self.score(obs_cal), 1 - self.false_unknown_rate))
+        if obs_cal is not None:
+            self.threshold = float(np.quantile(self.score(obs_cal), 1 - self.false_unknown_rate))
         return self
 
     def distances(self, obs: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:

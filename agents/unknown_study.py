@@ -2,35 +2,45 @@
 without the transfer issue's ``baseline_normalized`` re-centring (issue 20).
 
 The detectors' own unknown heads (:mod:`agents.unknown_benchmark`) score one block. This
-study asks whether the observation carries the component faults at all, with the score the
-issue names: a class-conditional Gaussian on the *full* feature vector
-(:class:`agents.unknown_heads.GaussianUnknown`: every ``multi_model`` residual and every
-``transfer_factor`` line), fitted on settled training blocks of the known states.
+study asks whether the observation carries the component faults at all, on the *full*
+vector :data:`KEYS` (every ``multi_model`` residual, every ``transfer_factor`` line and the
+opt-in ``current_factor``, test -> coil current: 48 entries; :data:`FEATURE_SETS`
+``"asymmetry"``, the planes' x - y differences, is the alternative tried, AUROC 0.50-0.68
+on the development sets).
+
+Scores (``head`` of :func:`study_scores`)
+    ``manifold_blocks`` (the headline): :class:`agents.unknown_heads.ManifoldUnknown` fitted
+    on single settled training blocks (per known state a curve over severity and speed, its
+    own covariance); a window's score is the smallest over the states of the mean distance
+    of its ``k`` blocks. ``manifold``: the same head fitted on the ``k``-block mean features.
+    ``gaussian``: :class:`agents.unknown_heads.GaussianUnknown` (one Gaussian per state) on
+    the ``k``-block mean features.
 
 Strategies (``strategies``)
     ``nominal``: the features as observed (detectors on the nominal model).
     ``baseline_normalized``: the features minus the unit's healthy commissioning centre
-    (:func:`agents.transfer.recentre.unit_centre`: 400 healthy blocks at 2500 rpm, nominal
-    flow, 20 degC, commissioning seeds of :func:`agents.transfer.worlds.commission_seed`),
-    the best non-truth strategy of the transfer issue. It needs each episode's unit, so every
-    episode set of the study forces its unit: episode ``i`` runs on training-split unit
+    (:func:`commissioning_centres`: 400 healthy blocks at 2500 rpm, nominal flow, 20 degC,
+    commissioning seeds of :func:`agents.transfer.worlds.commission_seed`), the best
+    non-truth strategy of the transfer issue. It needs each episode's unit, so every episode
+    set of the study forces its unit: episode ``i`` runs on training-split unit
     ``units[(i // m) % n]`` (``m`` the size of its menu), as the transfer benchmark's fleet
     training does.
 
 Aggregation (``aggregate_blocks``)
-    ``k = 1``: one block. ``k > 1``: the mean of the features of the last ``k`` consecutive
-    settled blocks of an episode (an episode-level score: the environment delivers a block
-    stream, so a monitor may average it; the score of a block then uses the ``k - 1`` blocks
-    before it). Training, thresholds and evaluation all use the same ``k``.
+    ``k = 1``: one block. ``k > 1``: the last ``k`` consecutive settled blocks of an episode
+    (an episode-level score: the environment delivers a block stream, so a monitor may
+    average it; the score of a block then uses the ``k - 1`` blocks before it). The first
+    :data:`WARMUP_BLOCKS` of an episode never enter a window. Training, thresholds and
+    evaluation all use the same ``k``.
 
 Severity (:func:`study_severity`): the supervised classifier and its ensemble severity head
 trained on the study's training set per strategy, scored as the detector benchmark scores
 severity (settled, correctly diagnosed fault blocks of the known evaluation set).
 
-Threshold: the 98th percentile of the scores of the settled known blocks of the held-out
-quarter of the training episodes (:func:`agents.open_set.split_blocks`), so a stated 2 %
-false-unknown rate; the evaluation seeds (known set ``seed``, component faults ``seed + 1``)
-are never used to fit or tune anything.
+Threshold: the 98th percentile of the windows of the held-out quarter of the training
+episodes (:func:`agents.open_set.split_blocks`), so a stated 2 % false-unknown rate; the
+evaluation seeds (known set ``eval_seed_set``, default ``seed``; component faults of the
+set after it) are never used to fit or tune anything.
 """
 
 from __future__ import annotations
@@ -147,9 +157,10 @@ def study_scores(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, np
                  rate: float = FALSE_UNKNOWN_RATE, head: str = "manifold", kind: str = "full") -> dict[str, Any]:
     """Fit the unknown score on the training windows, score known and novel windows.
 
-    ``head``: ``"manifold"`` (:class:`~agents.unknown_heads.ManifoldUnknown`: per known state a
-    curve over severity and speed, one pooled covariance) or ``"gaussian"``
-    (:class:`~agents.unknown_heads.GaussianUnknown`: one Gaussian per known state).
+    ``head``: ``"manifold_blocks"``, ``"manifold"`` or ``"gaussian"`` (module docstring);
+    ``kind``: the feature set (:data:`FEATURE_SETS`). The result holds the metrics of
+    :func:`agents.open_set.unknown_metrics`, overall and ``by_fault``, and ``_scores`` (the
+    window scores, for plots and checks; the callers drop it from the JSON).
     """
     win = {}
     for name, (b, u) in sets.items():
@@ -175,7 +186,7 @@ def study_scores(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, np
     elif head == "manifold":
         h = ManifoldUnknown(("x",), false_unknown_rate=rate).fit(obs(tr, fit), obs(tr, cal), state[fit], sev[fit])
     else:
-        raise ValueError(f"head = {head!r}: allowed values are ('manifold', 'gaussian')")
+        raise ValueError(f"head = {head!r}: allowed values are ('manifold_blocks', 'manifold', 'gaussian')")
     known = h.score(obs(win["known"]))
     nstate = win["novel"][2]
     novel = h.score(obs(win["novel"])) if len(nstate) else np.zeros(0)
@@ -200,9 +211,8 @@ def _block_scores(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, n
     e1, t1 = window_ends(btr, 1)
     fit_ep, cal_ep = episodes
     fit = np.isin(e1, fit_ep)
-    h = ManifoldUnknown(("x",), false_unknown_rate=rate).fit(
-        {"x": Xtr[e1[fit], t1[fit]], "speed_rpm": btr["speed_rpm"][e1[fit], t1[fit]]},
-        {"x": Xtr[e1[~fit][:2], t1[~fit][:2]], "speed_rpm": btr["speed_rpm"][e1[~fit][:2], t1[~fit][:2]]},
+    h = ManifoldUnknown(("x",), false_unknown_rate=rate).fit(  # threshold: on the windows, below
+        {"x": Xtr[e1[fit], t1[fit]], "speed_rpm": btr["speed_rpm"][e1[fit], t1[fit]]}, None,
         btr["state"][e1[fit], t1[fit]], btr["severity"][e1[fit], t1[fit]])
 
     def windows(name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
