@@ -19,7 +19,7 @@ def test_current_factor_is_the_models_test_to_current_response():
     from amb_env.model.build import build_model
     from amb_env.sim.signals import make_test_signal
 
-    env = gym.make("amb_env/AMBPump-v0", rig="A", episode_blocks=30, noise_scale=0.0,
+    env = gym.make("amb_env/AMBPump-v0", rig="A", episode_blocks=30, noise_scale=0.0, speed_range_rpm=(2500.0, 2500.0),
                    features=("transfer_factor", "current_factor"))
     obs, _ = env.reset(seed=0, options={"fault": "reference", "speed_rpm": 2500.0})
     for _ in range(29):
