@@ -9,10 +9,11 @@ import pytest
 import amb_env  # noqa: F401  (registers the ids)
 from agents.episodes import ALL_STATES as AGENT_STATES
 from agents.episodes import TRAIN_SEED_BASE, episode_specs
-from agents.heads import BankSeverity, EnsembleSeverity, UnknownHead, conformal_quantile, severity_interval
+from agents.heads import BankSeverity, EnsembleSeverity, conformal_quantile, severity_interval
 from agents.open_set import auroc, fit_heads, unknown_metrics
 from agents.unknown_benchmark import COMPONENT_FAULTS as BENCH_FAULTS
 from agents.unknown_benchmark import novel_specs
+from agents.unknown_heads import UnknownHead
 from amb_env.channels import ALL_STATES, COMPONENT_FAULTS
 from amb_env.envs.costs import UNKNOWN_ACTION, CostConfig
 from amb_env.model import component_faults as cf
@@ -194,7 +195,7 @@ def test_heads_are_saved_with_the_agent_and_give_the_same_details(tmp_path):
     from gymnasium import spaces
 
     from agents import NearestMean, load_agent
-    from agents.heads import OwnUnknown
+    from agents.unknown_heads import OwnUnknown
 
     rng = np.random.default_rng(2)
     obs, st, sev = _synthetic(60, rng)
@@ -251,7 +252,7 @@ def test_vector_env_takes_the_unknown_action():
 def test_gaussian_unknown_on_a_toy_problem_and_its_state_round_trip():
     """Class-conditional Gaussians (Ledoit-Wolf) on the full vector: an unknown direction is found,
     the training threshold holds its stated 2 % on fresh known blocks, and the state reloads."""
-    from agents.heads import GaussianUnknown, head_from_state
+    from agents.unknown_heads import GaussianUnknown, head_from_state
 
     rng = np.random.default_rng(3)
     obs, st, _ = _synthetic(300, rng)
@@ -279,7 +280,7 @@ def test_settled_windows_are_the_means_of_k_consecutive_settled_blocks():
     state[1] = 0  # a reference episode: every block settled
     batch = {"state": state, "severity": np.where(state > 0, 0.5, 0.0), "fault_severity": np.full((E, T), 0.5),
              "time_since_onset_s": np.where(state > 0, tso, -1.0)}
-    rows, ep, st = settled_windows(X, batch, k)
+    rows, ep, st = settled_windows(X, batch, k, warmup=0)
     expect = []
     for e in range(E):
         ok = (state[e] == 0) | (tso[e] >= 0.6 - 1e-9)
@@ -341,11 +342,13 @@ def test_recentred_batch_subtracts_each_episodes_unit_centre():
     from agents.unknown_study import recentred_batch
 
     rng = np.random.default_rng(5)
-    batch = {"obs/multi_model": rng.normal(size=(2, 5, 16)).astype(np.float32),
-             "obs/transfer_factor": rng.normal(size=(2, 5, 16)).astype(np.float32), "state": np.zeros((2, 5), int)}
-    centres = {u: {"multi_model": np.full(16, float(u)), "transfer_factor": np.full(16, -float(u))} for u in (3, 7)}
+    batch = {f"obs/{k}": rng.normal(size=(2, 5, 16)).astype(np.float32)
+             for k in ("multi_model", "transfer_factor", "current_factor")} | {"state": np.zeros((2, 5), int)}
+    centres = {u: {"multi_model": np.full(16, float(u)), "transfer_factor": np.full(16, -float(u)),
+                   "current_factor": np.full(16, 2.0 * u)} for u in (3, 7)}
     out = recentred_batch(batch, centres, np.array([7, 3]))
     np.testing.assert_array_equal(out["obs/multi_model"][0], batch["obs/multi_model"][0].astype(float) - 7.0)
     np.testing.assert_array_equal(out["obs/transfer_factor"][1], batch["obs/transfer_factor"][1].astype(float) + 3.0)
-    assert out["obs/commissioning"].shape == (2, 5, 32) and np.all(out["obs/commissioning"][1, :, :16] == 3.0)
+    np.testing.assert_array_equal(out["obs/current_factor"][1], batch["obs/current_factor"][1].astype(float) - 6.0)
+    assert out["obs/commissioning"].shape == (2, 5, 48) and np.all(out["obs/commissioning"][1, :, :16] == 3.0)
     assert out["state"] is batch["state"]
