@@ -42,7 +42,7 @@ from scripts._cli import (  # noqa: E402
 )
 
 #: Format of the resume file (bump when a row's meaning changes).
-STUDY_FORMAT = 3
+STUDY_FORMAT = 4
 ROW_KEYS = ("kind", "index", "seed", "effects", "named", "unexplained", "gap_reduction", "seconds")
 
 

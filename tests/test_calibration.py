@@ -189,3 +189,57 @@ def test_effect_the_calibration_mimics_is_named(case):
     assert res["gap_after"] < 1.5 and res["gap_after_calibration"] > 10 * res["gap_after"], res["gap_after"]
     rows = {r["parameter"]: r for r in res["calibrated"]}
     assert rows["sensor.gain"]["ci95"][0] <= case["truth"]["sensor.gain"] <= rows["sensor.gain"]["ci95"][1]
+
+
+def test_subspace_covariance_is_the_error_covariance_of_the_subspace_fit():
+    """A linear-Gaussian MAP problem fitted along its two best-determined directions only:
+    the Monte-Carlo covariance of ``t_hat - t`` (truth drawn from the prior, unit noise)
+    matches :func:`subspace_covariance` within sampling error (4000 draws: ~5 % on a
+    variance); the full Laplace ``(J^T J + I)^-1`` is too small along the unfitted
+    directions (the old intervals, issue 18's 0.88 coverage). With every direction fitted
+    the two agree to rounding."""
+    from amb_env.discrepancy.calibrate import subspace_covariance
+
+    rng = np.random.default_rng(0)
+    n, p, d = 40, 4, 2
+    J = rng.normal(size=(n, p)) @ np.diag([3.0, 2.0, 0.6, 0.3])
+    V = np.linalg.eigh(J.T @ J)[1][:, ::-1]
+    B = V[:, :d]
+    K = J @ B
+    est = B @ np.linalg.solve(K.T @ K + np.eye(d), K.T)  # t_hat = est @ y
+    t = rng.normal(size=(4000, p))
+    y = t @ J.T + rng.normal(size=(4000, n))
+    err = y @ est.T - t
+    mc = err.T @ err / len(err)
+    cov = subspace_covariance(J, B)
+    laplace = np.linalg.inv(J.T @ J + np.eye(p))
+    assert np.allclose(np.diag(mc), np.diag(cov), rtol=0.1), (np.diag(mc), np.diag(cov))
+    assert np.all(np.diag(laplace)[-2:] < 0.8 * np.diag(mc)[-2:])  # the old formula under-covers
+    assert np.allclose(subspace_covariance(J, V), laplace, atol=1e-12)
+    # an effect coordinate (flat prior) fitted along: its variance is the Laplace one too
+    je = rng.normal(size=(n, 1))
+    full = np.concatenate([J, je], axis=1)
+    lap_e = np.linalg.pinv(full.T @ full + np.diag([1.0] * p + [0.0]))
+    assert np.allclose(subspace_covariance(J, V, je), lap_e, atol=1e-10)
+
+
+def test_housing_starts_bracket_the_peak_bin_and_include_a_weak_mode():
+    """A mode between excited bins lies above the peak bin as often as below, and a start
+    deeper than the mode misfits more than no mode: the starts take ``f_k`` x 0.97, 1, 1.03
+    and a weak amplitude (the range's lowest coupling)."""
+    from amb_env.discrepancy.fit import housing_starts, to_phys
+    from amb_env.model.effects import EFFECTS
+
+    class Obs:
+        f_hz = np.arange(20.0, 1001.0, 20.0)
+        channels = ["x1<-x1", "y1<-y1"]
+
+    z = np.zeros((Obs.f_hz.size, 2), complex)
+    z[list(Obs.f_hz).index(520.0)] = [3.0, 4.0]
+    free = [p for p in EFFECTS["housing_mode"].parameters if p.fitted]
+    vals = [{p.name: to_phys(p, float(x)) for p, x in zip(free, s, strict=True)}
+            for s in housing_starts(Obs, z, nominal(), free)]
+    f0s = {round(v["f0_hz"], 1) for v in vals}
+    assert {504.4, 520.0, 535.6} <= f0s, f0s
+    coupling_lo = next(p.lo for p in free if p.name == "coupling")
+    assert any(abs(v["coupling"] - coupling_lo) < 1e-9 and v["f0_hz"] > 520.0 for v in vals)

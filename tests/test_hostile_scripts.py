@@ -81,7 +81,7 @@ CASES = [
     (STUDY, ["--workers", "0", "--out", "{d}/s.jsonl"], "--workers: 0"),
     (STUDY, ["--duration", "5", "--out", "{study}"], "--duration: 5.0: the resume file"),
     (STUDY, ["--out", "{old_study}"], "has no study header"),
-    (STUDY, ["--out", "{d}/study_v2.jsonl"], "(file format): 3: the resume file"),  # rows of an older format
+    (STUDY, ["--out", "{d}/study_v2.jsonl"], "(file format): 4: the resume file"),  # rows of an older format
     (STUDY, ["--tolerance-scale", "-1", "--out", "{d}/s.jsonl"], "--tolerance-scale: -1"),
     (STUDY, ["--tolerance-scale", "inf", "--out", "{d}/s.jsonl"], "--tolerance-scale: inf"),
     (STUDY, ["--tolerance-scale", "0", "--out", "{study}"], "--tolerance-scale: 0.0: the resume file"),

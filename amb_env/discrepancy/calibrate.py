@@ -24,9 +24,11 @@ the nominal point (``J`` in the normalised coordinates, so the prior precision i
 is eigen-decomposed; a direction is *determined* when its eigenvalue is at least
 :data:`LAMBDA_MIN` (the data shrink the prior standard deviation along it by at least
 half). Only the determined directions are fitted; the others stay at the prior mean.
-The 95 % intervals are the Laplace approximation ``(J^T J + I)^-1`` at the MAP (``J`` again
-by finite differences), inflated by the gap when the calibrated residual is larger than
-noise; before the last pass the fast evaluation is re-anchored on the reduced model at the
+The 95 % intervals are the error covariance of this subspace fit at the MAP
+(:func:`subspace_covariance`, ``J`` again by finite differences: the Laplace approximation
+``(J^T J + I)^-1`` along the fitted directions, the prior along the others, and what the
+unfitted directions leak into the fitted ones), inflated by the gap when the calibrated
+residual is larger than noise; before the last pass the fast evaluation is re-anchored on the reduced model at the
 estimate (:meth:`~amb_env.discrepancy.fit.Evaluator.anchor`), which removes most of the
 difference between the two computation paths. A parameter is ``identifiable`` when its
 posterior standard deviation is at most :data:`IDENTIFIABLE_SD` of the prior's; the others
@@ -315,6 +317,51 @@ def gauss_newton(prob: Problem, basis: np.ndarray, t: np.ndarray, jac_t: np.ndar
     return t, z
 
 
+def subspace_covariance(jac_t: np.ndarray, basis: np.ndarray, jac_e: np.ndarray | None = None,
+                        inflation: float = 1.0) -> np.ndarray:
+    """Error covariance of ``[t, e]`` for a MAP fit along ``basis`` only (and effect coordinates).
+
+    Only the determined directions ``t = B a`` (and an effect's coordinates ``e``, flat
+    prior) are fitted; the other directions ``U`` (the orthonormal complement of ``B``) stay
+    at the prior mean. Their deviations ``b`` are then *not* learned from the data: their
+    error has the prior covariance ``I``, not the posterior's ``(UᵀJᵀJU + I)⁻¹``, and the
+    part of ``J U b`` the fitted columns can make leaks into ``a``. For the linearised model
+    ``y = K θ + L b + n`` (``θ = [a, e]``, ``K = [J B, J_e]``, ``L = J U``, unit noise, prior
+    precision ``P = diag(1_a, 0_e)``) the estimator ``θ̂ = A⁻¹ Kᵀ y``, ``A = KᵀK + P``, has
+    ``cov(θ̂ - θ) = A⁻¹ + A⁻¹ G Gᵀ A⁻¹`` and ``cov(θ̂ - θ, b) = A⁻¹ G`` with ``G = Kᵀ L``; the error
+    ``t̂ - t = B (â - a) - U b``. With every direction fitted (``U`` empty) this is the
+    Laplace covariance ``(JᵀJ + I)⁻¹``; reporting that for a subspace fit shrank the
+    intervals of parameters that load on undetermined directions by up to ``1/sqrt(1 + λ)``
+    (``λ < LAMBDA_MIN``), i.e. up to half (issue 18: 0.88 coverage).
+
+    Parameters
+    ----------
+    jac_t : ndarray, shape (n, p)
+        Data Jacobian in all normalised coordinates ``t``.
+    basis : ndarray, shape (p, d)
+        Orthonormal fitted directions ``B``.
+    jac_e : ndarray, shape (n, m), optional
+        Data Jacobian in the effects' coordinates (fitted, flat prior).
+    inflation : float
+        Factor on the whole covariance (the gap when the residual exceeds noise).
+
+    Returns
+    -------
+    ndarray, shape (p + m, p + m)
+        Covariance of the errors of ``t`` then ``e``.
+    """
+    p, d = basis.shape
+    je = np.zeros((jac_t.shape[0], 0)) if jac_e is None else jac_e
+    m = je.shape[1]
+    u = np.linalg.svd(basis, full_matrices=True)[0][:, d:] if d else np.eye(p)
+    k = np.concatenate([jac_t @ basis, je], axis=1)
+    a_inv = np.linalg.pinv(k.T @ k + np.diag(np.concatenate([np.ones(d), np.zeros(m)])))
+    x = a_inv @ (k.T @ (jac_t @ u))  # cov(theta error, b)
+    sig = np.block([[a_inv + x @ x.T, x], [x.T, np.eye(u.shape[1])]])
+    w = np.block([[basis, np.zeros((p, m)), -u], [np.zeros((m, d)), np.eye(m), np.zeros((m, u.shape[1]))]])
+    return inflation * (w @ sig @ w.T)
+
+
 def calibrate(ev: Evaluator, base: RigParams, flow_m3h: float | None = None,
               temperature_c: float | None = None, n_iter: int = 6) -> Calibration:
     """MAP calibration of ``base``'s tolerance parameters against ``ev``'s observation.
@@ -356,11 +403,10 @@ def calibrate(ev: Evaluator, base: RigParams, flow_m3h: float | None = None,
     J1 = prob.data_jacobian(t, z)
     ev.anchor(*prob.model(t))  # the fast path exact at the estimate (the Jacobian is unchanged)
     t, z = map_fit(prob, basis, t, J1 @ basis, 3)  # polish with the Jacobian at the estimate
-    inflation = max(1.0, float(np.mean(np.abs(z) ** 2)))
-    cov = inflation * np.linalg.inv(J1.T @ J1 + np.eye(len(pars)))
+    cov = subspace_covariance(J1, basis, inflation=max(1.0, float(np.mean(np.abs(z) ** 2))))
     return Calibration(prob, t, cov, z, lam, V, n_det, margin, ev.n_evals - n0, basis, J1, by_delay, J0)
 
 
 __all__ = ["IDENTIFIABLE_SD", "LAMBDA_MIN", "OP_FLOW", "OP_TEMPERATURE", "CalParameter", "Calibration", "Problem",
            "calibrate", "chord_fit", "delay_options", "delay_prior", "gauss_newton", "map_fit", "objective",
-           "parameters"]
+           "parameters", "subspace_covariance"]

@@ -179,25 +179,35 @@ def housing_starts(obs: Observation, z: np.ndarray, base: RigParams,
                    current: dict[str, float] | None = None) -> list[np.ndarray]:
     """Starts of the housing fit from the residual: peak bins and x/y energy split.
 
-    With ``current`` (the nominal's own housing mode) the damping, coupling and direction
-    start from the nominal's values and only the frequency is taken from the residual.
+    The frequency starts bracket each of the two peak bins (``f_k`` x 0.97, 1, 1.03: the
+    mode lies between excited bins as often as on one, and on either side), each with two
+    amplitudes: the default (damping 0.03, coupling 0.25; with ``current``, the nominal's
+    own housing mode, its damping and coupling) and a **weak** one (the lowest coupling
+    of the range, damping 0.05). A start stronger than the mode costs far more than a
+    weaker one (a resonance that is too deep, or a few Hz off, misfits more than no mode
+    at all), so without the weak start a shallow, damped mode off the bin grid (529 Hz,
+    coupling 0.15, damping 0.048) scored worse than no effect on every start and was not
+    refined. With ``current`` the direction also starts from the nominal's.
     """
     ex, ey = _plane_energy(obs, z, base.housing.plane)
     e = ex + ey
     fp = {p.name: p for p in free}
     order = [k for k in np.argsort(e)[::-1]
              if fp["f0_hz"].lo <= obs.f_hz[k] <= fp["f0_hz"].hi][:2]
+    amps = [(current["damping"], current["coupling"]) if current else (0.03, 0.25)]
+    if "coupling" in fp:
+        damp_p = fp.get("damping")
+        weak_damp = 0.05 if damp_p is None else min(max(0.05, damp_p.lo), damp_p.hi)
+        amps.append((weak_damp, fp["coupling"].lo))
     starts = []
     for k in order:
         ang = math.degrees(math.atan2(math.sqrt(ey[k]), math.sqrt(ex[k])))
         dirs = {ang, 180.0 - ang} | ({current["direction_deg"]} if current else set())
-        damp, coup = ((current["damping"], current["coupling"]) if current
-                      else (0.03, 0.25))
-        for d in dirs:
-            for f0 in (obs.f_hz[k], obs.f_hz[k] * 0.97):
-                vals = {"f0_hz": f0, "damping": damp, "coupling": coup, "direction_deg": d}
-                starts.append(np.array([np.clip(to_unit(p, vals[p.name]), 0, 1)
-                                        for p in free]))
+        for damp, coup in amps:
+            for d in dirs:
+                for f0 in (obs.f_hz[k], obs.f_hz[k] * 0.97, obs.f_hz[k] * 1.03):
+                    vals = {"f0_hz": f0, "damping": damp, "coupling": coup, "direction_deg": d}
+                    starts.append(np.array([np.clip(to_unit(p, vals[p.name]), 0, 1) for p in free]))
     return starts
 
 

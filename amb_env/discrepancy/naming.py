@@ -35,7 +35,16 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from amb_env.discrepancy import locate
-from amb_env.discrepancy.calibrate import FD_STEP, Calibration, _stack, chord_fit, delay_options, delay_prior, objective
+from amb_env.discrepancy.calibrate import (
+    FD_STEP,
+    Calibration,
+    _stack,
+    chord_fit,
+    delay_options,
+    delay_prior,
+    objective,
+    subspace_covariance,
+)
 from amb_env.discrepancy.fit import DELTA_BIC_MIN, Evaluator, to_phys, to_unit
 from amb_env.discrepancy.locate import consistent
 from amb_env.discrepancy.profile import Coarse, Profile, coarse, refine
@@ -166,17 +175,15 @@ def joint_fit(cal: Calibration, t0: np.ndarray, named: list[Named], n_iter: int 
         if outer > 0 and cost - new_cost < 1e-3 * new_cost:
             break
         cost = new_cost
-    j_t = np.concatenate([cal.jac, np.eye(t0.size)], axis=0)  # d r / d t (data rows, prior rows)
-    j_e = jac[:, B.shape[1]:]
+    n_data = cal.jac.shape[0]
+    j_e = jac[:n_data, B.shape[1]:]  # d (data rows) / d e
     t, vals = unpack(x)
     z = prob.z(t, _apply(named, vals))
     n_par = len(slots) + sum(len([p for p in n.effect.parameters if p.fitted]) for n in named
                              if n.effect.snap_fn is not None)
     bic = objective(z, t) + n_par * math.log(2 * z.size)
-    # posterior covariance: all t (prior rows) and the effects' coordinates
-    full = np.concatenate([j_t, j_e], axis=1)
-    infl = max(1.0, float(np.mean(np.abs(z) ** 2)))
-    cov = infl * np.linalg.pinv(full.T @ full)
+    # error covariance of all t and the effects' coordinates (t fitted along B only)
+    cov = subspace_covariance(cal.jac, B, j_e, max(1.0, float(np.mean(np.abs(z) ** 2))))
     out = []
     for k, n in enumerate(named):
         ci = {name: [v, v] for name, v in vals[k].items()} if n.effect.snap_fn is not None else {}
@@ -226,8 +233,9 @@ def name_effects(ev: Evaluator, cal: Calibration, effects: dict[str, Effect], ma
         if not names:
             break
         cands = _delay_candidates(cal, st, names, effects)
-        # each candidate's joint fit, then its whole-sample delay re-chosen with it
-        trials = [(_redelay(cal, _trial(cal, named, c, d, t0, jac)), d, t0) for c, d, t0, named, jac in cands]
+        # each candidate's joint fit (from two starts), then its whole-sample delay re-chosen with it
+        trials = [(_redelay(cal, tr), d, start) for c, d, t0, named, jac in cands
+                  for tr, start in _two_starts(cal, named, c, d, t0, jac)]
         best, d0, t0 = min(trials, key=lambda s: s[0].bic)
         st = _null(cal, st, d0, t0)
         prob.delay_samples = best.delay_samples
@@ -267,8 +275,10 @@ def laplace(cal: Calibration, st: State) -> np.ndarray:
 
     The joint fits reuse the calibration's Jacobian for ``t``, taken without the effects;
     an effect changes the sensitivities (an eddy lag the bearing force path), so the
-    intervals are taken from a forward-difference Jacobian at the final estimate:
-    ``(J^T J + diag(1_t, 0_e))^-1``, inflated by the gap when it exceeds 1.
+    intervals are taken from a forward-difference Jacobian at the final estimate, as the
+    error covariance of the subspace fit (:func:`~.calibrate.subspace_covariance`: the
+    calibration fitted along its determined directions, the effects' coordinates free),
+    inflated by the gap when it exceeds 1.
     """
     prob = cal.problem
     slots = [(k, p) for k, n in enumerate(st.named) for p in _free(n.effect)]
@@ -286,9 +296,8 @@ def laplace(cal: Calibration, st: State) -> np.ndarray:
         moved[k][p.name] = to_phys(p, x + h)
         cols.append((_stack(prob.z(st.t, _apply(st.named, moved))) - r0) / h)
     J = np.stack(cols, axis=1)
-    prior = np.diag(np.concatenate([np.ones(st.t.size), np.zeros(len(slots))]))
     infl = max(1.0, float(np.mean(np.abs(st.z) ** 2)))
-    return infl * np.linalg.pinv(J.T @ J + prior)[:st.t.size, :st.t.size]
+    return subspace_covariance(J[:, :st.t.size], cal.basis, J[:, st.t.size:], infl)[:st.t.size, :st.t.size]
 
 
 def _delay_candidates(cal: Calibration, st: State, names: list[str],
@@ -354,6 +363,24 @@ def _trial(cal: Calibration, named: list[Named], cand: Named, delay: int, t0: np
         return _with_prior(prob, joint_fit(cal, t0, [*named, cand], jac_t=jac_t))
     finally:
         prob.delay_samples = cur
+
+
+def _two_starts(cal: Calibration, named: list[Named], cand: Named, delay: int, t0: np.ndarray,
+                jac_t: np.ndarray) -> list[tuple[State, np.ndarray]]:
+    """The joint fit of ``cand`` from the screen's linearised optimum ``t0`` and from the
+    prior mean ``t = 0`` (the effects at the same values), each with its start.
+
+    A large effect the calibration has absorbed (an extra delay of 1.34 samples on a
+    2-sample unit: the calibration ran 65 prior sd out, the linearised start 110) sends the
+    Gauss-Newton joint fit from ``t0`` into a poor optimum (gap 2.3, or 503 of 598 left)
+    while the fit from the prior mean, near which the truth lies, reaches the noise (gap
+    0.74); on a unit the calibration fits well both starts agree and the lower BIC is kept.
+    """
+    zero = np.zeros_like(t0)
+    out = [(_trial(cal, named, cand, delay, t0, jac_t), t0)]
+    if float(np.max(np.abs(t0), initial=0.0)) > 0.0:
+        out.append((_trial(cal, named, cand, delay, zero, cal.jac0), zero))
+    return out
 
 
 def _with_prior(prob, st: State) -> State:

@@ -98,14 +98,18 @@ def truth_unit(case: dict, base: RigParams) -> tuple[RigParams, dict[str, float]
 
 
 def calibration_scores(truth: dict[str, float], calibrated: list[dict]) -> dict:
-    """Per identifiable parameter: interval covers the truth, ``|error| / prior sd``."""
-    cover, err = {}, {}
+    """Per identifiable parameter: interval covers the truth, ``|error| / prior sd``; and
+    ``calibration``: ``{parameter: [truth, estimate, ci95 low, ci95 high, identifiable]}`` of
+    every calibrated row with a truth (the per-parameter coverage table is made from it)."""
+    cover, err, rows = {}, {}, {}
     for r in calibrated:
         name = r["parameter"]
+        if name in truth and r["prior_spread"]:
+            rows[name] = [truth[name], r["estimate"], *r["ci95"], bool(r["identifiable"])]
         if name in truth and r["identifiable"] and r["prior_spread"]:
             cover[name] = bool(r["ci95"][0] <= truth[name] <= r["ci95"][1])
             err[name] = abs(r["estimate"] - truth[name]) / r["prior_spread"]
-    return {"coverage": cover, "error_over_spread": err}
+    return {"coverage": cover, "error_over_spread": err, "calibration": rows}
 
 
 def param_error(effect: str, true: dict[str, float], fit: dict[str, float]) -> float:
@@ -189,5 +193,19 @@ def summarise(rows: list[dict]) -> dict:
         "max_seconds": max((r["seconds"] for r in rows), default=math.nan),
         "median_cpu_seconds": med([r["cpu_seconds"] for r in rows if "cpu_seconds" in r]),
         "max_cpu_seconds": max((r["cpu_seconds"] for r in rows if "cpu_seconds" in r), default=math.nan),
+        "coverage_by_parameter": coverage_by_parameter(rows),
         "confusion": conf,
     }
+
+
+def coverage_by_parameter(rows: list[dict]) -> dict[str, dict[str, float]]:
+    """Per calibrated parameter, over the draws where it was identifiable: ``n``, ``covered``
+    (the 95 % interval holds the truth), ``coverage`` and ``median_error_over_spread``."""
+    out: dict[str, dict[str, float]] = {}
+    names = sorted({k for r in rows for k in r.get("coverage", {})})
+    for k in names:
+        cov = [r["coverage"][k] for r in rows if k in r.get("coverage", {})]
+        err = [r["error_over_spread"][k] for r in rows if k in r.get("error_over_spread", {})]
+        out[k] = {"n": len(cov), "covered": int(sum(cov)), "coverage": float(np.mean(cov)),
+                  "median_error_over_spread": float(np.median(err))}  # same keys as the coverage
+    return out
