@@ -364,8 +364,7 @@ def test_calibration_is_reused_only_for_the_same_record(tmp_path, monkeypatch):
 
     def fake_workflow(rec, rig_name, nominal_without, out_dir=None, **kw):
         calls.append(kw)
-        (out_dir / "twin.json").parent.mkdir(parents=True, exist_ok=True)
-        (out_dir / "twin.json").write_text("{}")
+        tiny_twin(out_dir / "twin.json", {})
         return {"twin_model": str(out_dir / "twin.json"), "named_effects": [{"name": "eddy_current_lag"}],
                 "gap_before": 9.0, "gap_after_calibration": 2.0, "gap_after": 1.0, "unexplained": False,
                 "calibrated": [{}]}
@@ -382,3 +381,64 @@ def test_calibration_is_reused_only_for_the_same_record(tmp_path, monkeypatch):
                               current=rec.current, speed_rpm=2500.0)
     calibrate_unit(other, "A", tmp_path / "twin")
     assert len(calls) == 2  # another record: calibrated again
+
+
+def tiny_twin(path, values: dict, rows: list | None = None):
+    """A valid twin file with ``values`` and calibration ``rows``."""
+    from amb_env.model.twin import save_twin
+
+    return save_twin(path, "A", [], values, rows or [], [], {"speed_rpm": 2500.0}, {"gap_after": 1.0})
+
+
+def test_twin_holds_rows_the_record_cannot_identify_inside_the_units_band(tmp_path):
+    from agents.transfer.twin import hold_unidentified
+    from amb_env.model.fleet import load_unit
+    from amb_env.model.twin import load_twin
+
+    def row(name, nominal, band, ident):
+        return {"parameter": name, "nominal": nominal, "prior_band": band, "identifiable": ident}
+
+    values = {"seal.clearance": 6.7e-4, "seal.length": 0.0201, "housing.f0_hz": 150.0}
+    rows = [row("seal.clearance", 2e-4, [1.7e-4, 2.3e-4], False),  # outside its band, not identified: held
+            row("seal.length", 0.02, [0.0194, 0.0206], False),  # inside: kept (carries a determined combination)
+            row("housing.f0_hz", 180.0, [153.0, 207.0], True)]  # identified: kept even outside the band
+    path, held = hold_unidentified(tiny_twin(tmp_path / "twin.json", values, rows))
+    assert held == ["seal.clearance"] and path.name == "twin_identified.json"
+    doc = load_twin(path).doc
+    assert doc["values"] == {"seal.clearance": 2e-4, "seal.length": 0.0201, "housing.f0_hz": 150.0}
+    assert doc["source"]["held_at_nominal"] == ["seal.clearance"]
+    p = load_unit(path).params  # the environment reads it as a unit
+    assert p.seal.clearance == pytest.approx(2e-4) and p.seal.length == pytest.approx(0.0201)
+
+
+def test_one_units_failure_is_a_row_not_the_end_of_the_run(tmp_path, fake, monkeypatch, capsys):
+    from agents.transfer.report import table_text
+
+    class Alarm(AlwaysReference):
+        def _act(self, obs, state):  # always 'dry_run': wrong on every healthy block
+            return super()._act(obs, state)[0] + 1, state
+
+    class FailsOnSecondUnit(Strategy):
+        name, uses = "calibrated_twin", "nothing"
+        calls = 0
+
+        def commission(self, unit_env_factory, commissioning_record, ctx):
+            type(self).calls += 1
+            if type(self).calls == 2:
+                raise ValueError("pump_point: flow outside the pump curve")
+            return DetectorSet({"always": Alarm("always", SIG)})
+
+    for n, u in (("nominal", "nothing"), ("oracle", "truth")):
+        monkeypatch.setitem(STRATEGIES, n, spy(n, u))
+    monkeypatch.setitem(STRATEGIES, "calibrated_twin", FailsOnSecondUnit)
+    ids = unit_ids("test", 3)
+    res = run_transfer(context(tmp_path), ("nominal", "calibrated_twin", "oracle"), conditions(("main",)), ids, 4,
+                       tmp_path, progress=False)
+    entry = res["strategies"]["calibrated_twin"]["main"]
+    assert list(entry["failed_units"]) == [str(ids[1])] and "pump_point" in entry["failed_units"][str(ids[1])]
+    assert entry["headline_metrics"]["per_unit"][str(ids[1])]["detector"] == "unmonitored"
+    mine = entry["detectors"]["always"]["per_unit"]
+    ref = res["strategies"]["nominal"]["main"]["detectors"]["always"]["per_unit"]  # AlwaysReference
+    assert mine[str(ids[1])]["accuracy"] == ref[str(ids[1])]["accuracy"]  # unmonitored: every block called healthy
+    assert all(mine[str(u)]["accuracy"] < ref[str(u)]["accuracy"] for u in (ids[0], ids[2]))  # the others ran
+    assert "failed on units" in table_text(res) and "pump_point" in capsys.readouterr().out

@@ -11,6 +11,11 @@ evaluation (:mod:`agents.transfer.select`), pooled over units. Its ``gap_closed`
 against the *best* detector of ``nominal`` and of ``oracle`` in that condition, picked after the
 evaluation: the reference rows need no choice, and picking their best is the conservative
 way round (a higher nominal and a higher oracle both lower the gap closed).
+
+A strategy that failed on a unit (``failed`` in its ``info__`` entry, :mod:`agents.transfer.run`)
+has no detector there: the unit is unmonitored, scored as calling every block healthy
+(``reference``, so its faults are missed and it raises no false alarm), and the unit is listed
+with the reason under ``failed_units``.
 """
 
 from __future__ import annotations
@@ -48,6 +53,17 @@ def headline_of(res: dict[str, np.ndarray], cond: str, strategy: str) -> str | N
     return json.loads(str(res[key])).get("headline") if key in res else None
 
 
+def info_of(res: dict[str, np.ndarray], cond: str, strategy: str) -> dict[str, Any]:
+    """The ``info__`` entry of ``strategy`` on a unit (``{}`` when not recorded)."""
+    key = f"info__{cond}__{strategy}"
+    return json.loads(str(res[key])) if key in res else {}
+
+
+def _pred(res: dict[str, np.ndarray], key: str, truth: np.ndarray) -> np.ndarray:
+    """The saved diagnoses ``key``, or every block ``reference`` (0) on a unit where they are missing."""
+    return res[key] if key in res else np.zeros_like(truth)
+
+
 def _unit_acc(pred: np.ndarray, truth: np.ndarray) -> float:
     return float(np.mean(pred == truth))
 
@@ -60,10 +76,11 @@ def _condition(per_unit: dict[int, dict[str, np.ndarray]], strategies: tuple[str
     acc: dict[tuple[str, str], float] = {}
     uacc: dict[tuple[str, str], list[float]] = {}
     for s in strategies:
-        dets = sorted({k.split("__")[3] for k in per_unit[have[0]] if k.startswith(f"pred__{c.name}__{s}__")})
-        entry: dict[str, Any] = {"detectors": {}, "units": have}
+        dets = sorted({k.split("__")[3] for u in have for k in per_unit[u] if k.startswith(f"pred__{c.name}__{s}__")})
+        failed = {str(u): f for u in have if (f := info_of(per_unit[u], c.name, s).get("failed"))}
+        entry: dict[str, Any] = {"detectors": {}, "units": have, "failed_units": failed}
         for d in dets:
-            preds = [per_unit[u][f"pred__{c.name}__{s}__{d}"] for u in have]
+            preds = [_pred(per_unit[u], f"pred__{c.name}__{s}__{d}", truth[u]) for u in have]
             entry["detectors"][d] = metrics(np.concatenate(preds), batch)
             acc[s, d] = entry["detectors"][d]["accuracy"]
             uacc[s, d] = [_unit_acc(p, truth[u]) for p, u in zip(preds, have, strict=True)]
@@ -78,16 +95,18 @@ def _condition(per_unit: dict[int, dict[str, np.ndarray]], strategies: tuple[str
             m["per_unit"] = {str(u): {"accuracy": a, "gap_closed": gap(a, n, o)} for u, a, n, o in zip(
                 have, uacc[s, d], uacc.get(("nominal", d), [None] * len(have)),
                 uacc.get(("oracle", d), [None] * len(have)), strict=True)}
-        entry["best_detector"] = max(entry["detectors"], key=lambda d: entry["detectors"][d]["accuracy"])
-        chosen = {u: headline_of(per_unit[u], c.name, s) or entry["best_detector"] for u in have}
-        preds = [per_unit[u][f"pred__{c.name}__{s}__{chosen[u]}"] for u in have]
+        entry["best_detector"] = max(entry["detectors"], key=lambda d: entry["detectors"][d]["accuracy"],
+                                     default=None)
+        chosen = {u: "unmonitored" if str(u) in entry["failed_units"] else headline_of(per_unit[u], c.name, s)
+                  or entry["best_detector"] for u in have}
+        preds = [_pred(per_unit[u], f"pred__{c.name}__{s}__{chosen[u]}", truth[u]) for u in have]
         head = metrics(np.concatenate(preds), batch)
         head["gap_closed"] = gap(head["accuracy"], ref["nominal"][0], ref["oracle"][0])
         head["per_unit"] = {str(u): {"detector": chosen[u], "accuracy": a, "gap_closed": gap(a, n, o)}
                             for u, a, n, o in zip(have, [_unit_acc(p, truth[u]) for p, u in zip(preds, have,
                                                                                                  strict=True)],
                                                   ref["nominal"][1], ref["oracle"][1], strict=True)}
-        names = sorted(set(chosen.values()))
+        names = sorted({str(n) for n in chosen.values()})
         entry.update(headline=names[0] if len(names) == 1 else "per unit: " + ", ".join(names),
                      headline_metrics=head, reference_detectors=best,
                      **{k: head[k] for k in ("accuracy", "false_alarm_rate", "gap_closed")})

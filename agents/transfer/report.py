@@ -36,7 +36,8 @@ def table_rows(result: dict[str, Any], detector: str | None = None) -> list[list
 
 def table_text(result: dict[str, Any]) -> str:
     """Plain-text table of each strategy's headline detector per condition (chosen before evaluation;
-    gap closed against the best nominal and oracle detectors), and the commissioning cost."""
+    gap closed against the best nominal and oracle detectors), the units a strategy failed on, and the
+    commissioning cost."""
     keys = ("accuracy", "macro_f1", "false_alarm_rate", "missed_detection_rate", "accuracy_severity_ge_0.5",
             "gap_closed")
     head = ["strategy", "condition", "headline detector", "acc", "macroF1", "FA rate", "missed", "acc sev>=0.5",
@@ -45,7 +46,9 @@ def table_text(result: dict[str, Any]) -> str:
     for s, conds in result["strategies"].items():
         for c, entry in conds.items():
             m = entry["headline_metrics"]
-            rows.append([s, c, entry["headline"], *(_fmt(m.get(k)) for k in keys), _fmt(entry.get("ratio_to_oracle")),
+            failed = entry.get("failed_units") or {}
+            name = entry["headline"] + (f" [failed on units {', '.join(failed)}: unmonitored]" if failed else "")
+            rows.append([s, c, name, *(_fmt(m.get(k)) for k in keys), _fmt(entry.get("ratio_to_oracle")),
                          _fmt(result["commissioning_s"].get(s))])
     w = [max(len(str(r[i])) for r in rows) for i in range(len(head))]
     return "\n".join("  ".join(str(x).ljust(w[i]) for i, x in enumerate(r)) for r in rows)

@@ -82,31 +82,59 @@ def _records(ctx: TransferContext, strategies: list[Strategy], path: Path, unit_
     return out
 
 
+def _failure(exc: BaseException) -> str:
+    """One line naming a strategy's failure on a unit (kept in the results, never raised)."""
+    return f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"[:500]
+
+
+def _commission(ctx: TransferContext, s: Strategy, p: str, records: dict[str, Any]) -> DetectorSet:
+    """``s.commission`` with what ``s`` may use of unit file ``p``; a failure becomes a detector set
+    without detectors whose ``info['failed']`` names it (the unit is then unmonitored for ``s``:
+    :mod:`agents.transfer.aggregate` scores it as calling every block healthy)."""
+    factory: UnitEnvFactory | None = (lambda world: ctx.env(world, p, p)) if s.uses == "truth" else None
+    rec = records[s.record] if s.uses == "commissioning_record" else None
+    try:
+        return s.commission(factory, rec, ctx)
+    except Exception as exc:  # noqa: BLE001 (one unit's failure is a row of the results, not the end of the run)
+        print(f"warning: strategy {s.name!r} failed on {Path(p).name}: {_failure(exc)}", flush=True)
+        return DetectorSet({}, info={"failed": _failure(exc)})
+
+
 def unit_results(ctx: TransferContext, strategies: list[Strategy], conds: list[Condition], unit_id: int,
                  episodes: int, out: Path) -> dict[str, np.ndarray]:
     """Predictions, truth and commissioning times of one unit for the conditions ``conds``
     (all with the same effects): ``pred__<cond>__<strategy>__<detector>`` (E, T),
     ``truth__<cond>__<key>`` (E, T), ``commissioning_s__<strategy>`` (), ``info__<cond>__<strategy>``
-    (JSON text: the headline detector and what the commissioning found)."""
+    (JSON text: the headline detector and what the commissioning found, or ``failed``: why the
+    strategy produced no detector for this unit; evaluation episodes that cannot be rolled out on
+    a strategy's bank fail that strategy the same way)."""
     path = unit_file(out, ctx.rig, unit_id, conds[0].effects)
     records = _records(ctx, strategies, path, unit_id)
     res: dict[str, np.ndarray] = {}
     sets: dict[str, DetectorSet] = {}
     p = str(path)
     for s in strategies:
-        factory: UnitEnvFactory | None = (lambda world: ctx.env(world, p, p)) if s.uses == "truth" else None
-        rec = records[s.record] if s.uses == "commissioning_record" else None
         t0 = time.perf_counter()
-        sets[s.name] = s.commission(factory, rec, ctx)
+        sets[s.name] = _commission(ctx, s, p, records)
         res[f"commissioning_s__{s.name}"] = np.asarray(time.perf_counter() - t0)
-        for c in conds:
-            res[f"info__{c.name}__{s.name}"] = np.asarray(sets[s.name].info_json())
     for c in conds:
-        models = list(dict.fromkeys(d.model for d in sets.values()))
-        batches = eval_sets(ctx, c.world, p, models, episodes, f"unit {unit_id} {c.name}")
+        models = list(dict.fromkeys(d.model for d in sets.values() if d.detectors))
+        batches: dict[str | None, dict[str, np.ndarray]] = {}
+        for m in models:
+            try:
+                batches.update(eval_sets(ctx, c.world, p, [m], episodes, f"unit {unit_id} {c.name}"))
+            except Exception as exc:  # noqa: BLE001 (as in _commission)
+                for d in sets.values():
+                    if d.model == m and d.detectors:
+                        d.info["failed"] = f"evaluation on its bank: {_failure(exc)}"
+        if not batches:
+            raise RuntimeError(f"unit {unit_id} {c.name}: no bank could roll out the evaluation episodes")
         for k in TRUTH_KEYS:
-            res[f"truth__{c.name}__{k}"] = batches[models[0]][k]
+            res[f"truth__{c.name}__{k}"] = next(iter(batches.values()))[k]
         for name, dset in sets.items():
+            res[f"info__{c.name}__{name}"] = np.asarray(dset.info_json())
+            if dset.model not in batches or "failed" in dset.info:
+                continue
             for det, agent in dset.detectors.items():
                 res[f"pred__{c.name}__{name}__{det}"] = predict_episodes(agent, batches[dset.model])
     return res

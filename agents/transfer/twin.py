@@ -10,7 +10,15 @@ Commissioning a unit (:meth:`CalibratedTwin.commission`):
 2. the calibration workflow on it (:func:`amb_env.discrepancy.workflow.run_workflow`,
    against the rig's nominal model, the flow and water temperature given as known, every
    catalog effect a naming candidate): tolerance parameters calibrated, effects named,
-   ``twin.json`` written;
+   ``twin.json`` written; then every row the record did not identify (``identifiable``
+   false) whose estimate left the unit's physical band (``prior_band``: the tolerance
+   table's range at scale 1) is put back at its nominal value (:func:`hold_unidentified`,
+   ``twin_identified.json``). Such a move is the calibration absorbing a discrepancy it
+   cannot explain (seal clearance 0.2 -> 0.67 mm on a unit with a hidden eddy-current lag,
+   whose wear episodes then left the pump model's range), not something the record shows.
+   Rows inside their band are kept even when not identifiable one by one: together they
+   carry the combinations the record does determine (holding every non-identifiable row
+   at nominal raised unit 5's twin gap from 1.00 to 11.4, nominal 257; seed 4242 record);
 3. the bank built on the twin (env kwarg ``model=twin.json``) and every detector of
    :data:`~agents.transfer.strategies.PLANT_DETECTORS` trained on episodes simulated on the
    twin (``unit=twin.json``, training seeds), exactly as the oracle does on the truth.
@@ -69,6 +77,39 @@ def identification_record(unit_path: str | Path, seed: int):
     return rec
 
 
+def hold_unidentified(twin_path: str | Path) -> tuple[Path, list[str]]:
+    """Copy of a twin with every non-identifiable row outside its physical band put back at nominal.
+
+    Parameters
+    ----------
+    twin_path : path
+        ``twin.json`` of the calibration workflow (:mod:`amb_env.model.twin`).
+
+    Returns
+    -------
+    path : Path
+        ``twin_identified.json`` next to it (written atomically; ``load_twin`` checks it).
+    held : list of str
+        The rows put back at nominal: ``identifiable`` false and the estimate outside
+        ``prior_band`` (module docstring, step 2).
+    """
+    from amb_env.model.twin import load_twin, save_twin
+
+    twin_path = Path(twin_path)
+    doc = load_twin(twin_path).doc
+    values, held = dict(doc["values"]), []
+    for row in doc["calibrated"]:
+        name, band = row["parameter"], row.get("prior_band")
+        if name in values and not row["identifiable"] and band and not band[0] <= values[name] <= band[1]:
+            values[name] = float(row["nominal"])
+            held.append(name)
+    src = dict(doc["source"], held_at_nominal=held)
+    out = save_twin(twin_path.with_name("twin_identified.json"), doc["rig"], doc["nominal_without"], values,
+                    doc["calibrated"], doc["effects"], doc["operating_point"], src, doc["arrays"])
+    load_twin(out)  # refuses (TwinFileError naming the key) a value the components reject
+    return out, held
+
+
 def record_key(record) -> str:
     """SHA-1 of a record's signals (test signal, displacement, current, speed): what a saved
     calibration is tied to."""
@@ -87,7 +128,8 @@ def calibrate_unit(record, rig_name: str, out_dir: Path) -> dict[str, Any]:
     Returns
     -------
     dict
-        ``twin`` (path), ``named_effects`` (names), ``gap_before``, ``gap_after_calibration``,
+        ``twin`` (path of :func:`hold_unidentified`'s copy), ``held_at_nominal`` (rows put back
+        at nominal), ``named_effects`` (names), ``gap_before``, ``gap_after_calibration``,
         ``gap_after``, ``unexplained``, ``calibration_s`` (wall time [s]).
 
     Raises
@@ -102,7 +144,7 @@ def calibrate_unit(record, rig_name: str, out_dir: Path) -> dict[str, Any]:
     if saved.exists():
         try:
             doc = json.loads(saved.read_text())
-            if doc.get("record_sha1") == key and Path(doc["twin"]).exists():
+            if doc.get("record_sha1") == key and "held_at_nominal" in doc and Path(doc["twin"]).exists():
                 return {k: v for k, v in doc.items() if k != "record_sha1"}
         except (OSError, ValueError, KeyError, TypeError):
             pass  # damaged: calibrate again
@@ -113,7 +155,8 @@ def calibrate_unit(record, rig_name: str, out_dir: Path) -> dict[str, Any]:
     if not res.get("twin_model"):
         raise RuntimeError(f"calibration of {out_dir}: the workflow wrote no twin (calibrated rows: "
                            f"{len(res.get('calibrated') or [])}); check the identification record")
-    out = {"twin": res["twin_model"], "named_effects": [e["name"] for e in res["named_effects"]],
+    twin, held = hold_unidentified(res["twin_model"])
+    out = {"twin": str(twin), "held_at_nominal": held, "named_effects": [e["name"] for e in res["named_effects"]],
            "gap_before": float(res["gap_before"]), "gap_after_calibration": res["gap_after_calibration"],
            "gap_after": float(res["gap_after"]), "unexplained": bool(res["unexplained"]),
            "calibration_s": time.perf_counter() - t0}
