@@ -7,7 +7,7 @@ Usage::
         [--agents FILE ...]
         [--conditions main off_range [effects]] [--effects NAME ...]
         [--train-episodes M] [--fleet-units K] [--fleet-train-episodes F]
-        [--executor local|dask] [--address tcp://HOST:PORT] [--workers W] [--out DIR] [--json]
+        [--processes P] [--executor local|dask] [--address tcp://HOST:PORT] [--workers W] [--out DIR] [--json]
 
 Every strategy (:mod:`agents.transfer.strategies`) commissions a detector set for each of
 the first ``N`` units of the fleet's test split, from what it may use of the unit (nothing,
@@ -72,6 +72,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                     help="saved agents (*.agent files) trained on the fleet's training split, e.g. "
                          "scripts/train_agent.py --env-kwargs '{\"unit\": \"random\", ...}'; scored as rows of "
                          "fleet_randomized")
+    ap.add_argument("--processes", type=cli.int_range(1, 64), default=1,
+                    help="units computed in parallel processes (after the one-off training, which runs once); "
+                         "the results do not depend on it; 2 on this 2-core machine")
     ap.add_argument("--executor", default="local", choices=("local", "dask"))
     ap.add_argument("--address", default=None, help="Dask scheduler, e.g. tcp://127.0.0.1:8786")
     ap.add_argument("--workers", type=cli.nonneg_int, default=0,
@@ -108,7 +111,7 @@ from agents.episodes import get_env  # noqa: E402
 from agents.transfer import TransferContext, conditions  # noqa: E402
 from agents.transfer.report import public, table_text, write_plots, write_tables  # noqa: E402
 from agents.transfer.run import run_transfer  # noqa: E402
-from agents.transfer.worlds import TRAIN_WORLD  # noqa: E402
+from agents.transfer.worlds import OPERATING_MODEL, TRAIN_WORLD  # noqa: E402
 from amb_env.model.fleet import unit_ids  # noqa: E402
 
 
@@ -135,13 +138,15 @@ def load_fleet_agents(ctx: TransferContext, paths: list[str]) -> dict:
 def main(argv: list[str] | None = None) -> int:
     a = parse_args(argv)
     out = Path(a.out)
-    ctx = TransferContext(rig=a.rig, seed=a.seed, base_env=env_kwargs_for(a.rig, a.episode_blocks),
+    base_env = dict(env_kwargs_for(a.rig, a.episode_blocks), operating_model=OPERATING_MODEL)
+    ctx = TransferContext(rig=a.rig, seed=a.seed, base_env=base_env,
                           train_episodes=a.train_episodes, fleet_units=tuple(unit_ids("train", a.fleet_units)),
                           fleet_train_episodes=a.fleet_train_episodes,
                           sweep=cli.sweep_options(a, out, not a.no_progress))
     ctx.agents = load_fleet_agents(ctx, a.agents)
     res = run_transfer(ctx, tuple(a.strategies), conditions(tuple(a.conditions), tuple(a.effects)),
-                       unit_ids("test", a.units, a.unit_start), a.episodes_per_unit, out, progress=not a.no_progress)
+                       unit_ids("test", a.units, a.unit_start), a.episodes_per_unit, out, progress=not a.no_progress,
+                       processes=a.processes)
     res["executor"] = a.executor
     write_tables(res, out)
     write_plots(res, out)

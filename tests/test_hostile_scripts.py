@@ -132,6 +132,8 @@ CASES = [
     (TRANSFER, ["--address", "tcp://127.0.0.1:1"], "needs --executor dask"),
     (TRANSFER, ["--out", "{file}"], "not a directory"),
     (TRANSFER, ["--executor", "ray"], "--executor: 'ray': invalid choice"),
+    (TRANSFER, ["--processes", "0"], "--processes: 0: out of range"),
+    (TRANSFER, ["--processes", "two"], "--processes: two: not an integer"),
     # benchmark_unknown
     ("benchmark_unknown", ["--episodes", "0"], "--episodes: 0"),
     ("benchmark_unknown", ["--unknown-episodes", "2"], "--unknown-episodes: 2"),

@@ -27,6 +27,7 @@ import hashlib
 import io
 import json
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -146,8 +147,39 @@ def run_tag(config: dict[str, Any]) -> str:
     return hashlib.sha1(text.encode()).hexdigest()[:12]
 
 
+def _unit_job(job: tuple) -> tuple[dict[str, np.ndarray], list[dict[str, Any]]]:
+    """One unit in a worker process: its results and the audit of the episode sets it rolled out."""
+    ctx, strategies, conds, u, episodes, out = job
+    ctx.audit = []
+    return unit_results(ctx, strategies, conds, u, episodes, out), ctx.audit
+
+
+def _computed(ctx: TransferContext, strategies: list[Strategy], jobs: list[tuple[Path, list[Condition], int]],
+              episodes: int, out: Path, processes: int):
+    """Yield ``(path, results)`` of every job ``(path, conditions, unit)``: in this process, or with
+    ``processes > 1`` in a spawn pool, one unit per task (the prepared strategies are sent to the
+    workers, so the one-off training is not repeated; each unit's computation is the same as in
+    this process, and its roll-outs stay in the worker, ``ctx.sweep`` unchanged)."""
+    if processes <= 1 or len(jobs) <= 1:
+        for path, cs, u in jobs:
+            yield path, unit_results(ctx, strategies, cs, u, episodes, out)
+        return
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    from amb_env.envs.process import exit_with_parent
+
+    light = replace(ctx, audit=[], cache={})  # the fleet training set stays here
+    with ProcessPoolExecutor(processes, mp_context=mp.get_context("spawn"), initializer=exit_with_parent) as pool:
+        futures = [pool.submit(_unit_job, (light, strategies, cs, u, episodes, out)) for _, cs, u in jobs]
+        for (path, _, _), fut in zip(jobs, futures, strict=True):
+            res, audit = fut.result()
+            ctx.audit.extend(audit)
+            yield path, res
+
+
 def run_transfer(ctx: TransferContext, strategy_names: tuple[str, ...], conds: list[Condition], unit_ids: list[int],
-                 episodes: int, out_dir: str | Path, progress: bool = True) -> dict[str, Any]:
+                 episodes: int, out_dir: str | Path, progress: bool = True, processes: int = 1) -> dict[str, Any]:
     """Run (or resume) the benchmark; returns the result (see the script for its keys).
 
     Parameters
@@ -162,10 +194,13 @@ def run_transfer(ctx: TransferContext, strategy_names: tuple[str, ...], conds: l
         Evaluation episodes per unit and condition.
     out_dir : path
     progress : bool
+    processes : int
+        Units computed in parallel worker processes (1: in this process); the results do not
+        depend on it.
     """
     from tqdm import tqdm
 
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), _cpu_s()
     names = check_strategies(strategy_names)
     out = Path(out_dir)
     config = {"rig": ctx.rig, "seed": ctx.seed, "base_env": ctx.base_env, "train": ctx.train_episodes,
@@ -175,34 +210,51 @@ def run_transfer(ctx: TransferContext, strategy_names: tuple[str, ...], conds: l
     atomic_write_text(folder / "config.json", json.dumps(config, indent=1, default=str) + "\n")
     strategies = [STRATEGIES[n]() for n in names]
     prepare_s: dict[str, float] = {}
-
-    def prepared() -> list[Strategy]:
-        """The strategies, prepared on first need (a run whose units are all saved re-trains nothing)."""
-        if not prepare_s:
-            for strategy in strategies:
-                t1 = time.perf_counter()
-                strategy.prepare(ctx)
-                prepare_s[strategy.name] = time.perf_counter() - t1
-        return strategies
-
     groups: dict[tuple[str, ...], list[Condition]] = {}
     for c in conds:
         groups.setdefault(c.effects, []).append(c)
     per_unit: dict[int, dict[str, np.ndarray]] = {u: {} for u in unit_ids}
-    times: dict[str, list[float]] = {s: [] for s in names}
-    bar = tqdm(total=len(unit_ids) * len(groups), desc="units x effects", disable=not progress, leave=False)
+    jobs, saved = [], {}
     for effects, cs in groups.items():
         for u in unit_ids:
             path = folder / f"unit_{u}{'_' + '_'.join(effects) if effects else ''}.npz"
             res = _load_npz(path) if path.exists() else None
             if res is None:
-                res = unit_results(ctx, prepared(), cs, u, episodes, out)
-                _save_npz(path, res)
-            per_unit[u].update(res)
-            for s in names:
-                times[s].append(float(res[f"commissioning_s__{s}"]))
-            bar.update(1)
+                jobs.append((path, cs, u))
+            else:
+                saved[path] = (u, res)
+    if jobs:  # the one-off training, only when some unit is not yet saved
+        for strategy in strategies:
+            t1 = time.perf_counter()
+            strategy.prepare(ctx)
+            prepare_s[strategy.name] = time.perf_counter() - t1
+    bar = tqdm(total=len(jobs), desc="units x effects", disable=not progress, leave=False)
+    for path, res in _computed(ctx, strategies, jobs, episodes, out, processes):
+        _save_npz(path, res)
+        saved[path] = (next(u for p, _, u in jobs if p == path), res)
+        bar.update(1)
     bar.close()
+    times: dict[str, list[float]] = {s: [] for s in names}
+    for u, res in saved.values():
+        per_unit[u].update(res)
+        for s in names:
+            times[s].append(float(res[f"commissioning_s__{s}"]))
+    return _result(ctx, names, conds, unit_ids, episodes, per_unit, prepare_s, times, t0, cpu0)
+
+
+def _cpu_s() -> float:
+    """CPU time [s] of this process and its finished worker processes."""
+    import resource
+
+    ch = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + ch.ru_utime + ch.ru_stime
+
+
+def _result(ctx: TransferContext, names: tuple[str, ...], conds: list[Condition], unit_ids: list[int], episodes: int,
+            per_unit: dict[int, dict[str, np.ndarray]], prepare_s: dict[str, float], times: dict[str, list[float]],
+            t0: float, cpu0: float) -> dict[str, Any]:
+    """The run's result document (see ``scripts/benchmark_transfer.py``); ``times``: each strategy's
+    commissioning wall times [s] over units x effect groups."""
     comm = {s: float(np.median(t)) for s, t in times.items()}
     found = {s: {c.name: {str(u): json.loads(str(per_unit[u][f"info__{c.name}__{s}"])) for u in unit_ids
                           if f"info__{c.name}__{s}" in per_unit[u]} for c in conds} for s in names}
@@ -215,4 +267,4 @@ def run_transfer(ctx: TransferContext, strategy_names: tuple[str, ...], conds: l
                                                         "signal": IDENTIFICATION_SIGNAL + " multisine"}},
             "train_episodes": ctx.train_episodes, "fleet_units": list(ctx.fleet_units),
             "fleet_train_episodes": ctx.fleet_train_episodes, "data_audit": ctx.audit,
-            "wall_time_s": time.perf_counter() - t0}
+            "wall_time_s": time.perf_counter() - t0, "cpu_time_s": _cpu_s() - cpu0}

@@ -55,6 +55,13 @@ BLOCK_S = 0.05
 COMMISSION_BLOCKS = 400
 #: First seed of the commissioning records (above every evaluation and training seed).
 COMMISSION_SEED_BASE = 2_000_000_000
+#: Operating-point model of every roll-out of the benchmark (env kwarg ``operating_model``): exact
+#: builds. The fleet world's first-order path pays off when one (unit, variant, speed) serves many
+#: episodes; here almost every plant is a one-off (each test unit, its twin, the oracle), and on a
+#: fresh unit a training episode cost 0.16-0.28 s of CPU exact against 0.55-1.05 s first order,
+#: features equal to 5e-4 of their peak (rig A unit 45, 6 episodes, seed 77); on a twin of a unit
+#: with a hidden eddy-current lag the first-order pieces took 8.5 s each (cProfile).
+OPERATING_MODEL = "exact"
 #: Effects hidden in the units of the ``effect:<name>`` conditions (at the middle of their
 #: default range). Left out: ``seal_cross_coupling`` (its mid value is the nominal model's)
 #: and ``gyroscopic`` (its parameter is a speed, set by the operating point).
