@@ -4,10 +4,10 @@
   record, and :class:`~agents.transfer.worlds.TransferContext` (what a strategy may use,
   with an audit of every episode set it received);
 * :mod:`agents.transfer.strategies`: the strategy registry (``nominal``,
-  ``fleet_randomized``, ``baseline_normalized``, ``oracle``; ``calibrated_twin`` reserved
-  for the calibration workflow of issue 18), each
+  ``fleet_randomized``, ``baseline_normalized``, ``calibrated_twin``, ``oracle``), each
   ``commission(unit_env_factory, commissioning_record, ctx) -> DetectorSet``;
 * :mod:`agents.transfer.recentre`: features re-centred on a unit's healthy statistics;
+* :mod:`agents.transfer.twin`: the calibrated twin of a unit from its identification record;
 * :mod:`agents.transfer.run`: the benchmark (every strategy x condition, resumable);
 * :mod:`agents.transfer.report`: its JSON, CSV and plots.
 

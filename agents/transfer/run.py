@@ -8,8 +8,12 @@ episodes of the unit (evaluation seeds, the same plant and scenario for every st
 features come from the strategy's model: the nominal bank, or the oracle's bank on the
 unit). Predictions of a finished unit are written atomically to
 ``out_dir/transfer/<run tag>/``, so an interrupted run resumes at the next unit; roll-outs
-resume through :func:`agents.sweep.run_episodes`. Fitting and scoring run in this process,
-so the results do not depend on the executor.
+resume through :func:`agents.sweep.run_episodes`. Fitting and scoring of a unit run in one
+process (this one, or with ``processes > 1`` a worker of a spawn pool, after the one-off
+training here), so the results do not depend on the executor or the process count. A strategy
+that fails on a unit (an exception in its commissioning or in the roll-outs on its bank) is
+recorded with the reason (``failed`` in its ``info__`` entry) and scored as leaving that unit
+unmonitored (:mod:`agents.transfer.aggregate`); the run goes on.
 
 Metrics per strategy x condition x detector are those of the detector benchmark
 (:func:`agents.evaluation.summarize`, ``accuracy_severity_ge_0.5``) over all units' episodes,
