@@ -375,6 +375,7 @@ def test_calibration_is_reused_only_for_the_same_record(tmp_path, monkeypatch):
                             current=rng.normal(size=(1000, 4)), speed_rpm=2500.0)
     first = calibrate_unit(rec, "A", tmp_path / "twin")
     assert first["named_effects"] == ["eddy_current_lag"] and calls[0]["temperature_c"] == 20.0
+    assert first["twin"].endswith("twin_identified.json") and first["held_at_nominal"] == []  # the checked copy
     again = calibrate_unit(rec, "A", tmp_path / "twin")
     assert len(calls) == 1 and again == json.loads(json.dumps(first))  # resumed, not recalibrated
     other = MeasurementRecord(fs=1e4, test_signal=rec.test_signal, displacement=rec.displacement + 1e-9,
