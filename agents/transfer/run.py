@@ -8,8 +8,12 @@ episodes of the unit (evaluation seeds, the same plant and scenario for every st
 features come from the strategy's model: the nominal bank, or the oracle's bank on the
 unit). Predictions of a finished unit are written atomically to
 ``out_dir/transfer/<run tag>/``, so an interrupted run resumes at the next unit; roll-outs
-resume through :func:`agents.sweep.run_episodes`. Fitting and scoring run in this process,
-so the results do not depend on the executor.
+resume through :func:`agents.sweep.run_episodes`. Fitting and scoring of a unit run in one
+process (this one, or with ``processes > 1`` a worker of a spawn pool, after the one-off
+training here), so the results do not depend on the executor or the process count. A strategy
+that fails on a unit (an exception in its commissioning or in the roll-outs on its bank) is
+recorded with the reason (``failed`` in its ``info__`` entry) and scored as leaving that unit
+unmonitored (:mod:`agents.transfer.aggregate`); the run goes on.
 
 Metrics per strategy x condition x detector are those of the detector benchmark
 (:func:`agents.evaluation.summarize`, ``accuracy_severity_ge_0.5``) over all units' episodes,
@@ -27,6 +31,7 @@ import hashlib
 import io
 import json
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -82,31 +87,59 @@ def _records(ctx: TransferContext, strategies: list[Strategy], path: Path, unit_
     return out
 
 
+def _failure(exc: BaseException) -> str:
+    """One line naming a strategy's failure on a unit (kept in the results, never raised)."""
+    return f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"[:500]
+
+
+def _commission(ctx: TransferContext, s: Strategy, p: str, records: dict[str, Any]) -> DetectorSet:
+    """``s.commission`` with what ``s`` may use of unit file ``p``; a failure becomes a detector set
+    without detectors whose ``info['failed']`` names it (the unit is then unmonitored for ``s``:
+    :mod:`agents.transfer.aggregate` scores it as calling every block healthy)."""
+    factory: UnitEnvFactory | None = (lambda world: ctx.env(world, p, p)) if s.uses == "truth" else None
+    rec = records[s.record] if s.uses == "commissioning_record" else None
+    try:
+        return s.commission(factory, rec, ctx)
+    except Exception as exc:  # noqa: BLE001 (one unit's failure is a row of the results, not the end of the run)
+        print(f"warning: strategy {s.name!r} failed on {Path(p).name}: {_failure(exc)}", flush=True)
+        return DetectorSet({}, info={"failed": _failure(exc)})
+
+
 def unit_results(ctx: TransferContext, strategies: list[Strategy], conds: list[Condition], unit_id: int,
                  episodes: int, out: Path) -> dict[str, np.ndarray]:
     """Predictions, truth and commissioning times of one unit for the conditions ``conds``
     (all with the same effects): ``pred__<cond>__<strategy>__<detector>`` (E, T),
     ``truth__<cond>__<key>`` (E, T), ``commissioning_s__<strategy>`` (), ``info__<cond>__<strategy>``
-    (JSON text: the headline detector and what the commissioning found)."""
+    (JSON text: the headline detector and what the commissioning found, or ``failed``: why the
+    strategy produced no detector for this unit; evaluation episodes that cannot be rolled out on
+    a strategy's bank fail that strategy the same way)."""
     path = unit_file(out, ctx.rig, unit_id, conds[0].effects)
     records = _records(ctx, strategies, path, unit_id)
     res: dict[str, np.ndarray] = {}
     sets: dict[str, DetectorSet] = {}
     p = str(path)
     for s in strategies:
-        factory: UnitEnvFactory | None = (lambda world: ctx.env(world, p, p)) if s.uses == "truth" else None
-        rec = records[s.record] if s.uses == "commissioning_record" else None
         t0 = time.perf_counter()
-        sets[s.name] = s.commission(factory, rec, ctx)
+        sets[s.name] = _commission(ctx, s, p, records)
         res[f"commissioning_s__{s.name}"] = np.asarray(time.perf_counter() - t0)
-        for c in conds:
-            res[f"info__{c.name}__{s.name}"] = np.asarray(sets[s.name].info_json())
     for c in conds:
-        models = list(dict.fromkeys(d.model for d in sets.values()))
-        batches = eval_sets(ctx, c.world, p, models, episodes, f"unit {unit_id} {c.name}")
+        models = list(dict.fromkeys(d.model for d in sets.values() if d.detectors))
+        batches: dict[str | None, dict[str, np.ndarray]] = {}
+        for m in models:
+            try:
+                batches.update(eval_sets(ctx, c.world, p, [m], episodes, f"unit {unit_id} {c.name}"))
+            except Exception as exc:  # noqa: BLE001 (as in _commission)
+                for d in sets.values():
+                    if d.model == m and d.detectors:
+                        d.info["failed"] = f"evaluation on its bank: {_failure(exc)}"
+        if not batches:
+            raise RuntimeError(f"unit {unit_id} {c.name}: no bank could roll out the evaluation episodes")
         for k in TRUTH_KEYS:
-            res[f"truth__{c.name}__{k}"] = batches[models[0]][k]
+            res[f"truth__{c.name}__{k}"] = next(iter(batches.values()))[k]
         for name, dset in sets.items():
+            res[f"info__{c.name}__{name}"] = np.asarray(dset.info_json())
+            if dset.model not in batches or "failed" in dset.info:
+                continue
             for det, agent in dset.detectors.items():
                 res[f"pred__{c.name}__{name}__{det}"] = predict_episodes(agent, batches[dset.model])
     return res
@@ -118,8 +151,39 @@ def run_tag(config: dict[str, Any]) -> str:
     return hashlib.sha1(text.encode()).hexdigest()[:12]
 
 
+def _unit_job(job: tuple) -> tuple[dict[str, np.ndarray], list[dict[str, Any]]]:
+    """One unit in a worker process: its results and the audit of the episode sets it rolled out."""
+    ctx, strategies, conds, u, episodes, out = job
+    ctx.audit = []
+    return unit_results(ctx, strategies, conds, u, episodes, out), ctx.audit
+
+
+def _computed(ctx: TransferContext, strategies: list[Strategy], jobs: list[tuple[Path, list[Condition], int]],
+              episodes: int, out: Path, processes: int):
+    """Yield ``(path, results)`` of every job ``(path, conditions, unit)``: in this process, or with
+    ``processes > 1`` in a spawn pool, one unit per task (the prepared strategies are sent to the
+    workers, so the one-off training is not repeated; each unit's computation is the same as in
+    this process, and its roll-outs stay in the worker, ``ctx.sweep`` unchanged)."""
+    if processes <= 1 or len(jobs) <= 1:
+        for path, cs, u in jobs:
+            yield path, unit_results(ctx, strategies, cs, u, episodes, out)
+        return
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    from amb_env.envs.process import exit_with_parent
+
+    light = replace(ctx, audit=[], cache={})  # the fleet training set stays here
+    with ProcessPoolExecutor(processes, mp_context=mp.get_context("spawn"), initializer=exit_with_parent) as pool:
+        futures = [pool.submit(_unit_job, (light, strategies, cs, u, episodes, out)) for _, cs, u in jobs]
+        for (path, _, _), fut in zip(jobs, futures, strict=True):
+            res, audit = fut.result()
+            ctx.audit.extend(audit)
+            yield path, res
+
+
 def run_transfer(ctx: TransferContext, strategy_names: tuple[str, ...], conds: list[Condition], unit_ids: list[int],
-                 episodes: int, out_dir: str | Path, progress: bool = True) -> dict[str, Any]:
+                 episodes: int, out_dir: str | Path, progress: bool = True, processes: int = 1) -> dict[str, Any]:
     """Run (or resume) the benchmark; returns the result (see the script for its keys).
 
     Parameters
@@ -134,10 +198,13 @@ def run_transfer(ctx: TransferContext, strategy_names: tuple[str, ...], conds: l
         Evaluation episodes per unit and condition.
     out_dir : path
     progress : bool
+    processes : int
+        Units computed in parallel worker processes (1: in this process); the results do not
+        depend on it.
     """
     from tqdm import tqdm
 
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), _cpu_s()
     names = check_strategies(strategy_names)
     out = Path(out_dir)
     config = {"rig": ctx.rig, "seed": ctx.seed, "base_env": ctx.base_env, "train": ctx.train_episodes,
@@ -147,34 +214,51 @@ def run_transfer(ctx: TransferContext, strategy_names: tuple[str, ...], conds: l
     atomic_write_text(folder / "config.json", json.dumps(config, indent=1, default=str) + "\n")
     strategies = [STRATEGIES[n]() for n in names]
     prepare_s: dict[str, float] = {}
-
-    def prepared() -> list[Strategy]:
-        """The strategies, prepared on first need (a run whose units are all saved re-trains nothing)."""
-        if not prepare_s:
-            for strategy in strategies:
-                t1 = time.perf_counter()
-                strategy.prepare(ctx)
-                prepare_s[strategy.name] = time.perf_counter() - t1
-        return strategies
-
     groups: dict[tuple[str, ...], list[Condition]] = {}
     for c in conds:
         groups.setdefault(c.effects, []).append(c)
     per_unit: dict[int, dict[str, np.ndarray]] = {u: {} for u in unit_ids}
-    times: dict[str, list[float]] = {s: [] for s in names}
-    bar = tqdm(total=len(unit_ids) * len(groups), desc="units x effects", disable=not progress, leave=False)
+    jobs, saved = [], {}
     for effects, cs in groups.items():
         for u in unit_ids:
             path = folder / f"unit_{u}{'_' + '_'.join(effects) if effects else ''}.npz"
             res = _load_npz(path) if path.exists() else None
             if res is None:
-                res = unit_results(ctx, prepared(), cs, u, episodes, out)
-                _save_npz(path, res)
-            per_unit[u].update(res)
-            for s in names:
-                times[s].append(float(res[f"commissioning_s__{s}"]))
-            bar.update(1)
+                jobs.append((path, cs, u))
+            else:
+                saved[path] = (u, res)
+    if jobs:  # the one-off training, only when some unit is not yet saved
+        for strategy in strategies:
+            t1 = time.perf_counter()
+            strategy.prepare(ctx)
+            prepare_s[strategy.name] = time.perf_counter() - t1
+    bar = tqdm(total=len(jobs), desc="units x effects", disable=not progress, leave=False)
+    for path, res in _computed(ctx, strategies, jobs, episodes, out, processes):
+        _save_npz(path, res)
+        saved[path] = (next(u for p, _, u in jobs if p == path), res)
+        bar.update(1)
     bar.close()
+    times: dict[str, list[float]] = {s: [] for s in names}
+    for u, res in saved.values():
+        per_unit[u].update(res)
+        for s in names:
+            times[s].append(float(res[f"commissioning_s__{s}"]))
+    return _result(ctx, names, conds, unit_ids, episodes, per_unit, prepare_s, times, t0, cpu0)
+
+
+def _cpu_s() -> float:
+    """CPU time [s] of this process and its finished worker processes."""
+    import resource
+
+    ch = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + ch.ru_utime + ch.ru_stime
+
+
+def _result(ctx: TransferContext, names: tuple[str, ...], conds: list[Condition], unit_ids: list[int], episodes: int,
+            per_unit: dict[int, dict[str, np.ndarray]], prepare_s: dict[str, float], times: dict[str, list[float]],
+            t0: float, cpu0: float) -> dict[str, Any]:
+    """The run's result document (see ``scripts/benchmark_transfer.py``); ``times``: each strategy's
+    commissioning wall times [s] over units x effect groups."""
     comm = {s: float(np.median(t)) for s, t in times.items()}
     found = {s: {c.name: {str(u): json.loads(str(per_unit[u][f"info__{c.name}__{s}"])) for u in unit_ids
                           if f"info__{c.name}__{s}" in per_unit[u]} for c in conds} for s in names}
@@ -187,4 +271,4 @@ def run_transfer(ctx: TransferContext, strategy_names: tuple[str, ...], conds: l
                                                         "signal": IDENTIFICATION_SIGNAL + " multisine"}},
             "train_episodes": ctx.train_episodes, "fleet_units": list(ctx.fleet_units),
             "fleet_train_episodes": ctx.fleet_train_episodes, "data_audit": ctx.audit,
-            "wall_time_s": time.perf_counter() - t0}
+            "wall_time_s": time.perf_counter() - t0, "cpu_time_s": _cpu_s() - cpu0}
