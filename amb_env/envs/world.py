@@ -94,6 +94,7 @@ class Fleet:
         self.flows_m3h = flow_grid_m3h(self.q_nominal, cfg.flows_rel)
         self.ids = tuple(unit_ids(cfg.fleet_split, cfg.fleet_size)) if cfg.unit == "random" else ()
         self._plants: dict[tuple, Plant] = {("nominal",): Plant(params, UnitDisturbances(), NOMINAL_UNIT_ID)}
+        self._dist: dict[tuple, tuple[DisturbanceConfig, DisturbanceConfig]] = {}  # see disturbances()
         if cfg.unit != "random":
             self.unit_key(cfg.unit)  # a unit file is read (and its rig checked) now
 
@@ -146,12 +147,19 @@ class Fleet:
 
     def disturbances(self, world: World, base: DisturbanceConfig, noise_scale: float) -> DisturbanceConfig:
         """``base`` with the unit's unbalance and runout (the runout scaled by ``noise_scale``
-        like the nominal one), and its sensor noise."""
+        like the nominal one), and its sensor noise. Memoised per unit and scale (the configs
+        are frozen; the base is held, so that its id is not reused while cached)."""
+        key = (world.unit_key, id(base), noise_scale)
+        got = self._dist.get(key)
+        if got is not None and got[0] is base:
+            return got[1]
         plant = self.plant(world)
         ud = plant.disturbances
         runout = plant.params.sensor.runout if ud.runout_m is None else ud.runout_m
-        return replace(ud.config(base), runout_m=runout * noise_scale,
-                       noise_rms_m=plant.params.sensor.noise_rms * noise_scale)
+        out = replace(ud.config(base), runout_m=runout * noise_scale,
+                      noise_rms_m=plant.params.sensor.noise_rms * noise_scale)
+        self._dist[key] = (base, out)
+        return out
 
 
 _THETA: dict[tuple, np.ndarray] = {}  # (id(unit), seal, added mass, op) -> impeller coefficients
