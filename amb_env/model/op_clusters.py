@@ -18,9 +18,10 @@ Degenerate perturbation theory treats such a group as one block. The cluster's
 invariant subspace is real (a cluster holds both members of each conjugate pair); in a
 real orthonormal basis ``Q_C`` of it (:func:`cluster_basis`) the loop is a small dense
 block ``A_C``, and the first-order dynamics there are ``M = A_C + sum_j d_j P_j[C, C]``,
-diagonalised anew at every operating point (a 2 x 2 or 4 x 4 real eigenproblem,
-microseconds), while the couplings between the cluster and every other mode stay first
-order (a Sylvester equation instead of a division by the eigenvalue gap). LAPACK's real
+diagonalised anew at every operating point (blocks of 2-4 real modes; a piece's clusters
+are evaluated together as one block-diagonal eigenproblem, about 24 x 24), while the
+couplings between the cluster and every other mode stay first order (a Sylvester
+equation instead of a division by the eigenvalue gap). LAPACK's real
 solver returns real eigenvalues with an imaginary part of exactly zero and pairs as exact
 conjugates: a near-defective pair may become two real modes or the other way round, and
 the model then has one kept mode more or less than its base.

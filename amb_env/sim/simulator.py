@@ -180,8 +180,7 @@ class BlockSimulator:
         self.models = tuple(all_models)
         if slots is not None:  # transitions from or to an overwritten variant are stale
             for g in idx.tolist():
-                for k in self._maps_of.pop(g, ()):
-                    self._maps.pop(k, None)
+                self._forget_maps(g)
         n = max(self.n_modes, *(m.lam.size for m in models))
         if n > self.n_modes:
             self._relayout(n)
@@ -313,6 +312,15 @@ class BlockSimulator:
             self._switch(runs, int(model_index), shift)
         else:
             self._pending += [PendingSwitch(int(offset), int(r), int(model_index), shift) for r in runs]
+
+    def _forget_maps(self, g: int) -> None:
+        """Drop the cached maps from or to variant ``g`` (its slot is overwritten), from both
+        variants' indices, so that no stale key piles up."""
+        for k in self._maps_of.pop(g, ()):
+            self._maps.pop(k, None)
+            for other in k:
+                if other != g and other in self._maps_of:
+                    self._maps_of[other].discard(k)
 
     def transition(self, new: int, old: int) -> np.ndarray:
         """Cached map ``[Re xi_old ; Im xi_old] -> xi_new``, shape (n_new, 2 n_old)."""
