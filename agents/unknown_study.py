@@ -33,9 +33,9 @@ Aggregation (``aggregate_blocks``)
     :data:`WARMUP_BLOCKS` of an episode never enter a window. Training, thresholds and
     evaluation all use the same ``k``.
 
-Severity (:func:`study_severity`): the supervised classifier and its ensemble severity head
-trained on the study's training set per strategy, scored as the detector benchmark scores
-severity (settled, correctly diagnosed fault blocks of the known evaluation set).
+Severity (:func:`agents.severity_study.study_severity`): the supervised classifier and its
+ensemble severity head trained on the study's training set per strategy, scored as the detector
+benchmark scores severity (settled, correctly diagnosed fault blocks of the known evaluation set).
 
 Threshold: the 98th percentile of the windows of the held-out quarter of the training
 episodes (:func:`agents.open_set.split_blocks`), so a stated 2 % false-unknown rate; the
@@ -238,76 +238,6 @@ def _block_scores(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, n
     return res
 
 
-def recentred_batch(batch: dict[str, np.ndarray], centres: dict[int, dict[str, np.ndarray]],
-                    units: np.ndarray) -> dict[str, np.ndarray]:
-    """A stacked batch with its :data:`KEYS` entries minus each episode's unit centre, plus the
-    centre as ``obs/commissioning`` (as :func:`agents.transfer.recentre.recentre`, on every study key)."""
-    from agents.transfer.recentre import CENTRE_KEY
-
-    obs = obs_of(batch)
-    E, T = batch["state"].shape
-    out = {k: v for k, v in batch.items() if not k.startswith("obs/")}
-    for k in KEYS:
-        out[f"obs/{k}"] = np.asarray(obs[k], float) - np.stack([centres[int(u)][k] for u in units])[:, None]
-    flat = _flat_centres(centres)
-    out[f"obs/{CENTRE_KEY}"] = np.broadcast_to(np.stack([flat[int(u)] for u in units])[:, None],
-                                               (E, T, flat[int(units[0])].size)).copy()
-    return out
-
-
-#: Observation entry of the measured shaft speed, ``(n - 2500 rpm) / 500 rpm`` [-] (severity inputs).
-SPEED_KEY = "speed"
-
-
-def with_speed(batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """``batch`` plus ``obs/speed``: each block's measured shaft speed, scaled (:data:`SPEED_KEY`)."""
-    return {**batch, f"obs/{SPEED_KEY}": ((np.asarray(batch["speed_rpm"], float) - 2500.0) / 500.0)[..., None]}
-
-
-def study_severity(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, dict[str, np.ndarray]] | None,
-                   space: Any, seed: int, speed: bool = False) -> dict[str, Any]:
-    """Severity of the supervised way on one strategy's inputs, scored as the detector benchmark does.
-
-    A :class:`~agents.supervised.SupervisedClassifier` and its
-    :class:`~agents.heads.EnsembleSeverity` head (fit on three quarters of the training
-    episodes, conformal on the held-out quarter) on the study's training set;
-    :func:`agents.open_set.severity_metrics` on the known evaluation set (settled, correctly
-    diagnosed fault blocks). ``centres``: ``baseline_normalized`` (re-centred inputs and the
-    centre, as the transfer issue's supervised detector), ``None``: ``nominal``. ``speed``: the
-    severity regressors also read the measured shaft speed (:func:`with_speed`). Off by default:
-    measured on rig A (training seeds of set 0, known evaluation set 0), it made the MAE at
-    ``s >= 0.3`` worse, 0.108 against 0.099, and the coverage 0.75 against 0.94 (the regressors
-    fit the speed of the few training episodes per fault and severity).
-    """
-    from agents.episodes import flat_blocks
-    from agents.heads import EnsembleSeverity
-    from agents.open_set import episode_details, severity_metrics
-    from agents.supervised import SupervisedClassifier, episode_ids
-    from agents.transfer.recentre import CENTRE_KEY
-
-    train, known = sets["train"], sets["known"]
-    keys: tuple[str, ...] = KEYS
-    tb, kb = train[0], known[0]
-    if centres is not None:
-        keys = (*KEYS, CENTRE_KEY)
-        tb, kb = recentred_batch(tb, centres, train[1]), recentred_batch(kb, centres, known[1])
-    if speed:
-        tb, kb = with_speed(tb), with_speed(kb)
-    obs, truth = flat_blocks(tb)
-    sup = SupervisedClassifier("supervised", space, keys=keys, seed=seed).fit(
-        {k: obs[k] for k in keys}, truth["state"], groups=episode_ids(truth["time_s"]))
-    fit, cal = split_blocks(truth)
-    skeys = (*keys, SPEED_KEY) if speed else keys
-    sub = {k: {key: obs[key][m] for key in skeys} for k, m in (("fit", fit), ("cal", cal))}
-    sup.heads["severity"] = EnsembleSeverity(skeys, seed=seed).fit(
-        sub["fit"], truth["state"][fit], truth["severity"][fit],
-        sub["cal"], truth["state"][cal], truth["severity"][cal])
-    pred, info = episode_details(sup, kb)
-    m = severity_metrics(pred, info, kb, FAULT_STATES[1:])  # its "_severity_points": the per-block arrays (plots)
-    m["accuracy"] = float(np.mean(pred == kb["state"]))
-    return m
-
-
 def commissioning_centres(ctx: Any, units: tuple[int, ...]) -> dict[int, dict[str, np.ndarray]]:
     """Each unit's healthy centre on every study key: the mean of the healthy blocks of its
     commissioning record after the first :data:`~agents.transfer.recentre.SKIP_BLOCKS`
@@ -358,7 +288,7 @@ def run_unknown_study(env_kw: dict[str, Any], train_episodes: int, episodes: int
                       ) -> dict[str, Any]:
     """The study (module docstring): ``{strategy: {"k=<k>": metrics, "severity": ...}}`` plus the units.
 
-    ``severity``: also :func:`study_severity` per strategy (the supervised classifier and its
+    ``severity``: also :func:`agents.severity_study.study_severity` per strategy (the supervised classifier and its
     severity head trained on the study's training set). ``heads``: the unknown scores of
     :func:`study_scores`, the first under ``"k=<k>"``, the others under ``"<head> k=<k>"``.
 
@@ -366,6 +296,7 @@ def run_unknown_study(env_kw: dict[str, Any], train_episodes: int, episodes: int
     caller); their options must name a unit (:func:`unit_specs`).
     """
     from agents.episodes import get_env
+    from agents.severity_study import study_severity
     from agents.transfer.worlds import TransferContext
 
     sets, kw, units = study_sets(env_kw, train_episodes, episodes, novel_specs_, seed, sweep, eval_seed_set)
@@ -385,6 +316,6 @@ def run_unknown_study(env_kw: dict[str, Any], train_episodes: int, episodes: int
                 r.pop("_scores")
                 out[strategy][f"k={k}" if j == 0 else f"{head} k={k}"] = r
         if severity:
-            out[strategy]["severity"] = study_severity(sets, c, space, seed)
+            out[strategy]["severity"] = study_severity(sets, c, space, seed, keys=KEYS)
             out[strategy]["severity"].pop("_severity_points", None)
     return out

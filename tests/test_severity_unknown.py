@@ -339,7 +339,7 @@ def test_rig_b_degraded_amplifier_is_unstable_where_the_benchmark_found_it():
 
 
 def test_recentred_batch_subtracts_each_episodes_unit_centre():
-    from agents.unknown_study import recentred_batch
+    from agents.severity_study import recentred_batch
 
     rng = np.random.default_rng(5)
     batch = {f"obs/{k}": rng.normal(size=(2, 5, 16)).astype(np.float32)
