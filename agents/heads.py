@@ -38,6 +38,10 @@ N_FAULTS = 3
 #: Fine severity grid the bank's polyline is evaluated on [-].
 FINE_GRID = np.round(np.linspace(0.0, 1.0, 201), 6)
 RIDGE = 0.05
+#: Regression targets of :class:`EnsembleSeverity`.
+TARGETS = ("linear", "logit")
+#: Clip of the severity before the logit [-] (the training severities are 0.2-1.0: 1.0 maps to logit(0.98)).
+LOGIT_EPS = 0.02
 
 
 def conformal_quantile(errors: np.ndarray, coverage: float) -> float:
@@ -194,12 +198,20 @@ class EnsembleSeverity(_Interval):
         Regressors per fault (seeds ``seed .. seed + n_members - 1``).
     seed : int
     coverage : float
+    target : {"linear", "logit"}
+        What the regressors fit: the severity itself, or ``logit(s)`` (``s`` clipped to
+        [:data:`LOGIT_EPS`, 1 - :data:`LOGIT_EPS`]; the estimate is the members' mean after the
+        inverse map), which stretches the scale's ends where a linear fit shrinks towards the middle.
     """
 
     kind = "severity_ensemble"
 
-    def __init__(self, keys: tuple[str, ...], n_members: int = 3, seed: int = 0, coverage: float = 0.9) -> None:
+    def __init__(self, keys: tuple[str, ...], n_members: int = 3, seed: int = 0, coverage: float = 0.9,
+                 target: str = "linear") -> None:
+        if target not in TARGETS:
+            raise ValueError(f"EnsembleSeverity: target = {target!r}; allowed values are {TARGETS}")
         self.keys, self.n_members, self.seed, self.coverage = tuple(keys), int(n_members), int(seed), float(coverage)
+        self.target = target
         self.models: list[list[Any]] = []
         self.q = np.ones(N_FAULTS)
         self.sigma0 = 0.02  # floor of the spread [-]: a unanimous ensemble is not an exact one
@@ -219,7 +231,7 @@ class EnsembleSeverity(_Interval):
                 raise ValueError(f"EnsembleSeverity: {int(sel.sum())} training blocks of fault {f}; need >= 10")
             self.models.append([make_pipeline(StandardScaler(), MLPRegressor(
                 hidden_layer_sizes=(64, 64), max_iter=400, early_stopping=True, n_iter_no_change=20, alpha=1e-3,
-                random_state=self.seed + m)).fit(X[sel], severity[sel]) for m in range(self.n_members)])
+                random_state=self.seed + m)).fit(X[sel], self._forward(severity[sel])) for m in range(self.n_members)])
         self.q = _calibrate(self, obs_cal, state_cal, severity_cal, self.coverage)
         return self
 
@@ -230,22 +242,32 @@ class EnsembleSeverity(_Interval):
         for f in range(1, N_FAULTS + 1):
             sel = fault == f
             if sel.any():
-                P = np.clip(np.stack([m.predict(X[sel]) for m in self.models[f - 1]]), 0.0, 1.0)
+                P = np.clip(self._inverse(np.stack([m.predict(X[sel]) for m in self.models[f - 1]])), 0.0, 1.0)
                 est[sel], scale[sel] = P.mean(axis=0), P.std(axis=0) + self.sigma0
         return est, scale
+
+    def _forward(self, s: np.ndarray) -> np.ndarray:
+        if self.target == "linear":
+            return s
+        p = np.clip(s, LOGIT_EPS, 1.0 - LOGIT_EPS)
+        return np.log(p / (1.0 - p))
+
+    def _inverse(self, y: np.ndarray) -> np.ndarray:
+        return y if self.target == "linear" else 1.0 / (1.0 + np.exp(-y))
 
     def state(self) -> dict[str, Any]:
         from agents.sk_models import encode_model
 
         return {"kind": self.kind, "keys": list(self.keys), "n_members": self.n_members, "seed": self.seed,
-                "coverage": self.coverage, "sigma0": self.sigma0, "q": self.q,
+                "coverage": self.coverage, "sigma0": self.sigma0, "q": self.q, "target": self.target,
                 "models": [[encode_model(m) for m in ms] for ms in self.models]}
 
     @classmethod
     def from_state(cls, s: dict[str, Any]) -> EnsembleSeverity:
         from agents.sk_models import decode_model
 
-        h = cls(tuple(str(k) for k in s["keys"]), int(s["n_members"]), int(s["seed"]), float(s["coverage"]))
+        h = cls(tuple(str(k) for k in s["keys"]), int(s["n_members"]), int(s["seed"]), float(s["coverage"]),
+                str(s.get("target", "linear")))  # files before the target option: linear
         h.sigma0, h.q = float(s["sigma0"]), np.asarray(s["q"], float)
         h.models = [[decode_model(m) for m in ms] for ms in s["models"]]
         return h
