@@ -4,13 +4,15 @@ Usage::
 
     python scripts/benchmark_severity.py --rig A [--json] [--seed S] [--eval-seed S2] [--episodes N]
         [--train-episodes M] [--oracle-train-episodes M2] [--strategies nominal,baseline_normalized,oracle]
+        (also calibrated_twin)
         [--heads ensemble,ensemble_logit,bank] [--windows 1,8] [--plot-head "ensemble w=1"]
         [--executor local|dask] [--address tcp://HOST:PORT] [--workers W] [--out DIR]
 
 The supervised classifier and the severity heads of ``agents.severity_study`` trained per
 strategy (``agents.severity_bench``: ``nominal`` and ``baseline_normalized`` on ``M`` fleet
 training episodes, training seeds of ``S``; ``oracle`` per unit on ``M2`` episodes of the true
-unit with the bank on it), scored on ``N`` evaluation episodes of set ``S2`` (default ``S``):
+unit with the bank on it; ``calibrated_twin`` the same on each unit's twin from its 20 s
+identification record), scored on ``N`` evaluation episodes of set ``S2`` (default ``S``):
 severity MAE (all, s >= 0.3, per fault) and 90 % interval coverage on settled, correctly
 diagnosed fault blocks, per head and causal running-median window. ``--out`` (default
 ``results/severity_rig<R>``) receives severity.json, severity_vs_true.png (the ``--plot-head``
@@ -29,7 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a check
 
 from scripts import _cli as cli  # noqa: E402
 
-STRATEGIES = ("nominal", "baseline_normalized", "oracle")
+STRATEGIES = ("nominal", "baseline_normalized", "oracle", "calibrated_twin")
 HEADS = ("ensemble", "ensemble_logit", "bank")
 
 
@@ -66,7 +68,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                     help="fleet training episodes (>= 16: a held-out quarter calibrates the intervals)")
     ap.add_argument("--oracle-train-episodes", type=cli.int_range(16, 100_000), default=64,
                     help="training episodes per unit of the oracle")
-    ap.add_argument("--strategies", default=",".join(STRATEGIES), help=f"comma-separated, of {STRATEGIES}")
+    ap.add_argument("--strategies", default=",".join(STRATEGIES[:3]), help=f"comma-separated, of {STRATEGIES}")
     ap.add_argument("--heads", default=",".join(HEADS), help=f"severity heads, comma-separated, of {HEADS}")
     ap.add_argument("--windows", default="1", help="running-median windows [blocks], comma-separated")
     ap.add_argument("--plot-head", default=None, help='head of the plot, "<head> w=<window>" (default: the first)')

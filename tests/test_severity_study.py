@@ -112,3 +112,12 @@ def test_script_choices_match_the_package():
     from scripts import benchmark_severity as bs
 
     assert bs.STRATEGIES == STRATEGIES and bs.HEADS == HEAD_KINDS
+
+
+def test_twin_sets_train_on_the_twin_and_score_on_the_unit():
+    from agents.severity_bench import oracle_specs
+
+    kw = {"rig": "A", "unit": "random", "fleet_split": "train", "fleet_size": 8}
+    train, known = oracle_specs(kw, "/x/unit.json", 0, 8, 4, 32, 0, 5, twin="/x/twin.json")
+    assert all(s.env_kwargs["unit"] == s.env_kwargs["model"] == "/x/twin.json" for s in train)
+    assert all(s.env_kwargs["unit"] == "/x/unit.json" and s.env_kwargs["model"] == "/x/twin.json" for s in known)
