@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import typing
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
@@ -45,15 +46,10 @@ def names(option: str, text: str, allowed: tuple[str, ...]) -> tuple[str, ...]:
 
 
 def windows(text: str) -> tuple[int, ...]:
-    """``--windows``: comma-separated integers 1..40 (blocks of the running median)."""
-    out = []
-    for t in text.split(","):
-        t = t.strip()
-        cli.check(t.isdigit() and 1 <= int(t) <= 40, "--windows", t, "is not an integer in 1..40",
-                  "e.g. --windows 1,8")
-        out.append(int(t))
+    """``--windows``: comma-separated integers 1..40 (blocks of the running median), each once."""
+    out = tuple(typing.cast(int, cli.as_option("--windows", cli.int_range(1, 40), t.strip())) for t in text.split(","))
     cli.check(len(set(out)) == len(out), "--windows", text, "repeats a value", "give each once")
-    return tuple(out)
+    return out
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
