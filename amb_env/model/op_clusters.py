@@ -29,7 +29,7 @@ the model then has one kept mode more or less than its base.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.linalg.lapack import dgeev as _dgeev
@@ -149,6 +149,20 @@ class ModeCluster:
     V: np.ndarray
     W: np.ndarray
 
+    _base: np.ndarray = field(init=False, repr=False)  # [A | Bt W | Ct; V] flattened, real
+    _deriv: np.ndarray = field(init=False, repr=False)  # (n_theta, K): their derivatives (zero for W, V)
+
+    def __post_init__(self) -> None:
+        # One layout for the three blocks an operating point changes, so that ``at`` makes one product:
+        # the loop block A (m, m), the inputs beside the inverse basis [Bt | W] (m, n_in + n_phys) and
+        # the outputs above the basis [Ct ; V] (n_out + n_phys, m); W and V do not change (zero rows).
+        n_theta = self.P.shape[0]
+        parts = (self.A, np.hstack([self.Bt, self.W]), np.vstack([self.Ct, self.V]))
+        dparts = (self.P, np.concatenate([self.dBt, np.zeros((n_theta, *self.W.shape))], axis=2),
+                  np.concatenate([self.dCt, np.zeros((n_theta, *self.V.shape))], axis=1))
+        object.__setattr__(self, "_base", np.concatenate([x.ravel() for x in parts]))
+        object.__setattr__(self, "_deriv", np.concatenate([x.reshape(n_theta, -1) for x in dparts], axis=1))
+
     def at(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The cluster's kept modes at coefficient change ``d``.
 
@@ -157,34 +171,26 @@ class ModeCluster:
         mode with real data), in the folded storage of
         :class:`~amb_env.model.modal.DiscreteModalModel`.
         """
-        def step(x: np.ndarray, dx: np.ndarray) -> np.ndarray:
-            return x + (d @ dx.reshape(dx.shape[0], -1)).reshape(x.shape)
-
+        m, n_in, n_out = self.A.shape[0], self.Bt.shape[1], self.Ct.shape[0]
+        x = self._base + d @ self._deriv  # every first-order block in one product
+        nbw = m * (m + n_in + self.W.shape[1])
+        M, BW, CV = x[: m * m].reshape(m, m), x[m * m : nbw].reshape(m, -1), x[nbw:].reshape(-1, m)
         # LAPACK's real form (dgeev): a pair's eigenvectors are R[:, j] +- 1j R[:, j + 1], the
         # member with Im > 0 first. With T = R S (S: blocks [[1, 1], [1j, -1j]]), the rows of
         # T^-1 are those of S^-1 R^-1, so one real inverse gives the kept rows: a pair's is
         # (Rinv[j] - 1j Rinv[j + 1]) / 2, a real mode's Rinv[j].
-        wr, wi, _, R, info = _dgeev(step(self.A, self.P), compute_vl=0)
+        wr, wi, _, R, info = _dgeev(M, compute_vl=0)
         if info != 0:
             raise np.linalg.LinAlgError(f"ModeCluster.at: dgeev did not converge (info = {info})")
-        Rinv = np.linalg.inv(R)
         keep = np.flatnonzero(wi >= 0)  # a pair's first member (Im > 0) and every real mode
         pair = wi[keep] > 0
         nxt = np.minimum(keep + 1, wr.size - 1)  # a pair's second column (unused for real modes)
-        im = np.where(pair, 1.0, 0.0)
-        half = np.where(pair, 0.5, 1.0)[:, None]
-        fold = np.where(pair, 2.0, 1.0)
-
-        def right(X: np.ndarray) -> np.ndarray:  # X @ T on the kept columns, from the real X @ R
-            return (X[:, keep] + 1j * im * X[:, nxt]) * fold
-
-        def left(X: np.ndarray) -> np.ndarray:  # T^-1 X on the kept rows, from the real R^-1 X
-            return half * (X[keep] - 1j * im[:, None] * X[nxt])
-
-        lam_k = wr[keep] + 1j * wi[keep]
-        B_k, W_k = left(Rinv @ step(self.Bt, self.dBt)), left(Rinv @ self.W)
-        C_k, V_k = right(step(self.Ct, self.dCt) @ R), right(self.V @ R)
-        return lam_k, B_k, C_k, V_k, W_k
+        im = np.where(pair, 1j, 0.0)
+        left = np.linalg.inv(R) @ BW  # T^-1 [Bt | W] on the kept rows, from the real R^-1 [Bt | W]
+        left = (left[keep] - im[:, None] * left[nxt]) * np.where(pair, 0.5, 1.0)[:, None]
+        right = CV @ R  # [Ct ; V] T on the kept columns, from the real [Ct ; V] R
+        right = (right[:, keep] + im * right[:, nxt]) * np.where(pair, 2.0, 1.0)
+        return wr[keep] + 1j * wi[keep], left[:, :n_in], right[:n_out], right[n_out:], left[:, n_in:]
 
     def arrays(self, prefix: str) -> dict[str, np.ndarray]:
         """The arrays under ``prefix`` (for an ``.npz`` file)."""

@@ -57,6 +57,14 @@ class PeriodicInput:
         self.theta = 2.0 * np.pi * self.bins / n  # [rad/sample]
         self.U = U[self.bins]  # (n_bins, n_in)
         self.phasors = np.exp(1j * np.outer(np.arange(n), self.theta))  # (N, n_bins)
+        self.z = np.exp(1j * self.theta)  # e^{j theta_f} [-]
+        # the half spectrum of a real output: bin f <= N/2 (``half``) and the position in ``bins`` of
+        # its mirror N - f (``mirror``; the input is real, so its bins come in mirrored pairs)
+        pos = {int(b): i for i, b in enumerate(self.bins)}
+        keep = [i for i, b in enumerate(self.bins) if 2 * b <= n and (n - b) % n in pos]
+        self.half_pos = np.array(keep, dtype=np.int64)
+        self.half = self.bins[self.half_pos]
+        self.mirror = np.array([pos[(n - int(self.bins[i])) % n] for i in keep], dtype=np.int64)
 
 
 @dataclass(frozen=True)
@@ -91,17 +99,21 @@ class PeriodicResponse:
            fast: bool = False) -> PeriodicResponse:
         """Steady state of ``model`` under the periodic input ``u``, outputs ``outputs``.
 
-        ``fast``: the outputs over the period by one inverse FFT instead of the sum over the
-        bins' phasors (``N log N`` instead of ``N x n_bins`` per output; equal to rounding,
-        ``tests/test_periodic.py``). The ideal world keeps the phasor sum, bit for bit.
+        ``fast``: the outputs over the period by one real inverse FFT of their half spectrum,
+        the feedthrough ``D u`` included there (the input has energy on ``bins`` only),
+        instead of the sum over the bins' phasors (``N log N`` instead of ``N x n_bins`` per
+        output; equal to rounding, ``tests/test_periodic.py``). The ideal world keeps the
+        phasor sum, bit for bit.
         """
         n = u.u.shape[0]
-        Xi = (u.U @ model.Bm.T) / (n * (np.exp(1j * u.theta)[:, None] - model.lam[None, :]))
         C, D = model.Cm[outputs], np.asarray(model.D, dtype=float)[outputs]
+        Xi = (u.U @ model.Bm.T) / (n * (u.z[:, None] - model.lam[None, :]))
         if fast:
-            spec = np.zeros((n, len(outputs)), dtype=complex)
-            spec[u.bins] = Xi @ C.T
-            y = np.fft.ifft(spec, axis=0).real * n + u.u @ D.T
+            S = Xi @ C.T + u.U @ (D.T / n)  # output spectrum on the bins, 1/N of the DFT's
+            # y = Re(sum_f S_f e^{j theta_f k}) = N irfft of the Hermitian part (S_f + conj(S_{N-f})) / 2
+            H = np.zeros((n // 2 + 1, len(outputs)), dtype=complex)
+            H[u.half] = (S[u.half_pos] + S[u.mirror].conj()) * (n / 2)
+            y = np.fft.irfft(H, n, axis=0)
         else:
             y = (u.phasors @ (Xi @ C.T)).real + u.u @ D.T
         return cls(u.theta, Xi, Xi.sum(axis=0), np.ascontiguousarray(y))
