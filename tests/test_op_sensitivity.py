@@ -173,3 +173,24 @@ def test_first_order_checks_every_channel_block():
     bad = corner_errors(replace(sens, dCm=dCm), params, ritz_basis(base), F_HZ[::3], corners)
     assert not all(r["passed"] for r in bad)
     assert all(r["block"].endswith("->current") for r in bad if not r["passed"]), bad
+
+
+@pytest.mark.numerics
+def test_compiled_assembly_is_the_numpy_path():
+    """``OperatingSensitivity.at`` assembles the model in one compiled call
+    (:mod:`amb_env.model.op_kernel`); the numpy path (``_modes``, kept for pieces with several
+    clusters) is the reference: the same kept modes in the same order and the same values, to
+    rounding of the same operations (only the BLAS products may round differently)."""
+    base, params, pw = _case("A", 3, "wear", 0.6)
+    sens = pw.pieces[0][1]
+    assert len(sens.clusters) == 1
+    op = OperatingPoint(SPEED, 0.8 * base.nominal.flow_m3h, 45.0)
+    theta = impeller_coefficients(params, op)
+    got = sens.at(theta)
+    d = theta - sens.theta0
+    ref = sens._modes(d, d @ sens._fused)
+    for name, want in zip(("lam", "Bm", "Cm", "Vm", "Wm"), ref, strict=True):
+        have = getattr(got, name)
+        assert have.shape == want.shape, name
+        assert np.abs(have - want).max() <= 1e-13 * np.abs(want).max(), name
+    assert np.array_equal(got.lam.imag == 0, ref[0].imag == 0)  # real modes stay exactly real

@@ -163,33 +163,39 @@ class ModeCluster:
         object.__setattr__(self, "_base", np.concatenate([x.ravel() for x in parts]))
         object.__setattr__(self, "_deriv", np.concatenate([x.reshape(n_theta, -1) for x in dparts], axis=1))
 
+    def decompose(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The block's real eigen-decomposition at coefficient change ``d``: ``wr, wi`` (LAPACK's
+        real form, ``M R = R diag(wr + j wi)``), ``R^-1 [Bt | W]`` and ``[Ct ; V] R``."""
+        m = self.A.shape[0]
+        x = self._base + d @ self._deriv  # every first-order block in one product
+        nbw = m * (m + self.Bt.shape[1] + self.W.shape[1])
+        M, BW, CV = x[: m * m].reshape(m, m), x[m * m : nbw].reshape(m, -1), x[nbw:].reshape(-1, m)
+        wr, wi, _, R, info = _dgeev(M, compute_vl=0)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"ModeCluster.at: dgeev did not converge (info = {info})")
+        return wr, wi, np.linalg.inv(R) @ BW, CV @ R
+
     def at(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The cluster's kept modes at coefficient change ``d``.
 
         Returns ``lam, Bm, Cm, Vm, Wm`` of the kept representatives (one per conjugate
         pair, ``Im > 0``, with output and right-eigenvector columns doubled, and each real
         mode with real data), in the folded storage of
-        :class:`~amb_env.model.modal.DiscreteModalModel`.
+        :class:`~amb_env.model.modal.DiscreteModalModel`. (The fleet world's path is
+        :func:`amb_env.model.op_kernel.assemble`, the same arithmetic compiled.)
         """
-        m, n_in, n_out = self.A.shape[0], self.Bt.shape[1], self.Ct.shape[0]
-        x = self._base + d @ self._deriv  # every first-order block in one product
-        nbw = m * (m + n_in + self.W.shape[1])
-        M, BW, CV = x[: m * m].reshape(m, m), x[m * m : nbw].reshape(m, -1), x[nbw:].reshape(-1, m)
+        n_in, n_out = self.Bt.shape[1], self.Ct.shape[0]
         # LAPACK's real form (dgeev): a pair's eigenvectors are R[:, j] +- 1j R[:, j + 1], the
         # member with Im > 0 first. With T = R S (S: blocks [[1, 1], [1j, -1j]]), the rows of
         # T^-1 are those of S^-1 R^-1, so one real inverse gives the kept rows: a pair's is
         # (Rinv[j] - 1j Rinv[j + 1]) / 2, a real mode's Rinv[j].
-        wr, wi, _, R, info = _dgeev(M, compute_vl=0)
-        if info != 0:
-            raise np.linalg.LinAlgError(f"ModeCluster.at: dgeev did not converge (info = {info})")
+        wr, wi, left, right = self.decompose(d)
         keep = np.flatnonzero(wi >= 0)  # a pair's first member (Im > 0) and every real mode
         pair = wi[keep] > 0
         nxt = np.minimum(keep + 1, wr.size - 1)  # a pair's second column (unused for real modes)
         im = np.where(pair, 1j, 0.0)
-        left = np.linalg.inv(R) @ BW  # T^-1 [Bt | W] on the kept rows, from the real R^-1 [Bt | W]
-        left = (left[keep] - im[:, None] * left[nxt]) * np.where(pair, 0.5, 1.0)[:, None]
-        right = CV @ R  # [Ct ; V] T on the kept columns, from the real [Ct ; V] R
-        right = (right[:, keep] + im * right[:, nxt]) * np.where(pair, 2.0, 1.0)
+        left = (left[keep] - im[:, None] * left[nxt]) * np.where(pair, 0.5, 1.0)[:, None]  # T^-1 [Bt | W]
+        right = (right[:, keep] + im * right[:, nxt]) * np.where(pair, 2.0, 1.0)  # [Ct ; V] T
         return wr[keep] + 1j * wi[keep], left[:, :n_in], right[:n_out], right[n_out:], left[:, n_in:]
 
     def arrays(self, prefix: str) -> dict[str, np.ndarray]:

@@ -47,6 +47,7 @@ import numpy as np
 from amb_env.model.closed_loop import closed_loop_direct
 from amb_env.model.modal import DiscreteModalModel
 from amb_env.model.op_clusters import ModeCluster, cluster_basis, find_clusters
+from amb_env.model.op_kernel import assemble
 from amb_env.model.plant import IMPELLER_COEFFICIENTS, impeller_coefficients
 from amb_env.model.rigs import OperatingPoint, RigParams
 
@@ -103,6 +104,7 @@ class OperatingSensitivity:
     _fused: np.ndarray = field(init=False, repr=False)  # (6, K): dlam, dBm, dCm, dVm, dWm side by side
     _fused_slices: tuple[slice, ...] = field(init=False, repr=False)
     _rest: np.ndarray = field(init=False, repr=False)
+    _offsets: np.ndarray = field(init=False, repr=False)  # start of dlam, dBm, dCm, dVm, dWm in _fused
 
     def at(self, theta: np.ndarray, meta: dict | None = None) -> DiscreteModalModel:
         """The first-order model at impeller coefficients ``theta`` (the base itself at ``theta0``).
@@ -117,12 +119,15 @@ class OperatingSensitivity:
             return self.base
         b = self.base
         step = d @ self._fused  # every complex derivative in one product
-        lam, Bm, Cm, Vm, Wm = (x + step[sl].reshape(x.shape)
-                               for x, sl in zip((b.lam, b.Bm, b.Cm, b.Vm, b.Wm), self._fused_slices, strict=True))
-        lam = np.where(b.lam.imag == 0, lam.real + 0j, lam)  # a real mode stays real (its derivative is real)
         D = np.asarray(b.D, float) + (d @ self.dD.reshape(N_THETA, -1)).reshape(np.shape(b.D))
-        if self.clusters:
-            lam, Bm, Cm, Vm, Wm = self._with_clusters(d, lam, Bm, Cm, Vm, Wm)
+        if len(self.clusters) <= 1:  # one compiled call (amb_env.model.op_kernel), the arithmetic of _modes
+            n_in, n_out, n_phys = b.Bm.shape[1], b.Cm.shape[0], b.Vm.shape[0]
+            wr, wi, left, right = self.clusters[0].decompose(d) if self.clusters else \
+                (np.zeros(0), np.zeros(0), np.zeros((0, n_in + n_phys)), np.zeros((n_out + n_phys, 0)))
+            lam, Bm, Cm, Vm, Wm = assemble(b.lam, b.Bm, b.Cm, b.Vm, b.Wm, step, self._offsets, self._rest,
+                                           wr, wi, left, right, n_in, n_out)
+        else:
+            lam, Bm, Cm, Vm, Wm = self._modes(d, step)
         if np.any(np.abs(lam) >= 1.0):
             raise ValueError(f"OperatingSensitivity.at: first-order eigenvalue |z| = {np.abs(lam).max():.6f} "
                              f">= 1 at theta = {theta!r}; build the model exactly")
@@ -143,6 +148,15 @@ class OperatingSensitivity:
         rest = np.setdiff1d(np.arange(self.base.lam.size), np.concatenate(self.cluster_pos)) if self.cluster_pos \
             else np.arange(self.base.lam.size)
         object.__setattr__(self, "_rest", rest)  # the kept modes outside every cluster
+        object.__setattr__(self, "_offsets", np.array([sl.start for sl in slices], dtype=np.int64))
+
+    def _modes(self, d: np.ndarray, step: np.ndarray):
+        """``lam, Bm, Cm, Vm, Wm`` at coefficient change ``d`` (``step = d @ _fused``), in numpy."""
+        b = self.base
+        lam, Bm, Cm, Vm, Wm = (x + step[sl].reshape(x.shape)
+                               for x, sl in zip((b.lam, b.Bm, b.Cm, b.Vm, b.Wm), self._fused_slices, strict=True))
+        lam = np.where(b.lam.imag == 0, lam.real + 0j, lam)  # a real mode stays real (its derivative is real)
+        return self._with_clusters(d, lam, Bm, Cm, Vm, Wm) if self.clusters else (lam, Bm, Cm, Vm, Wm)
 
     def _with_clusters(self, d, lam, Bm, Cm, Vm, Wm):
         """Replace each cluster's kept modes by its re-diagonalised block (their count may change)."""
