@@ -46,18 +46,26 @@ def assemble(lam0: np.ndarray, Bm0: np.ndarray, Cm0: np.ndarray, Vm0: np.ndarray
     n_in, n_out : int
         Inputs and outputs.
     """
-    n, n_phys = lam0.size, Vm0.shape[0]
-    m = wr.size
-    k = 0
-    for j in range(m):
-        if wi[j] >= 0:
-            k += 1
-    size = rest.size + k
+    n_phys, m = Vm0.shape[0], wr.size
+    size = rest.size + int(np.sum(wi >= 0))
     lam = np.empty(size, np.complex128)
     Bm = np.empty((size, n_in), np.complex128)
     Cm = np.empty((n_out, size), np.complex128)
     Vm = np.empty((n_phys, size), np.complex128)
     Wm = np.empty((size, n_phys), np.complex128)
+    _rest_modes(lam0, Bm0, Cm0, Vm0, Wm0, step, offsets, rest, lam, Bm, Cm, Vm, Wm)
+    a = rest.size
+    for j in range(m):
+        if wi[j] >= 0:
+            _cluster_mode(j, min(j + 1, m - 1), wr, wi, left, right, n_in, n_out, a, lam, Bm, Cm, Vm, Wm)
+            a += 1
+    return lam, Bm, Cm, Vm, Wm
+
+
+@njit(cache=True, nogil=True)
+def _rest_modes(lam0, Bm0, Cm0, Vm0, Wm0, step, offsets, rest, lam, Bm, Cm, Vm, Wm) -> None:
+    """The first-order kept modes outside the cluster into the first ``rest.size`` modes."""
+    n, n_in, n_out, n_phys = lam0.size, Bm0.shape[1], Cm0.shape[0], Vm0.shape[0]
     o_lam, o_B, o_C, o_V, o_W = offsets[0], offsets[1], offsets[2], offsets[3], offsets[4]
     for a in range(rest.size):
         i = rest[a]
@@ -70,30 +78,35 @@ def assemble(lam0: np.ndarray, Bm0: np.ndarray, Cm0: np.ndarray, Vm0: np.ndarray
         for p in range(n_phys):
             Vm[p, a] = Vm0[p, i] + step[o_V + p * n + i]
             Wm[a, p] = Wm0[i, p] + step[o_W + i * n_phys + p]
-    a = rest.size
-    for j in range(m):
-        if wi[j] < 0:
-            continue
-        nxt = min(j + 1, m - 1)
-        if wi[j] > 0:  # a pair's member with Im > 0 (its partner is column j + 1)
-            lam[a] = complex(wr[j], wi[j])
-            for c in range(n_in):
-                Bm[a, c] = complex(left[j, c], -left[nxt, c]) * 0.5
-            for p in range(n_phys):
-                Wm[a, p] = complex(left[j, n_in + p], -left[nxt, n_in + p]) * 0.5
-            for r in range(n_out):
-                Cm[r, a] = complex(right[r, j], right[r, nxt]) * 2.0
-            for p in range(n_phys):
-                Vm[p, a] = complex(right[n_out + p, j], right[n_out + p, nxt]) * 2.0
-        else:
-            lam[a] = complex(wr[j], 0.0)
-            for c in range(n_in):
+
+
+@njit(cache=True, nogil=True)
+def _cluster_mode(j, nxt, wr, wi, left, right, n_in, n_out, a, lam, Bm, Cm, Vm, Wm) -> None:
+    """Cluster mode ``j`` (a pair's member with ``Im > 0``, partner ``nxt``, or a real mode) into mode ``a``."""
+    n_phys = Vm.shape[0]
+    if wi[j] > 0:
+        lam[a] = complex(wr[j], wi[j])
+        for c in range(n_in + n_phys):
+            z = complex(left[j, c], -left[nxt, c]) * 0.5
+            if c < n_in:
+                Bm[a, c] = z
+            else:
+                Wm[a, c - n_in] = z
+        for r in range(n_out + n_phys):
+            z = complex(right[r, j], right[r, nxt]) * 2.0
+            if r < n_out:
+                Cm[r, a] = z
+            else:
+                Vm[r - n_out, a] = z
+    else:
+        lam[a] = complex(wr[j], 0.0)
+        for c in range(n_in + n_phys):
+            if c < n_in:
                 Bm[a, c] = left[j, c]
-            for p in range(n_phys):
-                Wm[a, p] = left[j, n_in + p]
-            for r in range(n_out):
+            else:
+                Wm[a, c - n_in] = left[j, c]
+        for r in range(n_out + n_phys):
+            if r < n_out:
                 Cm[r, a] = right[r, j]
-            for p in range(n_phys):
-                Vm[p, a] = right[n_out + p, j]
-        a += 1
-    return lam, Bm, Cm, Vm, Wm
+            else:
+                Vm[r - n_out, a] = right[r, j]
