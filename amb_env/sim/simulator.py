@@ -227,7 +227,9 @@ class BlockSimulator:
         self._lam_re_of[idx], self._lam_im_of[idx] = self._lam[idx].real, self._lam[idx].imag
         self._width[idx] = np.minimum(-(-np.maximum(self._n[idx], 1) // COMPACT_STEP) * COMPACT_STEP, self.n_modes)
         self._stack_key = b""
-        for w in [w for w, (key, _, _) in self._groups.items() if np.isin(np.frombuffer(key, np.int64), idx).any()]:
+        changed = set(idx.tolist())
+        for w in [w for w, (key, _, _) in self._groups.items()
+                  if not changed.isdisjoint(np.frombuffer(key, np.int64).tolist())]:
             del self._groups[w]
 
     def _relayout(self, n: int) -> None:
