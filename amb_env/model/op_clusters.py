@@ -18,8 +18,9 @@ Degenerate perturbation theory treats such a group as one block. The cluster's
 invariant subspace is real (a cluster holds both members of each conjugate pair); in a
 real orthonormal basis ``Q_C`` of it (:func:`cluster_basis`) the loop is a small dense
 block ``A_C``, and the first-order dynamics there are ``M = A_C + sum_j d_j P_j[C, C]``,
-diagonalised anew at every operating point (blocks of 2-4 real modes; a piece's clusters
-are evaluated together as one block-diagonal eigenproblem, about 24 x 24), while the
+diagonalised anew at every operating point (a piece's clusters are kept as one
+block-diagonal matrix of about 24 modes, each diagonal block of 2-6 modes diagonalised on
+its own, :mod:`amb_env.model.op_kernel`), while the
 couplings between the cluster and every other mode stay first order (a Sylvester
 equation instead of a division by the eigenvalue gap). LAPACK's real
 solver returns real eigenvalues with an imaginary part of exactly zero and pairs as exact
@@ -33,6 +34,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.linalg.lapack import dgeev as _dgeev
+
+from amb_env.model.op_kernel import DGEEV, cluster_modes
 
 #: Two modes form a cluster when ``max_j |P_j,ik| |d theta_j| / |lambda_k - lambda_i|``
 #: exceeds this over the piece's operating box: first order would rotate one eigenvector
@@ -110,6 +113,15 @@ def find_clusters(lam: np.ndarray, Ps: list[np.ndarray], dtheta: np.ndarray, V: 
     return [g for g in out if g.size > 1]
 
 
+def diagonal_blocks(pattern: np.ndarray) -> list[np.ndarray]:
+    """The diagonal blocks of a square matrix with nonzero ``pattern``: the connected components
+    of its graph, each as sorted indices, in the order of their first index."""
+    from scipy.sparse.csgraph import connected_components
+
+    _, label = connected_components(pattern | pattern.T, directed=False)
+    return [np.flatnonzero(label == c) for c in range(int(label.max()) + 1)]
+
+
 def cluster_basis(V_c: np.ndarray) -> np.ndarray:
     """A real orthonormal basis of the invariant subspace spanned by a cluster's eigenvectors.
 
@@ -151,6 +163,8 @@ class ModeCluster:
 
     _base: np.ndarray = field(init=False, repr=False)  # [A | Bt W | Ct; V] flattened, real
     _deriv: np.ndarray = field(init=False, repr=False)  # (n_theta, K): their derivatives (zero for W, V)
+    _bidx: np.ndarray = field(init=False, repr=False)  # the diagonal blocks' indices, block after block
+    _bptr: np.ndarray = field(init=False, repr=False)  # block b is _bidx[_bptr[b]:_bptr[b + 1]]
 
     def __post_init__(self) -> None:
         # One layout for the three blocks an operating point changes, so that ``at`` makes one product:
@@ -162,41 +176,58 @@ class ModeCluster:
                   np.concatenate([self.dCt, np.zeros((n_theta, *self.V.shape))], axis=1))
         object.__setattr__(self, "_base", np.concatenate([x.ravel() for x in parts]))
         object.__setattr__(self, "_deriv", np.concatenate([x.reshape(n_theta, -1) for x in dparts], axis=1))
+        blocks = diagonal_blocks((np.abs(self.A) + np.abs(self.P).sum(axis=0)) > 0)
+        object.__setattr__(self, "_bidx", np.concatenate(blocks).astype(np.int64))
+        object.__setattr__(self, "_bptr", np.cumsum([0] + [g.size for g in blocks]).astype(np.int64))
 
-    def decompose(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """The block's real eigen-decomposition at coefficient change ``d``: ``wr, wi`` (LAPACK's
-        real form, ``M R = R diag(wr + j wi)``), ``R^-1 [Bt | W]`` and ``[Ct ; V] R``."""
+    def _blocks_at(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``M = A + sum_j d_j P_j``, ``[Bt | W]`` and ``[Ct ; V]`` at coefficient change ``d``."""
         m = self.A.shape[0]
         x = self._base + d @ self._deriv  # every first-order block in one product
         nbw = m * (m + self.Bt.shape[1] + self.W.shape[1])
-        M, BW, CV = x[: m * m].reshape(m, m), x[m * m : nbw].reshape(m, -1), x[nbw:].reshape(-1, m)
-        wr, wi, _, R, info = _dgeev(M, compute_vl=0)
+        return x[: m * m].reshape(m, m), x[m * m : nbw].reshape(m, -1), x[nbw:].reshape(-1, m)
+
+    def modes(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The kept modes at coefficient change ``d``: ``lam`` (k,), rows ``[Bm | Wm]`` and
+        columns ``[Cm ; Vm]``, from :func:`amb_env.model.op_kernel.cluster_modes` (compiled;
+        :meth:`at` is the same in numpy)."""
+        M, BW, CV = self._blocks_at(d)
+        lam, left, right, info = cluster_modes(DGEEV, M, BW, CV, self._bidx, self._bptr,
+                                               self.Bt.shape[1], self.Ct.shape[0])
         if info != 0:
-            raise np.linalg.LinAlgError(f"ModeCluster.at: dgeev did not converge (info = {info})")
-        return wr, wi, np.linalg.inv(R) @ BW, CV @ R
+            raise np.linalg.LinAlgError(f"ModeCluster.modes: dgeev did not converge (info = {info})")
+        return lam, left, right
 
     def at(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """The cluster's kept modes at coefficient change ``d``.
+        """The cluster's kept modes at coefficient change ``d``, in numpy (the reference of :meth:`modes`).
 
         Returns ``lam, Bm, Cm, Vm, Wm`` of the kept representatives (one per conjugate
         pair, ``Im > 0``, with output and right-eigenvector columns doubled, and each real
         mode with real data), in the folded storage of
-        :class:`~amb_env.model.modal.DiscreteModalModel`. (The fleet world's path is
-        :func:`amb_env.model.op_kernel.assemble`, the same arithmetic compiled.)
+        :class:`~amb_env.model.modal.DiscreteModalModel`, block after block.
         """
         n_in, n_out = self.Bt.shape[1], self.Ct.shape[0]
-        # LAPACK's real form (dgeev): a pair's eigenvectors are R[:, j] +- 1j R[:, j + 1], the
-        # member with Im > 0 first. With T = R S (S: blocks [[1, 1], [1j, -1j]]), the rows of
-        # T^-1 are those of S^-1 R^-1, so one real inverse gives the kept rows: a pair's is
-        # (Rinv[j] - 1j Rinv[j + 1]) / 2, a real mode's Rinv[j].
-        wr, wi, left, right = self.decompose(d)
-        keep = np.flatnonzero(wi >= 0)  # a pair's first member (Im > 0) and every real mode
-        pair = wi[keep] > 0
-        nxt = np.minimum(keep + 1, wr.size - 1)  # a pair's second column (unused for real modes)
-        im = np.where(pair, 1j, 0.0)
-        left = (left[keep] - im[:, None] * left[nxt]) * np.where(pair, 0.5, 1.0)[:, None]  # T^-1 [Bt | W]
-        right = (right[:, keep] + im * right[:, nxt]) * np.where(pair, 2.0, 1.0)  # [Ct ; V] T
-        return wr[keep] + 1j * wi[keep], left[:, :n_in], right[:n_out], right[n_out:], left[:, n_in:]
+        M, BW, CV = self._blocks_at(d)
+        lam, left, right = [], [], []
+        for b in range(self._bptr.size - 1):
+            idx = self._bidx[self._bptr[b] : self._bptr[b + 1]]
+            # LAPACK's real form (dgeev): a pair's eigenvectors are R[:, j] +- 1j R[:, j + 1], the
+            # member with Im > 0 first. With T = R S (S: blocks [[1, 1], [1j, -1j]]), the rows of
+            # T^-1 are those of S^-1 R^-1: a pair's kept row is (Rinv[j] - 1j Rinv[j + 1]) / 2,
+            # a real mode's Rinv[j]
+            wr, wi, _, R, info = _dgeev(M[np.ix_(idx, idx)], compute_vl=0)
+            if info != 0:
+                raise np.linalg.LinAlgError(f"ModeCluster.at: dgeev did not converge (info = {info})")
+            keep = np.flatnonzero(wi >= 0)
+            pair = wi[keep] > 0
+            nxt = np.minimum(keep + 1, wr.size - 1)  # a pair's second column (unused for real modes)
+            im = np.where(pair, 1j, 0.0)
+            L, Rt = np.linalg.solve(R, BW[idx]), CV[:, idx] @ R
+            lam.append(wr[keep] + 1j * wi[keep])
+            left.append((L[keep] - im[:, None] * L[nxt]) * np.where(pair, 0.5, 1.0)[:, None])  # T^-1 [Bt | W]
+            right.append((Rt[:, keep] + im * Rt[:, nxt]) * np.where(pair, 2.0, 1.0))  # [Ct ; V] T
+        Lk, Rk = np.concatenate(left), np.concatenate(right, axis=1)
+        return np.concatenate(lam), Lk[:, :n_in], Rk[:n_out], Rk[n_out:], Lk[:, n_in:]
 
     def arrays(self, prefix: str) -> dict[str, np.ndarray]:
         """The arrays under ``prefix`` (for an ``.npz`` file)."""

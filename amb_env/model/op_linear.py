@@ -122,10 +122,10 @@ class OperatingSensitivity:
         D = np.asarray(b.D, float) + (d @ self.dD.reshape(N_THETA, -1)).reshape(np.shape(b.D))
         if len(self.clusters) <= 1:  # one compiled call (amb_env.model.op_kernel), the arithmetic of _modes
             n_in, n_out, n_phys = b.Bm.shape[1], b.Cm.shape[0], b.Vm.shape[0]
-            wr, wi, left, right = self.clusters[0].decompose(d) if self.clusters else \
-                (np.zeros(0), np.zeros(0), np.zeros((0, n_in + n_phys)), np.zeros((n_out + n_phys, 0)))
+            lam_c, left, right = self.clusters[0].modes(d) if self.clusters else \
+                (np.zeros(0, complex), np.zeros((0, n_in + n_phys), complex), np.zeros((n_out + n_phys, 0), complex))
             lam, Bm, Cm, Vm, Wm = assemble(b.lam, b.Bm, b.Cm, b.Vm, b.Wm, step, self._offsets, self._rest,
-                                           wr, wi, left, right, n_in, n_out)
+                                           lam_c, left, right, n_in, n_out)
         else:
             lam, Bm, Cm, Vm, Wm = self._modes(d, step)
         if np.any(np.abs(lam) >= 1.0):

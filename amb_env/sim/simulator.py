@@ -17,6 +17,7 @@ the kernel skips the padding. The projections of all runs are stacked products
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from collections.abc import Sequence
 from typing import NamedTuple
 
@@ -29,6 +30,9 @@ __all__ = ["BlockSimulator"]
 
 #: Width classes of the compact layout (:class:`BlockSimulator` ``compact=True``) [modes].
 COMPACT_STEP = 4
+#: Stacked projections the compact layout keeps (a batch has a few width classes, and each
+#: switching run is re-simulated alone around its switch).
+GROUP_CACHE = 32
 
 
 class PendingSwitch(NamedTuple):
@@ -138,7 +142,9 @@ class BlockSimulator:
         self._stack_key = b""  # models of the runs behind the cached stacked matrices
         # compact layout: each variant's width class, its kept modes rounded up to COMPACT_STEP
         self._width = np.minimum(-(-np.maximum(self._n, 1) // COMPACT_STEP) * COMPACT_STEP, self.n_modes)
-        self._groups: dict[int, tuple[bytes, np.ndarray, np.ndarray]] = {}  # width -> key, stacks
+        # (width, variants of the group's runs) -> stacks, most recent last: the whole batch's groups
+        # and the single runs re-simulated around a switch must not evict each other
+        self._groups: OrderedDict[tuple[int, bytes], tuple[np.ndarray, np.ndarray]] = OrderedDict()
 
     def _fill(self, g: int, m: DiscreteModalModel) -> None:
         """Write variant ``m`` into row ``g`` of the per-variant arrays (zero padding)."""
@@ -228,9 +234,8 @@ class BlockSimulator:
         self._width[idx] = np.minimum(-(-np.maximum(self._n[idx], 1) // COMPACT_STEP) * COMPACT_STEP, self.n_modes)
         self._stack_key = b""
         changed = set(idx.tolist())
-        for w in [w for w, (key, _, _) in self._groups.items()
-                  if not changed.isdisjoint(np.frombuffer(key, np.int64).tolist())]:
-            del self._groups[w]
+        for gk in [gk for gk in self._groups if not changed.isdisjoint(np.frombuffer(gk[1], np.int64).tolist())]:
+            del self._groups[gk]
 
     def _relayout(self, n: int) -> None:
         """Lay out every variant again, padded to ``n >= n_modes`` modes; the runs' state
@@ -469,15 +474,18 @@ class BlockSimulator:
 
     def _group_stacks(self, w: int, models: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Stacked projections of ``models`` cut to width ``w`` (columns ``[Re | Im | u]``), cached
-        per width while the group's variants stay the same."""
-        key = models.tobytes()
-        hit = self._groups.get(w)
-        if hit is None or hit[0] != key:
+        (:data:`GROUP_CACHE` groups, least recently used out)."""
+        gk = (w, models.tobytes())
+        hit = self._groups.get(gk)
+        if hit is None:
             n = self.n_modes
             cols = np.concatenate([np.arange(w), n + np.arange(w), 2 * n + np.arange(self.n_in)])
-            hit = (key, self._Bs[models][:, :, cols], self._Cs[models][:, cols, :])
-            self._groups[w] = hit
-        return hit[1], hit[2]
+            hit = self._groups[gk] = (self._Bs[models][:, :, cols], self._Cs[models][:, cols, :])
+            if len(self._groups) > GROUP_CACHE:
+                self._groups.popitem(last=False)
+        else:
+            self._groups.move_to_end(gk)
+        return hit
 
     def _advance_compact(self, u: np.ndarray, runs: np.ndarray | None, capture: tuple | None = None):
         """:meth:`_advance_runs` in the compact layout: the runs of each width class together,
