@@ -15,17 +15,49 @@ state                      parameter change at severity ``s`` in (0, 1]         
 ``amplifier_degradation``  amplifier bandwidth ``x (1 - 0.6 s)`` (40 % at 1)    aged power stage / current loop
                                                                                 (all four axes, one drive)
 ``coil_short``             magnet constant of axis :data:`SHORT_AXIS`           shorted turns ``N -> N'``: the
-                           ``x (1 - 0.2 s)``: its ``ki`` and ``ks`` both         magnet constant ``k ~ N^2`` and
-                                                                                with it ``ki = 4 k i0 / g0^2``
-                                                                                and ``ks = 4 k i0^2 / g0^3``
+                           ``x (1 - 0.2 s)``: its ``ki`` and ``ks`` both;        magnet constant ``k ~ N^2`` and
+                           that axis's current-loop bandwidth                   with it ``ki = 4 k i0 / g0^2``
+                           ``/ (1 - 0.2 s)``                                    and ``ks = 4 k i0^2 / g0^3``
                                                                                 (bias and control current flow in
-                                                                                the same coil)
+                                                                                the same coil); the coil
+                                                                                inductance ``L ~ N^2`` falls by
+                                                                                the same factor, so the current
+                                                                                loop ``w = Kp / L`` gets faster
 =========================  ===================================================  =============================
+
+The shorted coil's current loop. The amplifier of each axis is a proportional current
+controller driving the coil ``R, L`` (PWM averaged): ``L di/dt + R i = Kp (i_ref - i)``, so
+``i / i_ref = Kp / (Kp + R) / (1 + s L / (Kp + R))``, the first-order block of
+:func:`~amb_env.model.plant.amplifier_block` with bandwidth ``w = (Kp + R) / L ~ Kp / L``
+(Schweitzer & Maslen, *Magnetic Bearings*, Springer 2009, the chapter on power amplifiers: the
+small-signal current bandwidth of a switching amplifier is set by its loop gain over the
+coil inductance). For the rigs' coils (``L`` = 17.7 / 20.3 mH, ``R`` = 0.25 Ohm, 1.5 kHz)
+``Kp = w L`` = 167 / 191 V/A, so ``R / Kp < 0.2 %`` and the DC gain stays 1. The coil's
+inductance is ``L = N^2 Lambda`` (``Lambda`` the permeance of the magnetic circuit, which
+shorted turns leave alone) and its magnet constant ``k ~ N^2`` too, so both fall by
+``(N' / N)^2 = 1 - 0.2 s``: the shorted axis's bandwidth is ``w' = w / (1 - 0.2 s)``
+(``+25 %`` at ``s = 1``), carried per axis as :data:`AMPLIFIER_AXIS_BANDWIDTH`. Its
+resistance ``R ~ N`` falls too, which moves the DC gain ``Kp / (Kp + R)`` by under 0.05 %
+and is neglected. The amplifier's coil voltage is ``v = Kp (i_ref - i) = L' di/dt + R i``,
+so the coil impedance ``v / i = R + s L'`` at the test lines measures ``L'`` directly.
+
+Left out: the shorted turns also form a closed secondary circuit on the same flux. With
+``n_s = N - N'`` turns and loop resistance ``R_s`` it carries ``i_2 = -n_s s Phi / R_s``, and
+the magnet's flux becomes ``Phi = Lambda N' i / (1 + s tau_s)``, ``tau_s = n_s^2 Lambda / R_s``:
+a first-order lag on the force and the coil flux of that axis. ``R_s`` is the resistance of
+the fault path (the insulation breakdown's contact), which no data sheet gives. A bolted
+short (``R_s`` = the ``n_s`` turns' copper, ``R_s / R = n_s / N``) has
+``tau_s = (n_s / N) L / R``: 7.5 ms at ``s = 1`` and 3.6 ms at ``s = 0.5`` on rig A
+(``L / R`` = 71 ms), corners of 21 and 44 Hz inside the test band, and such a coil burns out
+within minutes. The model is the quasi-static limit
+``tau_s -> 0`` (a high-resistance short): it adds no state, so the variant keeps the
+reference model's coordinates, and it understates how visible a short is.
 
 Per-axis changes are carried in :attr:`RigParams.extra <amb_env.model.rigs.RigParams>`
 as ``(name, (f_x1, f_y1, f_x2, f_y2))`` pairs (:data:`SENSOR_AXIS_GAIN`,
-:data:`MAGNET_AXIS_FACTOR`) and read by the plant (:func:`axis_factors`), so the nominal
-parameter sets, their ``repr`` and so their model cache keys are unchanged.
+:data:`MAGNET_AXIS_FACTOR`, :data:`AMPLIFIER_AXIS_BANDWIDTH`) and read by the plant
+(:func:`axis_factors`), so the nominal parameter sets, their ``repr`` and so their model cache
+keys are unchanged.
 
 Stability. A degraded amplifier adds phase lag at the loop's crossover and can make a
 unit's loop unstable: a real consequence of the fault (the bearing loses the rotor and the
@@ -58,6 +90,7 @@ SHORT_AXIS = "y2"
 #: ``RigParams.extra`` keys of the per-axis factors.
 SENSOR_AXIS_GAIN = "sensor_axis_gain"
 MAGNET_AXIS_FACTOR = "magnet_axis_factor"
+AMPLIFIER_AXIS_BANDWIDTH = "amplifier_axis_bandwidth"
 
 
 def axis_factors(params: RigParams, key: str) -> np.ndarray:
@@ -88,7 +121,9 @@ def apply_component_fault(params: RigParams, state: str, severity: float) -> Rig
     if state == "sensor_gain_drift":
         return _scale_axis(params, SENSOR_AXIS_GAIN, DRIFT_AXIS, 1 - SENSOR_DRIFT * s)
     if state == "coil_short":
-        return _scale_axis(params, MAGNET_AXIS_FACTOR, SHORT_AXIS, 1 - COIL_SHORT_LOSS * s)
+        turns2 = 1 - COIL_SHORT_LOSS * s  # (N' / N)^2: magnet constant and inductance alike
+        return _scale_axis(_scale_axis(params, MAGNET_AXIS_FACTOR, SHORT_AXIS, turns2),
+                           AMPLIFIER_AXIS_BANDWIDTH, SHORT_AXIS, 1 / turns2)
     if state == "amplifier_degradation":
         bw = params.amplifier.bandwidth_hz
         if bw is None:

@@ -21,7 +21,12 @@ import control as ct
 import numpy as np
 
 from amb_env.channels import AXES
-from amb_env.model.component_faults import MAGNET_AXIS_FACTOR, SENSOR_AXIS_GAIN, axis_factors
+from amb_env.model.component_faults import (
+    AMPLIFIER_AXIS_BANDWIDTH,
+    MAGNET_AXIS_FACTOR,
+    SENSOR_AXIS_GAIN,
+    axis_factors,
+)
 from amb_env.model.hydraulics import pump_point
 from amb_env.model.joint import BODY_DOF, add_body, split_disks
 from amb_env.model.rigs import REFERENCE_TEMPERATURE_C, OperatingPoint, RigParams
@@ -237,13 +242,20 @@ def rotor_block(p: RigParams, op: OperatingPoint, basis: np.ndarray | None = Non
 
 
 def amplifier_block(p: RigParams) -> ct.StateSpace:
-    """First-order current amplifiers, one per axis: ``i_ref_* -> i_*``."""
+    """First-order current amplifiers, one per axis: ``i_ref_* -> i_*``, ``k_SR w_a / (s + w_a)``.
+
+    ``w_a = 2 pi bandwidth_hz f_a`` with the per-axis factors ``f_a`` of
+    :data:`~amb_env.model.component_faults.AMPLIFIER_AXIS_BANDWIDTH` (ones but on a shorted
+    coil: a proportional current loop on an ``R, L`` coil has ``w = (Kp + R) / L``, and
+    shorted turns lower ``L``; derivation in :mod:`amb_env.model.component_faults`). An
+    ideal amplifier (``bandwidth_hz = None``) stays ideal whatever the factors.
+    """
     amp = p.amplifier
     if amp.bandwidth_hz is None:
         sys = ct.ss([], [], [], amp.gain * np.eye(4))
     else:
-        w = 2 * math.pi * amp.bandwidth_hz
-        sys = ct.ss(-w * np.eye(4), w * amp.gain * np.eye(4), np.eye(4), 0)
+        w = 2 * math.pi * amp.bandwidth_hz * axis_factors(p, AMPLIFIER_AXIS_BANDWIDTH)
+        sys = ct.ss(-np.diag(w), np.diag(w * amp.gain), np.eye(4), 0)
     return ct.ss(sys, inputs=[f"i_ref_{a}" for a in AXES], outputs=[f"i_{a}" for a in AXES],
                  name="amplifier")
 

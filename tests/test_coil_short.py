@@ -1,0 +1,105 @@
+"""The shorted coil's electrical side: its axis's current loop gets faster (issue 20).
+
+Shorted turns ``N -> N'`` lower the coil inductance ``L ~ N^2`` by the factor of the magnet
+constant, ``1 - 0.2 s``, and a proportional current loop's bandwidth is ``Kp / L``
+(:mod:`amb_env.model.component_faults`). Checked against first principles: the sampled
+amplifier against the zero-order-hold solution of ``di/dt = w' (i_ref - i)``, and the whole
+discrete closed loop's test -> current response against the loop identity
+``T_i = G_a (I + D K T_x)`` (``i_ref = u_test + u_d``, ``u_d = D K x``) with the analytic
+amplifier ``G_a`` and python-control's evaluation of the controller and delay blocks.
+"""
+
+from __future__ import annotations
+
+import math
+
+import control as ct
+import numpy as np
+import pytest
+
+from amb_env.channels import AXES, IDX_CURR, IDX_DISP, IDX_TEST
+from amb_env.model import component_faults as cf
+from amb_env.model.closed_loop import closed_loop_direct
+from amb_env.model.controller import controller_block, delay_block
+from amb_env.model.faults import apply_fault
+from amb_env.model.plant import amplifier_block
+from amb_env.model.rigs import OperatingPoint, rig
+
+Y2 = AXES.index(cf.SHORT_AXIS)
+
+
+def _w(p) -> float:
+    """The nominal amplifier bandwidth [rad/s]."""
+    assert p.amplifier.bandwidth_hz is not None
+    return 2 * math.pi * p.amplifier.bandwidth_hz
+
+
+def _zoh_amplifier(w: float, gain: float, z: complex, dt: float) -> complex:
+    """Exact ZOH sample of ``gain w / (s + w)``: ``gain (1 - e^{-w dt}) / (z - e^{-w dt})``."""
+    a = math.exp(-w * dt)
+    return gain * (1 - a) / (z - a)
+
+
+@pytest.mark.parametrize("s", [0.5, 1.0])
+def test_shorted_axis_amplifier_is_faster_by_the_inductance_factor(s):
+    p = rig("A")
+    short = apply_fault(p, "coil_short", s)
+    w = _w(p)
+    w_short = w / (1 - cf.COIL_SHORT_LOSS * s)
+    freqs = np.array([20.0, 200.0, 1000.0, 3000.0])
+    H = ct.frequency_response(amplifier_block(short), 2 * np.pi * freqs).complex  # (4, 4, n)
+    expect = p.amplifier.gain * w_short / (1j * 2 * np.pi * freqs + w_short)
+    np.testing.assert_allclose(H[Y2, Y2], expect, rtol=1e-12)
+    for a in range(4):  # the other axes keep the nominal bandwidth; no cross terms
+        if a != Y2:
+            np.testing.assert_allclose(H[a, a], p.amplifier.gain * w / (1j * 2 * np.pi * freqs + w), rtol=1e-12)
+    assert np.count_nonzero(np.abs(H) > 0) == 4 * freqs.size
+    # at 1 kHz the shorted axis's current leads the others' by the first-order phase difference
+    dphi = np.angle(H[Y2, Y2, 2]) - np.angle(H[0, 0, 2])
+    assert dphi == pytest.approx(math.atan(2 * np.pi * 1000 / w) - math.atan(2 * np.pi * 1000 / w_short), rel=1e-12)
+
+
+def test_nominal_amplifier_block_is_the_old_one_bit_for_bit():
+    """The nominal ``extra`` is empty: the per-axis factors are ones, and the block's matrices are
+    those of ``-w I, w k_SR I`` exactly (so no model cache changes)."""
+    for name in ("A", "B"):
+        p = rig(name)
+        assert p.extra == ()
+        w = _w(p)
+        sys = amplifier_block(p)
+        assert np.array_equal(sys.A, -w * np.eye(4)) and np.array_equal(sys.B, w * p.amplifier.gain * np.eye(4))
+
+
+@pytest.mark.parametrize("s", [0.5, 1.0])
+def test_closed_loop_test_to_current_of_the_shorted_axis_from_first_principles(s):
+    p = rig("A")
+    op = OperatingPoint(2500.0, p.nominal.flow_m3h)
+    short = apply_fault(p, "coil_short", s)
+    loop = closed_loop_direct(short, op)
+    dt = p.controller.dt
+    w = _w(p)
+    w_axes = np.full(4, w)
+    w_axes[Y2] /= 1 - cf.COIL_SHORT_LOSS * s
+    K, D = controller_block(short.controller), delay_block(short.controller)
+    worst_nominal_bw = 0.0
+    for f in (40.0, 300.0, 700.0, 1000.0):
+        z = np.exp(2j * np.pi * f * dt)
+        H = loop(z)
+        Tx, Ti = H[IDX_DISP, IDX_TEST], H[IDX_CURR, IDX_TEST]
+        iref = np.eye(4) + D(z) @ K(z) @ Tx  # u_test -> i_ref
+        Ga = np.diag([_zoh_amplifier(wa, p.amplifier.gain, z, dt) for wa in w_axes])
+        np.testing.assert_allclose(Ti, Ga @ iref, rtol=0, atol=1e-9 * np.abs(Ti).max())
+        # the identity with the nominal bandwidth on y2 misses the shorted axis's row
+        Ga[Y2, Y2] = _zoh_amplifier(w, p.amplifier.gain, z, dt)
+        worst_nominal_bw = max(worst_nominal_bw, float(np.abs((Ga @ iref)[Y2] - Ti[Y2]).max() / np.abs(Ti[Y2]).max()))
+    assert worst_nominal_bw > 1e-2 * s
+
+
+def test_coil_short_parameters_carry_both_factors():
+    p = rig("B")
+    q = apply_fault(p, "coil_short", 0.5)
+    k = cf.axis_factors(q, cf.MAGNET_AXIS_FACTOR)
+    bw = cf.axis_factors(q, cf.AMPLIFIER_AXIS_BANDWIDTH)
+    assert k[Y2] == pytest.approx(0.9) and bw[Y2] == pytest.approx(1 / 0.9)
+    assert np.all(np.delete(k, Y2) == 1) and np.all(np.delete(bw, Y2) == 1)
+    assert np.array_equal(cf.axis_factors(p, cf.AMPLIFIER_AXIS_BANDWIDTH), np.ones(4))
