@@ -119,7 +119,7 @@ def run_unknown_benchmark(rig: str = "A", episodes: int = 24, unknown_episodes: 
                           supervised_train_episodes: int | None = None,
                           strategies: tuple[str, ...] = ("nominal", "baseline_normalized"),
                           aggregate_blocks: tuple[int, ...] = (1, 8, 16), eval_seed_set: int | None = None,
-                          detectors: bool = True) -> dict[str, Any]:
+                          detectors: bool = True, severity: bool = True) -> dict[str, Any]:
     """Run the benchmark (module docstring); returns ``{"detectors": {name: metrics}, "study": ...}``.
 
     ``strategies`` and ``aggregate_blocks``: of the full-vector study (:mod:`agents.unknown_study`;
@@ -127,7 +127,8 @@ def run_unknown_benchmark(rig: str = "A", episodes: int = 24, unknown_episodes: 
     trains on its own ``supervised_train_episodes`` training episodes (each naming its unit).
     ``eval_seed_set``: the set seed of the evaluation episodes, known and novel (default
     ``seed``; the training episodes always use the training seeds of ``seed``).
-    ``detectors=False``: the study only (no detector heads, no leave-one-out).
+    ``detectors=False``: the study only (no detector heads, no leave-one-out); ``severity=False``:
+    the study without its severity part.
     """
     t0 = time.perf_counter()
     env_kw = env_kwargs_for(rig, episode_blocks, env_overrides)
@@ -136,14 +137,15 @@ def run_unknown_benchmark(rig: str = "A", episodes: int = 24, unknown_episodes: 
     n_sup = supervised_episodes(train_episodes, supervised_train_episodes)
     ev = seed if eval_seed_set is None else int(eval_seed_set)
     fleet = env_kw.get("unit") == "random"
-    if "baseline_normalized" in strategies and not fleet:
-        raise ValueError("strategy baseline_normalized needs the fleet world (unit='random'); use --world fleet "
-                         "or drop it from --strategies")
+    for name in ("baseline_normalized", "oracle"):
+        if name in strategies and not fleet:
+            raise ValueError(f"strategy {name} needs the fleet world (unit='random'); use --world fleet "
+                             "or drop it from --strategies")
     units = tuple(unit_ids("train", FLEET_UNITS)) if fleet else ()
     nspecs, unstable = stable_specs(novel_specs(unknown_episodes, ev, env_kw, units))
     results = _detector_results(env_kw, train_episodes, n_sup, episodes, seed, ev, nspecs, sweep) if detectors else {}
     study = (run_unknown_study(env_kw, n_sup, episodes, nspecs, seed, sweep, strategies, aggregate_blocks,
-                               eval_seed_set=ev) if strategies else {})
+                               severity=severity, eval_seed_set=ev) if strategies else {})
     return {"rig": rig, "episodes": int(episodes), "unknown_episodes": int(unknown_episodes), "seed": int(seed),
             "eval_seed_set": ev, "train_episodes": int(train_episodes), "supervised_train_episodes": n_sup,
             "false_unknown_rate": FALSE_UNKNOWN_RATE, "env_kwargs": env_kw,

@@ -6,9 +6,10 @@ is run with every state at a few severities, the fault present from the first bl
 * noise-free (``noise_scale=0``: no sensor noise, unbalance, hydraulic force or tones), the
   settled transfer factors of the last block: from the test signal to the measured
   displacement (``transfer_factor``, ``T_x``) and to the measured coil current
-  (``current_factor``, ``T_i``), at the two transfer-factor lines on the four axes, and
-  their ratio ``T_x / T_i``, the displacement-to-current ratio (the plant as seen
-  through the probes);
+  (``current_factor``, ``T_i``), at the two transfer-factor lines on the four axes, their
+  ratio ``T_x / T_i``, the displacement-to-current ratio (the plant as seen through the
+  probes), and the coil impedance relative to the model's (``coil_impedance``, ``Z``: the
+  current loop, which only the amplifier and the coil move);
 * with the default disturbances, the block-to-block scatter of the same quantities on
   the unit's healthy episode (settled blocks, synchronous average of 4 blocks);
 * noise-free, the unit-to-unit scatter of the healthy values over the training units (what
@@ -36,9 +37,10 @@ from agents.episodes import FAULT_STATES, EpisodeSpec, rollout
 from amb_env.channels import COMPONENT_FAULTS
 from amb_env.model.closed_loop import UnstableLoopError
 
-FEATURES = ("transfer_factor", "current_factor")
-#: The quantities compared: test -> displacement, test -> current, and their ratio.
-QUANTITIES = ("T_x", "T_i", "T_x/T_i")
+FEATURES = ("transfer_factor", "current_factor", "coil_impedance")
+#: The quantities compared: test -> displacement, test -> current, their ratio, and the coil
+#: impedance relative to the model's (``coil_impedance``, :mod:`amb_env.envs.features`).
+QUANTITIES = ("T_x", "T_i", "T_x/T_i", "Z", "Z_y/Z_x")
 
 
 def _env_kwargs(rig: str, unit_id: int, noise: float, blocks: int) -> dict[str, Any]:
@@ -54,10 +56,16 @@ def _complex(rec: dict[str, np.ndarray], key: str) -> np.ndarray:
 
 
 def quantities(rec: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """``T_x``, ``T_i`` and ``T_x / T_i`` (T, 8) complex of one record (``tf_format="re_im"``);
+    """``T_x``, ``T_i``, ``T_x / T_i`` and ``Z`` (T, 8) complex of one record (``tf_format="re_im"``), and
+    ``Z_y / Z_x`` (T, 4) per bearing plane and line (a unit's scatter moves the axes of a plane alike;
+    the two ``Z`` entries only when the record has ``coil_impedance``);
     ``T_x`` is relative to the bank's reference magnitude (a fixed scale, it cancels in every ratio)."""
     tx, ti = _complex(rec, "transfer_factor"), _complex(rec, "current_factor")
-    return {"T_x": tx, "T_i": ti, "T_x/T_i": tx / ti}
+    out = {"T_x": tx, "T_i": ti, "T_x/T_i": tx / ti}
+    if "obs/coil_impedance" in rec:
+        z = _complex(rec, "coil_impedance")  # entry 4 f + a, axes x1, y1, x2, y2
+        out.update({"Z": z, "Z_y/Z_x": z[..., 1::2] / z[..., 0::2]})
+    return out
 
 
 def _run(rig: str, unit_id: int, state: str, severity: float, noise: float, blocks: int,
@@ -71,8 +79,8 @@ def _run(rig: str, unit_id: int, state: str, severity: float, noise: float, bloc
 
 def observability(rig: str = "A", unit_id: int = 1, severities: tuple[float, ...] = (0.2, 0.5, 1.0),
                   fleet_units: tuple[int, ...] = (1, 2, 3, 4, 6, 7, 8, 9), blocks: int = 30,
-                  seed: int = 7) -> dict[str, Any]:
-    """The table of the module docstring.
+                  seed: int = 7, states: tuple[str, ...] | None = None) -> dict[str, Any]:
+    """The table of the module docstring; ``states``: the fault states moved (default every one).
 
     Returns
     -------
@@ -94,7 +102,10 @@ def observability(rig: str = "A", unit_id: int = 1, severities: tuple[float, ...
         return float(np.max(np.hypot(d.real / sd.real, d.imag / sd.imag)))
 
     moves: dict[str, Any] = {}
-    for state in (*FAULT_STATES[1:], *COMPONENT_FAULTS):
+    every = (*FAULT_STATES[1:], *COMPONENT_FAULTS)
+    for state in every if states is None else states:
+        if state not in every:
+            raise ValueError(f"states: {state!r} is not a fault state; allowed values are {every}")
         moves[state] = {}
         for s in severities:
             try:

@@ -18,6 +18,9 @@ Scores (``head`` of :func:`study_scores`)
 
 Strategies (``strategies``)
     ``nominal``: the features as observed (detectors on the nominal model).
+    ``oracle``: the ``manifold_blocks`` head of each unit fitted on that unit's own training
+    episodes (the upper bound: no unit-to-unit scatter left), one threshold over the pooled
+    calibration windows.
     ``baseline_normalized``: the features minus the unit's healthy commissioning centre
     (:func:`commissioning_centres`: 400 healthy blocks at 2500 rpm, nominal flow, 20 degC,
     commissioning seeds of :func:`agents.transfer.worlds.commission_seed`), the best
@@ -38,7 +41,7 @@ trained on the study's training set per strategy, scored as the detector benchma
 severity (settled, correctly diagnosed fault blocks of the known evaluation set).
 
 Threshold: the 98th percentile of the windows of the held-out quarter of the training
-episodes (:func:`agents.open_set.split_blocks`), so a stated 2 % false-unknown rate; the
+episodes (:func:`calibration_split`: every unit and state alike), so a stated 2 % false-unknown rate; the
 evaluation seeds (known set ``eval_seed_set``, default ``seed``; component faults of the
 set after it) are never used to fit or tune anything.
 """
@@ -61,7 +64,11 @@ from amb_env.channels import COMPONENT_FAULTS
 #: (:mod:`agents.unknown_physics`: a drifting probe gain or a shorted coil scales the
 #: displacement-to-current ratio, which the displacement features alone hardly see).
 KEYS = ("multi_model", "transfer_factor", "current_factor")
-STRATEGIES = ("nominal", "baseline_normalized")
+#: The unknown scores' features: :data:`KEYS` and the coil impedance relative to the model's
+#: (``coil_impedance``, :mod:`amb_env.envs.features`: the current loop, moved only by the amplifier
+#: and the coil; a shorted coil's ``L' / L``), 64 entries. The severity head reads :data:`KEYS`.
+UNKNOWN_KEYS = (*KEYS, "coil_impedance")
+STRATEGIES = ("nominal", "baseline_normalized", "oracle")
 FLEET_UNITS = 8
 
 
@@ -136,8 +143,11 @@ def asymmetry(X: np.ndarray) -> np.ndarray:
     return np.concatenate(out, axis=-1)
 
 
-#: Feature vectors of the study: every entry (``full``) or the plane asymmetries (:func:`asymmetry`).
-FEATURE_SETS = {"full": lambda X: X, "asymmetry": asymmetry}
+#: Feature vectors of the study (on the :data:`UNKNOWN_KEYS` vector): every entry (``full``), the
+#: 48 entries of :data:`KEYS` alone (``without_coil``: no ``coil_impedance``), or the plane
+#: asymmetries of those (:func:`asymmetry`).
+FEATURE_SETS = {"full": lambda X: X, "without_coil": lambda X: X[..., :48],
+                "asymmetry": lambda X: asymmetry(X[..., :48])}
 
 
 def features(batch: dict[str, np.ndarray], centres: dict[int, np.ndarray] | None,
@@ -147,18 +157,44 @@ def features(batch: dict[str, np.ndarray], centres: dict[int, np.ndarray] | None
     obs = obs_of(batch)
     E, T = batch["state"].shape
     f = FEATURE_SETS[kind]
-    X = f(np.concatenate([np.asarray(obs[k], float).reshape(E, T, -1) for k in KEYS], axis=2))
+    X = f(np.concatenate([np.asarray(obs[k], float).reshape(E, T, -1) for k in UNKNOWN_KEYS], axis=2))
     if centres is not None:
         X = X - np.stack([f(centres[int(u)]) for u in units])[:, None]
     return X
 
 
+def calibration_split(n_episodes: int, n_units: int, n_states: int = 4) -> tuple[np.ndarray, np.ndarray]:
+    """(fit, calibration) training episodes of :func:`unit_specs` sets: every fourth round over the units.
+
+    Episode ``i`` runs state ``i % n_states`` on unit ``(i // n_states) % n_units``; a round is
+    ``n_states * n_units`` consecutive episodes (every state on every unit once), and rounds
+    ``r % 4 == 3`` calibrate. So both parts hold every unit and state in the same shares. (The
+    block split of :func:`agents.open_set.split_blocks`, every fourth *group of four* episodes,
+    held out units ``units[3]`` and ``units[7]`` alone on 8 units: the threshold came from two
+    units that the score had never been fitted on.)
+
+    Raises
+    ------
+    ValueError
+        Fewer than four rounds (no calibration episode).
+    """
+    i = np.arange(int(n_episodes))
+    held = (i // (n_states * n_units)) % 4 == 3
+    if not held.any():
+        raise ValueError(f"{n_episodes} training episodes on {n_units} units: the study calibrates on every "
+                         f"fourth round of {n_states * n_units} episodes; use at least {4 * n_states * n_units}")
+    return i[~held], i[held]
+
+
 def study_scores(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, np.ndarray] | None, k: int,
-                 rate: float = FALSE_UNKNOWN_RATE, head: str = "manifold", kind: str = "full") -> dict[str, Any]:
+                 rate: float = FALSE_UNKNOWN_RATE, head: str = "manifold", kind: str = "full",
+                 per_unit: bool = False) -> dict[str, Any]:
     """Fit the unknown score on the training windows, score known and novel windows.
 
     ``head``: ``"manifold_blocks"``, ``"manifold"`` or ``"gaussian"`` (module docstring);
-    ``kind``: the feature set (:data:`FEATURE_SETS`). The result holds the metrics of
+    ``kind``: the feature set (:data:`FEATURE_SETS`); ``per_unit`` (``oracle``, ``manifold_blocks``
+    only): one head per unit, fitted on that unit's training episodes and scoring that unit's
+    windows. The result holds the metrics of
     :func:`agents.open_set.unknown_metrics`, overall and ``by_fault``, and ``_scores`` (the
     window scores, for plots and checks; the callers drop it from the JSON).
     """
@@ -170,9 +206,7 @@ def study_scores(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, np
     rows, ep, state, sev, speed = win["train"]
     train_batch = sets["train"][0]
     E, T = train_batch["state"].shape
-    fit_ep, cal_ep = (np.unique(np.nonzero(m.reshape(E, T))[0]) for m in split_blocks(
-        {key: train_batch[key].reshape(-1) for key in ("state", "severity", "fault_severity",
-                                                       "time_since_onset_s", "time_s")}))
+    fit_ep, cal_ep = calibration_split(E, len(np.unique(sets["train"][1])))
     fit, cal = np.isin(ep, fit_ep), np.isin(ep, cal_ep)
 
     def obs(w: tuple, m: np.ndarray | slice = slice(None)) -> dict[str, np.ndarray]:
@@ -180,7 +214,9 @@ def study_scores(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, np
 
     tr = win["train"]
     if head == "manifold_blocks":
-        return _block_scores(sets, centres, k, rate, (fit_ep, cal_ep), kind)
+        return _block_scores(sets, centres, k, rate, (fit_ep, cal_ep), kind, per_unit)
+    if per_unit:
+        raise ValueError(f"per_unit (strategy oracle) needs head = 'manifold_blocks', got {head!r}")
     if head == "gaussian":
         h: Any = GaussianUnknown(("x",), false_unknown_rate=rate).fit(obs(tr, fit), obs(tr, cal), state[fit])
     elif head == "manifold":
@@ -199,27 +235,55 @@ def study_scores(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, np
     return res
 
 
+def _manifold_heads(X: np.ndarray, b: dict[str, np.ndarray], owner: np.ndarray, fit_ep: np.ndarray,
+                    rate: float, per_unit: bool) -> dict[int | None, ManifoldUnknown]:
+    """:class:`ManifoldUnknown` on the single settled blocks of the training episodes ``fit_ep``:
+    one (key ``None``), or one per unit on its own episodes (``per_unit``)."""
+    e1, t1 = window_ends(b, 1)
+    groups: list[int | None] = [int(u) for u in np.unique(owner)] if per_unit else [None]
+    heads: dict[int | None, ManifoldUnknown] = {}
+    states = np.unique(b["state"][e1, t1])
+    for g in groups:
+        m = np.isin(e1, fit_ep) & ((owner[e1] == g) if g is not None else True)
+        if not np.array_equal(np.unique(b["state"][e1[m], t1[m]]), states):
+            raise ValueError(f"unit {g}: its fit episodes lack a state of {states.tolist()}; the per-unit heads "
+                             "(strategy oracle) need every state on every unit: use more training episodes")
+        heads[g] = ManifoldUnknown(("x",), false_unknown_rate=rate).fit(  # threshold: on the windows
+            {"x": X[e1[m], t1[m]], "speed_rpm": b["speed_rpm"][e1[m], t1[m]]}, None,
+            b["state"][e1[m], t1[m]], b["severity"][e1[m], t1[m]])
+    return heads
+
+
+def _block_distances(heads: dict[int | None, ManifoldUnknown], X: np.ndarray, b: dict[str, np.ndarray],
+                     owner: np.ndarray) -> np.ndarray:
+    """(E, T, n_states) distances of every block, by its episode's unit's head (or the one head)."""
+    E, T, d = X.shape
+    out = np.full((E, T, len(next(iter(heads.values())).states)), np.inf)
+    for g, h in heads.items():
+        rows = np.flatnonzero(owner == g) if g is not None else np.arange(E)
+        if rows.size:
+            d2 = h.distances({"x": X[rows].reshape(-1, d), "speed_rpm": b["speed_rpm"][rows].reshape(-1)})[0]
+            out[rows] = d2.T.reshape(rows.size, T, -1)
+    return out
+
+
 def _block_scores(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, np.ndarray] | None, k: int,
-                  rate: float, episodes: tuple[np.ndarray, np.ndarray], kind: str = "full") -> dict[str, Any]:
+                  rate: float, episodes: tuple[np.ndarray, np.ndarray], kind: str = "full",
+                  per_unit: bool = False) -> dict[str, Any]:
     """``head="manifold_blocks"``: :class:`ManifoldUnknown` fitted on single settled training
     blocks; a window's score is ``min_c`` of the mean over its ``k`` blocks of the block's
-    distance to state ``c`` (at each block's best severity)."""
+    distance to state ``c`` (at each block's best severity). ``per_unit``: each unit's own head
+    (fitted on its training episodes), one threshold over the pooled calibration windows."""
     flat = {}
     for name, (b, u) in sets.items():
-        flat[name] = (features(b, centres, u, kind), b)
-    Xtr, btr = flat["train"]
-    e1, t1 = window_ends(btr, 1)
+        flat[name] = (features(b, centres, u, kind), b, np.asarray(u))
+    Xtr, btr, otr = flat["train"]
     fit_ep, cal_ep = episodes
-    fit = np.isin(e1, fit_ep)
-    h = ManifoldUnknown(("x",), false_unknown_rate=rate).fit(  # threshold: on the windows, below
-        {"x": Xtr[e1[fit], t1[fit]], "speed_rpm": btr["speed_rpm"][e1[fit], t1[fit]]}, None,
-        btr["state"][e1[fit], t1[fit]], btr["severity"][e1[fit], t1[fit]])
+    heads = _manifold_heads(Xtr, btr, otr, fit_ep, rate, per_unit)
 
     def windows(name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        X, b = flat[name]
-        E, T, d = X.shape
-        d2 = h.distances({"x": X.reshape(E * T, d), "speed_rpm": b["speed_rpm"].reshape(-1)})[0]
-        rows, ep, st = settled_windows(d2.T.reshape(E, T, -1), b, k)
+        X, b, owner = flat[name]
+        rows, ep, st = settled_windows(_block_distances(heads, X, b, owner), b, k)
         e, t = window_ends(b, k)
         return rows.min(axis=1), ep, np.stack([st, b["severity"][e, t]])
 
@@ -229,6 +293,8 @@ def _block_scores(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, n
     novel, _, ns = windows("novel")
     res = unknown_metrics(known, novel, threshold, rate)
     res["head"] = "manifold_blocks"
+    res["calibration_windows"] = int(np.isin(tr_ep, cal_ep).sum())
+    res["calibration_episodes"] = int(len(cal_ep))
     nstate = ns[0].astype(int)
     res["by_fault"] = {f: unknown_metrics(known, novel[nstate == 4 + j], threshold, rate)
                        for j, f in enumerate(COMPONENT_FAULTS)}
@@ -320,12 +386,12 @@ def commissioning_centres(ctx: Any, units: tuple[int, ...]) -> dict[int, dict[st
         unit_centre(rec)  # its checks: a healthy record, long enough
         obs = obs_of(rec)
         out[u] = {k: np.asarray(obs[k], float).reshape(-1, *obs[k].shape[2:])[SKIP_BLOCKS:].mean(axis=0)
-                  for k in KEYS}
+                  for k in UNKNOWN_KEYS}
     return out
 
 
-def _flat_centres(centres: dict[int, dict[str, np.ndarray]]) -> dict[int, np.ndarray]:
-    return {u: np.concatenate([np.ravel(c[k]) for k in KEYS]) for u, c in centres.items()}
+def _flat_centres(centres: dict[int, dict[str, np.ndarray]], keys: tuple[str, ...] = KEYS) -> dict[int, np.ndarray]:
+    return {u: np.concatenate([np.ravel(c[k]) for k in keys]) for u, c in centres.items()}
 
 
 def study_sets(env_kw: dict[str, Any], train_episodes: int, episodes: int, novel_specs_: list[EpisodeSpec],
@@ -337,8 +403,8 @@ def study_sets(env_kw: dict[str, Any], train_episodes: int, episodes: int, novel
     from amb_env.model.fleet import unit_ids
 
     units = tuple(unit_ids("train", FLEET_UNITS))
-    kw = dict(env_kw, unit="random", fleet_split="train", fleet_size=FLEET_UNITS, features=KEYS)
-    novel = [replace(s, env_kwargs=dict(s.env_kwargs, features=KEYS)) for s in novel_specs_]
+    kw = dict(env_kw, unit="random", fleet_split="train", fleet_size=FLEET_UNITS, features=UNKNOWN_KEYS)
+    novel = [replace(s, env_kwargs=dict(s.env_kwargs, features=UNKNOWN_KEYS)) for s in novel_specs_]
     ev = seed if eval_seed_set is None else int(eval_seed_set)
     sets: dict[str, tuple[dict, np.ndarray]] = {}
     for name, specs in (("train", unit_specs(train_episodes, seed, kw, FAULT_STATES, units, True)),
@@ -354,13 +420,15 @@ def run_unknown_study(env_kw: dict[str, Any], train_episodes: int, episodes: int
                       seed: int, sweep: dict[str, Any], strategies: tuple[str, ...] = STRATEGIES,
                       aggregate_blocks: tuple[int, ...] = (1, 8, 16), severity: bool = True,
                       eval_seed_set: int | None = None,
-                      heads: tuple[str, ...] = ("manifold_blocks", "manifold", "gaussian")
-                      ) -> dict[str, Any]:
+                      heads: tuple[str, ...] = ("manifold_blocks", "manifold", "gaussian"),
+                      feature_sets: tuple[str, ...] = ("full", "without_coil")) -> dict[str, Any]:
     """The study (module docstring): ``{strategy: {"k=<k>": metrics, "severity": ...}}`` plus the units.
 
-    ``severity``: also :func:`study_severity` per strategy (the supervised classifier and its
-    severity head trained on the study's training set). ``heads``: the unknown scores of
-    :func:`study_scores`, the first under ``"k=<k>"``, the others under ``"<head> k=<k>"``.
+    ``severity``: also :func:`study_severity` per strategy but ``oracle`` (the supervised classifier
+    and its severity head trained on the study's training set). ``heads`` x ``feature_sets``: the
+    unknown scores of :func:`study_scores`, the first of each under ``"k=<k>"``, the others under
+    ``"<head> k=<k>"`` / ``"<head> <feature set> k=<k>"``. ``oracle``: ``manifold_blocks`` per unit
+    (its heads see the true unit's training episodes; nothing re-centred).
 
     ``novel_specs_``: the component-fault episodes (already checked for a stable loop by the
     caller); their options must name a unit (:func:`unit_specs`).
@@ -371,20 +439,25 @@ def run_unknown_study(env_kw: dict[str, Any], train_episodes: int, episodes: int
     sets, kw, units = study_sets(env_kw, train_episodes, episodes, novel_specs_, seed, sweep, eval_seed_set)
     space = get_env(kw).observation_space
     centres = None
-    out: dict[str, Any] = {"units": list(units), "keys": list(KEYS), "aggregate_blocks": list(aggregate_blocks),
-                           "heads": list(heads)}
+    out: dict[str, Any] = {"units": list(units), "keys": list(UNKNOWN_KEYS), "aggregate_blocks": list(aggregate_blocks),
+                           "heads": list(heads), "feature_sets": list(feature_sets)}
     for strategy in strategies:
         if strategy == "baseline_normalized" and centres is None:
             ctx = TransferContext(str(env_kw["rig"]), seed, kw, 0, units, 0, sweep)
             centres = commissioning_centres(ctx, units)
         c = centres if strategy == "baseline_normalized" else None
+        oracle = strategy == "oracle"
         out[strategy] = {}
-        for j, head in enumerate(heads):
-            for k in aggregate_blocks:
-                r = study_scores(sets, _flat_centres(c) if c else None, k, head=head)
-                r.pop("_scores")
-                out[strategy][f"k={k}" if j == 0 else f"{head} k={k}"] = r
-        if severity:
+        for j, head in enumerate(heads[:1] if oracle else heads):
+            for kind in feature_sets:
+                for k in aggregate_blocks:
+                    r = study_scores(sets, _flat_centres(c, UNKNOWN_KEYS) if c else None, k, head=head, kind=kind,
+                                     per_unit=oracle)
+                    r.pop("_scores")
+                    r["features"] = kind
+                    name = [head] * (j > 0 or kind != feature_sets[0]) + [kind] * (kind != feature_sets[0])
+                    out[strategy][" ".join([*name, f"k={k}"])] = r
+        if severity and not oracle:
             out[strategy]["severity"] = study_severity(sets, c, space, seed)
             out[strategy]["severity"].pop("_severity_points", None)
     return out

@@ -5,8 +5,8 @@ Usage::
     python scripts/benchmark_unknown.py --rig A [--json] [--world fleet|ideal] [--episodes N]
         [--unknown-episodes K] [--seed S] [--train-episodes M] [--supervised-train-episodes M2]
         [--episode-blocks T] [--env-kwargs JSON] [--executor local|dask] [--address tcp://HOST:PORT]
-        [--workers W] [--out DIR] [--strategies nominal,baseline_normalized] [--aggregate-blocks 1,8,16]
-        [--eval-seed S2] [--study-only]
+        [--workers W] [--out DIR] [--strategies nominal,baseline_normalized,oracle] [--aggregate-blocks 1,8,16]
+        [--eval-seed S2] [--study-only] [--no-severity]
 
 The baselines (minimum_residual, nearest_mean, ci_multi_model, ci_transfer_factor on ``M``
 training episodes, supervised on ``M2``, default ``3 M``; training seeds, menu faults only)
@@ -22,9 +22,10 @@ detectors on the nominal model; ``--world ideal`` the ideal world of v0. Prints 
 (default ``results/unknown_rig<R>``) receives unknown.json and the per-episode records (the same folder as
 benchmark_detectors.py --out reuses its training and evaluation records)
 (resume after an interrupt). ``--strategies`` / ``--aggregate-blocks``: the full-vector
-study of :mod:`agents.unknown_study` (a class-conditional Gaussian on every feature, per
-block and over the last ``k`` settled blocks, as observed and re-centred on each unit's
-commissioning record); ``--strategies none`` skips it, ``--study-only`` runs only it.
+study of :mod:`agents.unknown_study` (the unknown scores on every feature, coil impedance
+included, per block and over the last ``k`` settled blocks: as observed, re-centred on each
+unit's commissioning record, and ``oracle``, one head per true unit); ``--strategies none``
+skips it, ``--study-only`` runs only it, ``--no-severity`` leaves out its severity part.
 ``--eval-seed``: the evaluation sets' seed (default ``--seed``), so a run can keep the
 training episodes of one set and report on fresh evaluation episodes. Component-fault episodes whose loop
 is unstable (a degraded amplifier on some rig B units) are left out and listed in
@@ -43,7 +44,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a check
 from scripts import _cli as cli  # noqa: E402
 
 WORLDS = ("fleet", "ideal")
-STUDY_STRATEGIES = ("nominal", "baseline_normalized")
+STUDY_STRATEGIES = ("nominal", "baseline_normalized", "oracle")
+#: Study strategies that need each episode's unit (the fleet world).
+FLEET_STRATEGIES = ("baseline_normalized", "oracle")
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -68,8 +71,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--env-kwargs", type=cli.json_object, default=None,
                     help='extra gym.make kwargs as JSON (on top of --world), e.g. \'{"fleet_size": 4}\'')
     ap.add_argument("--strategies", default="nominal,baseline_normalized",
-                    help="strategies of the full-vector study, comma-separated (nominal, baseline_normalized), "
-                         "or none")
+                    help="strategies of the full-vector study, comma-separated (nominal, baseline_normalized, "
+                         "oracle), or none")
     ap.add_argument("--aggregate-blocks", default="1,8,16",
                     help="settled blocks averaged by the study's score, comma-separated integers 1..30")
     ap.add_argument("--eval-seed", type=cli.seed_int, default=None,
@@ -77,6 +80,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                          "episodes always use the training seeds of --seed)")
     ap.add_argument("--study-only", action="store_true",
                     help="only the full-vector study (no detector heads, no leave-one-out)")
+    ap.add_argument("--no-severity", action="store_true",
+                    help="leave out the study's severity part (a supervised classifier per strategy)")
     a = ap.parse_args(argv)
     cli.check_sweep_options(a)
     a.strategies = parse_strategies(a.strategies, a.world)
@@ -101,8 +106,9 @@ def parse_strategies(text: str, world: str) -> tuple[str, ...]:
         cli.check(n in STUDY_STRATEGIES, "--strategies", n, "is not a strategy",
                   f"use names of {STUDY_STRATEGIES} separated by commas, or none")
     cli.check(len(set(names)) == len(names), "--strategies", text, "repeats a name", "give each once")
-    cli.check(world == "fleet" or "baseline_normalized" not in names, "--strategies", text,
-              "baseline_normalized needs the fleet world", "use --world fleet or --strategies nominal")
+    for n in FLEET_STRATEGIES:
+        cli.check(world == "fleet" or n not in names, "--strategies", text,
+                  f"{n} needs the fleet world", "use --world fleet or --strategies nominal")
     return names
 
 
@@ -176,7 +182,8 @@ def main(argv: list[str] | None = None) -> int:
                                 progress=not a.no_progress, env_overrides=world_kwargs(a.world, a.env_kwargs),
                                 supervised_train_episodes=a.supervised_train_episodes,
                                 strategies=a.strategies, aggregate_blocks=a.aggregate_blocks,
-                                eval_seed_set=a.eval_seed, detectors=not a.study_only)
+                                eval_seed_set=a.eval_seed, detectors=not a.study_only,
+                                severity=not a.no_severity)
     res["world"] = a.world
     res["detector_model"] = "nominal"
     text = json.dumps(public(res), allow_nan=False, default=str)

@@ -103,3 +103,68 @@ def test_coil_short_parameters_carry_both_factors():
     assert k[Y2] == pytest.approx(0.9) and bw[Y2] == pytest.approx(1 / 0.9)
     assert np.all(np.delete(k, Y2) == 1) and np.all(np.delete(bw, Y2) == 1)
     assert np.array_equal(cf.axis_factors(p, cf.AMPLIFIER_AXIS_BANDWIDTH), np.ones(4))
+
+
+def _coil_impedance(state: str, severity: float, **kw) -> np.ndarray:
+    """``coil_impedance`` of the last block (complex, (2 lines, 4 axes)) of a noise-free episode at 2500 rpm."""
+    import gymnasium as gym
+
+    import amb_env  # noqa: F401  (registers the ids)
+
+    env = gym.make("amb_env/AMBPump-v0", features=("transfer_factor", "coil_impedance"), noise_scale=0.0,
+                   speed_range_rpm=(2500.0, 2500.0), episode_blocks=10, unknown_menu=("coil_short",), **kw)
+    opts = {"fault": state} if state == "reference" else {"fault": state, "severity": severity, "onset_s": 0.0,
+                                                           "ramp_s": 0.0}
+    obs, _ = env.reset(seed=3, options=opts)
+    for _ in range(9):
+        obs, *_ = env.step(0)
+    env.close()
+    v = np.asarray(obs["coil_impedance"], float)
+    return (v[:8] + 1j * v[8:]).reshape(2, 4)
+
+
+def _expected_ratio(s: float) -> np.ndarray:
+    expect = np.ones(4)
+    expect[Y2] = 1 - cf.COIL_SHORT_LOSS * s
+    return np.tile(expect, 2)
+
+
+@pytest.mark.parametrize("s", [0.0, 0.5, 1.0])
+def test_coil_impedance_of_the_full_loop_is_the_inductance_ratio(s):
+    """On the full closed loop (python-control's evaluation of ``closed_loop_direct``) the
+    feature's map is exact: ``L' / L = 1 - 0.2 s`` on the shorted axis, 1 elsewhere."""
+    from amb_env.envs.features import CoilModel
+
+    p = rig("A")
+    q = apply_fault(p, "coil_short", s) if s else p
+    loop = closed_loop_direct(q, OperatingPoint(2500.0, p.nominal.flow_m3h))
+    freqs = np.array([1000.0, 20.0])
+    H = [loop(np.exp(2j * np.pi * f * p.controller.dt)) for f in freqs]
+    tx = np.concatenate([np.diag(h[IDX_DISP, IDX_TEST]) for h in H])
+    ti = np.concatenate([np.diag(h[IDX_CURR, IDX_TEST]) for h in H])
+    cm = CoilModel(p)
+    cm.set_freqs(freqs)
+    np.testing.assert_allclose(cm.impedance_ratio(tx, ti), _expected_ratio(s), atol=1e-6)
+
+
+def test_coil_impedance_is_one_on_the_model_and_the_inductance_ratio_on_a_short():
+    """Ideal world (the plant is the detectors' model, the same controller): ``L' / L = 1``
+    healthy and ``1 - 0.2 s`` on the shorted axis, the other axes at 1. Tolerance 1e-2: the
+    environment simulates *reduced* closed loops, in which the identity holds to about 0.5 %
+    (0.9949 at 1 kHz on the reduced reference model's own FRF, measured), while on the full
+    loop it is exact (the test above); noise-free and settled, so nothing else enters."""
+    ref = _coil_impedance("reference", 0.0)
+    np.testing.assert_allclose(ref.ravel(), _expected_ratio(0.0), atol=1e-2)
+    short = _coil_impedance("coil_short", 1.0)
+    np.testing.assert_allclose(short.ravel(), _expected_ratio(1.0), atol=1e-2)
+    assert abs(short[0, Y2] - ref[0, Y2]) > 0.15  # the 1 kHz line sees the short clearly
+
+
+def test_coil_impedance_needs_a_finite_amplifier_bandwidth():
+    from dataclasses import replace
+
+    from amb_env.envs.features import CoilModel
+
+    p = rig("A")
+    with pytest.raises(ValueError, match="amplifier is ideal"):
+        CoilModel(replace(p, amplifier=replace(p.amplifier, bandwidth_hz=None)))

@@ -307,7 +307,8 @@ CASES = [
     Case("kw-flatten-str", _make(flatten="yes"), ValueError, "flatten = 'yes': must be True or False"),
     Case("kw-raw-decimation-float", _make(raw_decimation=10.0), ValueError, "raw_decimation = 10.0"),
     Case("kw-features-current-twice", _make(features=("current_factor", "current_factor")), ValueError,
-         "must be a non-empty distinct subset of ('multi_model', 'transfer_factor', 'raw', 'current_factor')"),
+         "must be a non-empty distinct subset of ('multi_model', 'transfer_factor', 'raw', 'current_factor', "
+         "'coil_impedance')"),
     Case("kw-raw-decimation-value", _make(raw_decimation=3), ValueError, "allowed values are (1, 2, 5, 10, 25, 50)"),
     Case("kw-blas-threads-bool", _make(blas_threads=True), ValueError, "blas_threads = True"),
     Case("kw-cost-str", _make(costs={"false_alarm": "1"}), ValueError, "costs['false_alarm'] = '1'"),

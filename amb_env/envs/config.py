@@ -33,7 +33,7 @@ FAULTS = FAULT_STATES[1:]
 #: Faults an ``unknown_menu`` may hold: the test-only component faults, and menu faults
 #: (held out of ``fault_menu`` for a leave-one-out evaluation).
 UNKNOWN_FAULTS = (*COMPONENT_FAULTS, *FAULTS)
-FEATURES = ("multi_model", "transfer_factor", "raw", "current_factor")
+FEATURES = ("multi_model", "transfer_factor", "raw", "current_factor", "coil_impedance")
 #: The paper's periodic multi-model bank needs a test signal periodic in the block.
 TEST_SIGNALS = ("multisine",)
 RAW_DECIMATIONS = (1, 2, 5, 10, 25, 50)

@@ -97,9 +97,9 @@ class PumpBatch:
             self._build_grid()
         else:
             self.models.append(build_model(params, "reference"))
-        # the currents are returned for the raw and current_factor features only, but always
-        # simulated: every block is checked against the actuator limits
-        self.with_currents = bool({"raw", "current_factor"} & set(cfg.features))
+        # the currents are returned for the raw, current_factor and coil_impedance features only,
+        # but always simulated: every block is checked against the actuator limits
+        self.with_currents = bool({"raw", "current_factor", "coil_impedance"} & set(cfg.features))
         self.outputs = np.arange(self.models[0].Cm.shape[0])
         self.sim = BlockSimulator([restrict_inputs(m, DIST_INPUTS) for m in self.models], self.n_runs,
                                   outputs=self.outputs, n_modes=None if self.fleet is None else FLEET_MODE_WIDTH)

@@ -35,6 +35,19 @@ at reset.
   the displacement-to-current ratio ``Y / I``, the plant as seen through the probes, which
   a probe's gain or a coil's force constant scales and the controller cannot hide (at
   20 Hz the loop holds ``Y / U`` near ``1 / C``, whatever the gain: issue 20).
+* ``coil_impedance`` (16,), opt-in: each coil's impedance as its amplifier sees it, relative
+  to the model's, at the same two frequencies: ``Z_a(f) / Z_nom(f)`` [-], same format and clip
+  (1 + 0j on the model the detectors were built on). A proportional current loop drives its coil
+  with ``v = Kp (i_ref - i)``; in the first-order amplifier ``v / i = s L`` exactly and its
+  bandwidth is ``w = Kp / L``, so the ratio is ``L' / L = w_nom / w'`` (a shorted coil:
+  ``1 - 0.2 s``, :mod:`amb_env.model.component_faults`), with ``w'`` identified at each line
+  from the sampled amplifier ``G_a = I_a / I_ref,a`` (:meth:`CoilModel.impedance_ratio`).
+  The current reference is not recorded separately: at a test line of the periodic steady
+  state it is ``I_ref,a = U_a + (D K)_a Y_a`` (the test signal plus the digital controller's
+  output on the measured displacement, ``K`` the model's controller, ``D`` its computation
+  delay; both diagonal per axis), so ``G_a = T_i,a / (1 + (D K)_a T_x,a)`` from the two factors
+  above: exact when the plant runs the model's controller (test ``tests/test_coil_short.py``),
+  biased on a unit whose delay differs. Nothing but the amplifier and the coil moves it.
 * ``raw`` (12, 500 / decimation): the block's test signal / amplitude, displacement /
   10 um and current / 1 A, block-averaged; clipped to ±100.
 """
@@ -46,10 +59,64 @@ from gymnasium import spaces
 
 from amb_env.constants import BLOCK
 from amb_env.envs.config import EnvConfig
+from amb_env.model.rigs import RigParams
 from detectors.synchronous import SynchronousBank
 
 MM_BOUND, TF_BOUND, RAW_BOUND = 10.0, 20.0, 100.0
 MM_SCALE_M = 0.3e-6
+#: Features computed from the coil currents' transfer factors.
+CURRENT_FEATURES = {"current_factor", "coil_impedance"}
+
+
+def _model_params(cfg: EnvConfig) -> RigParams:
+    from amb_env.envs.resources import plant_params
+
+    return plant_params(cfg)
+
+
+class CoilModel:
+    """What ``coil_impedance`` needs of the detectors' model: its controller ``D K`` and
+    amplifier at the test lines (module docstring).
+
+    Raises
+    ------
+    ValueError
+        The model's amplifier is ideal (``amplifier.bandwidth_hz = None``): its coil
+        impedance has no reference to divide by.
+    """
+
+    def __init__(self, params: RigParams) -> None:
+        amp = params.amplifier
+        if amp.bandwidth_hz is None:
+            raise ValueError(f"features include 'coil_impedance' but rig {params.name}'s amplifier is ideal "
+                             "(amplifier.bandwidth_hz = None): there is no coil impedance to compare with; "
+                             "drop 'coil_impedance' or give the amplifier a bandwidth")
+        self.controller, self.gain = params.controller, float(amp.gain)
+        self.w = 2 * np.pi * float(amp.bandwidth_hz)
+
+    def set_freqs(self, freqs: np.ndarray) -> None:
+        """The lines ``freqs`` [Hz]: ``z`` and ``(D K)_a(z)`` there, (n_freq * 4,)."""
+        from amb_env.model.controller import controller_block, delay_block
+
+        K, D = controller_block(self.controller), delay_block(self.controller)
+        z = np.exp(2j * np.pi * np.asarray(freqs, float) * self.controller.dt)
+        self.dk = np.concatenate([np.diagonal(D(zk) @ K(zk)) for zk in z])
+        self.z = np.repeat(z, 4)
+
+    def impedance_ratio(self, Tx: np.ndarray, Ti: np.ndarray) -> np.ndarray:
+        """``Z / Z_nom = L' / L`` from the test -> displacement ``Tx`` [m/A] and test -> current
+        ``Ti`` [A/A] factors (runs, n_freq * 4).
+
+        The sampled amplifier is ``G = k_SR (1 - a) / (z - a)``, ``a = exp(-w dt)`` (zero-order
+        hold on ``k_SR w / (s + w)``), so one line gives ``a = (k_SR - G z) / (k_SR - G)`` and
+        ``w = -ln(a) / dt``; ``w ~ 1 / L`` for a proportional current loop, so the ratio is
+        ``w_nom / w = ln(a_nom) / ln(a)`` (complex with noise; real on a first-order amplifier).
+        """
+        g = Ti / (1 + self.dk * Tx)
+        den = self.gain - g
+        a = (self.gain - g * self.z) / np.where(np.abs(den) > 1e-12, den, 1e-12)
+        log_a = np.log(np.where(np.abs(a) > 1e-12, a, 1e-12))
+        return -self.w * self.controller.dt / np.where(np.abs(log_a) > 1e-12, log_a, 1e-12)
 
 
 class FeatureMap:
@@ -64,9 +131,13 @@ class FeatureMap:
         One period of the test signal [A].
     n_runs : int
         Episodes kept in parallel.
+    params : RigParams, optional
+        The model the detectors were built on (its controller and amplifier enter
+        ``coil_impedance``); default that of ``cfg`` (:func:`amb_env.envs.resources.plant_params`).
     """
 
-    def __init__(self, cfg: EnvConfig, extractor, test_block: np.ndarray, n_runs: int) -> None:
+    def __init__(self, cfg: EnvConfig, extractor, test_block: np.ndarray, n_runs: int,
+                 params: RigParams | None = None) -> None:
         self.cfg = cfg
         c = extractor.config  # the speed orders (blade pass included) and mains lines it was fitted with
         self.bank = SynchronousBank(list(extractor.models.values()), extractor.balancing, test_block,
@@ -78,7 +149,9 @@ class FeatureMap:
         self.current_bank = (SynchronousBank(self.bank.models[:1], None, test_block, extractor.freqs,
                                              n_runs=n_runs, n_avg=cfg.average_blocks, harmonics=c.harmonics,
                                              lines_hz=c.lines_hz, ls_guard_hz=c.guard_hz)
-                             if "current_factor" in cfg.features else None)
+                             if CURRENT_FEATURES & set(cfg.features) else None)
+        self.coil = CoilModel(params if params is not None else _model_params(cfg)) \
+            if "coil_impedance" in cfg.features else None
         self.set_test_block(test_block, extractor.freqs)
 
     def set_test_block(self, test_block: np.ndarray, freqs) -> None:
@@ -88,6 +161,8 @@ class FeatureMap:
             self.current_bank.set_test_signal(test_block, freqs)
         Href = self.bank.models[0].frequency_response(np.array(self.bank.freqs))[:, :4, :4]
         self.tf_scale = np.abs(np.diagonal(Href, axis1=1, axis2=2)).ravel()  # (n_freq * 4,)
+        if self.coil is not None:
+            self.coil.set_freqs(np.array(self.bank.freqs))
 
     def reset_runs(self, runs: np.ndarray, speed_rpm: np.ndarray) -> None:
         """New episodes: restart the synchronous average, set the speed harmonics."""
@@ -102,8 +177,9 @@ class FeatureMap:
             d["multi_model"] = spaces.Box(-MM_BOUND, MM_BOUND, (4 * self.n_models,), np.float32)
         if "transfer_factor" in self.cfg.features:
             d["transfer_factor"] = spaces.Box(-TF_BOUND, TF_BOUND, (2 * self.tf_scale.size,), np.float32)
-        if "current_factor" in self.cfg.features:
-            d["current_factor"] = spaces.Box(-TF_BOUND, TF_BOUND, (2 * self.tf_scale.size,), np.float32)
+        for key in ("current_factor", "coil_impedance"):
+            if key in self.cfg.features:
+                d[key] = spaces.Box(-TF_BOUND, TF_BOUND, (2 * self.tf_scale.size,), np.float32)
         if "raw" in self.cfg.features:
             d["raw"] = spaces.Box(-RAW_BOUND, RAW_BOUND, (12, self.n_raw), np.float32)
         return spaces.Dict(d)
@@ -112,8 +188,8 @@ class FeatureMap:
                 runs: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """Features of a batch of blocks of ``runs`` (default all), float32, fresh arrays.
 
-        ``i`` (coil currents [A]) is needed by the ``"raw"`` and ``"current_factor"`` features
-        only (else None).
+        ``i`` (coil currents [A]) is needed by the ``"raw"``, ``"current_factor"`` and
+        ``"coil_impedance"`` features only (else None).
         """
         std, T = self.bank.step(x, runs)
         out = {}
@@ -122,12 +198,16 @@ class FeatureMap:
             out["multi_model"] = np.clip(np.log(np.maximum(s, 1e-30) / MM_SCALE_M), -MM_BOUND, MM_BOUND)
         if "transfer_factor" in self.cfg.features:
             out["transfer_factor"] = self._factor(T.reshape(x.shape[0], -1) / self.tf_scale)
-        needs_i = [f for f in ("raw", "current_factor") if f in self.cfg.features]
+        needs_i = [f for f in ("raw", *CURRENT_FEATURES) if f in self.cfg.features]
         if needs_i and i is None:
             raise ValueError(f"FeatureMap.compute: features include {needs_i[0]!r} but i (coil currents [A]) is "
                              f"None; pass out['i'] of a PumpBatch built with {needs_i[0]!r} in EnvConfig.features")
         if self.current_bank is not None and i is not None:
-            out["current_factor"] = self._factor(self.current_bank.step(i, runs)[1].reshape(x.shape[0], -1))
+            Ti = self.current_bank.step(i, runs)[1].reshape(x.shape[0], -1)
+            if "current_factor" in self.cfg.features:
+                out["current_factor"] = self._factor(Ti)
+            if self.coil is not None:
+                out["coil_impedance"] = self._factor(self.coil.impedance_ratio(T.reshape(x.shape[0], -1), Ti))
         if "raw" in self.cfg.features:
             q = self.cfg.raw_decimation
             sig = np.concatenate([u / self.cfg.test_amplitude_a, x / 1e-5, i], axis=-1)  # (runs, N, 12)
