@@ -145,7 +145,7 @@ CASES = [
     ("benchmark_unknown", ["--env-kwargs", '{"unknown_menu": ["coil_short"]}'], "is set by the benchmark"),
     ("benchmark_unknown", ["--strategies", "twin"], "--strategies: twin: is not a strategy"),
     ("benchmark_unknown", ["--world", "ideal", "--strategies", "oracle"], "oracle needs the fleet world"),
-    ("benchmark_unknown", ["--no-severity", "x"], "unrecognized arguments: x"),
+    ("benchmark_unknown", ["--no-severity", "x"], "x: unrecognized argument(s)"),
     ("benchmark_unknown", ["--strategies", "nominal,nominal"], "repeats a name"),
     ("benchmark_unknown", ["--world", "ideal", "--strategies", "baseline_normalized"], "needs the fleet world"),
     ("benchmark_unknown", ["--aggregate-blocks", "0"], "--aggregate-blocks: 0: is not an integer in 1..30"),

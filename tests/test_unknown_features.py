@@ -129,3 +129,60 @@ def test_observability_quantities_are_the_factor_ratios():
     tx, ti = rng.normal(size=(3, 16)), rng.normal(size=(3, 16))
     q = quantities({"obs/transfer_factor": tx, "obs/current_factor": ti})
     np.testing.assert_allclose(q["T_x/T_i"], (tx[:, :8] + 1j * tx[:, 8:]) / (ti[:, :8] + 1j * ti[:, 8:]), rtol=1e-14)
+
+
+def test_calibration_split_holds_every_unit_and_state_alike():
+    """The study's held-out quarter: every fourth round over the units (each unit and state in it as
+    often); every fourth group of four episodes (:func:`agents.open_set.split_blocks`'s cycle)
+    would have held out two of the eight units alone."""
+    from agents.unknown_study import calibration_split
+
+    fit, cal = calibration_split(256, 8)
+    assert len(cal) == 64 and len(fit) == 192 and not set(fit) & set(cal)
+    for part in (fit, cal):
+        unit, state = (part // 4) % 8, part % 4
+        counts = np.array([[np.sum((unit == u) & (state == c)) for c in range(4)] for u in range(8)])
+        assert np.all(counts == counts[0, 0])
+    old_held = np.arange(256)[(np.arange(256) // 4) % 4 == 3]
+    assert set((old_held // 4) % 8) == {3, 7}
+    with pytest.raises(ValueError, match="use at least 128"):
+        calibration_split(96, 8)
+
+
+def _toy_study_set(n: int, T: int, rng: np.random.Generator, offsets: np.ndarray, novel: bool = False) -> dict:
+    """Episodes laid out as :func:`agents.unknown_study.unit_specs` (state ``i % 4``, unit ``(i // 4) % 8``)
+    on a 64-entry study vector: each unit a fixed offset (its scatter, sd 1 per entry), each fault
+    a line ``s e_c``, noise 0.05; ``novel``: state 4, a move of 0.5 along entry 10 (inside the
+    units' scatter, 10 noise sd from each unit's own healthy point)."""
+    i = np.arange(n)
+    state = np.full(n, 4) if novel else i % 4
+    unit = (i // 4) % 8
+    sev = np.where(state > 0, rng.uniform(0.2, 1.0, n), 0.0)
+    X = offsets[unit][:, None, :] + rng.normal(scale=0.05, size=(n, T, 64))
+    for c in (1, 2, 3):
+        X[state == c, :, 20 + c] += sev[state == c, None]
+    if novel:
+        X[:, :, 10] += 0.5
+    rep = np.repeat
+    b = {"state": rep(state[:, None], T, 1), "severity": rep(sev[:, None], T, 1),
+         "fault_severity": rep(sev[:, None], T, 1), "time_since_onset_s": np.where(state[:, None] > 0, 5.0, -1.0)
+         * np.ones((1, T)), "speed_rpm": rng.choice([2000.0, 2500.0, 3000.0], (n, 1)) * np.ones((1, T))}
+    for j, key in enumerate(("multi_model", "transfer_factor", "current_factor", "coil_impedance")):
+        b[f"obs/{key}"] = X[:, :, 16 * j:16 * (j + 1)]
+    return b, unit
+
+
+def test_oracle_heads_per_unit_see_what_the_units_scatter_hides():
+    from agents.unknown_study import study_scores
+
+    rng = np.random.default_rng(4)
+    offsets = rng.normal(size=(8, 64))
+    sets = {"train": _toy_study_set(128, 12, rng, offsets), "known": _toy_study_set(32, 12, rng, offsets),
+            "novel": _toy_study_set(16, 12, rng, offsets, novel=True)}
+    pooled = study_scores(sets, None, 1, head="manifold_blocks")
+    oracle = study_scores(sets, None, 1, head="manifold_blocks", per_unit=True)
+    assert oracle["unknown_auroc"] > 0.99 and oracle["unknown_recall_at_2pct"] > 0.9
+    assert pooled["unknown_auroc"] < 0.8
+    assert oracle["calibration_episodes"] == 32 and oracle["calibration_windows"] == 32 * (12 - 4)
+    with pytest.raises(ValueError, match="needs head = 'manifold_blocks'"):
+        study_scores(sets, None, 1, head="gaussian", per_unit=True)

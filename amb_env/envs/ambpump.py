@@ -47,7 +47,10 @@ class AMBPumpEnv(gym.Env):
     * ``raw`` (12, 500 / raw_decimation) in [-100, 100]: the block's test signal
       (/ amplitude), displacements (/ 10 um) and currents (/ 1 A), block-averaged;
     * ``current_factor`` (16,) in [-20, 20] (opt-in): the test signal's transfer factors to
-      the measured coil currents at the same two frequencies [A/A], in ``tf_format``.
+      the measured coil currents at the same two frequencies [A/A], in ``tf_format``;
+    * ``coil_impedance`` (16,) in [-20, 20] (opt-in): each coil's impedance relative to the
+      detectors' model, ``L' / L``, at the same two frequencies, in ``tf_format`` (1 on the
+      model; :mod:`amb_env.envs.features`).
 
     ## Action Space
 
