@@ -186,6 +186,19 @@ def calibration_split(n_episodes: int, n_units: int, n_states: int = 4) -> tuple
     return i[~held], i[held]
 
 
+def episode_bootstrap(flag: np.ndarray, episode: np.ndarray, n: int = 2000, seed: int = 0) -> list[float]:
+    """90 % interval of the share of ``flag`` over windows, resampling whole episodes.
+
+    The windows of one episode overlap and share its unit and operating point, so they are not
+    independent draws: the interval resamples episodes (with replacement, ``n`` times, fixed
+    ``seed``) and takes the 5th and 95th percentiles of the pooled share."""
+    eps, inv = np.unique(episode, return_inverse=True)
+    hits, count = np.bincount(inv, flag.astype(float), len(eps)), np.bincount(inv, minlength=len(eps))
+    pick = np.random.default_rng(seed).integers(0, len(eps), (n, len(eps)))
+    share = hits[pick].sum(axis=1) / np.maximum(count[pick].sum(axis=1), 1)
+    return [float(v) for v in np.quantile(share, [0.05, 0.95])]
+
+
 def study_scores(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, np.ndarray] | None, k: int,
                  rate: float = FALSE_UNKNOWN_RATE, head: str = "manifold", kind: str = "full",
                  per_unit: bool = False) -> dict[str, Any]:
@@ -289,12 +302,13 @@ def _block_scores(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, n
 
     tr, tr_ep, _ = windows("train")
     threshold = float(np.quantile(tr[np.isin(tr_ep, cal_ep)], 1 - rate))
-    known, _, _ = windows("known")
+    known, known_ep, _ = windows("known")
     novel, _, ns = windows("novel")
     res = unknown_metrics(known, novel, threshold, rate)
     res["head"] = "manifold_blocks"
     res["calibration_windows"] = int(np.isin(tr_ep, cal_ep).sum())
     res["calibration_episodes"] = int(len(cal_ep))
+    res["false_unknown_rate_ci90"] = episode_bootstrap(known > threshold, known_ep)
     nstate = ns[0].astype(int)
     res["by_fault"] = {f: unknown_metrics(known, novel[nstate == 4 + j], threshold, rate)
                        for j, f in enumerate(COMPONENT_FAULTS)}

@@ -184,5 +184,17 @@ def test_oracle_heads_per_unit_see_what_the_units_scatter_hides():
     assert oracle["unknown_auroc"] > 0.99 and oracle["unknown_recall_at_2pct"] > 0.9
     assert pooled["unknown_auroc"] < 0.8
     assert oracle["calibration_episodes"] == 32 and oracle["calibration_windows"] == 32 * (12 - 4)
+    lo, hi = oracle["false_unknown_rate_ci90"]
+    assert lo <= oracle["false_unknown_rate"] <= hi
     with pytest.raises(ValueError, match="needs head = 'manifold_blocks'"):
         study_scores(sets, None, 1, head="gaussian", per_unit=True)
+
+
+def test_episode_bootstrap_resamples_whole_episodes():
+    from agents.unknown_study import episode_bootstrap
+
+    ep = np.repeat(np.arange(10), 5)
+    flag = ep == 0  # one episode of ten flags all its windows
+    lo, hi = episode_bootstrap(flag, ep)
+    assert lo == 0.0 and 0.1 < hi <= 0.3  # an episode is in a resample 0, 1, 2... times: share 0, 0.1, 0.2...
+    assert episode_bootstrap(np.zeros(50, bool), ep) == [0.0, 0.0]
