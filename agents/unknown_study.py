@@ -144,9 +144,10 @@ def asymmetry(X: np.ndarray) -> np.ndarray:
 
 
 #: Feature vectors of the study (on the :data:`UNKNOWN_KEYS` vector): every entry (``full``), the
-#: 48 entries of :data:`KEYS` alone (``without_coil``: no ``coil_impedance``), or the plane
-#: asymmetries of those (:func:`asymmetry`).
-FEATURE_SETS = {"full": lambda X: X, "without_coil": lambda X: X[..., :48],
+#: 48 entries of :data:`KEYS` alone (``without_coil``: no ``coil_impedance``), every entry in two
+#: parts with a head each (``split``, :data:`PARTS`), or the plane asymmetries of the 48
+#: (:func:`asymmetry`).
+FEATURE_SETS = {"full": lambda X: X, "without_coil": lambda X: X[..., :48], "split": lambda X: X,
                 "asymmetry": lambda X: asymmetry(X[..., :48])}
 
 
@@ -227,7 +228,7 @@ def study_scores(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, np
 
     tr = win["train"]
     if head == "manifold_blocks":
-        return _block_scores(sets, centres, k, rate, (fit_ep, cal_ep), kind, per_unit)
+        return _block_scores(sets, centres, k, rate, kind, per_unit)
     if per_unit:
         raise ValueError(f"per_unit (strategy oracle) needs head = 'manifold_blocks', got {head!r}")
     if head == "gaussian":
@@ -280,41 +281,83 @@ def _block_distances(heads: dict[int | None, ManifoldUnknown], X: np.ndarray, b:
     return out
 
 
+#: Folds of the cross-fitted threshold: the rounds ``r % 4`` of :func:`calibration_split`.
+FOLDS = 4
+#: Feature sets scored in parts (:func:`_block_scores`): ``split``, the pump's 48 entries and the
+#: coil impedance's 16 each with its own head, a window unknown when either part is.
+PARTS = {"split": (slice(0, 48), slice(48, 64))}
+
+
+def _take(b: dict[str, np.ndarray], rows: np.ndarray) -> dict[str, np.ndarray]:
+    return {key: v[rows] for key, v in b.items() if not key.startswith("obs/")}
+
+
+def _window_min(heads: dict[int | None, ManifoldUnknown], X: np.ndarray, b: dict[str, np.ndarray],
+                owner: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    rows, ep, _ = settled_windows(_block_distances(heads, X, b, owner), b, k)
+    return rows.min(axis=1), ep
+
+
+def _part_windows(flat: dict[str, tuple], sl: slice, k: int, rate: float, n_units: int,
+                  per_unit: bool) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Window scores ``(score, episode)`` of one part ``sl`` of the vector. Training windows out of
+    fold: fold ``f`` (rounds ``r % 4 == f``) scored by heads fitted on the other rounds; known and
+    novel windows by the heads of the last fold's complement (:func:`calibration_split`'s fit part)."""
+    Xtr, btr, otr = flat["train"]
+    rnd = (np.arange(Xtr.shape[0]) // (4 * n_units)) % FOLDS
+    calibration_split(Xtr.shape[0], n_units)  # its check: enough rounds
+    scores, eps = [], []
+    for f in range(FOLDS):
+        heads = _manifold_heads(Xtr[..., sl], btr, otr, np.flatnonzero(rnd != f), rate, per_unit)
+        rows = np.flatnonzero(rnd == f)
+        sc, ep = _window_min(heads, Xtr[rows][..., sl], _take(btr, rows), otr[rows], k)
+        scores.append(sc)
+        eps.append(rows[ep])
+    out = {"train": (np.concatenate(scores), np.concatenate(eps))}
+    for name in ("known", "novel"):
+        X, b, owner = flat[name]
+        out[name] = _window_min(heads, X[..., sl], b, owner, k)
+    return out
+
+
 def _block_scores(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, np.ndarray] | None, k: int,
-                  rate: float, episodes: tuple[np.ndarray, np.ndarray], kind: str = "full",
-                  per_unit: bool = False) -> dict[str, Any]:
+                  rate: float, kind: str = "full", per_unit: bool = False) -> dict[str, Any]:
     """``head="manifold_blocks"``: :class:`ManifoldUnknown` fitted on single settled training
     blocks; a window's score is ``min_c`` of the mean over its ``k`` blocks of the block's
     distance to state ``c`` (at each block's best severity). ``per_unit``: each unit's own head
-    (fitted on its training episodes), one threshold over the pooled calibration windows."""
+    (fitted on its training episodes).
+
+    Threshold, cross-fitted: the 98th percentile of every training window, each scored out of
+    fold (:func:`_part_windows`), so all training episodes calibrate (a quarter did before: the
+    false-unknown rate at the threshold then hung on a few episodes). :data:`PARTS`: each part's
+    score over its own out-of-fold ``1 - rate / 2`` percentile, the window's score their maximum.
+    """
     flat = {}
     for name, (b, u) in sets.items():
         flat[name] = (features(b, centres, u, kind), b, np.asarray(u))
-    Xtr, btr, otr = flat["train"]
-    fit_ep, cal_ep = episodes
-    heads = _manifold_heads(Xtr, btr, otr, fit_ep, rate, per_unit)
-
-    def windows(name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        X, b, owner = flat[name]
-        rows, ep, st = settled_windows(_block_distances(heads, X, b, owner), b, k)
-        e, t = window_ends(b, k)
-        return rows.min(axis=1), ep, np.stack([st, b["severity"][e, t]])
-
-    tr, tr_ep, _ = windows("train")
-    threshold = float(np.quantile(tr[np.isin(tr_ep, cal_ep)], 1 - rate))
-    known, known_ep, _ = windows("known")
-    novel, _, ns = windows("novel")
+    n_units = len(np.unique(flat["train"][2]))
+    parts = [_part_windows(flat, sl, k, rate, n_units, per_unit) for sl in PARTS.get(kind, (slice(None),))]
+    if len(parts) == 1:
+        win = parts[0]
+    else:  # each part normalised by its own out-of-fold quantile; unknown when either part is
+        q = [float(np.quantile(p["train"][0], 1 - rate / 2)) for p in parts]
+        win = {n: (np.max([p[n][0] / qi for p, qi in zip(parts, q, strict=True)], axis=0), parts[0][n][1])
+               for n in parts[0]}
+    tr, tr_ep = win["train"]
+    threshold = float(np.quantile(tr, 1 - rate))
+    known, known_ep = win["known"]
+    novel = win["novel"][0]
+    e, t = window_ends(sets["novel"][0], k)
     res = unknown_metrics(known, novel, threshold, rate)
     res["head"] = "manifold_blocks"
-    res["calibration_windows"] = int(np.isin(tr_ep, cal_ep).sum())
-    res["calibration_episodes"] = int(len(cal_ep))
+    res["calibration_windows"], res["calibration_episodes"] = int(tr.size), int(len(np.unique(tr_ep)))
     res["false_unknown_rate_ci90"] = episode_bootstrap(known > threshold, known_ep)
-    nstate = ns[0].astype(int)
+    nstate = sets["novel"][0]["state"][e, t].astype(int)
     res["by_fault"] = {f: unknown_metrics(known, novel[nstate == 4 + j], threshold, rate)
                        for j, f in enumerate(COMPONENT_FAULTS)}
     kst = settled_windows(np.zeros(sets["known"][0]["state"].shape + (1,)), sets["known"][0], k)[2]
-    res["_scores"] = {"known": known, "novel": novel, "novel_state": nstate, "novel_severity": ns[1],
-                      "known_state": kst}
+    res["_scores"] = {"known": known, "novel": novel, "novel_state": nstate,
+                      "novel_severity": sets["novel"][0]["severity"][e, t], "known_state": kst}
     return res
 
 
@@ -435,7 +478,7 @@ def run_unknown_study(env_kw: dict[str, Any], train_episodes: int, episodes: int
                       aggregate_blocks: tuple[int, ...] = (1, 8, 16), severity: bool = True,
                       eval_seed_set: int | None = None,
                       heads: tuple[str, ...] = ("manifold_blocks", "manifold", "gaussian"),
-                      feature_sets: tuple[str, ...] = ("full", "without_coil")) -> dict[str, Any]:
+                      feature_sets: tuple[str, ...] = ("full", "without_coil", "split")) -> dict[str, Any]:
     """The study (module docstring): ``{strategy: {"k=<k>": metrics, "severity": ...}}`` plus the units.
 
     ``severity``: also :func:`study_severity` per strategy but ``oracle`` (the supervised classifier
@@ -464,6 +507,8 @@ def run_unknown_study(env_kw: dict[str, Any], train_episodes: int, episodes: int
         out[strategy] = {}
         for j, head in enumerate(heads[:1] if oracle else heads):
             for kind in feature_sets:
+                if kind in PARTS and head != "manifold_blocks":
+                    continue  # scored in parts by the block head only
                 for k in aggregate_blocks:
                     r = study_scores(sets, _flat_centres(c, UNKNOWN_KEYS) if c else None, k, head=head, kind=kind,
                                      per_unit=oracle)

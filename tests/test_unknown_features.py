@@ -183,7 +183,10 @@ def test_oracle_heads_per_unit_see_what_the_units_scatter_hides():
     oracle = study_scores(sets, None, 1, head="manifold_blocks", per_unit=True)
     assert oracle["unknown_auroc"] > 0.99 and oracle["unknown_recall_at_2pct"] > 0.9
     assert pooled["unknown_auroc"] < 0.8
-    assert oracle["calibration_episodes"] == 32 and oracle["calibration_windows"] == 32 * (12 - 4)
+    # cross-fitted threshold: every training window calibrates, each scored by heads fitted without it
+    assert oracle["calibration_episodes"] == 128 and oracle["calibration_windows"] == 128 * (12 - 4)
+    split = study_scores(sets, None, 1, head="manifold_blocks", kind="split", per_unit=True)
+    assert split["unknown_auroc"] > 0.99  # the move is in the first part's entries
     lo, hi = oracle["false_unknown_rate_ci90"]
     assert lo <= oracle["false_unknown_rate"] <= hi
     with pytest.raises(ValueError, match="needs head = 'manifold_blocks'"):
