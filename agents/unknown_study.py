@@ -33,15 +33,17 @@ Aggregation (``aggregate_blocks``)
     ``k = 1``: one block. ``k > 1``: the last ``k`` consecutive settled blocks of an episode
     (an episode-level score: the environment delivers a block stream, so a monitor may
     average it; the score of a block then uses the ``k - 1`` blocks before it). The first
-    :data:`WARMUP_BLOCKS` of an episode never enter a window. Training, thresholds and
+    :data:`~agents.unknown_windows.WARMUP_BLOCKS` of an episode never enter a window. Training, thresholds and
     evaluation all use the same ``k``.
 
 Severity (:func:`study_severity`): the supervised classifier and its ensemble severity head
 trained on the study's training set per strategy, scored as the detector benchmark scores
 severity (settled, correctly diagnosed fault blocks of the known evaluation set).
 
-Threshold: the 98th percentile of the windows of the held-out quarter of the training
-episodes (:func:`calibration_split`: every unit and state alike), so a stated 2 % false-unknown rate; the
+Threshold (``manifold_blocks``): the 98th percentile of every training window, each scored out of
+fold (:func:`~agents.unknown_windows.part_windows`: four folds of whole rounds over the units,
+:func:`~agents.unknown_windows.calibration_split`); the other heads: of the windows of the held-out
+quarter. So a stated 2 % false-unknown rate; the
 evaluation seeds (known set ``eval_seed_set``, default ``seed``; component faults of the
 set after it) are never used to fit or tune anything.
 """
@@ -53,11 +55,17 @@ from typing import Any
 
 import numpy as np
 
-from agents.baselines import stationary_mask
 from agents.episodes import FAULT_STATES, EpisodeSpec, episode_fault, eval_seed, obs_of, stack_records, train_seed
 from agents.open_set import FALSE_UNKNOWN_RATE, split_blocks, unknown_metrics
 from agents.sweep import run_episodes
 from agents.unknown_heads import GaussianUnknown, ManifoldUnknown
+from agents.unknown_windows import (
+    calibration_split,
+    episode_bootstrap,
+    part_windows,
+    settled_windows,
+    window_ends,
+)
 from amb_env.channels import COMPONENT_FAULTS
 
 #: The study's features: the paper's two (displacement only) and the test -> coil-current factors
@@ -81,46 +89,6 @@ def unit_specs(n: int, seed: int, env_kw: dict[str, Any], menu: tuple[str, ...],
     m = len(menu)
     return [EpisodeSpec(i, f(seed, i), {"fault": episode_fault(i, menu), "unit": units[(i // m) % len(units)]},
                         env_kw) for i in range(int(n))]
-
-
-#: Blocks at the start of an episode left out of every window: the synchronous average (4
-#: blocks) and its harmonic fit fill first; a partial average has up to 2x the noise and is
-#: not the steady feature the scores are fitted on (``stationary_mask`` counts every
-#: reference block as settled, these too).
-WARMUP_BLOCKS = 4
-
-
-def window_ends(batch: dict[str, np.ndarray], k: int, warmup: int = WARMUP_BLOCKS) -> tuple[np.ndarray, np.ndarray]:
-    """``(episode, block)`` of the last block of every run of ``k`` consecutive settled blocks,
-    none of them among the first ``warmup`` of its episode."""
-    E, T = batch["state"].shape
-    truth = {key: batch[key].reshape(-1) for key in ("state", "severity", "fault_severity", "time_since_onset_s")}
-    st = stationary_mask(truth).reshape(E, T)
-    st[:, :warmup] = False
-    # a window ends at t when blocks t-k+1..t are settled: a running count of settled blocks
-    run = np.zeros((E, T), int)
-    for j in range(T):
-        run[:, j] = np.where(st[:, j], (run[:, j - 1] if j else 0) + 1, 0)
-    e, t = np.nonzero(run >= k)
-    return e, t
-
-
-def settled_windows(X: np.ndarray, batch: dict[str, np.ndarray], k: int,
-                    warmup: int = WARMUP_BLOCKS) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Means of ``X`` (E, T, d) over every run of ``k`` consecutive settled blocks of an episode.
-
-    Returns
-    -------
-    rows : ndarray (n, d)
-    episode : ndarray (n,) of int
-        Episode of each row.
-    state : ndarray (n,) of int
-        State of the window's last block.
-    """
-    e, t = window_ends(batch, k, warmup)
-    csum = np.concatenate([np.zeros((X.shape[0], 1, X.shape[2])), np.cumsum(X, axis=1)], axis=1)
-    rows = (csum[e, t + 1] - csum[e, t + 1 - k]) / k
-    return rows, e, batch["state"][e, t]
 
 
 def asymmetry(X: np.ndarray) -> np.ndarray:
@@ -162,42 +130,6 @@ def features(batch: dict[str, np.ndarray], centres: dict[int, np.ndarray] | None
     if centres is not None:
         X = X - np.stack([f(centres[int(u)]) for u in units])[:, None]
     return X
-
-
-def calibration_split(n_episodes: int, n_units: int, n_states: int = 4) -> tuple[np.ndarray, np.ndarray]:
-    """(fit, calibration) training episodes of :func:`unit_specs` sets: every fourth round over the units.
-
-    Episode ``i`` runs state ``i % n_states`` on unit ``(i // n_states) % n_units``; a round is
-    ``n_states * n_units`` consecutive episodes (every state on every unit once), and rounds
-    ``r % 4 == 3`` calibrate. So both parts hold every unit and state in the same shares. (The
-    block split of :func:`agents.open_set.split_blocks`, every fourth *group of four* episodes,
-    held out units ``units[3]`` and ``units[7]`` alone on 8 units: the threshold came from two
-    units that the score had never been fitted on.)
-
-    Raises
-    ------
-    ValueError
-        Fewer than four rounds (no calibration episode).
-    """
-    i = np.arange(int(n_episodes))
-    held = (i // (n_states * n_units)) % 4 == 3
-    if not held.any():
-        raise ValueError(f"{n_episodes} training episodes on {n_units} units: the study calibrates on every "
-                         f"fourth round of {n_states * n_units} episodes; use at least {4 * n_states * n_units}")
-    return i[~held], i[held]
-
-
-def episode_bootstrap(flag: np.ndarray, episode: np.ndarray, n: int = 2000, seed: int = 0) -> list[float]:
-    """90 % interval of the share of ``flag`` over windows, resampling whole episodes.
-
-    The windows of one episode overlap and share its unit and operating point, so they are not
-    independent draws: the interval resamples episodes (with replacement, ``n`` times, fixed
-    ``seed``) and takes the 5th and 95th percentiles of the pooled share."""
-    eps, inv = np.unique(episode, return_inverse=True)
-    hits, count = np.bincount(inv, flag.astype(float), len(eps)), np.bincount(inv, minlength=len(eps))
-    pick = np.random.default_rng(seed).integers(0, len(eps), (n, len(eps)))
-    share = hits[pick].sum(axis=1) / np.maximum(count[pick].sum(axis=1), 1)
-    return [float(v) for v in np.quantile(share, [0.05, 0.95])]
 
 
 def study_scores(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, np.ndarray] | None, k: int,
@@ -249,75 +181,9 @@ def study_scores(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, np
     return res
 
 
-def _manifold_heads(X: np.ndarray, b: dict[str, np.ndarray], owner: np.ndarray, fit_ep: np.ndarray,
-                    rate: float, per_unit: bool) -> dict[int | None, ManifoldUnknown]:
-    """:class:`ManifoldUnknown` on the single settled blocks of the training episodes ``fit_ep``:
-    one (key ``None``), or one per unit on its own episodes (``per_unit``)."""
-    e1, t1 = window_ends(b, 1)
-    groups: list[int | None] = [int(u) for u in np.unique(owner)] if per_unit else [None]
-    heads: dict[int | None, ManifoldUnknown] = {}
-    states = np.unique(b["state"][e1, t1])
-    for g in groups:
-        m = np.isin(e1, fit_ep) & ((owner[e1] == g) if g is not None else True)
-        if not np.array_equal(np.unique(b["state"][e1[m], t1[m]]), states):
-            raise ValueError(f"unit {g}: its fit episodes lack a state of {states.tolist()}; the per-unit heads "
-                             "(strategy oracle) need every state on every unit: use more training episodes")
-        heads[g] = ManifoldUnknown(("x",), false_unknown_rate=rate).fit(  # threshold: on the windows
-            {"x": X[e1[m], t1[m]], "speed_rpm": b["speed_rpm"][e1[m], t1[m]]}, None,
-            b["state"][e1[m], t1[m]], b["severity"][e1[m], t1[m]])
-    return heads
-
-
-def _block_distances(heads: dict[int | None, ManifoldUnknown], X: np.ndarray, b: dict[str, np.ndarray],
-                     owner: np.ndarray) -> np.ndarray:
-    """(E, T, n_states) distances of every block, by its episode's unit's head (or the one head)."""
-    E, T, d = X.shape
-    out = np.full((E, T, len(next(iter(heads.values())).states)), np.inf)
-    for g, h in heads.items():
-        rows = np.flatnonzero(owner == g) if g is not None else np.arange(E)
-        if rows.size:
-            d2 = h.distances({"x": X[rows].reshape(-1, d), "speed_rpm": b["speed_rpm"][rows].reshape(-1)})[0]
-            out[rows] = d2.T.reshape(rows.size, T, -1)
-    return out
-
-
-#: Folds of the cross-fitted threshold: the rounds ``r % 4`` of :func:`calibration_split`.
-FOLDS = 4
 #: Feature sets scored in parts (:func:`_block_scores`): ``split``, the pump's 48 entries and the
 #: coil impedance's 16 each with its own head, a window unknown when either part is.
 PARTS = {"split": (slice(0, 48), slice(48, 64))}
-
-
-def _take(b: dict[str, np.ndarray], rows: np.ndarray) -> dict[str, np.ndarray]:
-    return {key: v[rows] for key, v in b.items() if not key.startswith("obs/")}
-
-
-def _window_min(heads: dict[int | None, ManifoldUnknown], X: np.ndarray, b: dict[str, np.ndarray],
-                owner: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-    rows, ep, _ = settled_windows(_block_distances(heads, X, b, owner), b, k)
-    return rows.min(axis=1), ep
-
-
-def _part_windows(flat: dict[str, tuple], sl: slice, k: int, rate: float, n_units: int,
-                  per_unit: bool) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Window scores ``(score, episode)`` of one part ``sl`` of the vector. Training windows out of
-    fold: fold ``f`` (rounds ``r % 4 == f``) scored by heads fitted on the other rounds; known and
-    novel windows by the heads of the last fold's complement (:func:`calibration_split`'s fit part)."""
-    Xtr, btr, otr = flat["train"]
-    rnd = (np.arange(Xtr.shape[0]) // (4 * n_units)) % FOLDS
-    calibration_split(Xtr.shape[0], n_units)  # its check: enough rounds
-    scores, eps = [], []
-    for f in range(FOLDS):
-        heads = _manifold_heads(Xtr[..., sl], btr, otr, np.flatnonzero(rnd != f), rate, per_unit)
-        rows = np.flatnonzero(rnd == f)
-        sc, ep = _window_min(heads, Xtr[rows][..., sl], _take(btr, rows), otr[rows], k)
-        scores.append(sc)
-        eps.append(rows[ep])
-    out = {"train": (np.concatenate(scores), np.concatenate(eps))}
-    for name in ("known", "novel"):
-        X, b, owner = flat[name]
-        out[name] = _window_min(heads, X[..., sl], b, owner, k)
-    return out
 
 
 def _block_scores(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, np.ndarray] | None, k: int,
@@ -328,7 +194,7 @@ def _block_scores(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, n
     (fitted on its training episodes).
 
     Threshold, cross-fitted: the 98th percentile of every training window, each scored out of
-    fold (:func:`_part_windows`), so all training episodes calibrate (a quarter did before: the
+    fold (:func:`~agents.unknown_windows.part_windows`), so all training episodes calibrate (a quarter did before: the
     false-unknown rate at the threshold then hung on a few episodes). :data:`PARTS`: each part's
     score over its own out-of-fold ``1 - rate / 2`` percentile, the window's score their maximum.
     """
@@ -336,7 +202,7 @@ def _block_scores(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, n
     for name, (b, u) in sets.items():
         flat[name] = (features(b, centres, u, kind), b, np.asarray(u))
     n_units = len(np.unique(flat["train"][2]))
-    parts = [_part_windows(flat, sl, k, rate, n_units, per_unit) for sl in PARTS.get(kind, (slice(None),))]
+    parts = [part_windows(flat, sl, k, rate, n_units, per_unit) for sl in PARTS.get(kind, (slice(None),))]
     if len(parts) == 1:
         win = parts[0]
     else:  # each part normalised by its own out-of-fold quantile; unknown when either part is

@@ -43,7 +43,7 @@ def test_default_observation_has_no_current_factor():
 
 
 def test_warm_up_blocks_never_enter_a_window():
-    from agents.unknown_study import WARMUP_BLOCKS, settled_windows, window_ends
+    from agents.unknown_windows import WARMUP_BLOCKS, settled_windows, window_ends
 
     E, T = 2, 12
     batch = {"state": np.zeros((E, T), int), "severity": np.zeros((E, T)), "fault_severity": np.zeros((E, T)),
@@ -135,7 +135,7 @@ def test_calibration_split_holds_every_unit_and_state_alike():
     """The study's held-out quarter: every fourth round over the units (each unit and state in it as
     often); every fourth group of four episodes (:func:`agents.open_set.split_blocks`'s cycle)
     would have held out two of the eight units alone."""
-    from agents.unknown_study import calibration_split
+    from agents.unknown_windows import calibration_split
 
     fit, cal = calibration_split(256, 8)
     assert len(cal) == 64 and len(fit) == 192 and not set(fit) & set(cal)
@@ -194,7 +194,7 @@ def test_oracle_heads_per_unit_see_what_the_units_scatter_hides():
 
 
 def test_episode_bootstrap_resamples_whole_episodes():
-    from agents.unknown_study import episode_bootstrap
+    from agents.unknown_windows import episode_bootstrap
 
     ep = np.repeat(np.arange(10), 5)
     flag = ep == 0  # one episode of ten flags all its windows
