@@ -20,7 +20,8 @@ the unit at a mid value). Prints a table (or, with ``--json``, one JSON object w
 ``commissioning_s``, ``units``, ``wall_time_s``); writes results.json, results.csv,
 per_unit.csv, accuracy_false_alarms.png and gap_closed_per_unit.png to ``--out`` (default
 ``results/transfer_rig<R>``), with the
-episode records and per-unit results there (an interrupted run resumes).
+episode records and per-unit results there (an interrupted run resumes; a rerun with other
+``--agents`` reuses every strategy's saved results and scores only the agents not yet scored).
 """
 
 from __future__ import annotations
@@ -110,14 +111,14 @@ from agents.benchmark import env_kwargs_for  # noqa: E402
 from agents.episodes import get_env  # noqa: E402
 from agents.transfer import TransferContext, conditions  # noqa: E402
 from agents.transfer.report import public, table_text, write_plots, write_tables  # noqa: E402
-from agents.transfer.run import run_transfer  # noqa: E402
+from agents.transfer.run import agent_key, check_agent_names, run_transfer  # noqa: E402
 from agents.transfer.worlds import OPERATING_MODEL, TRAIN_WORLD  # noqa: E402
 from amb_env.model.fleet import unit_ids  # noqa: E402
 
 
 def load_fleet_agents(ctx: TransferContext, paths: list[str]) -> dict:
     """The ``--agents``, loaded and checked against the fleet world's observation space (before any
-    episode is rolled out)."""
+    episode is rolled out); their file keys go to ``ctx.agent_keys`` (a rerun reuses what they scored)."""
     if not paths:
         return {}
     space = get_env(ctx.env(TRAIN_WORLD, "random")).observation_space
@@ -130,7 +131,12 @@ def load_fleet_agents(ctx: TransferContext, paths: list[str]) -> dict:
                                "pass an *.agent file that scripts/train_agent.py wrote with the benchmark's "
                                "env kwargs") from None
         cli.check(ag.name not in out, "--agents", p, f"a second agent named {ag.name!r}", "give each agent once")
+        try:
+            check_agent_names([ag.name])
+        except ValueError as e:
+            raise cli.CliError("--agents", p, str(e), "save the agent under another name") from None
         out[ag.name] = ag
+        ctx.agent_keys[ag.name] = agent_key(p)
     return out
 
 

@@ -443,3 +443,54 @@ def test_one_units_failure_is_a_row_not_the_end_of_the_run(tmp_path, fake, monke
     assert mine[str(ids[1])]["accuracy"] == ref[str(ids[1])]["accuracy"]  # unmonitored: every block called healthy
     assert all(mine[str(u)]["accuracy"] < ref[str(u)]["accuracy"] for u in (ids[0], ids[2]))  # the others ran
     assert "failed on units" in table_text(res) and "pump_point" in capsys.readouterr().out
+
+
+class _Says(AlwaysReference):
+    """A saved-agent stand-in that diagnoses one fixed state and counts its calls."""
+
+    def __init__(self, name, state, calls):
+        super().__init__(name, SIG)
+        self.state, self.calls = state, calls
+
+    def _act(self, obs, state):
+        self.calls.append(self.name)
+        return np.full(len(next(iter(obs.values()))), self.state, np.int64), state
+
+
+def test_rerun_with_a_new_agent_reuses_the_strategies_and_scores_only_the_agent(tmp_path, fake, monkeypatch):
+    for n, u in (("nominal", "nothing"), ("fleet_randomized", "nothing"), ("oracle", "truth")):
+        monkeypatch.setitem(STRATEGIES, n, spy(n, u))
+    names, ids, conds = ("nominal", "fleet_randomized", "oracle"), unit_ids("test", 2), conditions(("main",))
+    real, units_done, calls = run_mod.unit_results, [], []
+
+    def count(ctx, strategies, cs, u, *a):
+        units_done.append(u)
+        return real(ctx, strategies, cs, u, *a)
+
+    monkeypatch.setattr(run_mod, "unit_results", count)
+
+    def run(agent, key):
+        ctx = context(tmp_path)
+        ctx.agents, ctx.agent_keys = {"ppo": agent}, ({"ppo": key} if key else {})
+        return run_transfer(ctx, names, conds, ids, 4, tmp_path, progress=False)
+
+    first = run(_Says("ppo", 1, calls), "aaaa")
+    assert units_done == ids and first["agents"] == {"ppo": "aaaa"}
+    fleet = first["strategies"]["fleet_randomized"]["main"]
+    assert fleet["detectors"]["ppo"]["false_alarm_rate"] == 1.0 and fleet["headline"] == "always"
+    n_first = len(calls)
+    retrained = run(_Says("ppo", 0, calls), "bbbb")  # a new file: only the agent is scored again
+    assert units_done == ids and len(calls) == 2 * n_first
+    assert retrained["strategies"]["fleet_randomized"]["main"]["detectors"]["ppo"]["false_alarm_rate"] == 0.0
+    for s in ("nominal", "oracle"):
+        assert json.dumps(retrained["strategies"][s], sort_keys=True) == json.dumps(first["strategies"][s],
+                                                                                      sort_keys=True)
+    again = run(_Says("ppo", 3, calls), "aaaa")  # the first file again: its saved diagnoses, no call
+    assert len(calls) == 2 * n_first and units_done == ids
+    assert json.dumps(again["strategies"], sort_keys=True) == json.dumps(first["strategies"], sort_keys=True)
+    run(_Says("ppo", 0, calls), None)  # no key: scored on every run
+    assert len(calls) == 3 * n_first
+    with pytest.raises(ValueError, match="'nearest_mean'.*another name"):
+        ctx = context(tmp_path)
+        ctx.agents = {"nearest_mean": _Says("nearest_mean", 0, calls)}
+        run_transfer(ctx, names, conds, ids, 4, tmp_path, progress=False)

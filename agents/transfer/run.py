@@ -8,8 +8,11 @@ episodes of the unit (evaluation seeds, the same plant and scenario for every st
 features come from the strategy's model: the nominal bank, or the oracle's bank on the
 unit). Predictions of a finished unit are written atomically to
 ``out_dir/transfer/<run tag>/``, so an interrupted run resumes at the next unit; roll-outs
-resume through :func:`agents.sweep.run_episodes`. Fitting and scoring of a unit run in one
-process (this one, or with ``processes > 1`` a worker of a spawn pool, after the one-off
+resume through :func:`agents.sweep.run_episodes`. Saved agents (``TransferContext.agents``, rows
+of ``fleet_randomized``) are not part of the run tag: each one's diagnoses of a unit are saved
+apart, under the agent file's content key (:func:`agent_results`), so a rerun with a new or
+retrained agent reuses every strategy's saved results and scores only that agent. Fitting and
+scoring of a unit run in one process (this one, or with ``processes > 1`` a worker of a spawn pool, after the one-off
 training here), so the results do not depend on the executor or the process count. A strategy
 that fails on a unit (an exception in its commissioning or in the roll-outs on its bank) is
 recorded with the reason (``failed`` in its ``info__`` entry) and scored as leaving that unit
@@ -145,6 +148,51 @@ def unit_results(ctx: TransferContext, strategies: list[Strategy], conds: list[C
     return res
 
 
+def agent_key(path: str | Path) -> str:
+    """Content key of a saved agent file (SHA-1 of its bytes, 12 hex digits): what a unit's saved
+    diagnoses by that agent are tied to (:attr:`TransferContext.agent_keys`)."""
+    return hashlib.sha1(Path(path).read_bytes()).hexdigest()[:12]
+
+
+def check_agent_names(names: list[str]) -> None:
+    """Refuse agent names that would clash with a fleet detector or break the result keys."""
+    from agents.transfer.gated import GATED
+    from agents.transfer.strategies import FLEET_DETECTORS
+
+    for n in names:
+        if not n or "__" in n or n in (*FLEET_DETECTORS, GATED):
+            raise ValueError(f"saved agent name {n!r}: must be non-empty, without '__', and not one of the "
+                             f"fleet detectors {(*FLEET_DETECTORS, GATED)}; save the agent under another name")
+
+
+def agent_results(ctx: TransferContext, folder: Path, out: Path, conds: list[Condition], unit_id: int,
+                  episodes: int) -> dict[str, np.ndarray]:
+    """Diagnoses ``pred__<cond>__fleet_randomized__<agent>`` of every saved agent on one unit.
+
+    The agents act on the unit's evaluation episodes with the nominal bank (``fleet_randomized``'s
+    features, the same set :func:`unit_results` rolls out, so it is resumed, not simulated again).
+    An agent with a key (:attr:`TransferContext.agent_keys`) has its diagnoses saved as
+    ``folder/agent_<name>_<key>_unit_<u>[_<effects>].npz`` and read back on a rerun."""
+    res: dict[str, np.ndarray] = {}
+    batches: dict[str, dict[str, np.ndarray]] = {}
+    tag = "_".join(conds[0].effects)
+    for name, agent in sorted(ctx.agents.items()):
+        key = ctx.agent_keys.get(name)
+        path = folder / f"agent_{name}_{key}_unit_{unit_id}{'_' + tag if tag else ''}.npz" if key else None
+        got = _load_npz(path) if path is not None and path.exists() else None
+        if got is None:
+            p = str(unit_file(out, ctx.rig, unit_id, conds[0].effects))
+            got = {}
+            for c in conds:
+                if c.name not in batches:
+                    batches[c.name] = eval_sets(ctx, c.world, p, [None], episodes, f"unit {unit_id} {c.name}")[None]
+                got[f"pred__{c.name}__fleet_randomized__{name}"] = predict_episodes(agent, batches[c.name])
+            if path is not None:
+                _save_npz(path, got)
+        res.update(got)
+    return res
+
+
 def run_tag(config: dict[str, Any]) -> str:
     """Short hash of a run's configuration and the environment code (resume folder name)."""
     text = json.dumps([config, env_code_fingerprint()], sort_keys=True, default=str)
@@ -206,6 +254,7 @@ def run_transfer(ctx: TransferContext, strategy_names: tuple[str, ...], conds: l
 
     t0, cpu0 = time.perf_counter(), _cpu_s()
     names = check_strategies(strategy_names)
+    check_agent_names(list(ctx.agents))
     out = Path(out_dir)
     config = {"rig": ctx.rig, "seed": ctx.seed, "base_env": ctx.base_env, "train": ctx.train_episodes,
               "fleet": [ctx.fleet_units, ctx.fleet_train_episodes], "strategies": names,
@@ -218,15 +267,7 @@ def run_transfer(ctx: TransferContext, strategy_names: tuple[str, ...], conds: l
     for c in conds:
         groups.setdefault(c.effects, []).append(c)
     per_unit: dict[int, dict[str, np.ndarray]] = {u: {} for u in unit_ids}
-    jobs, saved = [], {}
-    for effects, cs in groups.items():
-        for u in unit_ids:
-            path = folder / f"unit_{u}{'_' + '_'.join(effects) if effects else ''}.npz"
-            res = _load_npz(path) if path.exists() else None
-            if res is None:
-                jobs.append((path, cs, u))
-            else:
-                saved[path] = (u, res)
+    jobs, saved = _pending(folder, groups, unit_ids)
     if jobs:  # the one-off training, only when some unit is not yet saved
         for strategy in strategies:
             t1 = time.perf_counter()
@@ -243,7 +284,29 @@ def run_transfer(ctx: TransferContext, strategy_names: tuple[str, ...], conds: l
         per_unit[u].update(res)
         for s in names:
             times[s].append(float(res[f"commissioning_s__{s}"]))
-    return _result(ctx, names, conds, unit_ids, episodes, per_unit, prepare_s, times, t0, cpu0)
+    if ctx.agents and "fleet_randomized" in names:
+        for cs in groups.values():
+            for u in unit_ids:
+                per_unit[u].update(agent_results(ctx, folder, out, cs, u, episodes))
+    result = _result(ctx, names, conds, unit_ids, episodes, per_unit, prepare_s, times, t0, cpu0)
+    result["agents"] = {n: ctx.agent_keys.get(n) for n in sorted(ctx.agents)}
+    return result
+
+
+def _pending(folder: Path, groups: dict[tuple[str, ...], list[Condition]], unit_ids: list[int]):
+    """``(jobs, saved)``: the (path, conditions, unit) of every unit x effect group not yet saved in
+    ``folder``, and ``{path: (unit, results)}`` of those that are."""
+    jobs: list[tuple[Path, list[Condition], int]] = []
+    saved: dict[Path, tuple[int, dict[str, np.ndarray]]] = {}
+    for effects, cs in groups.items():
+        for u in unit_ids:
+            path = folder / f"unit_{u}{'_' + '_'.join(effects) if effects else ''}.npz"
+            res = _load_npz(path) if path.exists() else None
+            if res is None:
+                jobs.append((path, cs, u))
+            else:
+                saved[path] = (u, res)
+    return jobs, saved
 
 
 def _cpu_s() -> float:

@@ -20,7 +20,7 @@ Built-in strategies (:data:`STRATEGIES`):
     The paper's bank on the nominal model; ``nearest_mean``, ``ci_transfer_factor`` and
     ``supervised`` trained over the training split of the fleet (domain randomisation), plus
     any saved agent trained on the same split (:attr:`TransferContext.agents`, e.g. PPO from
-    ``scripts/train_agent.py``).
+    ``scripts/train_agent.py``; scored by the runner as extra rows, never the headline).
 ``baseline_normalized``
     As ``fleet_randomized``, but on features re-centred on each unit's own healthy
     commissioning record (:mod:`agents.transfer.recentre`); ``supervised`` also sees the
@@ -172,10 +172,8 @@ class FleetRandomized(Strategy):
         rows = split_units(fleet_owner(train, len(ctx.fleet_units)), len(ctx.fleet_units))
         dets, info = fit_and_choose(lambda r: _fit(ctx, kw, take(train, r), FLEET_DETECTORS),
                                     lambda a: score(a, take(train, rows[1])), rows, train["state"].shape[0])
-        space = get_env(kw).observation_space
-        for name, agent in ctx.agents.items():  # trained elsewhere on the same units: rows, never the headline
-            agent.check_space(space)
-            dets[name] = agent
+        # Saved agents (ctx.agents) are scored by the runner (agents.transfer.run.agent_results), saved apart
+        # from these detectors, so a rerun with other agents reuses this strategy's results.
         self.set = DetectorSet(dets, headline=info.pop("headline"), info=info)
 
     def commission(self, unit_env_factory, commissioning_record, ctx) -> DetectorSet:

@@ -164,6 +164,10 @@ class TransferContext:
     agents : dict
         Saved agents trained elsewhere on the fleet's training split (``--agents``, e.g. PPO),
         scored as extra rows of ``fleet_randomized`` (never its headline).
+    agent_keys : dict
+        Name -> content key of each saved agent (:func:`agents.transfer.run.agent_key` of its
+        file): a unit's diagnoses by that agent are saved under it and reused by a rerun with the
+        same file; an agent without a key is scored again on every run.
     """
 
     rig: str
@@ -176,6 +180,7 @@ class TransferContext:
     audit: list[dict[str, Any]] = field(default_factory=list)
     cache: dict[str, Any] = field(default_factory=dict)
     agents: dict[str, Any] = field(default_factory=dict)
+    agent_keys: dict[str, str] = field(default_factory=dict)
 
     def env(self, world: dict[str, Any], unit: object = None, model: str | None = None) -> dict[str, Any]:
         """Environment kwargs: the base, a world, the simulated ``unit`` and the detectors' ``model``."""
