@@ -412,6 +412,27 @@ def test_twin_holds_rows_the_record_cannot_identify_inside_the_units_band(tmp_pa
     assert p.seal.clearance == pytest.approx(2e-4) and p.seal.length == pytest.approx(0.0201)
 
 
+def test_a_row_that_left_its_band_with_its_interval_names_its_effect(tmp_path):
+    from agents.transfer.twin import EFFECT_ROWS, found_effects, outside_band
+    from amb_env.model.effects import EFFECTS
+
+    def row(name, nominal, est, ci, band, ident=True):
+        return {"parameter": name, "nominal": nominal, "estimate": est, "ci95": ci, "prior_band": band,
+                "identifiable": ident}
+
+    values = {"amplifier.bandwidth_hz": 1225.0, "housing.f0_hz": 208.0, "seal.clearance": 1.6e-4}
+    rows = [row("amplifier.bandwidth_hz", 1500.0, 1225.0, [1224.0, 1226.0], [1275.0, 1725.0]),  # out: named
+            row("housing.f0_hz", 180.0, 208.0, [205.0, 211.0], [153.0, 207.0]),  # interval overlaps the band
+            row("seal.clearance", 2e-4, 1.6e-4, [1.5e-4, 1.65e-4], [1.7e-4, 2.3e-4]),  # out, no catalog effect
+            row("seal.length", 0.02, 0.03, [0.025, 0.035], [0.0194, 0.0206], ident=False)]  # not identified
+    out = outside_band(tiny_twin(tmp_path / "twin.json", values, rows))
+    assert [(r["parameter"], r["effect"]) for r in out] == [("amplifier.bandwidth_hz", "amplifier_bandwidth"),
+                                                             ("seal.clearance", None)]
+    cal = {"named_effects": ["eddy_current_lag", "amplifier_bandwidth"], "outside_band": out}
+    assert found_effects(cal) == ["eddy_current_lag", "amplifier_bandwidth"]
+    assert set(EFFECT_ROWS.values()) <= set(EFFECTS)
+
+
 def test_one_units_failure_is_a_row_not_the_end_of_the_run(tmp_path, fake, monkeypatch, capsys):
     from agents.transfer.report import table_text
 

@@ -110,6 +110,49 @@ def hold_unidentified(twin_path: str | Path) -> tuple[Path, list[str]]:
     return out, held
 
 
+#: Tolerance rows (:mod:`amb_env.model.tolerances`) that are the parameter of a catalog effect the
+#: rigs' nominal models already contain (rig A: a first-order amplifier, a housing mode and a
+#: one-sample delay). Hidden in a unit, such an effect changes a calibrated row rather than adding
+#: a new element, so the workflow has nothing to name: the row itself is the finding.
+EFFECT_ROWS: dict[str, str] = {"amplifier.bandwidth_hz": "amplifier_bandwidth", "housing.f0_hz": "housing_mode",
+                               "housing.damping": "housing_mode", "housing.modal_mass": "housing_mode",
+                               "controller.delay_samples": "computation_delay"}
+
+
+def outside_band(twin_path: str | Path) -> list[dict[str, Any]]:
+    """The twin's calibrated rows whose whole 95 % interval lies outside the unit's physical band.
+
+    Parameters
+    ----------
+    twin_path : path
+        A twin file (:mod:`amb_env.model.twin`).
+
+    Returns
+    -------
+    list of dict
+        ``parameter``, ``nominal``, ``estimate``, ``ci95``, ``prior_band`` and ``effect``: the
+        catalog effect the row is the parameter of (:data:`EFFECT_ROWS`), or ``None``. A row that
+        left its manufacturing band with its interval is a discrepancy of that kind; only
+        identifiable rows qualify (the others are put back at nominal, :func:`hold_unidentified`).
+    """
+    from amb_env.model.twin import load_twin
+
+    out = []
+    for row in load_twin(twin_path).doc["calibrated"]:
+        band, ci = row.get("prior_band"), row.get("ci95")
+        if row["identifiable"] and band and ci and (ci[0] > band[1] or ci[1] < band[0]):
+            out.append({k: row[k] for k in ("parameter", "nominal", "estimate", "ci95", "prior_band")}
+                       | {"effect": EFFECT_ROWS.get(row["parameter"])})
+    return out
+
+
+def found_effects(cal: dict[str, Any]) -> list[str]:
+    """Catalog effects a calibration points to: the workflow's named effects, then the effects of
+    the rows that left their band (:func:`outside_band`), each once."""
+    rows = [r["effect"] for r in cal.get("outside_band", []) if r["effect"]]
+    return list(dict.fromkeys([*cal.get("named_effects", []), *rows]))
+
+
 def record_key(record) -> str:
     """SHA-1 of a record's signals (test signal, displacement, current, speed): what a saved
     calibration is tied to."""
@@ -130,7 +173,8 @@ def calibrate_unit(record, rig_name: str, out_dir: Path) -> dict[str, Any]:
     dict
         ``twin`` (path of :func:`hold_unidentified`'s copy), ``held_at_nominal`` (rows put back
         at nominal), ``named_effects`` (names), ``gap_before``, ``gap_after_calibration``,
-        ``gap_after``, ``unexplained``, ``calibration_s`` (wall time [s]).
+        ``gap_after``, ``unexplained``, ``calibration_s`` (wall time [s]), ``outside_band``
+        (:func:`outside_band`) and ``found_effects`` (:func:`found_effects`).
 
     Raises
     ------
@@ -145,7 +189,7 @@ def calibrate_unit(record, rig_name: str, out_dir: Path) -> dict[str, Any]:
         try:
             doc = json.loads(saved.read_text())
             if doc.get("record_sha1") == key and "held_at_nominal" in doc and Path(doc["twin"]).exists():
-                return {k: v for k, v in doc.items() if k != "record_sha1"}
+                return _with_findings({k: v for k, v in doc.items() if k != "record_sha1"})
         except (OSError, ValueError, KeyError, TypeError):
             pass  # damaged: calibrate again
     p = COMMISSION_POINT
@@ -161,7 +205,14 @@ def calibrate_unit(record, rig_name: str, out_dir: Path) -> dict[str, Any]:
            "gap_after": float(res["gap_after"]), "unexplained": bool(res["unexplained"]),
            "calibration_s": time.perf_counter() - t0}
     atomic_write_text(saved, json.dumps({**out, "record_sha1": key}, indent=1, default=float) + "\n")
-    return out
+    return _with_findings(out)
+
+
+def _with_findings(cal: dict[str, Any]) -> dict[str, Any]:
+    """``cal`` with ``outside_band`` and ``found_effects`` (derived from the twin file, so a saved
+    calibration of an earlier version gets them too)."""
+    cal = {**cal, "outside_band": outside_band(cal["twin"])}
+    return {**cal, "found_effects": found_effects(cal)}
 
 
 def twin_env(ctx: TransferContext, twin: str) -> dict[str, Any]:
