@@ -482,7 +482,9 @@ def test_rerun_with_a_new_agent_reuses_the_strategies_and_scores_only_the_agent(
     for n, u in (("nominal", "nothing"), ("fleet_randomized", "nothing"), ("oracle", "truth")):
         monkeypatch.setitem(STRATEGIES, n, spy(n, u))
     names, ids, conds = ("nominal", "fleet_randomized", "oracle"), unit_ids("test", 2), conditions(("main",))
-    real, units_done, calls = run_mod.unit_results, [], []
+    real = run_mod.unit_results
+    units_done: list[int] = []
+    calls: list[str] = []
 
     def count(ctx, strategies, cs, u, *a):
         units_done.append(u)
