@@ -382,6 +382,9 @@ def test_calibration_is_reused_only_for_the_same_record(tmp_path, monkeypatch):
                               current=rec.current, speed_rpm=2500.0)
     calibrate_unit(other, "A", tmp_path / "twin")
     assert len(calls) == 2  # another record: calibrated again
+    (tmp_path / "twin").rename(tmp_path / "moved")  # a copied or moved output folder: its own twin, reused
+    moved = calibrate_unit(other, "A", tmp_path / "moved")
+    assert len(calls) == 2 and moved["twin"] == str(tmp_path / "moved" / "twin_identified.json")
 
 
 def tiny_twin(path, values: dict, rows: list | None = None):

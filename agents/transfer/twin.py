@@ -166,7 +166,8 @@ def calibrate_unit(record, rig_name: str, out_dir: Path) -> dict[str, Any]:
     """Run the calibration workflow on ``record``; the twin goes to ``out_dir/twin.json``.
 
     The summary is saved as ``out_dir/calibration.json`` with :func:`record_key`; a later call on
-    the same record reuses it (an interrupted benchmark resumes without calibrating again).
+    the same record reuses it (an interrupted benchmark resumes without calibrating again), its
+    twin read from ``out_dir`` (so a copied or moved output folder is reused, not its original).
 
     Returns
     -------
@@ -188,6 +189,7 @@ def calibrate_unit(record, rig_name: str, out_dir: Path) -> dict[str, Any]:
     if saved.exists():
         try:
             doc = json.loads(saved.read_text())
+            doc["twin"] = str(saved.parent / Path(doc["twin"]).name)  # next to it, wherever the folder went
             if doc.get("record_sha1") == key and "held_at_nominal" in doc and Path(doc["twin"]).exists():
                 return _with_findings({k: v for k, v in doc.items() if k != "record_sha1"})
         except (OSError, ValueError, KeyError, TypeError):
