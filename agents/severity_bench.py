@@ -138,7 +138,7 @@ def run_severity_study(rig: str = "A", seed: int = 0, eval_seed_set: int | None 
             from agents.transfer.worlds import TransferContext
 
             c = commissioning_centres(TransferContext(rig, seed, kw, 0, units, 0, sweep), units)
-        tb, kb = strategy_batch(sets["train"], c), strategy_batch(sets["known"], c)
+        tb, kb = strategy_batch(sets["train"], c, keys=KEYS), strategy_batch(sets["known"], c, keys=KEYS)
         pred, info = severity_runs(tb, kb, input_keys(KEYS, c, space), space, seed, kinds, windows)
         res[s] = severity_table(pred, info, kb)
     twins: dict[str, Any] = {}

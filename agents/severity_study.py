@@ -25,13 +25,13 @@ def _centre_keys(centres: dict[int, dict[str, np.ndarray]]) -> tuple[str, ...]:
 
 
 def recentred_batch(batch: dict[str, np.ndarray], centres: dict[int, dict[str, np.ndarray]],
-                    units: np.ndarray) -> dict[str, np.ndarray]:
-    """A stacked batch with the centres' keys minus each episode's unit centre, plus the centre
-    (every key, concatenated) as ``obs/commissioning`` (as :func:`agents.transfer.recentre.recentre`,
-    on every key the centres hold)."""
+                    units: np.ndarray, keys: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
+    """A stacked batch with its ``keys`` entries (default: every key the centres hold) minus each
+    episode's unit centre, plus the centre (those keys, concatenated) as ``obs/commissioning``
+    (as :func:`agents.transfer.recentre.recentre`, on more keys)."""
     from agents.transfer.recentre import CENTRE_KEY
 
-    keys = _centre_keys(centres)
+    keys = _centre_keys(centres) if keys is None else tuple(keys)
     obs = obs_of(batch)
     E, T = batch["state"].shape
     out = {k: v for k, v in batch.items() if not k.startswith("obs/")}
@@ -72,8 +72,9 @@ def study_severity(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, 
     from agents.open_set import episode_details, severity_metrics
 
     train, known = sets["train"], sets["known"]
-    keys = input_keys(keys, centres, space)
-    tb, kb = strategy_batch(train, centres, speed), strategy_batch(known, centres, speed)
+    base = input_keys(keys, None, space) if keys is not None or centres is None else _centre_keys(centres)
+    keys = input_keys(base, centres, space)
+    tb, kb = strategy_batch(train, centres, speed, base), strategy_batch(known, centres, speed, base)
     sup = fit_classifier(tb, keys, space, seed)
     skeys = (*keys, SPEED_KEY) if speed else keys
     sup.heads["severity"] = fit_severity_heads(tb, skeys, seed, ("ensemble",))["ensemble"]
@@ -95,10 +96,11 @@ def input_keys(keys: tuple[str, ...] | None, centres: dict[int, dict[str, np.nda
 
 
 def strategy_batch(episodes: tuple[dict, np.ndarray], centres: dict[int, dict[str, np.ndarray]] | None,
-                   speed: bool = False) -> dict[str, np.ndarray]:
+                   speed: bool = False, keys: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
     """One episode set ``(stacked batch, unit per episode)`` as a strategy's detectors see it:
-    re-centred on each unit with ``centres``, plus the measured speed with ``speed``."""
-    b = episodes[0] if centres is None else recentred_batch(episodes[0], centres, episodes[1])
+    its ``keys`` (default: the centres') re-centred on each unit with ``centres``, plus the
+    measured speed with ``speed``."""
+    b = episodes[0] if centres is None else recentred_batch(episodes[0], centres, episodes[1], keys)
     return with_speed(b) if speed else b
 
 

@@ -18,6 +18,9 @@ Scores (``head`` of :func:`study_scores`)
 
 Strategies (``strategies``)
     ``nominal``: the features as observed (detectors on the nominal model).
+    ``oracle``: the ``manifold_blocks`` head of each unit fitted on that unit's own training
+    episodes (the upper bound: no unit-to-unit scatter left), one threshold over the pooled
+    calibration windows.
     ``baseline_normalized``: the features minus the unit's healthy commissioning centre
     (:func:`commissioning_centres`: 400 healthy blocks at 2500 rpm, nominal flow, 20 degC,
     commissioning seeds of :func:`agents.transfer.worlds.commission_seed`), the best
@@ -30,15 +33,17 @@ Aggregation (``aggregate_blocks``)
     ``k = 1``: one block. ``k > 1``: the last ``k`` consecutive settled blocks of an episode
     (an episode-level score: the environment delivers a block stream, so a monitor may
     average it; the score of a block then uses the ``k - 1`` blocks before it). The first
-    :data:`WARMUP_BLOCKS` of an episode never enter a window. Training, thresholds and
+    :data:`~agents.unknown_windows.WARMUP_BLOCKS` of an episode never enter a window. Training, thresholds and
     evaluation all use the same ``k``.
 
-Severity (:func:`agents.severity_study.study_severity`): the supervised classifier and its
-ensemble severity head trained on the study's training set per strategy, scored as the detector
-benchmark scores severity (settled, correctly diagnosed fault blocks of the known evaluation set).
+Severity (:func:`agents.severity_study.study_severity`): the supervised classifier and its ensemble severity head
+trained on the study's training set per strategy, scored as the detector benchmark scores
+severity (settled, correctly diagnosed fault blocks of the known evaluation set).
 
-Threshold: the 98th percentile of the windows of the held-out quarter of the training
-episodes (:func:`agents.open_set.split_blocks`), so a stated 2 % false-unknown rate; the
+Threshold (``manifold_blocks``): the 98th percentile of every training window, each scored out of
+fold (:func:`~agents.unknown_windows.part_windows`: four folds of whole rounds over the units,
+:func:`~agents.unknown_windows.calibration_split`); the other heads: of the windows of the held-out
+quarter. So a stated 2 % false-unknown rate; the
 evaluation seeds (known set ``eval_seed_set``, default ``seed``; component faults of the
 set after it) are never used to fit or tune anything.
 """
@@ -50,18 +55,28 @@ from typing import Any
 
 import numpy as np
 
-from agents.baselines import stationary_mask
 from agents.episodes import FAULT_STATES, EpisodeSpec, episode_fault, eval_seed, obs_of, stack_records, train_seed
-from agents.open_set import FALSE_UNKNOWN_RATE, split_blocks, unknown_metrics
+from agents.open_set import FALSE_UNKNOWN_RATE, unknown_metrics
 from agents.sweep import run_episodes
 from agents.unknown_heads import GaussianUnknown, ManifoldUnknown
+from agents.unknown_windows import (
+    calibration_split,
+    episode_bootstrap,
+    part_windows,
+    settled_windows,
+    window_ends,
+)
 from amb_env.channels import COMPONENT_FAULTS
 
 #: The study's features: the paper's two (displacement only) and the test -> coil-current factors
 #: (:mod:`agents.unknown_physics`: a drifting probe gain or a shorted coil scales the
 #: displacement-to-current ratio, which the displacement features alone hardly see).
 KEYS = ("multi_model", "transfer_factor", "current_factor")
-STRATEGIES = ("nominal", "baseline_normalized")
+#: The unknown scores' features: :data:`KEYS` and the coil impedance relative to the model's
+#: (``coil_impedance``, :mod:`amb_env.envs.features`: the current loop, moved only by the amplifier
+#: and the coil; a shorted coil's ``L' / L``), 64 entries. The severity head reads :data:`KEYS`.
+UNKNOWN_KEYS = (*KEYS, "coil_impedance")
+STRATEGIES = ("nominal", "baseline_normalized", "oracle")
 FLEET_UNITS = 8
 
 
@@ -74,46 +89,6 @@ def unit_specs(n: int, seed: int, env_kw: dict[str, Any], menu: tuple[str, ...],
     m = len(menu)
     return [EpisodeSpec(i, f(seed, i), {"fault": episode_fault(i, menu), "unit": units[(i // m) % len(units)]},
                         env_kw) for i in range(int(n))]
-
-
-#: Blocks at the start of an episode left out of every window: the synchronous average (4
-#: blocks) and its harmonic fit fill first; a partial average has up to 2x the noise and is
-#: not the steady feature the scores are fitted on (``stationary_mask`` counts every
-#: reference block as settled, these too).
-WARMUP_BLOCKS = 4
-
-
-def window_ends(batch: dict[str, np.ndarray], k: int, warmup: int = WARMUP_BLOCKS) -> tuple[np.ndarray, np.ndarray]:
-    """``(episode, block)`` of the last block of every run of ``k`` consecutive settled blocks,
-    none of them among the first ``warmup`` of its episode."""
-    E, T = batch["state"].shape
-    truth = {key: batch[key].reshape(-1) for key in ("state", "severity", "fault_severity", "time_since_onset_s")}
-    st = stationary_mask(truth).reshape(E, T)
-    st[:, :warmup] = False
-    # a window ends at t when blocks t-k+1..t are settled: a running count of settled blocks
-    run = np.zeros((E, T), int)
-    for j in range(T):
-        run[:, j] = np.where(st[:, j], (run[:, j - 1] if j else 0) + 1, 0)
-    e, t = np.nonzero(run >= k)
-    return e, t
-
-
-def settled_windows(X: np.ndarray, batch: dict[str, np.ndarray], k: int,
-                    warmup: int = WARMUP_BLOCKS) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Means of ``X`` (E, T, d) over every run of ``k`` consecutive settled blocks of an episode.
-
-    Returns
-    -------
-    rows : ndarray (n, d)
-    episode : ndarray (n,) of int
-        Episode of each row.
-    state : ndarray (n,) of int
-        State of the window's last block.
-    """
-    e, t = window_ends(batch, k, warmup)
-    csum = np.concatenate([np.zeros((X.shape[0], 1, X.shape[2])), np.cumsum(X, axis=1)], axis=1)
-    rows = (csum[e, t + 1] - csum[e, t + 1 - k]) / k
-    return rows, e, batch["state"][e, t]
 
 
 def asymmetry(X: np.ndarray) -> np.ndarray:
@@ -136,8 +111,12 @@ def asymmetry(X: np.ndarray) -> np.ndarray:
     return np.concatenate(out, axis=-1)
 
 
-#: Feature vectors of the study: every entry (``full``) or the plane asymmetries (:func:`asymmetry`).
-FEATURE_SETS = {"full": lambda X: X, "asymmetry": asymmetry}
+#: Feature vectors of the study (on the :data:`UNKNOWN_KEYS` vector): every entry (``full``), the
+#: 48 entries of :data:`KEYS` alone (``without_coil``: no ``coil_impedance``), every entry in two
+#: parts with a head each (``split``, :data:`PARTS`), or the plane asymmetries of the 48
+#: (:func:`asymmetry`).
+FEATURE_SETS = {"full": lambda X: X, "without_coil": lambda X: X[..., :48], "split": lambda X: X,
+                "asymmetry": lambda X: asymmetry(X[..., :48])}
 
 
 def features(batch: dict[str, np.ndarray], centres: dict[int, np.ndarray] | None,
@@ -147,18 +126,21 @@ def features(batch: dict[str, np.ndarray], centres: dict[int, np.ndarray] | None
     obs = obs_of(batch)
     E, T = batch["state"].shape
     f = FEATURE_SETS[kind]
-    X = f(np.concatenate([np.asarray(obs[k], float).reshape(E, T, -1) for k in KEYS], axis=2))
+    X = f(np.concatenate([np.asarray(obs[k], float).reshape(E, T, -1) for k in UNKNOWN_KEYS], axis=2))
     if centres is not None:
         X = X - np.stack([f(centres[int(u)]) for u in units])[:, None]
     return X
 
 
 def study_scores(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, np.ndarray] | None, k: int,
-                 rate: float = FALSE_UNKNOWN_RATE, head: str = "manifold", kind: str = "full") -> dict[str, Any]:
+                 rate: float = FALSE_UNKNOWN_RATE, head: str = "manifold", kind: str = "full",
+                 per_unit: bool = False) -> dict[str, Any]:
     """Fit the unknown score on the training windows, score known and novel windows.
 
     ``head``: ``"manifold_blocks"``, ``"manifold"`` or ``"gaussian"`` (module docstring);
-    ``kind``: the feature set (:data:`FEATURE_SETS`). The result holds the metrics of
+    ``kind``: the feature set (:data:`FEATURE_SETS`); ``per_unit`` (``oracle``, ``manifold_blocks``
+    only): one head per unit, fitted on that unit's training episodes and scoring that unit's
+    windows. The result holds the metrics of
     :func:`agents.open_set.unknown_metrics`, overall and ``by_fault``, and ``_scores`` (the
     window scores, for plots and checks; the callers drop it from the JSON).
     """
@@ -170,9 +152,7 @@ def study_scores(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, np
     rows, ep, state, sev, speed = win["train"]
     train_batch = sets["train"][0]
     E, T = train_batch["state"].shape
-    fit_ep, cal_ep = (np.unique(np.nonzero(m.reshape(E, T))[0]) for m in split_blocks(
-        {key: train_batch[key].reshape(-1) for key in ("state", "severity", "fault_severity",
-                                                       "time_since_onset_s", "time_s")}))
+    fit_ep, cal_ep = calibration_split(E, len(np.unique(sets["train"][1])))
     fit, cal = np.isin(ep, fit_ep), np.isin(ep, cal_ep)
 
     def obs(w: tuple, m: np.ndarray | slice = slice(None)) -> dict[str, np.ndarray]:
@@ -180,7 +160,9 @@ def study_scores(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, np
 
     tr = win["train"]
     if head == "manifold_blocks":
-        return _block_scores(sets, centres, k, rate, (fit_ep, cal_ep), kind)
+        return _block_scores(sets, centres, k, rate, kind, per_unit)
+    if per_unit:
+        raise ValueError(f"per_unit (strategy oracle) needs head = 'manifold_blocks', got {head!r}")
     if head == "gaussian":
         h: Any = GaussianUnknown(("x",), false_unknown_rate=rate).fit(obs(tr, fit), obs(tr, cal), state[fit])
     elif head == "manifold":
@@ -199,42 +181,49 @@ def study_scores(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, np
     return res
 
 
+#: Feature sets scored in parts (:func:`_block_scores`): ``split``, the pump's 48 entries and the
+#: coil impedance's 16 each with its own head, a window unknown when either part is.
+PARTS = {"split": (slice(0, 48), slice(48, 64))}
+
+
 def _block_scores(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, np.ndarray] | None, k: int,
-                  rate: float, episodes: tuple[np.ndarray, np.ndarray], kind: str = "full") -> dict[str, Any]:
+                  rate: float, kind: str = "full", per_unit: bool = False) -> dict[str, Any]:
     """``head="manifold_blocks"``: :class:`ManifoldUnknown` fitted on single settled training
     blocks; a window's score is ``min_c`` of the mean over its ``k`` blocks of the block's
-    distance to state ``c`` (at each block's best severity)."""
+    distance to state ``c`` (at each block's best severity). ``per_unit``: each unit's own head
+    (fitted on its training episodes).
+
+    Threshold, cross-fitted: the 98th percentile of every training window, each scored out of
+    fold (:func:`~agents.unknown_windows.part_windows`), so all training episodes calibrate (a quarter did before: the
+    false-unknown rate at the threshold then hung on a few episodes). :data:`PARTS`: each part's
+    score over its own out-of-fold ``1 - rate / 2`` percentile, the window's score their maximum.
+    """
     flat = {}
     for name, (b, u) in sets.items():
-        flat[name] = (features(b, centres, u, kind), b)
-    Xtr, btr = flat["train"]
-    e1, t1 = window_ends(btr, 1)
-    fit_ep, cal_ep = episodes
-    fit = np.isin(e1, fit_ep)
-    h = ManifoldUnknown(("x",), false_unknown_rate=rate).fit(  # threshold: on the windows, below
-        {"x": Xtr[e1[fit], t1[fit]], "speed_rpm": btr["speed_rpm"][e1[fit], t1[fit]]}, None,
-        btr["state"][e1[fit], t1[fit]], btr["severity"][e1[fit], t1[fit]])
-
-    def windows(name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        X, b = flat[name]
-        E, T, d = X.shape
-        d2 = h.distances({"x": X.reshape(E * T, d), "speed_rpm": b["speed_rpm"].reshape(-1)})[0]
-        rows, ep, st = settled_windows(d2.T.reshape(E, T, -1), b, k)
-        e, t = window_ends(b, k)
-        return rows.min(axis=1), ep, np.stack([st, b["severity"][e, t]])
-
-    tr, tr_ep, _ = windows("train")
-    threshold = float(np.quantile(tr[np.isin(tr_ep, cal_ep)], 1 - rate))
-    known, _, _ = windows("known")
-    novel, _, ns = windows("novel")
+        flat[name] = (features(b, centres, u, kind), b, np.asarray(u))
+    n_units = len(np.unique(flat["train"][2]))
+    parts = [part_windows(flat, sl, k, rate, n_units, per_unit) for sl in PARTS.get(kind, (slice(None),))]
+    if len(parts) == 1:
+        win = parts[0]
+    else:  # each part normalised by its own out-of-fold quantile; unknown when either part is
+        q = [float(np.quantile(p["train"][0], 1 - rate / 2)) for p in parts]
+        win = {n: (np.max([p[n][0] / qi for p, qi in zip(parts, q, strict=True)], axis=0), parts[0][n][1])
+               for n in parts[0]}
+    tr, tr_ep = win["train"]
+    threshold = float(np.quantile(tr, 1 - rate))
+    known, known_ep = win["known"]
+    novel = win["novel"][0]
+    e, t = window_ends(sets["novel"][0], k)
     res = unknown_metrics(known, novel, threshold, rate)
     res["head"] = "manifold_blocks"
-    nstate = ns[0].astype(int)
+    res["calibration_windows"], res["calibration_episodes"] = int(tr.size), int(len(np.unique(tr_ep)))
+    res["false_unknown_rate_ci90"] = episode_bootstrap(known > threshold, known_ep)
+    nstate = sets["novel"][0]["state"][e, t].astype(int)
     res["by_fault"] = {f: unknown_metrics(known, novel[nstate == 4 + j], threshold, rate)
                        for j, f in enumerate(COMPONENT_FAULTS)}
     kst = settled_windows(np.zeros(sets["known"][0]["state"].shape + (1,)), sets["known"][0], k)[2]
-    res["_scores"] = {"known": known, "novel": novel, "novel_state": nstate, "novel_severity": ns[1],
-                      "known_state": kst}
+    res["_scores"] = {"known": known, "novel": novel, "novel_state": nstate,
+                      "novel_severity": sets["novel"][0]["severity"][e, t], "known_state": kst}
     return res
 
 
@@ -250,12 +239,12 @@ def commissioning_centres(ctx: Any, units: tuple[int, ...]) -> dict[int, dict[st
         unit_centre(rec)  # its checks: a healthy record, long enough
         obs = obs_of(rec)
         out[u] = {k: np.asarray(obs[k], float).reshape(-1, *obs[k].shape[2:])[SKIP_BLOCKS:].mean(axis=0)
-                  for k in KEYS}
+                  for k in UNKNOWN_KEYS}
     return out
 
 
-def _flat_centres(centres: dict[int, dict[str, np.ndarray]]) -> dict[int, np.ndarray]:
-    return {u: np.concatenate([np.ravel(c[k]) for k in KEYS]) for u, c in centres.items()}
+def _flat_centres(centres: dict[int, dict[str, np.ndarray]], keys: tuple[str, ...] = KEYS) -> dict[int, np.ndarray]:
+    return {u: np.concatenate([np.ravel(c[k]) for k in keys]) for u, c in centres.items()}
 
 
 def study_sets(env_kw: dict[str, Any], train_episodes: int, episodes: int, novel_specs_: list[EpisodeSpec],
@@ -267,8 +256,8 @@ def study_sets(env_kw: dict[str, Any], train_episodes: int, episodes: int, novel
     from amb_env.model.fleet import unit_ids
 
     units = tuple(unit_ids("train", FLEET_UNITS))
-    kw = dict(env_kw, unit="random", fleet_split="train", fleet_size=FLEET_UNITS, features=KEYS)
-    novel = [replace(s, env_kwargs=dict(s.env_kwargs, features=KEYS)) for s in novel_specs_]
+    kw = dict(env_kw, unit="random", fleet_split="train", fleet_size=FLEET_UNITS, features=UNKNOWN_KEYS)
+    novel = [replace(s, env_kwargs=dict(s.env_kwargs, features=UNKNOWN_KEYS)) for s in novel_specs_]
     ev = seed if eval_seed_set is None else int(eval_seed_set)
     sets: dict[str, tuple[dict, np.ndarray]] = {}
     for name, specs in (("train", unit_specs(train_episodes, seed, kw, FAULT_STATES, units, True)),
@@ -284,13 +273,15 @@ def run_unknown_study(env_kw: dict[str, Any], train_episodes: int, episodes: int
                       seed: int, sweep: dict[str, Any], strategies: tuple[str, ...] = STRATEGIES,
                       aggregate_blocks: tuple[int, ...] = (1, 8, 16), severity: bool = True,
                       eval_seed_set: int | None = None,
-                      heads: tuple[str, ...] = ("manifold_blocks", "manifold", "gaussian")
-                      ) -> dict[str, Any]:
+                      heads: tuple[str, ...] = ("manifold_blocks", "manifold", "gaussian"),
+                      feature_sets: tuple[str, ...] = ("full", "without_coil", "split")) -> dict[str, Any]:
     """The study (module docstring): ``{strategy: {"k=<k>": metrics, "severity": ...}}`` plus the units.
 
-    ``severity``: also :func:`agents.severity_study.study_severity` per strategy (the supervised classifier and its
-    severity head trained on the study's training set). ``heads``: the unknown scores of
-    :func:`study_scores`, the first under ``"k=<k>"``, the others under ``"<head> k=<k>"``.
+    ``severity``: also :func:`agents.severity_study.study_severity` per strategy but ``oracle`` (the
+    supervised classifier and its severity head trained on the study's training set). ``heads`` x ``feature_sets``: the
+    unknown scores of :func:`study_scores`, the first of each under ``"k=<k>"``, the others under
+    ``"<head> k=<k>"`` / ``"<head> <feature set> k=<k>"``. ``oracle``: ``manifold_blocks`` per unit
+    (its heads see the true unit's training episodes; nothing re-centred).
 
     ``novel_specs_``: the component-fault episodes (already checked for a stable loop by the
     caller); their options must name a unit (:func:`unit_specs`).
@@ -302,20 +293,27 @@ def run_unknown_study(env_kw: dict[str, Any], train_episodes: int, episodes: int
     sets, kw, units = study_sets(env_kw, train_episodes, episodes, novel_specs_, seed, sweep, eval_seed_set)
     space = get_env(kw).observation_space
     centres = None
-    out: dict[str, Any] = {"units": list(units), "keys": list(KEYS), "aggregate_blocks": list(aggregate_blocks),
-                           "heads": list(heads)}
+    out: dict[str, Any] = {"units": list(units), "keys": list(UNKNOWN_KEYS), "aggregate_blocks": list(aggregate_blocks),
+                           "heads": list(heads), "feature_sets": list(feature_sets)}
     for strategy in strategies:
         if strategy == "baseline_normalized" and centres is None:
             ctx = TransferContext(str(env_kw["rig"]), seed, kw, 0, units, 0, sweep)
             centres = commissioning_centres(ctx, units)
         c = centres if strategy == "baseline_normalized" else None
+        oracle = strategy == "oracle"
         out[strategy] = {}
-        for j, head in enumerate(heads):
-            for k in aggregate_blocks:
-                r = study_scores(sets, _flat_centres(c) if c else None, k, head=head)
-                r.pop("_scores")
-                out[strategy][f"k={k}" if j == 0 else f"{head} k={k}"] = r
-        if severity:
+        for j, head in enumerate(heads[:1] if oracle else heads):
+            for kind in feature_sets:
+                if kind in PARTS and head != "manifold_blocks":
+                    continue  # scored in parts by the block head only
+                for k in aggregate_blocks:
+                    r = study_scores(sets, _flat_centres(c, UNKNOWN_KEYS) if c else None, k, head=head, kind=kind,
+                                     per_unit=oracle)
+                    r.pop("_scores")
+                    r["features"] = kind
+                    name = [head] * (j > 0 or kind != feature_sets[0]) + [kind] * (kind != feature_sets[0])
+                    out[strategy][" ".join([*name, f"k={k}"])] = r
+        if severity and not oracle:
             out[strategy]["severity"] = study_severity(sets, c, space, seed, keys=KEYS)
             out[strategy]["severity"].pop("_severity_points", None)
     return out

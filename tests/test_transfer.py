@@ -382,6 +382,9 @@ def test_calibration_is_reused_only_for_the_same_record(tmp_path, monkeypatch):
                               current=rec.current, speed_rpm=2500.0)
     calibrate_unit(other, "A", tmp_path / "twin")
     assert len(calls) == 2  # another record: calibrated again
+    (tmp_path / "twin").rename(tmp_path / "moved")  # a copied or moved output folder: its own twin, reused
+    moved = calibrate_unit(other, "A", tmp_path / "moved")
+    assert len(calls) == 2 and moved["twin"] == str(tmp_path / "moved" / "twin_identified.json")
 
 
 def tiny_twin(path, values: dict, rows: list | None = None):
@@ -410,6 +413,27 @@ def test_twin_holds_rows_the_record_cannot_identify_inside_the_units_band(tmp_pa
     assert doc["source"]["held_at_nominal"] == ["seal.clearance"]
     p = load_unit(path).params  # the environment reads it as a unit
     assert p.seal.clearance == pytest.approx(2e-4) and p.seal.length == pytest.approx(0.0201)
+
+
+def test_a_row_that_left_its_band_with_its_interval_names_its_effect(tmp_path):
+    from agents.transfer.twin import EFFECT_ROWS, found_effects, outside_band
+    from amb_env.model.effects import EFFECTS
+
+    def row(name, nominal, est, ci, band, ident=True):
+        return {"parameter": name, "nominal": nominal, "estimate": est, "ci95": ci, "prior_band": band,
+                "identifiable": ident}
+
+    values = {"amplifier.bandwidth_hz": 1225.0, "housing.f0_hz": 208.0, "seal.clearance": 1.6e-4}
+    rows = [row("amplifier.bandwidth_hz", 1500.0, 1225.0, [1224.0, 1226.0], [1275.0, 1725.0]),  # out: named
+            row("housing.f0_hz", 180.0, 208.0, [205.0, 211.0], [153.0, 207.0]),  # interval overlaps the band
+            row("seal.clearance", 2e-4, 1.6e-4, [1.5e-4, 1.65e-4], [1.7e-4, 2.3e-4]),  # out, no catalog effect
+            row("seal.length", 0.02, 0.03, [0.025, 0.035], [0.0194, 0.0206], ident=False)]  # not identified
+    out = outside_band(tiny_twin(tmp_path / "twin.json", values, rows))
+    assert [(r["parameter"], r["effect"]) for r in out] == [("amplifier.bandwidth_hz", "amplifier_bandwidth"),
+                                                             ("seal.clearance", None)]
+    cal = {"named_effects": ["eddy_current_lag", "amplifier_bandwidth"], "outside_band": out}
+    assert found_effects(cal) == ["eddy_current_lag", "amplifier_bandwidth"]
+    assert set(EFFECT_ROWS.values()) <= set(EFFECTS)
 
 
 def test_one_units_failure_is_a_row_not_the_end_of_the_run(tmp_path, fake, monkeypatch, capsys):
@@ -443,3 +467,56 @@ def test_one_units_failure_is_a_row_not_the_end_of_the_run(tmp_path, fake, monke
     assert mine[str(ids[1])]["accuracy"] == ref[str(ids[1])]["accuracy"]  # unmonitored: every block called healthy
     assert all(mine[str(u)]["accuracy"] < ref[str(u)]["accuracy"] for u in (ids[0], ids[2]))  # the others ran
     assert "failed on units" in table_text(res) and "pump_point" in capsys.readouterr().out
+
+
+class _Says(AlwaysReference):
+    """A saved-agent stand-in that diagnoses one fixed state and counts its calls."""
+
+    def __init__(self, name, state, calls):
+        super().__init__(name, SIG)
+        self.state, self.calls = state, calls
+
+    def _act(self, obs, state):
+        self.calls.append(self.name)
+        return np.full(len(next(iter(obs.values()))), self.state, np.int64), state
+
+
+def test_rerun_with_a_new_agent_reuses_the_strategies_and_scores_only_the_agent(tmp_path, fake, monkeypatch):
+    for n, u in (("nominal", "nothing"), ("fleet_randomized", "nothing"), ("oracle", "truth")):
+        monkeypatch.setitem(STRATEGIES, n, spy(n, u))
+    names, ids, conds = ("nominal", "fleet_randomized", "oracle"), unit_ids("test", 2), conditions(("main",))
+    real = run_mod.unit_results
+    units_done: list[int] = []
+    calls: list[str] = []
+
+    def count(ctx, strategies, cs, u, *a):
+        units_done.append(u)
+        return real(ctx, strategies, cs, u, *a)
+
+    monkeypatch.setattr(run_mod, "unit_results", count)
+
+    def run(agent, key):
+        ctx = context(tmp_path)
+        ctx.agents, ctx.agent_keys = {"ppo": agent}, ({"ppo": key} if key else {})
+        return run_transfer(ctx, names, conds, ids, 4, tmp_path, progress=False)
+
+    first = run(_Says("ppo", 1, calls), "aaaa")
+    assert units_done == ids and first["agents"] == {"ppo": "aaaa"}
+    fleet = first["strategies"]["fleet_randomized"]["main"]
+    assert fleet["detectors"]["ppo"]["false_alarm_rate"] == 1.0 and fleet["headline"] == "always"
+    n_first = len(calls)
+    retrained = run(_Says("ppo", 0, calls), "bbbb")  # a new file: only the agent is scored again
+    assert units_done == ids and len(calls) == 2 * n_first
+    assert retrained["strategies"]["fleet_randomized"]["main"]["detectors"]["ppo"]["false_alarm_rate"] == 0.0
+    for s in ("nominal", "oracle"):
+        assert json.dumps(retrained["strategies"][s], sort_keys=True) == json.dumps(first["strategies"][s],
+                                                                                      sort_keys=True)
+    again = run(_Says("ppo", 3, calls), "aaaa")  # the first file again: its saved diagnoses, no call
+    assert len(calls) == 2 * n_first and units_done == ids
+    assert json.dumps(again["strategies"], sort_keys=True) == json.dumps(first["strategies"], sort_keys=True)
+    run(_Says("ppo", 0, calls), None)  # no key: scored on every run
+    assert len(calls) == 3 * n_first
+    with pytest.raises(ValueError, match="'nearest_mean'.*another name"):
+        ctx = context(tmp_path)
+        ctx.agents = {"nearest_mean": _Says("nearest_mean", 0, calls)}
+        run_transfer(ctx, names, conds, ids, 4, tmp_path, progress=False)
