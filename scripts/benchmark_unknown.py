@@ -45,6 +45,8 @@ from scripts import _cli as cli  # noqa: E402
 
 WORLDS = ("fleet", "ideal")
 STUDY_STRATEGIES = ("nominal", "baseline_normalized", "oracle")
+#: Training units of the fleet-world study (``agents.unknown_study.FLEET_UNITS``; not imported: the checks stay light).
+STUDY_UNITS = 8
 #: Study strategies that need each episode's unit (the fleet world).
 FLEET_STRATEGIES = ("baseline_normalized", "oracle")
 
@@ -62,7 +64,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--train-episodes", type=cli.int_range(16, 100_000), default=32,
                     help="training episodes of the baselines (>= 16: a held-out quarter calibrates the threshold)")
     ap.add_argument("--supervised-train-episodes", type=cli.int_range(16, 100_000), default=None,
-                    help="training episodes of the supervised classifier (default 3 x --train-episodes)")
+                    help="training episodes of the supervised classifier and of the study (default 3 x "
+                         "--train-episodes, at least the study's four rounds over the units: 128 in the fleet world)")
     ap.add_argument("--episode-blocks", type=cli.int_range(30, 100_000), default=None,
                     help="blocks per episode (default 40; >= 30 so that faults settle)")
     cli.add_sweep_options(ap)
@@ -88,6 +91,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     cli.check(not (a.study_only and not a.strategies), "--study-only", "with --strategies none",
               "leaves nothing to run", "drop --study-only or name a strategy")
     a.aggregate_blocks = parse_blocks(a.aggregate_blocks)
+    # the study cross-fits its threshold over four rounds of every state on every training unit
+    least = 4 * 4 * (STUDY_UNITS if a.world == "fleet" else 1) if a.strategies else 16
+    if a.supervised_train_episodes is None:
+        a.supervised_train_episodes = max(3 * a.train_episodes, least)
+    cli.check(a.supervised_train_episodes >= least, "--supervised-train-episodes", a.supervised_train_episodes,
+              f"is fewer than the study's four rounds of 4 states x {least // 16} units",
+              f"use at least {least}, or --strategies none")
     for key in ("unknown_menu", "fault_menu"):
         cli.check(key not in (a.env_kwargs or {}), "--env-kwargs", key, "is set by the benchmark",
                   "drop it: the menus are the benchmark's (menu faults, then the component faults)")

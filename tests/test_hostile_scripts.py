@@ -138,6 +138,7 @@ CASES = [
     ("benchmark_unknown", ["--episodes", "0"], "--episodes: 0"),
     ("benchmark_unknown", ["--unknown-episodes", "2"], "--unknown-episodes: 2"),
     ("benchmark_unknown", ["--train-episodes", "8"], "--train-episodes: 8"),
+    ("benchmark_unknown", ["--supervised-train-episodes", "96"], "--supervised-train-episodes: 96: is fewer"),
     ("benchmark_unknown", ["--world", "mars"], "--world: 'mars': invalid choice"),
     ("benchmark_unknown", ["--episode-blocks", "10"], "--episode-blocks: 10"),
     ("benchmark_unknown", ["--address", "tcp://127.0.0.1:1"], "needs --executor dask"),
