@@ -239,32 +239,3 @@ def test_two_switches_in_one_block_of_a_subset_equal_split_blocks(variants: list
     assert a.model_index.tolist() == [2, 0, 3, 0]
     np.testing.assert_allclose(a.state, b.state, rtol=0, atol=1e-12 * np.abs(b.state).max())
     assert np.all(a.state[1] == 0)  # run 1 was not advanced
-
-
-def test_compact_layout_matches_padded(variants: list[DiscreteModalModel]) -> None:
-    """``compact=True`` (the fleet world's layout: each run projected at its own variant's width
-    class) gives the padded layout's outputs and states to rounding, through scheduled switches
-    inside a block and a variant added later; and each run's result depends only
-    on its own variant, state and input: alone in a batch it is the same bit for bit."""
-    rng = np.random.default_rng(21)
-    idx = np.array([0, 3, 3, 1, 2, 0, 1])  # 12 modes (width class 12) and 8 (class 8)
-    pad = BlockSimulator(variants, n_runs=idx.size, model_index=idx, n_modes=16)
-    com = BlockSimulator(variants, n_runs=idx.size, model_index=idx, n_modes=16, compact=True)
-    assert sorted(set(com._width[idx].tolist())) == [8, 12]
-    for k in range(4):
-        u = _u(rng, idx.size, 300)
-        if k == 1:
-            for s in (pad, com):
-                s.set_model([1, 4], 0, offset=120)
-                s.set_model([5], 3, offset=40)
-        if k == 2:
-            for s in (pad, com):
-                g = s.add_models([variants[2]])  # a new variant, and a run moved onto it
-                s.set_model([6], int(g[0]))
-        ya, yb = pad.step(u), com.step(u)
-        assert _rel(yb, ya) < 1e-12
-        assert _rel(com.state, pad.state) < 1e-12
-    alone = BlockSimulator(variants, n_runs=1, model_index=idx[2], n_modes=16, compact=True)
-    batch = BlockSimulator(variants, n_runs=idx.size, model_index=idx, n_modes=16, compact=True)
-    u = _u(rng, idx.size, 200)
-    assert np.array_equal(alone.step(u[2:3])[0], batch.step(u)[2])

@@ -102,8 +102,7 @@ class PumpBatch:
         self.with_currents = bool({"raw", "current_factor", "coil_impedance"} & set(cfg.features))
         self.outputs = np.arange(self.models[0].Cm.shape[0])
         self.sim = BlockSimulator([restrict_inputs(m, DIST_INPUTS) for m in self.models], self.n_runs,
-                                  outputs=self.outputs, n_modes=None if self.fleet is None else FLEET_MODE_WIDTH,
-                                  compact=self.fleet is not None)
+                                  outputs=self.outputs, n_modes=None if self.fleet is None else FLEET_MODE_WIDTH)
         if self.fleet is not None:
             self.variants = VariantCache(self._add_models, max(FLEET_CACHE_VARIANTS, 12 * self.n_runs),
                                          first_order=cfg.operating_model == "first_order")

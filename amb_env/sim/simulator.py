@@ -17,7 +17,6 @@ the kernel skips the padding. The projections of all runs are stacked products
 
 from __future__ import annotations
 
-from collections import OrderedDict
 from collections.abc import Sequence
 from typing import NamedTuple
 
@@ -27,12 +26,6 @@ from amb_env.model.modal import DiscreteModalModel
 from amb_env.sim._kernels import modal_scan_inplace
 
 __all__ = ["BlockSimulator"]
-
-#: Width classes of the compact layout (:class:`BlockSimulator` ``compact=True``) [modes].
-COMPACT_STEP = 4
-#: Stacked projections the compact layout keeps (a batch has a few width classes, and each
-#: switching run is re-simulated alone around its switch).
-GROUP_CACHE = 32
 
 
 class PendingSwitch(NamedTuple):
@@ -71,15 +64,6 @@ class BlockSimulator:
         Indices of the model outputs to compute (all by default); e.g. only the
         displacements when the currents are not used, which saves part of the output
         projection. ``step`` returns them in this order.
-    n_modes : int, optional
-        Padded width of the per-variant arrays, at least the widest variant's modes.
-    compact : bool
-        Project every run at its own variant's width class (its modes rounded up to
-        :data:`COMPACT_STEP`) instead of the padded width: runs of one class are advanced
-        together, so a batch of variants with very different mode counts (a fleet of
-        units) does not pay for the widest one everywhere. Equal to the padded layout to
-        rounding (the output projection sums fewer zeros); a run's result still depends
-        only on its own variant, state and input.
 
     Notes
     -----
@@ -96,13 +80,11 @@ class BlockSimulator:
         chunk_runs: int = 2,
         outputs: Sequence[int] | np.ndarray | None = None,
         n_modes: int | None = None,
-        compact: bool = False,
     ) -> None:
         _check_variants(models)
         self.models = tuple(models)
         self.n_runs = int(n_runs)
         self.chunk_runs = max(1, int(chunk_runs))
-        self.compact = bool(compact)
         self.n_in = models[0].Bm.shape[1]
         n_full = models[0].Cm.shape[0]
         self.outputs = np.arange(n_full) if outputs is None else np.asarray(outputs, dtype=np.int64)
@@ -140,11 +122,6 @@ class BlockSimulator:
         """Derived per-variant arrays, after a change of the variants."""
         self._lam_re_of, self._lam_im_of = self._lam.real.copy(), self._lam.imag.copy()
         self._stack_key = b""  # models of the runs behind the cached stacked matrices
-        # compact layout: each variant's width class, its kept modes rounded up to COMPACT_STEP
-        self._width = np.minimum(-(-np.maximum(self._n, 1) // COMPACT_STEP) * COMPACT_STEP, self.n_modes)
-        # (width, variants of the group's runs) -> stacks, most recent last: the whole batch's groups
-        # and the single runs re-simulated around a switch must not evict each other
-        self._groups: OrderedDict[tuple[int, bytes], tuple[np.ndarray, np.ndarray]] = OrderedDict()
 
     def _fill(self, g: int, m: DiscreteModalModel) -> None:
         """Write variant ``m`` into row ``g`` of the per-variant arrays (zero padding)."""
@@ -222,20 +199,15 @@ class BlockSimulator:
         return idx
 
     def _refresh_rows(self, idx: np.ndarray) -> None:
-        """:meth:`_refresh` for the variants ``idx`` only (written or appended): the other rows and
-        the compact groups without them stay cached."""
+        """:meth:`_refresh` for the variants ``idx`` only (written or appended): the other rows'
+        derived arrays are kept, not copied again."""
         extra = self._lam.shape[0] - self._lam_re_of.shape[0]
         if extra:
             n = self.n_modes
             self._lam_re_of = np.concatenate([self._lam_re_of, np.zeros((extra, n))])
             self._lam_im_of = np.concatenate([self._lam_im_of, np.zeros((extra, n))])
-            self._width = np.concatenate([self._width, np.zeros(extra, np.int64)])
         self._lam_re_of[idx], self._lam_im_of[idx] = self._lam[idx].real, self._lam[idx].imag
-        self._width[idx] = np.minimum(-(-np.maximum(self._n[idx], 1) // COMPACT_STEP) * COMPACT_STEP, self.n_modes)
         self._stack_key = b""
-        changed = set(idx.tolist())
-        for gk in [gk for gk in self._groups if not changed.isdisjoint(np.frombuffer(gk[1], np.int64).tolist())]:
-            del self._groups[gk]
 
     def _relayout(self, n: int) -> None:
         """Lay out every variant again, padded to ``n >= n_modes`` modes; the runs' state
@@ -462,66 +434,14 @@ class BlockSimulator:
                 start = cut
         return y
 
-    def _work_buffer(self, shape: tuple[int, int], width: int | None = None) -> np.ndarray:
-        """The work buffer of one chunk, shape (runs, N, width) (default ``2 n_modes + n_in``):
-        a view of one array kept between calls (a fresh block-sized array per chunk costs
-        page faults that are slow on a virtual machine, slower still with both cores busy)."""
-        width = self._Bs.shape[2] if width is None else width
-        size = shape[0] * shape[1] * width
+    def _work_buffer(self, shape: tuple[int, int]) -> np.ndarray:
+        """The work buffer of one chunk, shape (runs, N, 2 n_modes + n_in): a view of one
+        array kept between calls (a fresh block-sized array per chunk costs page faults
+        that are slow on a virtual machine, slower still with both cores busy)."""
+        size = shape[0] * shape[1] * self._Bs.shape[2]
         if self._work.size < size:
             self._work = np.empty(size)
-        return self._work[:size].reshape(*shape, width)
-
-    def _group_stacks(self, w: int, models: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Stacked projections of ``models`` cut to width ``w`` (columns ``[Re | Im | u]``), cached
-        (:data:`GROUP_CACHE` groups, least recently used out)."""
-        gk = (w, models.tobytes())
-        hit = self._groups.get(gk)
-        if hit is None:
-            n = self.n_modes
-            cols = np.concatenate([np.arange(w), n + np.arange(w), 2 * n + np.arange(self.n_in)])
-            hit = self._groups[gk] = (self._Bs[models][:, :, cols], self._Cs[models][:, cols, :])
-            if len(self._groups) > GROUP_CACHE:
-                self._groups.popitem(last=False)
-        else:
-            self._groups.move_to_end(gk)
-        return hit
-
-    def _advance_compact(self, u: np.ndarray, runs: np.ndarray | None, capture: tuple | None = None):
-        """:meth:`_advance_runs` in the compact layout: the runs of each width class together,
-        ``chunk_runs`` at a time, each at its class's width."""
-        sel = np.arange(self.n_runs) if runs is None else runs
-        models = self._model[sel]
-        width = self._width[models]
-        y = np.empty((u.shape[0], u.shape[1], self.n_out))
-        n = self.n_modes
-        if capture is not None:
-            cap_rows, samples = capture
-            cap_re, cap_im = np.zeros((cap_rows.size, n)), np.zeros((cap_rows.size, n))
-        for w in np.unique(width).tolist():
-            rows = np.flatnonzero(width == w)
-            rr = sel[rows]
-            Bs, Cs = self._group_stacks(w, models[rows])
-            x_re, x_im = self._x_re[rr, :w], self._x_im[rr, :w]  # copies (fancy index)
-            lam_re, lam_im, n_act = self._lam_re[rr, :w], self._lam_im[rr, :w], self._n_act[rr]
-            ug, yg = u[rows], np.empty((rows.size, u.shape[1], self.n_out))
-            todo: dict[int, list[tuple[int, int]]] = {}  # chunk start -> (capture, row in the group)
-            if capture is not None:
-                where = {int(r): j for j, r in enumerate(rows.tolist())}
-                for i, row in enumerate(cap_rows.tolist()):
-                    if row in where:
-                        todo.setdefault(where[row] - where[row] % self.chunk_runs, []).append((i, where[row]))
-            for a in range(0, rows.size, self.chunk_runs):
-                c = slice(a, a + self.chunk_runs)
-                buf = self._work_buffer(ug[c].shape[:2], 2 * w + self.n_in)
-                np.matmul(ug[c], Bs[c], out=buf)
-                modal_scan_inplace(buf, lam_re[c], lam_im[c], n_act[c], x_re[c], x_im[c])
-                for i, j in todo.get(a, ()):
-                    cap_re[i, :w], cap_im[i, :w] = buf[j - a, samples[i], :w], buf[j - a, samples[i], w : 2 * w]
-                np.matmul(buf, Cs[c], out=yg[c])
-            y[rows] = yg
-            self._x_re[rr, :w], self._x_im[rr, :w] = x_re, x_im
-        return y if capture is None else (y, (cap_re, cap_im))
+        return self._work[:size].reshape(*shape, self._Bs.shape[2])
 
     def _advance_runs(self, u: np.ndarray, runs: np.ndarray | None, capture: tuple | None = None):
         """Advance ``runs`` (all if ``None``) through ``u``: stacked products and the scan,
@@ -535,8 +455,6 @@ class BlockSimulator:
         run with the same shapes whatever the batch, so a run's result does not depend on
         the other runs (bit for bit).
         """
-        if self.compact:
-            return self._advance_compact(u, runs, capture)
         sel = slice(None) if runs is None else runs
         models = self._model[sel]
         key = models.tobytes()
