@@ -127,7 +127,7 @@ def _resolves(name: str) -> bool:
 @pytest.mark.parametrize("doc", sorted(DOCS.glob("*.md")), ids=lambda p: p.name)
 def test_doc_references_exist(doc):
     text = doc.read_text(encoding="utf-8")
-    env_ids = {amb_env.ENV_ID, amb_env.ACTIVE_ENV_ID}
+    env_ids = {amb_env.ENV_ID, amb_env.ACTIVE_ENV_ID, amb_env.FLEET_ENV_ID}
     missing = [p for p in _PATH.findall(text) if "{" not in p and p not in env_ids and not (ROOT / p).exists()]
     missing += [p for p in _LINK.findall(text) if "://" not in p and not (doc.parent / p).exists()]
     unresolved = [n for n in set(_DOTTED.findall(text)) if not _resolves(n)]
