@@ -239,3 +239,18 @@ def test_two_switches_in_one_block_of_a_subset_equal_split_blocks(variants: list
     assert a.model_index.tolist() == [2, 0, 3, 0]
     np.testing.assert_allclose(a.state, b.state, rtol=0, atol=1e-12 * np.abs(b.state).max())
     assert np.all(a.state[1] == 0)  # run 1 was not advanced
+
+
+def test_added_and_overwritten_variants_run_as_if_built_in(variants: list[DiscreteModalModel]) -> None:
+    """``add_models`` (appended, and written over a slot no run is on) refreshes only the rows it
+    wrote; runs put on those variants then give, bit for bit, what a simulator built with them
+    from the start gives (same padded width, same computation path)."""
+    rng = np.random.default_rng(31)
+    sim = BlockSimulator(variants[:2], n_runs=3, model_index=0, n_modes=12)
+    g_new = int(sim.add_models([variants[2]])[0])
+    sim.add_models([variants[3]], slots=[1])  # slot 1: nobody runs on it
+    sim.reset(model_index=np.array([g_new, 1, 0]))
+    ref = BlockSimulator([variants[0], variants[3], variants[2]], n_runs=3, model_index=[2, 1, 0], n_modes=12)
+    u = _u(rng, 3, 250)
+    assert np.array_equal(sim.step(u), ref.step(u))
+    assert np.array_equal(sim.state, ref.state)
