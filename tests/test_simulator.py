@@ -241,6 +241,30 @@ def test_two_switches_in_one_block_of_a_subset_equal_split_blocks(variants: list
     assert np.all(a.state[1] == 0)  # run 1 was not advanced
 
 
+def test_switch_through_the_physical_state_equals_the_cached_map(variants: list[DiscreteModalModel]) -> None:
+    """``cache_maps=False`` (the fleet world: switches through ``Re(Vm xi)``, no map per pair)
+    gives the cached-map path's outputs and states within rounding: the two evaluate
+    ``Wm_new Re(Vm_old xi)`` in another order (relative 1e-12 of the largest value allows
+    for ~1e4 roundings of the 44-state products)."""
+    u = _u(np.random.default_rng(13), 4, 500)
+    sims = [BlockSimulator(variants, n_runs=4, cache_maps=c) for c in (True, False)]
+    ys = []
+    for sim in sims:
+        sim.set_model([1, 2], 2, offset=120, shift=np.full(variants[2].lam.size, 1e-3 + 2e-3j))
+        sim.set_model([3], 3, offset=0)
+        y = [sim.step(u)]
+        sim.set_model([0, 3], 1, offset=40)
+        y.append(sim.step(u))
+        ys.append(np.concatenate(y, axis=1))
+    np.testing.assert_allclose(ys[1], ys[0], rtol=0, atol=1e-12 * np.abs(ys[0]).max())
+    np.testing.assert_allclose(sims[1].state, sims[0].state, rtol=0, atol=1e-12 * np.abs(sims[0].state).max())
+    assert not sims[1]._maps and sims[0]._maps  # the physical path keeps no map
+    n1 = variants[1].lam.size
+    split = np.concatenate([sims[0].state[0, :n1].real, sims[0].state[0, :n1].imag])
+    np.testing.assert_allclose(sims[1].map_state(2, 1, split), sims[0].map_state(2, 1, split), rtol=0,
+                               atol=1e-12 * np.abs(split).max())
+
+
 def test_added_and_overwritten_variants_run_as_if_built_in(variants: list[DiscreteModalModel]) -> None:
     """``add_models`` (appended, and written over a slot no run is on) refreshes only the rows it
     wrote; runs put on those variants then give, bit for bit, what a simulator built with them

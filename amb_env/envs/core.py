@@ -102,7 +102,8 @@ class PumpBatch:
         self.with_currents = bool({"raw", "current_factor", "coil_impedance"} & set(cfg.features))
         self.outputs = np.arange(self.models[0].Cm.shape[0])
         self.sim = BlockSimulator([restrict_inputs(m, DIST_INPUTS) for m in self.models], self.n_runs,
-                                  outputs=self.outputs, n_modes=None if self.fleet is None else FLEET_MODE_WIDTH)
+                                  outputs=self.outputs, n_modes=None if self.fleet is None else FLEET_MODE_WIDTH,
+                                  cache_maps=self.fleet is None)
         if self.fleet is not None:
             self.variants = VariantCache(self._add_models, max(FLEET_CACHE_VARIANTS, 12 * self.n_runs),
                                          first_order=cfg.operating_model == "first_order")
@@ -251,7 +252,7 @@ class PumpBatch:
         """Change of the deviation at a switch ``old -> new`` at sample ``k`` of a block:
         ``T xi_ss,old[k] - xi_ss,new[k]`` (:mod:`amb_env.sim.periodic`)."""
         xa, xb = self._response(old).state(k), self._response(new).state(k)
-        return self.sim.transition(new, old) @ np.concatenate([xa.real, xa.imag]) - xb
+        return self.sim.map_state(new, old, np.concatenate([xa.real, xa.imag])) - xb
 
     def step(self, runs: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """Advance every episode (or only ``runs``) one block; signals and truth at its end.

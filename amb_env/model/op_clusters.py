@@ -161,19 +161,18 @@ class ModeCluster:
     V: np.ndarray
     W: np.ndarray
 
-    _base: np.ndarray = field(init=False, repr=False)  # [A | Bt W | Ct; V] flattened, real
-    _deriv: np.ndarray = field(init=False, repr=False)  # (n_theta, K): their derivatives (zero for W, V)
+    _base: np.ndarray = field(init=False, repr=False)  # [A | Bt | Ct] flattened, real
+    _deriv: np.ndarray = field(init=False, repr=False)  # (n_theta, K): their derivatives
     _bidx: np.ndarray = field(init=False, repr=False)  # the diagonal blocks' indices, block after block
     _bptr: np.ndarray = field(init=False, repr=False)  # block b is _bidx[_bptr[b]:_bptr[b + 1]]
 
     def __post_init__(self) -> None:
         # One layout for the three blocks an operating point changes, so that ``at`` makes one product:
-        # the loop block A (m, m), the inputs beside the inverse basis [Bt | W] (m, n_in + n_phys) and
-        # the outputs above the basis [Ct ; V] (n_out + n_phys, m); W and V do not change (zero rows).
+        # the loop block A (m, m), the inputs Bt (m, n_in) and the outputs Ct (n_out, m). The basis V and
+        # its inverse W do not change: they are not in the product (at n_phys ~ 100 they would be five
+        # sixths of its data, all zero derivatives, read from memory at every model).
         n_theta = self.P.shape[0]
-        parts = (self.A, np.hstack([self.Bt, self.W]), np.vstack([self.Ct, self.V]))
-        dparts = (self.P, np.concatenate([self.dBt, np.zeros((n_theta, *self.W.shape))], axis=2),
-                  np.concatenate([self.dCt, np.zeros((n_theta, *self.V.shape))], axis=1))
+        parts, dparts = (self.A, self.Bt, self.Ct), (self.P, self.dBt, self.dCt)
         object.__setattr__(self, "_base", np.concatenate([x.ravel() for x in parts]))
         object.__setattr__(self, "_deriv", np.concatenate([x.reshape(n_theta, -1) for x in dparts], axis=1))
         blocks = diagonal_blocks((np.abs(self.A) + np.abs(self.P).sum(axis=0)) > 0)
@@ -184,8 +183,9 @@ class ModeCluster:
         """``M = A + sum_j d_j P_j``, ``[Bt | W]`` and ``[Ct ; V]`` at coefficient change ``d``."""
         m = self.A.shape[0]
         x = self._base + d @ self._deriv  # every first-order block in one product
-        nbw = m * (m + self.Bt.shape[1] + self.W.shape[1])
-        return x[: m * m].reshape(m, m), x[m * m : nbw].reshape(m, -1), x[nbw:].reshape(-1, m)
+        nb = m * (m + self.Bt.shape[1])
+        return (x[: m * m].reshape(m, m), np.concatenate((x[m * m : nb].reshape(m, -1), self.W), axis=1),
+                np.concatenate((x[nb:].reshape(-1, m), self.V), axis=0))
 
     def modes(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The kept modes at coefficient change ``d``: ``lam`` (k,), rows ``[Bm | Wm]`` and

@@ -105,6 +105,9 @@ class OperatingSensitivity:
     _fused_slices: tuple[slice, ...] = field(init=False, repr=False)
     _rest: np.ndarray = field(init=False, repr=False)
     _offsets: np.ndarray = field(init=False, repr=False)  # start of dlam, dBm, dCm, dVm, dWm in _fused
+    _rest_fused: np.ndarray = field(init=False, repr=False)  # (6, K_rest): _fused's columns of the rest modes
+    _rest_base: tuple = field(init=False, repr=False)  # the base's lam, Bm, Cm, Vm, Wm of the rest modes
+    _rest_offsets: np.ndarray = field(init=False, repr=False)  # _offsets of that compact layout
 
     def at(self, theta: np.ndarray, meta: dict | None = None) -> DiscreteModalModel:
         """The first-order model at impeller coefficients ``theta`` (the base itself at ``theta0``).
@@ -118,16 +121,16 @@ class OperatingSensitivity:
         if not d.any():
             return self.base
         b = self.base
-        step = d @ self._fused  # every complex derivative in one product
         D = np.asarray(b.D, float) + (d @ self.dD.reshape(N_THETA, -1)).reshape(np.shape(b.D))
         if len(self.clusters) <= 1:  # one compiled call (amb_env.model.op_kernel), the arithmetic of _modes
             n_in, n_out, n_phys = b.Bm.shape[1], b.Cm.shape[0], b.Vm.shape[0]
             lam_c, left, right = self.clusters[0].modes(d) if self.clusters else \
                 (np.zeros(0, complex), np.zeros((0, n_in + n_phys), complex), np.zeros((n_out + n_phys, 0), complex))
-            lam, Bm, Cm, Vm, Wm = assemble(b.lam, b.Bm, b.Cm, b.Vm, b.Wm, step, self._offsets, self._rest,
-                                           lam_c, left, right, n_in, n_out)
+            lam_r, Bm_r, Cm_r, Vm_r, Wm_r = self._rest_base
+            lam, Bm, Cm, Vm, Wm = assemble(lam_r, Bm_r, Cm_r, Vm_r, Wm_r, d @ self._rest_fused, self._rest_offsets,
+                                           np.arange(lam_r.size), lam_c, left, right, n_in, n_out)
         else:
-            lam, Bm, Cm, Vm, Wm = self._modes(d, step)
+            lam, Bm, Cm, Vm, Wm = self._modes(d, d @ self._fused)  # every complex derivative in one product
         if np.any(np.abs(lam) >= 1.0):
             raise ValueError(f"OperatingSensitivity.at: first-order eigenvalue |z| = {np.abs(lam).max():.6f} "
                              f">= 1 at theta = {theta!r}; build the model exactly")
@@ -149,6 +152,17 @@ class OperatingSensitivity:
             else np.arange(self.base.lam.size)
         object.__setattr__(self, "_rest", rest)  # the kept modes outside every cluster
         object.__setattr__(self, "_offsets", np.array([sl.start for sl in slices], dtype=np.int64))
+        # the compiled path reads only the rest modes' derivatives (a cluster's are zero and it holds most
+        # modes): their columns of _fused, laid out as _fused is for a model of the rest modes alone
+        b, r = self.base, rest
+        base_r = (b.lam[r], b.Bm[r], b.Cm[:, r], b.Vm[:, r], b.Wm[r])
+        object.__setattr__(self, "_rest_base", tuple(np.ascontiguousarray(x) for x in base_r))
+        pos = [np.arange(x.size).reshape(x.shape) for x in (b.lam, b.Bm, b.Cm, b.Vm, b.Wm)]  # flat positions
+        cols = [pos[0][r], pos[1][r], pos[2][:, r], pos[3][:, r], pos[4][r]]  # of the rest modes' entries
+        starts = np.cumsum([0] + [c.size for c in cols])
+        object.__setattr__(self, "_rest_offsets", starts[:5].astype(np.int64))
+        object.__setattr__(self, "_rest_fused", np.ascontiguousarray(
+            fused[:, np.concatenate([sl.start + c.ravel() for sl, c in zip(slices, cols, strict=True)])]))
 
     def _modes(self, d: np.ndarray, step: np.ndarray):
         """``lam, Bm, Cm, Vm, Wm`` at coefficient change ``d`` (``step = d @ _fused``), in numpy."""

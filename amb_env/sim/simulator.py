@@ -64,6 +64,11 @@ class BlockSimulator:
         Indices of the model outputs to compute (all by default); e.g. only the
         displacements when the currents are not used, which saves part of the output
         projection. ``step`` returns them in this order.
+    n_modes : int, optional
+        Pad to at least this many modes (fewer re-layouts when wider variants are added).
+    cache_maps : bool
+        Keep each pair's state map (:meth:`transition`) for the switches (default); off,
+        a switch maps through the physical state (:meth:`map_state`).
 
     Notes
     -----
@@ -80,6 +85,7 @@ class BlockSimulator:
         chunk_runs: int = 2,
         outputs: Sequence[int] | np.ndarray | None = None,
         n_modes: int | None = None,
+        cache_maps: bool = True,
     ) -> None:
         _check_variants(models)
         self.models = tuple(models)
@@ -92,6 +98,7 @@ class BlockSimulator:
             raise ValueError(f"outputs = {outputs!r}: must be indices in 0..{n_full - 1}")
         self.n_out = self.outputs.size
         self.dt = float(models[0].dt)
+        self.cache_maps = bool(cache_maps)
         n = max(max(m.lam.size for m in models), int(n_modes or 0))
         self._allocate(n)
         self._maps: dict[tuple[int, int], np.ndarray] = {}
@@ -345,6 +352,25 @@ class BlockSimulator:
             self._maps_of.setdefault(old, set()).add((new, old))
         return self._maps[new, old]
 
+    def map_state(self, new: int, old: int, split: np.ndarray) -> np.ndarray:
+        """``Wm_new @ Re(Vm_old @ xi_old)`` for ``split = [Re xi_old ; Im xi_old]``, shape
+        (2 n_old,): the state of variant ``old`` mapped into variant ``new``.
+
+        With ``cache_maps`` through the cached :meth:`transition` (one n_new x 2 n_old map
+        per pair, worth it where pairs repeat: a fixed grid of variants); otherwise through
+        the physical state, two products of n_phys x n (a fleet world meets most pairs once,
+        and building the map costs n_old times more than using it). The two differ by
+        rounding only.
+        """
+        if self.cache_maps:
+            return self.transition(new, old) @ split
+        v_old, w_new = self.models[old].Vm, self.models[new].Wm
+        if v_old.shape[0] != w_new.shape[1]:
+            raise ValueError(f"variants {old} -> {new}: physical state sets differ ({v_old.shape[0]} vs "
+                             f"{w_new.shape[1]} states); switch only between variants of one parameter set")
+        n_old = v_old.shape[1]
+        return w_new @ (v_old.real @ split[:n_old] - v_old.imag @ split[n_old:])
+
     def _switch(self, runs: np.ndarray, new: int, shift: np.ndarray | None = None) -> None:
         """Map the state of ``runs`` into variant ``new`` (plus ``shift``) and assign it.
 
@@ -354,8 +380,11 @@ class BlockSimulator:
         for r in runs.tolist():
             old = int(self._model[r])
             n_old = self._n[old]
-            split = np.concatenate((self._x_re[r, :n_old], self._x_im[r, :n_old]))[None]
-            xi_new = (split @ self.transition(new, old).T)[0]
+            split = np.concatenate((self._x_re[r, :n_old], self._x_im[r, :n_old]))
+            if self.cache_maps:
+                xi_new = (split[None] @ self.transition(new, old).T)[0]
+            else:
+                xi_new = self.map_state(new, old, split)
             if shift is not None:
                 xi_new = xi_new + shift
             self._x_re[r] = 0.0
