@@ -12,6 +12,7 @@ amplifier ``G_a`` and python-control's evaluation of the controller and delay bl
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import control as ct
 import numpy as np
@@ -168,3 +169,68 @@ def test_coil_impedance_needs_a_finite_amplifier_bandwidth():
     p = rig("A")
     with pytest.raises(ValueError, match="amplifier is ideal"):
         CoilModel(replace(p, amplifier=replace(p.amplifier, bandwidth_hz=None)))
+
+
+def _full_loop_factors(q, freqs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Diagonal test -> displacement and test -> current factors of ``q``'s full closed loop."""
+    loop = closed_loop_direct(q, OperatingPoint(2500.0, q.nominal.flow_m3h))
+    H = [loop(np.exp(2j * np.pi * f * q.controller.dt)) for f in freqs]
+    return (np.concatenate([np.diag(h[IDX_DISP, IDX_TEST]) for h in H]),
+            np.concatenate([np.diag(h[IDX_CURR, IDX_TEST]) for h in H]))
+
+
+@pytest.mark.parametrize("s", [0.0, 1.0])
+def test_coil_impedance_uses_the_runs_own_controller(s):
+    """A unit whose controller runs 2 samples of computation delay (the fleet's tolerance; the
+    model runs 1) and whose amplifier is 10 % faster: with the unit's own ``D K`` (the reference
+    its controller produced) the feature is exact, ``(w_nom / w_unit) L'/L``, within 1e-6 on the
+    full loop; with the model's ``D K`` (the tenth session's feature) it is off by more than 10 %."""
+    from dataclasses import replace
+
+    from amb_env.envs.features import CoilModel
+
+    p = rig("A")
+    assert p.controller.delay_samples == 1 and p.amplifier.bandwidth_hz is not None
+    unit = replace(p, controller=replace(p.controller, delay_samples=2),
+                   amplifier=replace(p.amplifier, bandwidth_hz=1.1 * p.amplifier.bandwidth_hz))
+    q = apply_fault(unit, "coil_short", s) if s else unit
+    freqs = np.array([1000.0, 20.0])
+    tx, ti = _full_loop_factors(q, freqs)
+    cm = CoilModel(p)
+    cm.set_freqs(freqs)
+    cm.set_run_controllers(np.array([3]), [unit.controller])
+    exact = cm.impedance_ratio(tx[None], ti[None], cm.run_dk(np.array([3])))[0]
+    np.testing.assert_allclose(exact, _expected_ratio(s) / 1.1, atol=1e-6)
+    biased = cm.impedance_ratio(tx, ti)  # the model's controller
+    assert np.abs(biased - _expected_ratio(s) / 1.1).max() > 0.1
+    # a run without a controller of its own uses the model's
+    np.testing.assert_array_equal(cm.run_dk(np.array([0])), cm.dk[None])
+
+
+def test_fleet_env_coil_impedance_on_a_two_sample_delay_unit():
+    """In the fleet world each run's plant passes its controller to the feature map: on a
+    training unit with a 2-sample computation delay the healthy coil impedance is the unit's
+    amplifier bandwidth ratio on every axis and line (noise-free, exact operating-point models:
+    within 1e-2, the reduced models' accuracy), not the 40-150 % bias of the model's delay."""
+    import gymnasium as gym
+
+    import amb_env  # noqa: F401  (registers the ids)
+    from amb_env.model.fleet import unit_ids
+
+    env = gym.make("amb_env/AMBPump-v1", rig="A", features=("transfer_factor", "coil_impedance"), noise_scale=0.0,
+                   fleet_split="train", fleet_size=8, unit="random", operating_model="exact", episode_blocks=10)
+    base: Any = env.unwrapped
+    batch = base._batch
+    for u in unit_ids("train", 8):
+        obs, _ = env.reset(seed=1, options={"unit": int(u), "fault": "reference", "speed_rpm": 2500.0})
+        if batch.controllers[0].delay_samples == 2:
+            break
+    else:
+        pytest.skip("no 2-sample-delay unit among the training units")
+    for _ in range(6):
+        obs, *_ = env.step(0)
+    plant = batch.fleet.plant(batch.fleet.draw(np.random.default_rng(0), 2500.0, {"unit": int(u)})).params
+    ratio = base._features.coil.w / (2 * math.pi * plant.amplifier.bandwidth_hz)
+    env.close()
+    v = np.asarray(obs["coil_impedance"], float)
+    np.testing.assert_allclose(v[:8] + 1j * v[8:], np.full(8, ratio), atol=1e-2)

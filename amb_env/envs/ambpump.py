@@ -234,7 +234,8 @@ class AMBPumpEnv(gym.Env):
 def start_episodes(batch: PumpBatch, features: FeatureMap, runs: np.ndarray, rngs: list, options) -> None:
     """Draw and start new episodes for ``runs`` (plant, disturbances and feature average)."""
     batch.reset_runs(runs, rngs, options)
-    features.reset_runs(runs, np.array([batch.episodes[r].scenario.speed_rpm for r in runs]))
+    features.reset_runs(runs, np.array([batch.episodes[r].scenario.speed_rpm for r in runs]),
+                        [batch.controllers[r] for r in runs])
 
 
 #: ``info`` keys with a float value, taken as they are from a batch step's truth

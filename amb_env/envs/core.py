@@ -118,6 +118,7 @@ class PumpBatch:
         self._fit_shift: list[tuple[RigParams, float] | None] = [None] * self.n_runs  # plant, phase [rad]
         self._next_switch = np.full(self.n_runs, NO_SWITCH, dtype=np.int64)  # sample of each run's next switch
         self._limits = np.broadcast_to(axis_limits(params), (self.n_runs, 5, 4)).copy()  # each run's plant's
+        self.controllers = [params.controller] * self.n_runs  # each run's plant's controller
         self._i_last = np.full((self.n_runs, 4), np.nan)  # last control current of each run [A]
         self._warned = np.zeros(self.n_runs, dtype=bool)  # episode has warned of leaving the range
 
@@ -224,6 +225,7 @@ class PumpBatch:
             self._speed[r] = sc.speed_rpm
             self._world[r] = (unit_id, op.flow_m3h, op.temperature_c)
             self._limits[r] = axis_limits(plant)
+            self.controllers[r] = plant.controller
             first[j] = models[0]
             self._next_switch[r] = int(sched[1][0]) if len(sched) > 1 else NO_SWITCH
         self.sim.reset(runs=runs, model_index=first)

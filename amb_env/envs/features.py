@@ -46,8 +46,12 @@ at reset.
   state it is ``I_ref,a = U_a + (D K)_a Y_a`` (the test signal plus the digital controller's
   output on the measured displacement, ``K`` the model's controller, ``D`` its computation
   delay; both diagonal per axis), so ``G_a = T_i,a / (1 + (D K)_a T_x,a)`` from the two factors
-  above: exact when the plant runs the model's controller (test ``tests/test_coil_short.py``),
-  biased on a unit whose delay differs. Nothing but the amplifier and the coil moves it.
+  above. ``D K`` is the controller of the run's own plant (:meth:`FeatureMap.reset_runs`: in the
+  fleet world the unit's, whose computation delay is a tolerance, 1 or 2 samples), so ``I_ref``
+  is the reference that unit's controller produced, which a rig's controller logs: exact on
+  every unit (test ``tests/test_coil_short.py``). With the model's ``D K`` instead (the tenth
+  session's feature) it was biased on every unit whose delay differs from the model's.
+  Nothing but the amplifier and the coil moves it.
 * ``raw`` (12, 500 / decimation): the block's test signal / amplitude, displacement /
   10 um and current / 1 A, block-averaged; clipped to ±100.
 """
@@ -59,6 +63,7 @@ from gymnasium import spaces
 
 from amb_env.constants import BLOCK
 from amb_env.envs.config import EnvConfig
+from amb_env.model.components import ControllerParams
 from amb_env.model.rigs import RigParams
 from detectors.synchronous import SynchronousBank
 
@@ -93,26 +98,51 @@ class CoilModel:
                              "drop 'coil_impedance' or give the amplifier a bandwidth")
         self.controller, self.gain = params.controller, float(amp.gain)
         self.w = 2 * np.pi * float(amp.bandwidth_hz)
+        self.freqs = np.zeros(0)
+        self._dk: dict[ControllerParams, np.ndarray] = {}
+        self.run_controllers: dict[int, ControllerParams] = {}
 
     def set_freqs(self, freqs: np.ndarray) -> None:
-        """The lines ``freqs`` [Hz]: ``z`` and ``(D K)_a(z)`` there, (n_freq * 4,)."""
-        from amb_env.model.controller import controller_block, delay_block
-
-        K, D = controller_block(self.controller), delay_block(self.controller)
-        z = np.exp(2j * np.pi * np.asarray(freqs, float) * self.controller.dt)
-        self.dk = np.concatenate([np.diagonal(D(zk) @ K(zk)) for zk in z])
+        """The lines ``freqs`` [Hz]: ``z`` and the model's ``(D K)_a(z)`` there, (n_freq * 4,)."""
+        self.freqs = np.asarray(freqs, float)
+        self._dk = {}
+        z = np.exp(2j * np.pi * self.freqs * self.controller.dt)
+        self.dk = self.controller_dk(self.controller)
         self.z = np.repeat(z, 4)
 
-    def impedance_ratio(self, Tx: np.ndarray, Ti: np.ndarray) -> np.ndarray:
+    def controller_dk(self, c: ControllerParams) -> np.ndarray:
+        """``(D K)_a`` of controller ``c`` at the lines, (n_freq * 4,) [A/m] (memoised per controller)."""
+        if c not in self._dk:
+            from amb_env.model.controller import controller_block, delay_block
+
+            if c.dt != self.controller.dt:
+                raise ValueError(f"coil_impedance: a run's controller samples at dt = {c.dt} s, the model's at "
+                                 f"{self.controller.dt} s; the sampled amplifier needs one rate")
+            K, D = controller_block(c), delay_block(c)
+            z = np.exp(2j * np.pi * self.freqs * c.dt)
+            self._dk[c] = np.concatenate([np.diagonal(D(zk) @ K(zk)) for zk in z])
+        return self._dk[c]
+
+    def set_run_controllers(self, runs: np.ndarray, controllers: list[ControllerParams]) -> None:
+        """The controllers the plants of ``runs`` run (their ``D K`` enters :meth:`impedance_ratio`)."""
+        for r, c in zip(np.asarray(runs).tolist(), controllers, strict=True):
+            self.run_controllers[int(r)] = c
+
+    def run_dk(self, runs: np.ndarray) -> np.ndarray:
+        """``(D K)`` of each run's controller (the model's for a run without one), (runs, n_freq * 4)."""
+        return np.stack([self.controller_dk(self.run_controllers.get(int(r), self.controller)) for r in runs])
+
+    def impedance_ratio(self, Tx: np.ndarray, Ti: np.ndarray, dk: np.ndarray | None = None) -> np.ndarray:
         """``Z / Z_nom = L' / L`` from the test -> displacement ``Tx`` [m/A] and test -> current
-        ``Ti`` [A/A] factors (runs, n_freq * 4).
+        ``Ti`` [A/A] factors (runs, n_freq * 4); ``dk``: the runs' ``(D K)`` (:meth:`run_dk`,
+        default the model's controller).
 
         The sampled amplifier is ``G = k_SR (1 - a) / (z - a)``, ``a = exp(-w dt)`` (zero-order
         hold on ``k_SR w / (s + w)``), so one line gives ``a = (k_SR - G z) / (k_SR - G)`` and
         ``w = -ln(a) / dt``; ``w ~ 1 / L`` for a proportional current loop, so the ratio is
         ``w_nom / w = ln(a_nom) / ln(a)`` (complex with noise; real on a first-order amplifier).
         """
-        g = Ti / (1 + self.dk * Tx)
+        g = Ti / (1 + (self.dk if dk is None else dk) * Tx)
         den = self.gain - g
         a = (self.gain - g * self.z) / np.where(np.abs(den) > 1e-12, den, 1e-12)
         log_a = np.log(np.where(np.abs(a) > 1e-12, a, 1e-12))
@@ -164,12 +194,17 @@ class FeatureMap:
         if self.coil is not None:
             self.coil.set_freqs(np.array(self.bank.freqs))
 
-    def reset_runs(self, runs: np.ndarray, speed_rpm: np.ndarray) -> None:
-        """New episodes: restart the synchronous average, set the speed harmonics."""
+    def reset_runs(self, runs: np.ndarray, speed_rpm: np.ndarray,
+                   controllers: list[ControllerParams] | None = None) -> None:
+        """New episodes: restart the synchronous average, set the speed harmonics; ``controllers``:
+        the controller of each run's plant (``coil_impedance`` uses it; default the model's)."""
         for bank in (self.bank, self.current_bank):
             if bank is not None:
                 bank.reset(runs)
                 bank.set_speed(runs, speed_rpm)
+        if self.coil is not None:
+            self.coil.set_run_controllers(runs, controllers if controllers is not None
+                                          else [self.coil.controller] * len(np.asarray(runs)))
 
     def space(self) -> spaces.Dict:
         d: dict[str, spaces.Space] = {}
@@ -207,7 +242,9 @@ class FeatureMap:
             if "current_factor" in self.cfg.features:
                 out["current_factor"] = self._factor(Ti)
             if self.coil is not None:
-                out["coil_impedance"] = self._factor(self.coil.impedance_ratio(T.reshape(x.shape[0], -1), Ti))
+                r = np.arange(x.shape[0]) if runs is None else np.asarray(runs)
+                out["coil_impedance"] = self._factor(self.coil.impedance_ratio(T.reshape(x.shape[0], -1), Ti,
+                                                                            self.coil.run_dk(r)))
         if "raw" in self.cfg.features:
             q = self.cfg.raw_decimation
             sig = np.concatenate([u / self.cfg.test_amplitude_a, x / 1e-5, i], axis=-1)  # (runs, N, 12)
