@@ -111,12 +111,59 @@ def asymmetry(X: np.ndarray) -> np.ndarray:
     return np.concatenate(out, axis=-1)
 
 
+def plane_ratios(X: np.ndarray) -> np.ndarray:
+    """Per bearing plane, the x-over-y ratios the unit's tolerances cancel in, (..., 64) -> (..., 16).
+
+    Per line ``f`` and plane (axes ``x_b``, ``y_b``), ``log |q|`` and ``angle q`` of
+
+    * ``q = (T_x / T_i)_x / (T_x / T_i)_y``: the plant as seen through each probe. A probe of
+      gain ``g`` measures ``g x``, so ``T_x / T_i = g P`` on its axis, ``P`` the bearing's plant
+      from current to displacement; a drifting probe moves its axis's ratio by ``g`` and the
+      plane's other axis not at all. The fleet's probe-gain tolerance is one gain per unit (every
+      probe alike) and the magnet constant's one per bearing, so both cancel in ``q``; a menu
+      fault (seal, nut, dry run) is axisymmetric and moves both axes alike.
+    * ``q = Z_y / Z_x``, the coil impedances (``coil_impedance``): a shorted coil lowers its own
+      axis's ``L``; the amplifier-bandwidth tolerance and a degraded amplifier move every axis alike.
+    """
+    tx, ti, z = X[..., 16:32], X[..., 32:48], X[..., 48:64]
+
+    def cplx(t: np.ndarray) -> np.ndarray:
+        return t[..., :8] + 1j * t[..., 8:]  # entry 4 f + a: line f, axis a
+
+    def safe(v: np.ndarray) -> np.ndarray:
+        return np.where(np.abs(v) > 1e-12, v, 1e-12)
+
+    r, zc = cplx(tx) / safe(cplx(ti)), cplx(z)
+    out = []
+    for v, a, b in ((r, 0, 1), (r, 2, 3), (zc, 1, 0), (zc, 3, 2)):  # axes x1, y1, x2, y2
+        q = v[..., a::4] / safe(v[..., b::4])  # (..., 2 lines)
+        out += [np.log(np.maximum(np.abs(q), 1e-12)), np.angle(q)]
+    return np.concatenate(out, axis=-1)
+
+
+#: The 48 pump entries and the coil impedance at the high test line (entries ``48 + 4 f + a`` and
+#: ``56 + 4 f + a`` for line ``f = 0``: 1000 Hz on rig A, 740 Hz on rig B, the extractor's first
+#: significant frequency; :func:`run_unknown_study` checks it is the higher one). The sampled
+#: amplifier ``G = (1 - a) / (z - a)`` identifies the current loop's bandwidth through its phase lag,
+#: ``atan(f / f_bw)``: 34 degrees at 1000 Hz for the 1500 Hz amplifier, 0.8 degrees at 20 Hz (rig B's
+#: 60 Hz: 2.3 degrees), where ``L' / L`` is the noise over a transparent amplifier (block scatter 0.5
+#: against 0.02 at 1 kHz on the dev records).
+HF = np.r_[0:48, 48:52, 56:60]
+#: The coil impedances' ``Z_y / Z_x`` of both planes at the high test line in :func:`plane_ratios`
+#: (``log |q|`` and ``angle q``): the amplifier-bandwidth tolerance and a degraded amplifier, common
+#: to every axis, cancel; a shorted coil does not.
+COIL_RATIOS_HF = [8, 10, 12, 14]
+
 #: Feature vectors of the study (on the :data:`UNKNOWN_KEYS` vector): every entry (``full``), the
 #: 48 entries of :data:`KEYS` alone (``without_coil``: no ``coil_impedance``), every entry in two
-#: parts with a head each (``split``, :data:`PARTS`), or the plane asymmetries of the 48
-#: (:func:`asymmetry`).
+#: parts with a head each (``split``, :data:`PARTS`), the plane asymmetries of the 48
+#: (:func:`asymmetry`), or every entry and the 16 plane ratios of :func:`plane_ratios` in three
+#: parts (``ratios``).
 FEATURE_SETS = {"full": lambda X: X, "without_coil": lambda X: X[..., :48], "split": lambda X: X,
-                "asymmetry": lambda X: asymmetry(X[..., :48])}
+                "asymmetry": lambda X: asymmetry(X[..., :48]),
+                "ratios": lambda X: np.concatenate([X, plane_ratios(X)], axis=-1),
+                "hf": lambda X: X[..., HF], "split_hf": lambda X: X[..., HF],
+                "split3": lambda X: np.concatenate([X[..., HF], plane_ratios(X)[..., COIL_RATIOS_HF]], axis=-1)}
 
 
 def features(batch: dict[str, np.ndarray], centres: dict[int, np.ndarray] | None,
@@ -170,20 +217,61 @@ def study_scores(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, np
     else:
         raise ValueError(f"head = {head!r}: allowed values are ('manifold_blocks', 'manifold', 'gaussian')")
     known = h.score(obs(win["known"]))
-    nstate = win["novel"][2]
-    novel = h.score(obs(win["novel"])) if len(nstate) else np.zeros(0)
+    fault = win["novel"][2] >= 4  # a component fault's windows (not the healthy ones before its onset)
+    nwin = tuple(w[fault] for w in win["novel"])
+    nstate = nwin[2]
+    novel = h.score(obs(nwin)) if len(nstate) else np.zeros(0)
     res = unknown_metrics(known, novel, h.threshold, rate)
     res["head"] = head
     res["by_fault"] = {f: unknown_metrics(known, novel[nstate == 4 + j], h.threshold, rate)
                        for j, f in enumerate(COMPONENT_FAULTS)}
-    res["_scores"] = {"known": known, "novel": novel, "novel_state": nstate, "novel_severity": win["novel"][3],
+    res["_scores"] = {"known": known, "novel": novel, "novel_state": nstate, "novel_severity": nwin[3],
                       "known_state": win["known"][2]}
     return res
 
 
 #: Feature sets scored in parts (:func:`_block_scores`): ``split``, the pump's 48 entries and the
-#: coil impedance's 16 each with its own head, a window unknown when either part is.
-PARTS = {"split": (slice(0, 48), slice(48, 64))}
+#: coil impedance's 16 each with its own head, a window unknown when either part is; ``ratios``,
+#: those two and the plane ratios (:func:`plane_ratios`) as a third.
+PARTS = {"split": (slice(0, 48), slice(48, 64)), "ratios": (slice(0, 48), slice(48, 64), slice(64, 80)),
+         "split_hf": (slice(0, 48), slice(48, 56)), "split3": (slice(0, 48), slice(48, 56), slice(56, 60))}
+
+
+#: Severity bands of :func:`severity_bands` (lower edges; the last band includes 1).
+SEVERITY_BANDS = (0.0, 0.4, 0.6, 0.8)
+
+
+def severity_bands(known: np.ndarray, novel: np.ndarray, state: np.ndarray, severity: np.ndarray,
+                   rate: float = FALSE_UNKNOWN_RATE) -> dict[str, dict[str, dict[str, float | int | None]]]:
+    """Per component fault and severity band: recall of its windows at the known windows' ``1 - rate``
+    quantile (the ``unknown_recall_at_2pct`` cut) and the number of windows."""
+    cut = float(np.quantile(known, 1 - rate))
+    edges = [*SEVERITY_BANDS, np.inf]
+    out: dict[str, dict[str, dict[str, float | int | None]]] = {}
+    for j, f in enumerate(COMPONENT_FAULTS):
+        out[f] = {}
+        for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+            m = (state == 4 + j) & (severity >= lo) & (severity < hi)
+            out[f][f"{lo:.1f}-{min(hi, 1.0):.1f}"] = {"recall": float(np.mean(novel[m] > cut)) if m.any() else None,
+                                                    "windows": int(m.sum())}
+    return out
+
+
+def window_scores(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, np.ndarray] | None, k: int,
+                  rate: float, kind: str = "full", per_unit: bool = False, rounds: np.ndarray | None = None
+                  ) -> tuple[dict[str, tuple[np.ndarray, np.ndarray]], float]:
+    """Every window's ``(score, episode)`` per set of ``sets`` and the cross-fitted threshold of
+    :func:`_block_scores` (``rounds``: :func:`~agents.unknown_windows.part_windows`)."""
+    flat = {name: (features(b, centres, u, kind), b, np.asarray(u)) for name, (b, u) in sets.items()}
+    n_units = len(np.unique(flat["train"][2]))
+    parts = [part_windows(flat, sl, k, rate, n_units, per_unit, rounds) for sl in PARTS.get(kind, (slice(None),))]
+    if len(parts) == 1:
+        win = parts[0]
+    else:  # each part normalised by its own out-of-fold quantile; unknown when any part is
+        q = [float(np.quantile(p["train"][0], 1 - rate / len(parts))) for p in parts]
+        win = {n: (np.max([p[n][0] / qi for p, qi in zip(parts, q, strict=True)], axis=0), parts[0][n][1])
+               for n in parts[0]}
+    return win, float(np.quantile(win["train"][0], 1 - rate))
 
 
 def _block_scores(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, np.ndarray] | None, k: int,
@@ -196,31 +284,22 @@ def _block_scores(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, n
     Threshold, cross-fitted: the 98th percentile of every training window, each scored out of
     fold (:func:`~agents.unknown_windows.part_windows`), so all training episodes calibrate (a quarter did before: the
     false-unknown rate at the threshold then hung on a few episodes). :data:`PARTS`: each part's
-    score over its own out-of-fold ``1 - rate / 2`` percentile, the window's score their maximum.
+    score over its own out-of-fold ``1 - rate / n_parts`` percentile, the window's score their maximum.
     """
-    flat = {}
-    for name, (b, u) in sets.items():
-        flat[name] = (features(b, centres, u, kind), b, np.asarray(u))
-    n_units = len(np.unique(flat["train"][2]))
-    parts = [part_windows(flat, sl, k, rate, n_units, per_unit) for sl in PARTS.get(kind, (slice(None),))]
-    if len(parts) == 1:
-        win = parts[0]
-    else:  # each part normalised by its own out-of-fold quantile; unknown when either part is
-        q = [float(np.quantile(p["train"][0], 1 - rate / 2)) for p in parts]
-        win = {n: (np.max([p[n][0] / qi for p, qi in zip(parts, q, strict=True)], axis=0), parts[0][n][1])
-               for n in parts[0]}
+    win, threshold = window_scores(sets, centres, k, rate, kind, per_unit)
     tr, tr_ep = win["train"]
-    threshold = float(np.quantile(tr, 1 - rate))
     known, known_ep = win["known"]
-    novel = win["novel"][0]
     e, t = window_ends(sets["novel"][0], k)
+    nstate = sets["novel"][0]["state"][e, t].astype(int)
+    fault = nstate >= 4  # a component fault's windows (not the healthy ones before its onset)
+    novel, nstate, e, t = win["novel"][0][fault], nstate[fault], e[fault], t[fault]
     res = unknown_metrics(known, novel, threshold, rate)
     res["head"] = "manifold_blocks"
     res["calibration_windows"], res["calibration_episodes"] = int(tr.size), int(len(np.unique(tr_ep)))
     res["false_unknown_rate_ci90"] = episode_bootstrap(known > threshold, known_ep)
-    nstate = sets["novel"][0]["state"][e, t].astype(int)
     res["by_fault"] = {f: unknown_metrics(known, novel[nstate == 4 + j], threshold, rate)
                        for j, f in enumerate(COMPONENT_FAULTS)}
+    res["recall_by_severity"] = severity_bands(known, novel, nstate, sets["novel"][0]["severity"][e, t], rate)
     kst = settled_windows(np.zeros(sets["known"][0]["state"].shape + (1,)), sets["known"][0], k)[2]
     res["_scores"] = {"known": known, "novel": novel, "novel_state": nstate,
                       "novel_severity": sets["novel"][0]["severity"][e, t], "known_state": kst}
@@ -274,14 +353,17 @@ def run_unknown_study(env_kw: dict[str, Any], train_episodes: int, episodes: int
                       aggregate_blocks: tuple[int, ...] = (1, 8, 16), severity: bool = True,
                       eval_seed_set: int | None = None,
                       heads: tuple[str, ...] = ("manifold_blocks", "manifold", "gaussian"),
-                      feature_sets: tuple[str, ...] = ("full", "without_coil", "split")) -> dict[str, Any]:
+                      feature_sets: tuple[str, ...] = ("full", "without_coil", "split", "split_hf"),
+                      leave_one_out: bool = True) -> dict[str, Any]:
     """The study (module docstring): ``{strategy: {"k=<k>": metrics, "severity": ...}}`` plus the units.
 
     ``severity``: also :func:`agents.severity_study.study_severity` per strategy but ``oracle`` (the
     supervised classifier and its severity head trained on the study's training set). ``heads`` x ``feature_sets``: the
     unknown scores of :func:`study_scores`, the first of each under ``"k=<k>"``, the others under
     ``"<head> k=<k>"`` / ``"<head> <feature set> k=<k>"``. ``oracle``: ``manifold_blocks`` per unit
-    (its heads see the true unit's training episodes; nothing re-centred).
+    (its heads see the true unit's training episodes; nothing re-centred). ``leave_one_out``: per
+    strategy but ``oracle`` and feature set, :func:`agents.unknown_loo.study_leave_one_out` at the
+    largest ``k``, under ``"leave_one_out <feature set> k=<k>"``.
 
     ``novel_specs_``: the component-fault episodes (already checked for a stable loop by the
     caller); their options must name a unit (:func:`unit_specs`).
@@ -289,9 +371,15 @@ def run_unknown_study(env_kw: dict[str, Any], train_episodes: int, episodes: int
     from agents.episodes import get_env
     from agents.severity_study import study_severity
     from agents.transfer.worlds import TransferContext
+    from agents.unknown_loo import study_leave_one_out
 
     sets, kw, units = study_sets(env_kw, train_episodes, episodes, novel_specs_, seed, sweep, eval_seed_set)
-    space = get_env(kw).observation_space
+    env = get_env(kw)
+    space = env.observation_space
+    freqs = np.asarray(env.unwrapped._features.bank.freqs, float)
+    if any(k.endswith("_hf") or k == "hf" for k in feature_sets) and not freqs[0] > freqs[1:].max():
+        raise ValueError(f"feature sets {feature_sets}: HF takes the coil impedance at the first test line, "
+                         f"but the lines are {freqs.tolist()} Hz (the first is not the highest)")
     centres = None
     out: dict[str, Any] = {"units": list(units), "keys": list(UNKNOWN_KEYS), "aggregate_blocks": list(aggregate_blocks),
                            "heads": list(heads), "feature_sets": list(feature_sets)}
@@ -313,6 +401,10 @@ def run_unknown_study(env_kw: dict[str, Any], train_episodes: int, episodes: int
                     r["features"] = kind
                     name = [head] * (j > 0 or kind != feature_sets[0]) + [kind] * (kind != feature_sets[0])
                     out[strategy][" ".join([*name, f"k={k}"])] = r
+        for kind in feature_sets if leave_one_out and not oracle else ():
+            k = max(aggregate_blocks)
+            out[strategy][f"leave_one_out {kind} k={k}"] = study_leave_one_out(
+                sets, _flat_centres(c, UNKNOWN_KEYS) if c else None, k, kind)
         if severity and not oracle:
             out[strategy]["severity"] = study_severity(sets, c, space, seed, keys=KEYS)
             out[strategy]["severity"].pop("_severity_points", None)

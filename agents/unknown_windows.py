@@ -136,13 +136,20 @@ def window_min(heads: dict[int | None, ManifoldUnknown], X: np.ndarray, b: dict[
 
 
 def part_windows(flat: dict[str, tuple], sl: slice, k: int, rate: float, n_units: int,
-                  per_unit: bool) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+                  per_unit: bool, rounds: np.ndarray | None = None) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Window scores ``(score, episode)`` of one part ``sl`` of the vector. Training windows out of
     fold: fold ``f`` (rounds ``r % 4 == f``) scored by heads fitted on the other rounds; known and
-    novel windows by the heads of the last fold's complement (:func:`calibration_split`'s fit part)."""
+    novel windows by the heads of the last fold's complement (:func:`calibration_split`'s fit part).
+    ``rounds``: the fold of each training episode (default from its position, :func:`calibration_split`'s
+    layout; a subset of a set's episodes passes their folds in the whole set)."""
     Xtr, btr, otr = flat["train"]
-    rnd = (np.arange(Xtr.shape[0]) // (4 * n_units)) % FOLDS
-    calibration_split(Xtr.shape[0], n_units)  # its check: enough rounds
+    if rounds is None:
+        rnd = (np.arange(Xtr.shape[0]) // (4 * n_units)) % FOLDS
+        calibration_split(Xtr.shape[0], n_units)  # its check: enough rounds
+    else:
+        rnd = np.asarray(rounds)
+        if rnd.shape != (Xtr.shape[0],) or not np.array_equal(np.unique(rnd), np.arange(FOLDS)):
+            raise ValueError(f"rounds: need one fold in 0..{FOLDS - 1} per training episode, every fold present")
     scores, eps = [], []
     for f in range(FOLDS):
         heads = manifold_heads(Xtr[..., sl], btr, otr, np.flatnonzero(rnd != f), rate, per_unit)

@@ -169,7 +169,10 @@ def table_text(res: dict) -> str:
 
     for st in STUDY_STRATEGIES:
         for key, m in study.get(st, {}).items():
-            if "k=" in key:
+            if key.startswith("leave_one_out"):
+                per = ", ".join(f"{n} {f(v['unknown_auroc'])}/{f(v['unknown_recall_at_2pct'])}" for n, v in m.items())
+                lines.append(f"study {st} {key}: AUROC/recall@2% {per}")
+            elif "k=" in key:
                 per = ", ".join(f"{n[:6]} {f(v['unknown_auroc'])}/{f(v['unknown_recall_at_2pct'])}"
                                 for n, v in m["by_fault"].items())
                 lines.append(f"study {st} {m['head']} {key.split()[-1]}: AUROC {f(m['unknown_auroc'])}, "

@@ -78,6 +78,41 @@ def test_asymmetry_sees_one_axis_and_not_a_plane():
     np.testing.assert_allclose(asymmetry(Xb), asymmetry(X), atol=1e-12)
 
 
+def test_plane_ratios_see_a_probe_gain_and_a_coil_but_not_the_units_common_scatter():
+    """``plane_ratios``: a probe gain ``g`` on x1 scales that axis's displacement factor only
+    (``T_x = g P T_i``), so plane 1's ``log |q|`` moves by ``log g`` at both lines and nothing else
+    moves; one gain on every probe (the fleet's tolerance), one magnet-constant factor per bearing
+    and one amplifier bandwidth on every coil leave every entry as it was; a shorted y2 coil
+    (``Z_y2`` x 0.9) moves plane 2's impedance ratio by ``log 0.9``."""
+    from agents.unknown_study import plane_ratios
+
+    rng = np.random.default_rng(1)
+    mm = rng.normal(size=16)
+    tx, ti = (rng.normal(size=8) + 1j * rng.normal(size=8) for _ in range(2))  # entry 4 line + axis
+    z = 1 + 0.05 * (rng.normal(size=8) + 1j * rng.normal(size=8))
+
+    def vec(tx: np.ndarray, ti: np.ndarray, z: np.ndarray) -> np.ndarray:
+        return np.concatenate([mm, *[np.r_[t.real, t.imag] for t in (tx, ti, z)]])
+
+    base = plane_ratios(vec(tx, ti, z))
+    assert base.shape == (16,)
+    g = np.ones(8)
+    g[[0, 4]] = 0.9  # probe x1 at both lines
+    d = plane_ratios(vec(tx * g, ti, z)) - base
+    # layout: probe ratios plane 1 (log|q| 2 lines, angle 2), plane 2 (4), coil ratios plane 1 (4), plane 2 (4)
+    np.testing.assert_allclose(d[:2], np.log(0.9), rtol=1e-12)
+    np.testing.assert_allclose(d[2:], 0.0, atol=1e-12)
+    # per bearing, any factor on the plant (magnet constant) and on the loop's currents, x and y alike
+    bx, bi = np.tile([1.07, 1.07, 0.95, 0.95], 2), np.tile([0.97, 0.97, 1.04, 1.04], 2)
+    common = plane_ratios(vec(1.03 * tx * bx, ti * bi, 1.12 * z))
+    np.testing.assert_allclose(common, base, atol=1e-12)
+    zs = z.copy()
+    zs[[3, 7]] *= 0.9  # y2 at both lines
+    dz = plane_ratios(vec(tx, ti, zs)) - base
+    np.testing.assert_allclose(dz[12:14], np.log(0.9), rtol=1e-12)
+    np.testing.assert_allclose(np.delete(dz, [12, 13]), 0.0, atol=1e-12)
+
+
 def _curves(n: int, rng: np.random.Generator, novel: bool = False) -> tuple[dict, np.ndarray, np.ndarray]:
     """Toy known states: reference at the origin, two faults along curves ``(s, 4 s (1 - s))`` (an
     arch) and ``(-s, 2 s)`` in 6-d, speed-dependent offset, noise 0.05; novel: fault 1 at s in
@@ -167,6 +202,7 @@ def _toy_study_set(n: int, T: int, rng: np.random.Generator, offsets: np.ndarray
     b = {"state": rep(state[:, None], T, 1), "severity": rep(sev[:, None], T, 1),
          "fault_severity": rep(sev[:, None], T, 1), "time_since_onset_s": np.where(state[:, None] > 0, 5.0, -1.0)
          * np.ones((1, T)), "speed_rpm": rng.choice([2000.0, 2500.0, 3000.0], (n, 1)) * np.ones((1, T))}
+    b["episode_fault"] = b["state"].copy()
     for j, key in enumerate(("multi_model", "transfer_factor", "current_factor", "coil_impedance")):
         b[f"obs/{key}"] = X[:, :, 16 * j:16 * (j + 1)]
     return b, unit
@@ -201,3 +237,49 @@ def test_episode_bootstrap_resamples_whole_episodes():
     lo, hi = episode_bootstrap(flag, ep)
     assert lo == 0.0 and 0.1 < hi <= 0.3  # an episode is in a resample 0, 1, 2... times: share 0, 0.1, 0.2...
     assert episode_bootstrap(np.zeros(50, bool), ep) == [0.0, 0.0]
+
+
+def test_novel_windows_are_the_component_faults_own_and_counted_by_severity_band():
+    """Healthy blocks before a component fault's onset are settled reference blocks: they are not
+    novel windows (the tenth session counted them as missed unknowns at k < 16); the severity
+    bands split the novel windows by the fault's severity and hold them all."""
+    from agents.unknown_study import study_scores
+
+    rng = np.random.default_rng(5)
+    offsets = np.zeros((8, 64))
+    novel, u = _toy_study_set(16, 12, rng, offsets, novel=True)
+    novel["state"][:, 4:8] = 0  # blocks 4-7 before the onset: healthy
+    for key in ("obs/multi_model", "obs/transfer_factor", "obs/current_factor", "obs/coil_impedance"):
+        novel[key][:, 4:8] = rng.normal(scale=0.05, size=novel[key][:, 4:8].shape)
+    sets = {"train": _toy_study_set(128, 12, rng, offsets), "known": _toy_study_set(32, 12, rng, offsets),
+            "novel": (novel, u)}
+    r = study_scores(sets, None, 1, head="manifold_blocks")
+    assert r["novel_blocks"] == 16 * 4  # blocks 8-11 of each episode
+    assert r["unknown_recall_at_2pct"] > 0.95
+    bands = r["recall_by_severity"]["sensor_gain_drift"]
+    assert sum(v["windows"] for v in bands.values()) == 16 * 4
+    assert r["recall_by_severity"]["coil_short"]["0.8-1.0"] == {"recall": None, "windows": 0}
+
+
+def test_leave_one_out_holds_a_menu_fault_out_of_training_and_of_the_known_windows():
+    """Each menu fault in turn is left out of the heads' training episodes and scored against the
+    other known states' windows: on the toy set every fault moves its own entry, so each held-out
+    fault is far from every state the heads know (AUROC > 0.9: at s = 0.2 the move is 4 noise sd on one
+    of 64 entries); the known windows are those of the other three states only."""
+    from agents.unknown_loo import study_leave_one_out
+
+    rng = np.random.default_rng(6)
+    offsets = np.zeros((8, 64))
+    sets = {"train": _toy_study_set(128, 12, rng, offsets), "known": _toy_study_set(32, 12, rng, offsets)}
+    loo = study_leave_one_out(sets, None, 1)
+    assert list(loo) == ["dry_run", "wear", "loose_nut"]
+    for m in loo.values():
+        assert m["unknown_auroc"] > 0.9
+        assert m["known_blocks"] == 24 * 8 and m["novel_blocks"] == 8 * 8  # 32 episodes, 8 settled blocks each
+        lo, hi = m["false_unknown_rate_ci90"]
+        assert lo <= m["false_unknown_rate"] <= hi
+    no_wear = {"train": sets["train"], "known": tuple(
+        ({k: v[sets["known"][0]["episode_fault"][:, 0] != 2] for k, v in sets["known"][0].items()},
+         sets["known"][1][sets["known"][0]["episode_fault"][:, 0] != 2]))}
+    with pytest.raises(ValueError, match="no episode of wear"):
+        study_leave_one_out(no_wear, None, 1)
