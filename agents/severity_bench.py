@@ -92,13 +92,12 @@ def _per_unit(strategy: str, kw: dict[str, Any], units: tuple[int, ...], n_train
     rig = str(kw["rig"])
     for j, u in enumerate(units):
         path = str(unit_file(out_dir, rig, u, ()))
-        twin = None
+        tr, kn = oracle_specs(kw, path, j, len(units), n_train, episodes, seed, ev)
+        if not kn:
+            continue  # no evaluation episode on this unit: nothing to commission or train
         if strategy == "calibrated_twin":
             twins[str(u)] = unit_twin(rig, u, path, seed, out_dir)
-            twin = str(twins[str(u)]["twin"])
-        tr, kn = oracle_specs(kw, path, j, len(units), n_train, episodes, seed, ev, twin)
-        if not kn:
-            continue
+            tr, kn = oracle_specs(kw, path, j, len(units), n_train, episodes, seed, ev, str(twins[str(u)]["twin"]))
         tb = stack_records(run_episodes(tr, desc=f"{strategy} unit {u} training", **sweep))
         kb = stack_records(run_episodes(kn, desc=f"{strategy} unit {u} evaluation", **sweep))
         space = get_env(tr[0].env_kwargs).observation_space

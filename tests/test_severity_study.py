@@ -121,3 +121,34 @@ def test_twin_sets_train_on_the_twin_and_score_on_the_unit():
     train, known = oracle_specs(kw, "/x/unit.json", 0, 8, 4, 32, 0, 5, twin="/x/twin.json")
     assert all(s.env_kwargs["unit"] == s.env_kwargs["model"] == "/x/twin.json" for s in train)
     assert all(s.env_kwargs["unit"] == "/x/unit.json" and s.env_kwargs["model"] == "/x/twin.json" for s in known)
+
+
+def test_twin_is_commissioned_only_on_units_with_evaluation_episodes(monkeypatch, tmp_path):
+    import numpy as np
+
+    import agents.severity_bench as sb
+    import agents.transfer.worlds as worlds
+
+    calls: list[int] = []
+    trained: list[str] = []
+
+    def fake_twin(rig, u, path, seed, out_dir):
+        calls.append(u)
+        return {"twin": f"/x/twin_{u}.json"}
+
+    def fake_run(specs, desc="", **kw):
+        if "training" in desc:
+            trained.extend(s.env_kwargs["unit"] for s in specs)
+        return specs
+
+    monkeypatch.setattr(sb, "unit_twin", fake_twin)
+    monkeypatch.setattr(worlds, "unit_file", lambda out, rig, u, eff: f"/x/unit_{u}.json")
+    monkeypatch.setattr(sb, "run_episodes", fake_run)
+    monkeypatch.setattr(sb, "stack_records", lambda specs: {"n": np.array([len(specs)])})
+    monkeypatch.setattr(sb, "get_env", lambda kw: type("E", (), {"observation_space": None})())
+    monkeypatch.setattr(sb, "severity_runs", lambda tb, kb, *a: (np.zeros(1), {"h": {"x": np.zeros(1)}}))
+    kw = {"rig": "A", "unit": "random", "fleet_split": "train", "fleet_size": 8}
+    # 4 evaluation episodes: all on the first of three units (episode i on units[(i // 4) % 3])
+    sb._per_unit("calibrated_twin", kw, (1, 2, 3), 4, 4, 0, 5, {}, ("ensemble",), (1,), tmp_path, {})
+    assert calls == [1]
+    assert trained == ["/x/twin_1.json"] * 4
