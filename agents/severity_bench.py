@@ -1,4 +1,4 @@
-"""The severity study in the fleet world: ``nominal``, ``baseline_normalized`` and ``oracle`` (issue 20).
+"""The severity study in the fleet world: ``nominal``, ``baseline_normalized``, ``oracle``, ``calibrated_twin``.
 
 Where the severity error comes from: the supervised classifier and the severity heads of
 :mod:`agents.severity_study` trained and scored per strategy, on the issue's fleet world

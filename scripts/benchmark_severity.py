@@ -1,4 +1,4 @@
-"""Severity study in the fleet world: nominal, baseline_normalized and oracle, per severity head.
+"""Severity study in the fleet world: nominal, baseline_normalized, oracle, calibrated_twin, per head.
 
 Usage::
 
