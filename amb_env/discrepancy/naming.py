@@ -54,7 +54,7 @@ from amb_env.model.rigs import RigParams
 _LOG = logging.getLogger(__name__)
 SHARE_MIN = 0.5  # a named effect removes at least half of the excess gap left before its step
 N_REFINE = 5  # coarse screens (effect, delay, linearisation point) refined per step
-N_JOINT = 3  # distinct effects (best profiled BIC over all screens) re-fitted jointly per step
+N_JOINT = N_REFINE  # distinct effects among the refined screens, all re-fitted jointly per step
 FD_EFFECT = 2e-3  # forward-difference step of an effect's normalised coordinate
 
 
