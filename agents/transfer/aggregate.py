@@ -27,6 +27,7 @@ import numpy as np
 
 from agents.episodes import TRUTH_KEYS
 from agents.evaluation import accuracy_at_severity, summarize
+from agents.transfer.select import choose
 from agents.transfer.worlds import Condition
 
 #: Minimum oracle - nominal accuracy for a gap closed to be defined.
@@ -48,9 +49,14 @@ def gap(acc: float, nominal: float | None, oracle: float | None) -> float | None
 
 
 def headline_of(res: dict[str, np.ndarray], cond: str, strategy: str) -> str | None:
-    """The detector ``strategy`` chose for a unit in condition ``cond`` (its ``info__`` entry), if recorded."""
-    key = f"info__{cond}__{strategy}"
-    return json.loads(str(res[key])).get("headline") if key in res else None
+    """The detector ``strategy`` chose for a unit in condition ``cond``, if recorded: the rule
+    (:func:`agents.transfer.select.choose`) re-applied to the saved held-out training scores
+    (``holdout`` of its ``info__`` entry), else the saved ``headline``; so results saved under
+    an earlier rule are re-scored under the current one without re-running them."""
+    info = info_of(res, cond, strategy)
+    if info.get("holdout"):
+        return choose(info["holdout"])
+    return info.get("headline")
 
 
 def info_of(res: dict[str, np.ndarray], cond: str, strategy: str) -> dict[str, Any]:

@@ -15,6 +15,20 @@ an evaluation unit or an evaluation seed:
 The detectors are fitted on the rest, scored on the held-out part, and then every
 detector is re-fitted on all the training data; the choice stands. The evaluation reports
 every detector, and the headline (gap closed, README table) is the chosen one.
+
+Ties (equal held-out accuracy and false-alarm rate, e.g. ``ci_gated_supervised`` and
+``ci_transfer_factor``, which share their alarm) go to the simpler detector,
+:data:`PARSIMONY` (the least fitted to the training plant; the usual preference of model
+selection for the simpler of two equally supported models), then to the first name in
+alphabetical order; the order of the detectors in the dictionary never decides.
+
+The held-out scores keep each held-out episode's accuracy (``episode_accuracy``), so the
+choice can be re-made from the saved scores (:func:`agents.transfer.aggregate.headline_of`)
+and its noise measured: the one-standard-error variant (:func:`choose` with ``one_se``,
+Breiman et al. 1984, *Classification and Regression Trees*, §3.4.3; Hastie, Tibshirani and
+Friedman 2009, *The Elements of Statistical Learning*, §7.10) takes, among the detectors
+whose held-out accuracy is within one paired standard error (over the held-out episodes)
+of the best one's, the one with the fewest false alarms.
 """
 
 from __future__ import annotations
@@ -30,6 +44,13 @@ from agents.evaluation import predict_episodes, summarize
 MAX_FALSE_ALARM = 0.02
 #: Share of the training episodes (or units) held out for the choice.
 HOLDOUT_SHARE = 0.25
+#: The rule's variant in use (:func:`choose`'s ``one_se``).
+ONE_SE = False
+#: Tie-break order, simplest first: no training (the bank's residuals), class means, class
+#: means and covariances (the paper's confidence regions), a neural network gated by them,
+#: a neural network alone. Names not listed come after these, alphabetically.
+PARSIMONY = ("minimum_residual", "nearest_mean", "ci_multi_model", "ci_transfer_factor", "ci_gated_supervised",
+             "supervised", "supervised_recentred")
 
 
 def take(batch: dict[str, np.ndarray], rows: np.ndarray) -> dict[str, np.ndarray]:
@@ -56,23 +77,63 @@ def split_units(owner: np.ndarray, n_units: int, share: float = HOLDOUT_SHARE) -
     return np.flatnonzero(~held), np.flatnonzero(held)
 
 
-def score(detectors: dict[str, Any], batch: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:
-    """Accuracy and false-alarm rate of every detector on a stacked batch."""
-    out = {}
-    for name, agent in detectors.items():
-        m = summarize(predict_episodes(agent, batch), batch)
-        out[name] = {"accuracy": float(m["accuracy"]), "false_alarm_rate": float(m["false_alarm_rate"])}
-    return out
+def held_out(pred: np.ndarray, batch: dict[str, np.ndarray]) -> dict[str, Any]:
+    """Held-out scores of diagnoses ``pred`` (E, T): accuracy, false-alarm rate and the
+    accuracy of each episode (every episode has T blocks, so their mean is the accuracy)."""
+    m = summarize(pred, batch)
+    return {"accuracy": float(m["accuracy"]), "false_alarm_rate": float(m["false_alarm_rate"]),
+            "episode_accuracy": [float(a) for a in np.mean(pred == batch["state"], axis=1)]}
 
 
-def choose(scores: dict[str, dict[str, float]], max_false_alarm: float = MAX_FALSE_ALARM) -> str:
-    """The headline detector of held-out ``scores`` (module docstring); ties go to the first name."""
+def score(detectors: dict[str, Any], batch: dict[str, np.ndarray]) -> dict[str, dict[str, Any]]:
+    """Held-out scores (:func:`held_out`) of every detector on a stacked batch."""
+    return {name: held_out(predict_episodes(agent, batch), batch) for name, agent in detectors.items()}
+
+
+def _simplicity(name: str) -> tuple[int, str]:
+    return (PARSIMONY.index(name) if name in PARSIMONY else len(PARSIMONY), name)
+
+
+def paired_se(a: dict[str, Any], b: dict[str, Any]) -> float | None:
+    """Standard error of the mean per-episode accuracy difference of two detectors scored on the
+    same held-out episodes; ``None`` without per-episode scores or with fewer than 2 episodes."""
+    ea, eb = a.get("episode_accuracy"), b.get("episode_accuracy")
+    if ea is None or eb is None or len(ea) != len(eb) or len(ea) < 2:
+        return None
+    d = np.asarray(ea, float) - np.asarray(eb, float)
+    return float(np.std(d, ddof=1) / np.sqrt(d.size))
+
+
+def choose(scores: dict[str, dict[str, Any]], max_false_alarm: float = MAX_FALSE_ALARM, one_se: bool = ONE_SE) -> str:
+    """The headline detector of held-out ``scores`` (module docstring).
+
+    Parameters
+    ----------
+    scores : dict
+        Per detector ``accuracy``, ``false_alarm_rate`` (and optionally ``episode_accuracy``).
+    max_false_alarm : float
+        Largest held-out false-alarm rate of a qualifying detector.
+    one_se : bool
+        Among the qualifying detectors within one paired standard error of the most accurate
+        one (:func:`paired_se`), take the one with the fewest false alarms.
+
+    Returns
+    -------
+    str
+        The chosen name; ties (accuracy, then false alarms) go to :data:`PARSIMONY`'s order.
+    """
     if not scores:
         raise ValueError("no detectors to choose from")
-    ok = [n for n, m in scores.items() if m["false_alarm_rate"] <= max_false_alarm]
-    if ok:
-        return max(ok, key=lambda n: scores[n]["accuracy"])
-    return min(scores, key=lambda n: (scores[n]["false_alarm_rate"], -scores[n]["accuracy"]))
+    acc = {n: float(m["accuracy"]) for n, m in scores.items()}
+    fa = {n: float(m["false_alarm_rate"]) for n, m in scores.items()}
+    ok = [n for n in scores if fa[n] <= max_false_alarm]
+    if not ok:
+        return min(scores, key=lambda n: (fa[n], -acc[n], _simplicity(n)))
+    best = min(ok, key=lambda n: (-acc[n], fa[n], _simplicity(n)))
+    if not one_se:
+        return best
+    near = [n for n in ok if n == best or acc[best] - acc[n] <= (paired_se(scores[best], scores[n]) or 0.0)]
+    return min(near, key=lambda n: (fa[n], -acc[n], _simplicity(n)))
 
 
 def fit_and_choose(fit: Callable[[np.ndarray], dict[str, Any]], validate: Callable[[dict[str, Any]], dict],
@@ -97,4 +158,4 @@ def fit_and_choose(fit: Callable[[np.ndarray], dict[str, Any]], validate: Callab
         held-out scores).
     """
     scores = validate(fit(rows[0]))
-    return fit(np.arange(n_rows)), {"headline": choose(scores), "holdout": scores}
+    return fit(np.arange(n_rows)), {"headline": choose(scores, one_se=ONE_SE), "holdout": scores}

@@ -53,7 +53,7 @@ from agents.episodes import flat_blocks, get_env
 from agents.supervised import episode_ids
 from agents.transfer.gated import gated
 from agents.transfer.recentre import CENTRE_KEY, KEYS, Recentred, recentre_blocks, unit_centre
-from agents.transfer.select import fit_and_choose, score, split_episodes, split_units, take
+from agents.transfer.select import fit_and_choose, held_out, score, split_episodes, split_units, take
 from agents.transfer.worlds import TRAIN_WORLD, TransferContext, fleet_owner
 
 #: Detectors of the strategies trained on one plant (the bank's ``minimum_residual`` needs no training).
@@ -209,7 +209,7 @@ class BaselineNormalized(Strategy):
 
     def _holdout(self, inner: dict[str, Agent], batch: dict[str, np.ndarray], owner: np.ndarray) -> dict:
         """Held-out scores: each held-out unit's episodes diagnosed with its own centre."""
-        from agents.evaluation import predict_episodes, summarize
+        from agents.evaluation import predict_episodes
 
         out = {}
         for name, agent in inner.items():
@@ -217,8 +217,7 @@ class BaselineNormalized(Strategy):
             for u in np.unique(owner):
                 rows = np.flatnonzero(owner == u)
                 pred[rows] = predict_episodes(Recentred(agent, self.centres[u]), take(batch, rows))
-            m = summarize(pred, batch)
-            out[name] = {"accuracy": float(m["accuracy"]), "false_alarm_rate": float(m["false_alarm_rate"])}
+            out[name] = held_out(pred, batch)
         return out
 
     def commission(self, unit_env_factory, commissioning_record, ctx) -> DetectorSet:
