@@ -175,3 +175,40 @@ def test_tonal_lines_on_excited_bins_are_dropped(rec):
     obs = estimate(toned, lines_hz=lines)
     assert 200.0 not in obs.f_hz and 100.0 not in obs.f_hz and 220.0 in obs.f_hz
     assert locate.gap(Evaluator(obs, 2500.0, rig("A")).z(rig("A"))) < 1.5
+
+
+def test_every_refined_screen_is_fitted_jointly(monkeypatch):
+    """An effect that ranks 5th of 5 distinct effects in the linearised screen still gets its
+    joint fit (issue 19: a 0.85-sample computation delay on test unit 5 ranked 5th, and with
+    only the 3 best fitted jointly it was never named; fitted jointly it explained the gap).
+    The screen is stubbed: one delay, the two linearisation points, and five effects whose
+    profiled BICs rank them a < b < c < d < e at the first point and worse at the second."""
+    from types import SimpleNamespace
+
+    import amb_env.discrepancy.naming as naming
+
+    bics = {"a": 10.0, "b": 20.0, "c": 30.0, "d": 40.0, "e": 50.0, "f": 60.0}
+    refined: list[str] = []
+
+    def screen(name: str, bic: float):
+        prof = SimpleNamespace(jac=None, shift=lambda effect, values: (np.zeros(2), []))
+        return SimpleNamespace(effect=SimpleNamespace(name=name), values={"v": bic}, bic=bic, prof=prof)
+
+    def fake_coarse(cal, st, names, effects, jac=None):
+        offset = 0.0 if jac is None else 100.0  # the prior-mean point screens worse
+        return [screen(n, bics[n] + offset) for n in names]
+
+    def fake_refine(c):
+        refined.append(c.effect.name)
+        return SimpleNamespace(effect=c.effect, values=c.values, bic=c.bic - 1.0)
+
+    monkeypatch.setattr(naming, "delay_options", lambda prob: [1])
+    monkeypatch.setattr(naming, "_coarse", fake_coarse)
+    monkeypatch.setattr(naming, "refine", fake_refine)
+    prob = SimpleNamespace(delay_samples=1, z=lambda t: np.zeros(3))
+    cal = SimpleNamespace(problem=prob, by_delay={}, jac0=np.zeros((3, 2)))
+    st = naming.State(np.zeros(2), [], np.zeros(3), 0.0)
+    cands = naming._delay_candidates(cal, st, list(bics), {})
+    assert refined == ["a", "b", "c", "d", "e"]  # the N_REFINE best screens; f (6th) is not refined
+    assert [c[0].effect.name for c in cands] == ["a", "b", "c", "d", "e"]  # each refined effect, best first
+    assert naming.N_JOINT >= naming.N_REFINE
