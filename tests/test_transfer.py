@@ -186,6 +186,51 @@ def test_headline_rule_caps_false_alarms_then_maximises_accuracy():
         choose({})
 
 
+def test_headline_ties_go_to_the_simpler_detector_whatever_the_dictionary_order():
+    """ci_gated_supervised takes its alarm from ci_transfer_factor: on held-out data the two
+    often tie. The simpler one (PARSIMONY) is chosen, in either insertion order."""
+    tie = {"accuracy": 0.8, "false_alarm_rate": 0.0}
+    for order in (("ci_gated_supervised", "ci_transfer_factor"), ("ci_transfer_factor", "ci_gated_supervised")):
+        assert choose({n: dict(tie) for n in order}) == "ci_transfer_factor"
+    assert choose({"zeta": dict(tie), "alpha": dict(tie)}) == "alpha"  # unlisted names: alphabetical
+    # equal accuracy, fewer false alarms first; over the cap, fewest false alarms, then parsimony
+    assert choose({"nearest_mean": {**tie, "false_alarm_rate": 0.01}, "supervised": dict(tie)}) == "supervised"
+    over = {"accuracy": 0.8, "false_alarm_rate": 0.5}
+    assert choose({"supervised": dict(over), "nearest_mean": dict(over)}) == "nearest_mean"
+
+
+def test_one_standard_error_variant_prefers_fewer_false_alarms_within_the_noise():
+    """The housing-mode case of test unit 5 (seed 5353): 0.78 / 1.7 % against 0.76 / 0 %
+    on 12 held-out episodes. Within one paired standard error the variant takes the one with
+    fewer false alarms; a difference of many standard errors keeps the most accurate."""
+    from agents.transfer.select import paired_se
+
+    a = [1.0, 0.9, 0.6, 0.8, 0.7, 0.9, 0.5, 1.0, 0.8, 0.7, 0.6, 0.86]
+    b = [1.0, 1.0, 0.5, 0.7, 0.8, 0.8, 0.5, 1.0, 0.9, 0.6, 0.5, 0.82]
+    scores = {"minimum_residual": {"accuracy": float(np.mean(a)), "false_alarm_rate": 0.017, "episode_accuracy": a},
+              "ci_gated_supervised": {"accuracy": float(np.mean(b)), "false_alarm_rate": 0.0, "episode_accuracy": b}}
+    d = np.subtract(a, b)
+    assert paired_se(scores["minimum_residual"], scores["ci_gated_supervised"]) == pytest.approx(
+        np.std(d, ddof=1) / np.sqrt(12))
+    assert choose(scores) == "minimum_residual"  # the plain rule: the higher held-out accuracy
+    assert choose(scores, one_se=True) == "ci_gated_supervised"
+    far = {**scores, "ci_gated_supervised": {**scores["ci_gated_supervised"], "episode_accuracy": [x - 0.3 for x in a],
+                                             "accuracy": float(np.mean(a)) - 0.3}}
+    assert choose(far, one_se=True) == "minimum_residual"
+    no_episodes = {n: {k: v for k, v in m.items() if k != "episode_accuracy"} for n, m in scores.items()}
+    assert choose(no_episodes, one_se=True) == "minimum_residual"  # saved without episodes: no noise estimate
+
+
+def test_saved_results_are_rescored_with_the_current_rule():
+    """The aggregate re-applies the rule to the saved held-out scores, not the saved name."""
+    per = _per_unit({"nominal": 0.5, "mine": 0.75, "oracle": 1.0})[5]
+    per["pred__main__mine__other"] = per["pred__main__nominal__det"]
+    hold = {"det": {"accuracy": 0.9, "false_alarm_rate": 0.0}, "other": {"accuracy": 0.8, "false_alarm_rate": 0.0}}
+    per["info__main__mine"] = np.asarray(json.dumps({"headline": "other", "holdout": hold}))
+    m = aggregate({5: per}, ("nominal", "mine", "oracle"), conditions(("main",)))["mine"]["main"]
+    assert m["headline"] == "det" and m["accuracy"] == pytest.approx(0.75)
+
+
 def test_headline_holdout_is_training_data_only_and_disjoint():
     batch = stack_records([fake_record(EpisodeSpec(i, TRAIN_SEED_BASE + i, {"fault": FAULT_STATES[i % 4]},
                                                    {"episode_blocks": 10})) for i in range(24)])
