@@ -199,10 +199,11 @@ def test_headline_ties_go_to_the_simpler_detector_whatever_the_dictionary_order(
     assert choose({"supervised": dict(over), "nearest_mean": dict(over)}) == "nearest_mean"
 
 
-def test_one_standard_error_variant_prefers_fewer_false_alarms_within_the_noise():
+def test_one_standard_error_rule_prefers_fewer_false_alarms_within_the_noise():
     """The housing-mode case of test unit 5 (seed 5353): 0.78 / 1.7 % against 0.76 / 0 %
-    on 12 held-out episodes. Within one paired standard error the variant takes the one with
-    fewer false alarms; a difference of many standard errors keeps the most accurate."""
+    on 12 held-out episodes. Within one paired standard error the rule takes the one with
+    fewer false alarms (the default rule); a difference of many standard errors keeps the
+    most accurate."""
     from agents.transfer.select import paired_se
 
     a = [1.0, 0.9, 0.6, 0.8, 0.7, 0.9, 0.5, 1.0, 0.8, 0.7, 0.6, 0.86]
@@ -212,8 +213,8 @@ def test_one_standard_error_variant_prefers_fewer_false_alarms_within_the_noise(
     d = np.subtract(a, b)
     assert paired_se(scores["minimum_residual"], scores["ci_gated_supervised"]) == pytest.approx(
         np.std(d, ddof=1) / np.sqrt(12))
-    assert choose(scores) == "minimum_residual"  # the plain rule: the higher held-out accuracy
-    assert choose(scores, one_se=True) == "ci_gated_supervised"
+    assert choose(scores, one_se=False) == "minimum_residual"  # the plain rule: the higher held-out accuracy
+    assert choose(scores) == "ci_gated_supervised"  # the default
     far = {**scores, "ci_gated_supervised": {**scores["ci_gated_supervised"], "episode_accuracy": [x - 0.3 for x in a],
                                              "accuracy": float(np.mean(a)) - 0.3}}
     assert choose(far, one_se=True) == "minimum_residual"

@@ -1,8 +1,10 @@
 """Each strategy's headline detector, chosen before evaluation on training data only.
 
-The rule (:func:`choose`): among the strategy's detectors, the most accurate one on
-held-out *training* data whose false-alarm rate there is at most :data:`MAX_FALSE_ALARM`;
-if none qualifies, the one with the fewest false alarms. The held-out data never include
+The rule (:func:`choose`): among the strategy's detectors whose false-alarm rate on
+held-out *training* data is at most :data:`MAX_FALSE_ALARM`, those whose held-out accuracy
+is within one paired standard error of the most accurate one's (the one-standard-error
+rule, below), and of these the one with the fewest false alarms; if none qualifies, the
+one with the fewest false alarms. The held-out data never include
 an evaluation unit or an evaluation seed:
 
 * strategies trained on one plant (``nominal``, ``oracle``, ``calibrated_twin``): the last
@@ -24,11 +26,15 @@ alphabetical order; the order of the detectors in the dictionary never decides.
 
 The held-out scores keep each held-out episode's accuracy (``episode_accuracy``), so the
 choice can be re-made from the saved scores (:func:`agents.transfer.aggregate.headline_of`)
-and its noise measured: the one-standard-error variant (:func:`choose` with ``one_se``,
-Breiman et al. 1984, *Classification and Regression Trees*, §3.4.3; Hastie, Tibshirani and
-Friedman 2009, *The Elements of Statistical Learning*, §7.10) takes, among the detectors
-whose held-out accuracy is within one paired standard error (over the held-out episodes)
-of the best one's, the one with the fewest false alarms.
+and its noise measured. The held-out part is small (12 episodes of a 48-episode training
+set), so two detectors' accuracies there differ by noise of a few points. The
+one-standard-error rule (Breiman et al. 1984, *Classification and Regression Trees*,
+§3.4.3; Hastie, Tibshirani and Friedman 2009, *The Elements of Statistical Learning*,
+§7.10) does not let a difference within that noise decide. Here the standard error is
+paired over the held-out episodes (:func:`paired_se`), and the preference among the near
+best is the one that condition monitoring pays for: fewer false alarms. Scores saved
+without per-episode accuracies fall back to the most accurate qualifying detector.
+``one_se=False`` is that plain rule, the one used up to the eleventh session.
 """
 
 from __future__ import annotations
@@ -45,7 +51,7 @@ MAX_FALSE_ALARM = 0.02
 #: Share of the training episodes (or units) held out for the choice.
 HOLDOUT_SHARE = 0.25
 #: The rule's variant in use (:func:`choose`'s ``one_se``).
-ONE_SE = False
+ONE_SE = True
 #: Tie-break order, simplest first: no training (the bank's residuals), class means, class
 #: means and covariances (the paper's confidence regions), a neural network gated by them,
 #: a neural network alone. Names not listed come after these, alphabetically.
