@@ -11,13 +11,13 @@ trained on, with the study's full feature vector (the detectors' own leave-one-o
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
 from agents.episodes import FAULT_STATES
 from agents.open_set import FALSE_UNKNOWN_RATE, unknown_metrics
-from agents.unknown_study import window_scores
 from agents.unknown_windows import FOLDS, episode_bootstrap, window_ends
 
 
@@ -26,12 +26,15 @@ def _episodes(b: dict[str, np.ndarray], keep: np.ndarray) -> dict[str, np.ndarra
 
 
 def study_leave_one_out(sets: dict[str, tuple[dict, np.ndarray]], centres: dict[int, np.ndarray] | None,
-                        k: int, kind: str = "full", rate: float = FALSE_UNKNOWN_RATE) -> dict[str, Any]:
+                        k: int, window_scores: Callable[..., tuple[dict, float]], kind: str = "full",
+                        rate: float = FALSE_UNKNOWN_RATE) -> dict[str, Any]:
     """``{fault: metrics}`` (:func:`agents.open_set.unknown_metrics`, with the false-unknown rate's
     episode-bootstrap interval) for each menu fault held out (module docstring).
 
     ``sets``: the study's ``train`` and ``known`` sets (:func:`agents.unknown_study.study_sets`; the
     ``novel`` set is not used); ``centres``, ``k``, ``kind`` as :func:`agents.unknown_study.study_scores`.
+    ``window_scores``: the study's scorer, :func:`agents.unknown_study.window_scores` (passed in: the
+    study calls this function, so this module does not import the study).
     The training folds stay those of the whole set (whole rounds over the units).
     """
     tr_b, tr_u = sets["train"]

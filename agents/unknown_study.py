@@ -404,7 +404,7 @@ def run_unknown_study(env_kw: dict[str, Any], train_episodes: int, episodes: int
         for kind in feature_sets if leave_one_out and not oracle else ():
             k = max(aggregate_blocks)
             out[strategy][f"leave_one_out {kind} k={k}"] = study_leave_one_out(
-                sets, _flat_centres(c, UNKNOWN_KEYS) if c else None, k, kind)
+                sets, _flat_centres(c, UNKNOWN_KEYS) if c else None, k, window_scores, kind)
         if severity and not oracle:
             out[strategy]["severity"] = study_severity(sets, c, space, seed, keys=KEYS)
             out[strategy]["severity"].pop("_severity_points", None)

@@ -267,11 +267,12 @@ def test_leave_one_out_holds_a_menu_fault_out_of_training_and_of_the_known_windo
     fault is far from every state the heads know (AUROC > 0.9: at s = 0.2 the move is 4 noise sd on one
     of 64 entries); the known windows are those of the other three states only."""
     from agents.unknown_loo import study_leave_one_out
+    from agents.unknown_study import window_scores
 
     rng = np.random.default_rng(6)
     offsets = np.zeros((8, 64))
     sets = {"train": _toy_study_set(128, 12, rng, offsets), "known": _toy_study_set(32, 12, rng, offsets)}
-    loo = study_leave_one_out(sets, None, 1)
+    loo = study_leave_one_out(sets, None, 1, window_scores)
     assert list(loo) == ["dry_run", "wear", "loose_nut"]
     for m in loo.values():
         assert m["unknown_auroc"] > 0.9
@@ -282,4 +283,4 @@ def test_leave_one_out_holds_a_menu_fault_out_of_training_and_of_the_known_windo
         ({k: v[sets["known"][0]["episode_fault"][:, 0] != 2] for k, v in sets["known"][0].items()},
          sets["known"][1][sets["known"][0]["episode_fault"][:, 0] != 2]))}
     with pytest.raises(ValueError, match="no episode of wear"):
-        study_leave_one_out(no_wear, None, 1)
+        study_leave_one_out(no_wear, None, 1, window_scores)
