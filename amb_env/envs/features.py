@@ -100,7 +100,8 @@ class CoilModel:
         self.w = 2 * np.pi * float(amp.bandwidth_hz)
         self.freqs = np.zeros(0)
         self._dk: dict[ControllerParams, np.ndarray] = {}
-        self.run_controllers: dict[int, ControllerParams] = {}
+        self._run_c: dict[int, ControllerParams] = {}  # run -> its plant's controller, set at reset
+        self._run_dk: dict[int, np.ndarray] = {}  # run -> that controller's (D K) at the lines
 
     def set_freqs(self, freqs: np.ndarray) -> None:
         """The lines ``freqs`` [Hz]: ``z`` and the model's ``(D K)_a(z)`` there, (n_freq * 4,)."""
@@ -109,6 +110,7 @@ class CoilModel:
         z = np.exp(2j * np.pi * self.freqs * self.controller.dt)
         self.dk = self.controller_dk(self.controller)
         self.z = np.repeat(z, 4)
+        self._run_dk = {r: self.controller_dk(c) for r, c in self._run_c.items()}  # at the new lines
 
     def controller_dk(self, c: ControllerParams) -> np.ndarray:
         """``(D K)_a`` of controller ``c`` at the lines, (n_freq * 4,) [A/m] (memoised per controller)."""
@@ -126,11 +128,12 @@ class CoilModel:
     def set_run_controllers(self, runs: np.ndarray, controllers: list[ControllerParams]) -> None:
         """The controllers the plants of ``runs`` run (their ``D K`` enters :meth:`impedance_ratio`)."""
         for r, c in zip(np.asarray(runs).tolist(), controllers, strict=True):
-            self.run_controllers[int(r)] = c
+            self._run_c[int(r)] = c
+            self._run_dk[int(r)] = self.controller_dk(c)  # looked up here, not at every step
 
     def run_dk(self, runs: np.ndarray) -> np.ndarray:
         """``(D K)`` of each run's controller (the model's for a run without one), (runs, n_freq * 4)."""
-        return np.stack([self.controller_dk(self.run_controllers.get(int(r), self.controller)) for r in runs])
+        return np.stack([self._run_dk.get(int(r), self.dk) for r in runs])
 
     def impedance_ratio(self, Tx: np.ndarray, Ti: np.ndarray, dk: np.ndarray | None = None) -> np.ndarray:
         """``Z / Z_nom = L' / L`` from the test -> displacement ``Tx`` [m/A] and test -> current

@@ -343,14 +343,19 @@ class BlockSimulator:
     def transition(self, new: int, old: int) -> np.ndarray:
         """Cached map ``[Re xi_old ; Im xi_old] -> xi_new``, shape (n_new, 2 n_old)."""
         if (new, old) not in self._maps:
-            v_old, w_new = self.models[old].Vm, self.models[new].Wm
-            if v_old.shape[0] != w_new.shape[1]:
-                raise ValueError(f"variants {old} -> {new}: physical state sets differ ({v_old.shape[0]} vs "
-                                 f"{w_new.shape[1]} states); switch only between variants of one parameter set")
+            v_old, w_new = self._phys_pair(new, old)
             self._maps[new, old] = w_new @ np.hstack([v_old.real, -v_old.imag])
             self._maps_of.setdefault(new, set()).add((new, old))
             self._maps_of.setdefault(old, set()).add((new, old))
         return self._maps[new, old]
+
+    def _phys_pair(self, new: int, old: int) -> tuple[np.ndarray, np.ndarray]:
+        """``Vm`` of ``old`` and ``Wm`` of ``new``; refuses variants of different physical state sets."""
+        v_old, w_new = self.models[old].Vm, self.models[new].Wm
+        if v_old.shape[0] != w_new.shape[1]:
+            raise ValueError(f"variants {old} -> {new}: physical state sets differ ({v_old.shape[0]} vs "
+                             f"{w_new.shape[1]} states); switch only between variants of one parameter set")
+        return v_old, w_new
 
     def map_state(self, new: int, old: int, split: np.ndarray) -> np.ndarray:
         """``Wm_new @ Re(Vm_old @ xi_old)`` for ``split = [Re xi_old ; Im xi_old]``, shape
@@ -364,10 +369,7 @@ class BlockSimulator:
         """
         if self.cache_maps:
             return self.transition(new, old) @ split
-        v_old, w_new = self.models[old].Vm, self.models[new].Wm
-        if v_old.shape[0] != w_new.shape[1]:
-            raise ValueError(f"variants {old} -> {new}: physical state sets differ ({v_old.shape[0]} vs "
-                             f"{w_new.shape[1]} states); switch only between variants of one parameter set")
+        v_old, w_new = self._phys_pair(new, old)
         n_old = v_old.shape[1]
         return w_new @ (v_old.real @ split[:n_old] - v_old.imag @ split[n_old:])
 
@@ -381,7 +383,7 @@ class BlockSimulator:
             old = int(self._model[r])
             n_old = self._n[old]
             split = np.concatenate((self._x_re[r, :n_old], self._x_im[r, :n_old]))
-            if self.cache_maps:
+            if self.cache_maps:  # this product's form, not map_state's: the ideal world stays bit for bit
                 xi_new = (split[None] @ self.transition(new, old).T)[0]
             else:
                 xi_new = self.map_state(new, old, split)
