@@ -45,8 +45,9 @@ from agents.baselines import _features
 from agents.episode_filter import filter_episodes, filter_step, initial_belief, transition_matrix
 from agents.sk_models import MeanProba, decode_model, encode_model
 
-__all__ = ["FAMILIES", "FILTER_GRID", "MeanProba", "SupervisedClassifier", "SupervisedMLP", "episode_ids",
-           "filter_episodes", "filter_step", "initial_belief", "make_model", "transition_matrix", "validation_mask"]
+__all__ = ["FAMILIES", "FILTER_GRID", "MeanProba", "SupervisedClassifier", "SupervisedMLP", "alarm_margin",
+           "episode_ids", "filter_episodes", "filter_step", "initial_belief", "make_model", "transition_matrix",
+           "validation_mask"]
 
 FAMILIES = ("qda", "mlp", "qda+mlp")
 QDA_REG = 0.03
@@ -129,6 +130,26 @@ def make_model(family: str, seed: int, hidden: tuple[int, ...] = (64, 64), reg_p
     return make_pipeline(StandardScaler(), clf)
 
 
+def alarm_margin(posterior: np.ndarray, classes: np.ndarray) -> np.ndarray:
+    """Log posterior ratio of the likeliest fault to the reference state, per block.
+
+    Parameters
+    ----------
+    posterior : ndarray, shape (n, k)
+        Class posteriors in the order of ``classes``.
+    classes : ndarray of int, shape (k,)
+        Contains the reference state 0 and at least one fault.
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        ``log max_f p_f - log p_0``; the argmax decision is a fault where it is > 0.
+    """
+    lp = np.log(np.clip(posterior, 1e-300, None))
+    ref = np.asarray(classes) == 0
+    return lp[:, ~ref].max(axis=1) - lp[:, ref][:, 0]
+
+
 class SupervisedClassifier(Agent):
     """Standardised features → the best of :data:`FAMILIES` on held-out training episodes,
     optionally filtered over the episode (see the module docstring).
@@ -163,6 +184,11 @@ class SupervisedClassifier(Agent):
         The chosen filter (``onset``, ``reset``, ``gamma``), None for block decisions.
     class_prior : ndarray, shape (k,)
         Class frequencies of the training blocks (the filter's likelihood scale).
+    reference_margins : ndarray or None
+        :func:`alarm_margin` of the held-out *reference* blocks under the chosen family and
+        filter (models fitted on the other episodes), sorted; ``None`` without a validation
+        split. What an alarm threshold at a given false-alarm rate is set on
+        (:class:`agents.alarm_threshold.AlarmThreshold`).
 
     Notes
     -----
@@ -188,6 +214,7 @@ class SupervisedClassifier(Agent):
         self.filter_validation: dict[str, float] = {}
         self.filter: dict[str, float] | None = None
         self.class_prior: np.ndarray | None = None
+        self.reference_margins: np.ndarray | None = None
 
     def fit(self, obs: dict[str, np.ndarray], labels: np.ndarray, groups: np.ndarray | None = None
             ) -> SupervisedClassifier:
@@ -206,6 +233,7 @@ class SupervisedClassifier(Agent):
         """
         X, y = _features(obs, self.keys), np.asarray(labels, np.int64)
         self.validation, self.filter_validation, self.filter = {}, {}, None
+        self.reference_margins = None
         self.family = self.families[0]
         if len(self.families) > 1 or self.filters:
             if groups is None:
@@ -258,13 +286,38 @@ class SupervisedClassifier(Agent):
         _, self.family, best_setting = best
         self.filter = (None if best_setting is None
                        else dict(zip(("onset", "reset", "gamma"), best_setting, strict=True)))
+        if self.family is not None and np.any(classes == 0) and classes.size > 1:
+            p = np.mean([proba[f] for f in self.family.split("+")], axis=0)
+            if best_setting is not None:
+                p = filter_episodes(p, groups[held], classes, prior, *best_setting)
+            self.reference_margins = np.sort(alarm_margin(p, classes)[y[held] == 0])
 
     def _act(self, obs, state):
+        if self.filter is None:
+            return self._fitted().predict(_features(obs, self.keys)), state
+        classes, belief, state = self.posterior(obs, state)
+        return classes[np.argmax(belief, axis=1)], state
+
+    def posterior(self, obs: Any, state: Any) -> tuple[np.ndarray, np.ndarray, Any]:
+        """Class posteriors of a batch of blocks: the model's, or with the episode filter the
+        belief after the block.
+
+        Parameters
+        ----------
+        obs : dict of ndarray, each (n, ...)
+        state : ndarray or None
+            The belief returned for the previous block of the same episodes (filter only).
+
+        Returns
+        -------
+        (ndarray, ndarray, object)
+            The classes (k,), the posteriors (n, k) in their order, and the new state.
+        """
         X = _features(obs, self.keys)
         model = self._fitted()
         classes = model.classes_
         if self.filter is None:
-            return model.predict(X), state
+            return classes, model.predict_proba(X), state
         if self.class_prior is None:
             raise ValueError(f"{self.name}: filter {self.filter} set but class_prior is None; refit the agent")
         proba = model.predict_proba(X)
@@ -275,7 +328,7 @@ class SupervisedClassifier(Agent):
                              f"observations; pass the state returned for the same batch of episodes")
         A = transition_matrix(classes, self.filter["onset"], self.filter["reset"])
         belief = filter_step(np.asarray(state, float), proba, self.class_prior, A, self.filter["gamma"])
-        return classes[np.argmax(belief, axis=1)], belief
+        return classes, belief, belief
 
     def _clear_state(self, state, starts):
         if self.filter is None or state is None or not np.any(starts):
@@ -289,7 +342,7 @@ class SupervisedClassifier(Agent):
                 "n_mlp": self.n_mlp, "family": self.family, "validation": self.validation,
                 "model": None if self.model is None else encode_model(self.model),
                 "filters": self.filters, "filter_validation": self.filter_validation, "filter": self.filter,
-                "class_prior": self.class_prior}
+                "class_prior": self.class_prior, "reference_margins": self.reference_margins}
 
     def _load_state(self, s):
         self._set_state(s, None if s["model"] is None else decode_model(s["model"]))
@@ -308,6 +361,8 @@ class SupervisedClassifier(Agent):
         self.filter_validation = dict(s.get("filter_validation", {}))
         self.filter = s.get("filter")
         self.class_prior = s.get("class_prior")
+        margins = s.get("reference_margins")  # absent in files of earlier versions
+        self.reference_margins = None if margins is None else np.asarray(margins, float)
         self.needs = self.keys
 
 

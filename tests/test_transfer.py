@@ -271,6 +271,24 @@ def test_headline_is_each_units_own_choice_and_gap_uses_the_best_references():
     assert m["headline_metrics"]["per_unit"]["5"]["detector"] == "other"
 
 
+def test_gap_against_the_headlines_uses_the_reference_rows_own_choices():
+    """An oracle whose best detector after the fact ("det", 1.0) is not its headline ("other",
+    0.75, e.g. excluded by the false-alarm cap): the first reading measures against 1.0, the
+    headline reading against 0.75."""
+    per = _per_unit({"nominal": 0.5, "mine": 0.75, "oracle": 1.0})[5]
+    per["pred__main__oracle__other"] = per["pred__main__mine__det"]  # the oracle's chosen detector: 0.75
+    per["info__main__oracle"] = np.asarray(json.dumps({"headline": "other"}))
+    per["pred__main__mine__other"] = per["pred__main__nominal__det"]
+    per["info__main__mine"] = np.asarray(json.dumps({"headline": "det"}))
+    per["info__main__nominal"] = np.asarray(json.dumps({"headline": "det"}))
+    out = aggregate({5: per}, ("nominal", "mine", "oracle"), conditions(("main",)))
+    m = out["mine"]["main"]
+    assert m["gap_closed"] == pytest.approx(0.5) and m["ratio_to_oracle"] == pytest.approx(0.75)
+    assert m["gap_closed_headline"] == pytest.approx(1.0) and m["ratio_to_oracle_headline"] == pytest.approx(1.0)
+    assert m["headline_metrics"]["per_unit"]["5"]["gap_closed_headline"] == pytest.approx(1.0)
+    assert out["oracle"]["main"]["gap_closed_headline"] == 1.0 and out["nominal"]["main"]["gap_closed_headline"] == 0.0
+
+
 def test_twin_strategy_receives_only_the_identification_record(tmp_path, fake, monkeypatch):
     import agents.transfer.twin as twin_mod
 

@@ -10,7 +10,13 @@ Per strategy x condition, the *headline*: on each unit, the detector the strateg
 evaluation (:mod:`agents.transfer.select`), pooled over units. Its ``gap_closed`` is measured
 against the *best* detector of ``nominal`` and of ``oracle`` in that condition, picked after the
 evaluation: the reference rows need no choice, and picking their best is the conservative
-way round (a higher nominal and a higher oracle both lower the gap closed).
+way round (a higher nominal and a higher oracle both lower the gap closed). Beside it,
+``gap_closed_headline`` measures it against the *headlines* of ``nominal`` and ``oracle``: each
+reference row's detector chosen by the same rule, before evaluation, under the same false-alarm
+cap; ``ratio_to_oracle`` and ``ratio_to_oracle_headline`` are the accuracy ratios of the two
+readings. A best-after-the-fact reference may be a detector the rule excludes for its false
+alarms (``supervised`` of the oracle at 4-10 % on rig A), so the first reading compares a capped
+choice with an uncapped one; the second compares like with like. Both are reported.
 
 A strategy that failed on a unit (``failed`` in its ``info__`` entry, :mod:`agents.transfer.run`)
 has no detector there: the unit is unmonitored, scored as calling every block healthy
@@ -117,7 +123,24 @@ def _condition(per_unit: dict[int, dict[str, np.ndarray]], strategies: tuple[str
                      headline_metrics=head, reference_detectors=best,
                      **{k: head[k] for k in ("accuracy", "false_alarm_rate", "gap_closed")})
         entry["ratio_to_oracle"] = (head["accuracy"] / ref["oracle"][0]) if ref["oracle"][0] else None
+    _headline_gaps(out)
     return out
+
+
+def _headline_gaps(out: dict[str, Any]) -> None:
+    """``gap_closed_headline`` and ``ratio_to_oracle_headline`` of every strategy's headline,
+    against the headlines of ``nominal`` and ``oracle`` (module docstring), pooled and per unit."""
+    heads = {r: out[r]["headline_metrics"] for r in ("nominal", "oracle") if r in out}
+    if len(heads) < 2:
+        return
+    n_acc, o_acc = heads["nominal"]["accuracy"], heads["oracle"]["accuracy"]
+    for entry in out.values():
+        head = entry["headline_metrics"]
+        entry["gap_closed_headline"] = head["gap_closed_headline"] = gap(head["accuracy"], n_acc, o_acc)
+        entry["ratio_to_oracle_headline"] = head["accuracy"] / o_acc if o_acc else None
+        for u, v in head["per_unit"].items():
+            v["gap_closed_headline"] = gap(v["accuracy"], heads["nominal"]["per_unit"][u]["accuracy"],
+                                           heads["oracle"]["per_unit"][u]["accuracy"])
 
 
 def aggregate(per_unit: dict[int, dict[str, np.ndarray]], strategies: tuple[str, ...],

@@ -11,7 +11,7 @@ import numpy as np
 from agents.report import TABLE_KEYS, _csv, _finite, _fmt, _save
 from amb_env._io import atomic_write_text
 
-ROW_KEYS = (*TABLE_KEYS, "gap_closed")
+ROW_KEYS = (*TABLE_KEYS, "gap_closed", "gap_closed_headline")
 
 
 def public(result: dict[str, Any]) -> dict[str, Any]:
@@ -36,12 +36,12 @@ def table_rows(result: dict[str, Any], detector: str | None = None) -> list[list
 
 def table_text(result: dict[str, Any]) -> str:
     """Plain-text table of each strategy's headline detector per condition (chosen before evaluation;
-    gap closed against the best nominal and oracle detectors), the units a strategy failed on, and the
-    commissioning cost."""
+    gap closed and ratio to the oracle against the best nominal and oracle detectors, then against
+    their headlines), the units a strategy failed on, and the commissioning cost."""
     keys = ("accuracy", "macro_f1", "false_alarm_rate", "missed_detection_rate", "accuracy_severity_ge_0.5",
             "gap_closed")
     head = ["strategy", "condition", "headline detector", "acc", "macroF1", "FA rate", "missed", "acc sev>=0.5",
-            "gap closed", "x oracle", "commission [s]"]
+            "gap closed", "x oracle", "gap (headlines)", "x oracle (headline)", "commission [s]"]
     rows = [head]
     for s, conds in result["strategies"].items():
         for c, entry in conds.items():
@@ -49,6 +49,7 @@ def table_text(result: dict[str, Any]) -> str:
             failed = entry.get("failed_units") or {}
             name = entry["headline"] + (f" [failed on units {', '.join(failed)}: unmonitored]" if failed else "")
             rows.append([s, c, name, *(_fmt(m.get(k)) for k in keys), _fmt(entry.get("ratio_to_oracle")),
+                         _fmt(entry.get("gap_closed_headline")), _fmt(entry.get("ratio_to_oracle_headline")),
                          _fmt(result["commissioning_s"].get(s))])
     w = [max(len(str(r[i])) for r in rows) for i in range(len(head))]
     return "\n".join("  ".join(str(x).ljust(w[i]) for i, x in enumerate(r)) for r in rows)
@@ -65,6 +66,10 @@ def write_tables(result: dict[str, Any], out: Path) -> None:
             for d, m in entry["detectors"].items():
                 rows += [[s, c, d, u, _fmt(v["accuracy"]), _fmt(v["gap_closed"])] for u, v in m["per_unit"].items()]
     atomic_write_text(out / "per_unit.csv", _csv(rows))
+
+
+def _none_nan(v: float | None) -> float:
+    return np.nan if v is None else float(v)
 
 
 def write_plots(result: dict[str, Any], out: Path) -> None:
@@ -94,8 +99,10 @@ def write_plots(result: dict[str, Any], out: Path) -> None:
     for s in strategies:
         entry = result["strategies"][s].get("main") or next(iter(result["strategies"][s].values()))
         pu = entry["headline_metrics"]["per_unit"]
-        ax.plot(list(pu), [np.nan if v["gap_closed"] is None else v["gap_closed"] for v in pu.values()],
-                marker="o", label=s)
+        line = ax.plot(list(pu), [_none_nan(v.get("gap_closed_headline")) for v in pu.values()], marker="o",
+                       label=f"{s} (against the headlines)")
+        ax.plot(list(pu), [_none_nan(v["gap_closed"]) for v in pu.values()], ls=":", marker=".",
+                color=line[0].get_color(), alpha=0.6, label=f"{s} (against the best detectors)")
     ax.axhline(0.9, color="grey", ls=":", lw=1)
     ax.set_xlabel("test unit id")
     ax.set_ylabel("gap closed, main condition (headline detector)")

@@ -156,13 +156,15 @@ def agent_key(path: str | Path) -> str:
 
 def check_agent_names(names: list[str]) -> None:
     """Refuse agent names that would clash with a fleet detector or break the result keys."""
+    from agents.alarm_threshold import THRESHOLDED
     from agents.transfer.gated import GATED
     from agents.transfer.strategies import FLEET_DETECTORS
 
+    taken = (*FLEET_DETECTORS, GATED, THRESHOLDED)
     for n in names:
-        if not n or "__" in n or n in (*FLEET_DETECTORS, GATED):
+        if not n or "__" in n or n in taken:
             raise ValueError(f"saved agent name {n!r}: must be non-empty, without '__', and not one of the "
-                             f"fleet detectors {(*FLEET_DETECTORS, GATED)}; save the agent under another name")
+                             f"fleet detectors {taken}; save the agent under another name")
 
 
 def agent_results(ctx: TransferContext, folder: Path, out: Path, conds: list[Condition], unit_id: int,

@@ -54,9 +54,10 @@ HOLDOUT_SHARE = 0.25
 ONE_SE = True
 #: Tie-break order, simplest first: no training (the bank's residuals), class means, class
 #: means and covariances (the paper's confidence regions), a neural network gated by them,
-#: a neural network alone. Names not listed come after these, alphabetically.
+#: a neural network alone, the same with a fitted alarm threshold. Names not listed come after
+#: these, alphabetically.
 PARSIMONY = ("minimum_residual", "nearest_mean", "ci_multi_model", "ci_transfer_factor", "ci_gated_supervised",
-             "supervised", "supervised_recentred")
+             "supervised", "supervised_np", "supervised_recentred")
 
 
 def take(batch: dict[str, np.ndarray], rows: np.ndarray) -> dict[str, np.ndarray]:

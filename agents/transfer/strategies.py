@@ -49,6 +49,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from agents import Agent, SupervisedClassifier, fit_baselines
+from agents.alarm_threshold import thresholded
 from agents.episodes import flat_blocks, get_env
 from agents.supervised import episode_ids
 from agents.transfer.gated import gated
@@ -57,7 +58,9 @@ from agents.transfer.select import fit_and_choose, held_out, score, split_episod
 from agents.transfer.worlds import TRAIN_WORLD, TransferContext, fleet_owner
 
 #: Detectors of the strategies trained on one plant (the bank's ``minimum_residual`` needs no training).
-#: Every strategy also gets ``ci_gated_supervised`` (:mod:`agents.transfer.gated`) from two of them.
+#: Every strategy also gets ``ci_gated_supervised`` (:mod:`agents.transfer.gated`) from two of them,
+#: and ``supervised_np``, ``supervised`` with its alarm threshold set for a 1 % false-alarm rate on
+#: its held-out training episodes (:mod:`agents.alarm_threshold`).
 PLANT_DETECTORS = ("minimum_residual", "nearest_mean", "ci_transfer_factor", "supervised")
 #: Detectors of the fleet-trained strategies.
 FLEET_DETECTORS = ("nearest_mean", "ci_transfer_factor", "supervised")
@@ -132,7 +135,8 @@ class Strategy:
 def _fit(ctx: TransferContext, env_kw: dict[str, Any], train: dict[str, np.ndarray],
          names: tuple[str, ...]) -> dict[str, Agent]:
     obs, truth = flat_blocks(train)
-    return gated(fit_baselines(get_env(env_kw).observation_space, obs, truth, seed=ctx.seed, names=names))
+    return gated(thresholded(fit_baselines(get_env(env_kw).observation_space, obs, truth, seed=ctx.seed,
+                                           names=names)))
 
 
 def fit_plant(ctx: TransferContext, env_kw: dict[str, Any], train: dict[str, np.ndarray],
@@ -205,7 +209,7 @@ class BaselineNormalized(Strategy):
             x, truth["state"], groups=groups)
         fitted["supervised_recentred"] = SupervisedClassifier("supervised_recentred", sig, keys=KEYS,
                                                               seed=seed).fit(x, truth["state"], groups=groups)
-        return gated({n: fitted[n] for n in RECENTRED_DETECTORS})
+        return gated(thresholded({n: fitted[n] for n in RECENTRED_DETECTORS}))
 
     def _holdout(self, inner: dict[str, Agent], batch: dict[str, np.ndarray], owner: np.ndarray) -> dict:
         """Held-out scores: each held-out unit's episodes diagnosed with its own centre."""
