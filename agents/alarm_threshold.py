@@ -2,7 +2,8 @@
 
 The learned classifier (:class:`~agents.supervised.SupervisedClassifier`) names the faults
 best, but its argmax decision has no say over the false alarms: on rig A's transfer
-benchmark it raises 3-11 % of them even on the plant it was trained on. Condition
+benchmark it raises 3-11 % of them even on the plant it was trained on, mostly as whole
+healthy episodes whose filtered belief drifts into a fault and stays there. Condition
 monitoring fixes the false-alarm rate first and maximises detection under it (the
 Neyman-Pearson criterion; Kay 1998, *Fundamentals of Statistical Signal Processing II:
 Detection Theory*, §3.3). :class:`AlarmThreshold` does that with the classifier's own
@@ -10,12 +11,17 @@ posteriors: a block is a fault only when the log posterior ratio of the likelies
 the reference state (:func:`~agents.supervised.alarm_margin`) exceeds a threshold, and then
 it is that fault.
 
-The threshold is the smallest value with at most a ``false_alarm_rate`` share of the margins
-above it (an upper empirical quantile) of the margins of the classifier's
-held-out *reference* blocks (:attr:`~agents.supervised.SupervisedClassifier.reference_margins`:
-models fitted on the other training episodes, so the quantile is out of sample), and never
-below 0: the detector alarms at most where the argmax decision does. It needs no data of
-its own and no evaluation data.
+The threshold is set on *calibration episodes*: healthy episodes of the plant the classifier
+was trained on, simulated at training seeds it was not fitted on
+(:meth:`agents.transfer.worlds.TransferContext.calibration_set`). Their margins, run through
+the classifier as in an evaluation (the episode filter's belief from each episode's start),
+are out of sample; the threshold is the smallest value with at most ``false_alarm_rate`` of
+them above it, and never below 0, so the detector alarms at most where the argmax decision
+does. Why whole episodes and not the classifier's own held-out blocks: its validation split
+holds about two reference episodes, and the alarms come episode by episode, so a 1 % quantile
+of those blocks said nothing about a fresh episode (development seed 77: 0.5-9.4 % on the
+transfer benchmark's held-out episodes; ``docs/benchmarks.md``).
+It needs no data of the unit and no evaluation data.
 """
 
 from __future__ import annotations
@@ -25,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from agents.base import Agent
+from agents.episodes import obs_of
 from agents.supervised import SupervisedClassifier, alarm_margin
 
 #: Name of the thresholded detector the transfer strategies add (``supervised`` at :data:`ALARM_RATE`).
@@ -54,6 +61,19 @@ def alarm_threshold(margins: np.ndarray, false_alarm_rate: float) -> float:
     return max(float(m[m.size - above - 1]), 0.0)
 
 
+def episode_margins(inner: SupervisedClassifier, batch: dict[str, np.ndarray]) -> np.ndarray:
+    """Margins (:func:`~agents.supervised.alarm_margin`) of every block of stacked episodes
+    ``batch`` (E, T, ...), each episode run through ``inner`` from its start; shape (E, T)."""
+    obs = obs_of(batch)
+    E, T = batch["state"].shape
+    out = np.empty((E, T))
+    state = None
+    for t in range(T):
+        classes, post, state = inner.posterior({k: v[:, t] for k, v in obs.items()}, state)
+        out[:, t] = alarm_margin(post, classes)
+    return out
+
+
 class AlarmThreshold(Agent):
     """``inner``'s fault names, alarmed only above a threshold (module docstring).
 
@@ -61,26 +81,33 @@ class AlarmThreshold(Agent):
     ----------
     name : str
     inner : SupervisedClassifier
-        Fitted, with :attr:`~agents.supervised.SupervisedClassifier.reference_margins`.
+        Fitted.
+    calibration : dict of ndarray
+        Stacked healthy episodes (E, T, ...) of ``inner``'s training plant that it was not
+        fitted on; every block must be in the reference state.
     false_alarm_rate : float
-        Target rate on the held-out reference blocks.
+        Target share of the calibration blocks above the threshold.
 
     Attributes
     ----------
     threshold : float
         On the log posterior ratio (dimensionless, natural log).
+    calibration_blocks : int
     """
 
     kind = "alarm_threshold"
 
-    def __init__(self, name: str, inner: SupervisedClassifier, false_alarm_rate: float = ALARM_RATE) -> None:
+    def __init__(self, name: str, inner: SupervisedClassifier, calibration: dict[str, np.ndarray],
+                 false_alarm_rate: float = ALARM_RATE) -> None:
         super().__init__(name, inner.signature)
-        if inner.reference_margins is None:
-            raise ValueError(f"detector {inner.name!r} has no held-out reference margins (it was fitted "
-                             "without a validation split: fewer than 16 training episodes, or one family and "
-                             "no filter); fit it on more episodes")
+        states = np.unique(calibration["state"])
+        if states.size != 1 or states[0] != 0:
+            raise ValueError(f"calibration episodes for {name!r}: states {states.tolist()}; the alarm threshold is "
+                             "set on healthy (reference) episodes only")
         self.inner, self.false_alarm_rate = inner, float(false_alarm_rate)
-        self.threshold = alarm_threshold(inner.reference_margins, self.false_alarm_rate)
+        margins = episode_margins(inner, calibration)
+        self.threshold = alarm_threshold(margins, self.false_alarm_rate)
+        self.calibration_blocks = int(margins.size)
         self.needs = inner.needs
 
     def _act(self, obs: Any, state: Any) -> tuple[np.ndarray, Any]:
@@ -93,11 +120,12 @@ class AlarmThreshold(Agent):
         return self.inner._clear_state(state, starts)
 
 
-def thresholded(detectors: dict[str, Agent], inner: str = "supervised", name: str = THRESHOLDED,
-                false_alarm_rate: float = ALARM_RATE) -> dict[str, Agent]:
-    """``detectors`` plus ``name``: ``detectors[inner]`` at ``false_alarm_rate`` (unchanged when
-    ``inner`` is missing, not a :class:`SupervisedClassifier`, or has no held-out margins)."""
+def thresholded(detectors: dict[str, Agent], calibration: dict[str, np.ndarray], inner: str = "supervised",
+                name: str = THRESHOLDED, false_alarm_rate: float = ALARM_RATE) -> dict[str, Agent]:
+    """``detectors`` plus ``name``: ``detectors[inner]`` at ``false_alarm_rate`` on the healthy
+    ``calibration`` episodes (unchanged when ``inner`` is missing or not a
+    :class:`SupervisedClassifier`)."""
     base = detectors.get(inner)
-    if not isinstance(base, SupervisedClassifier) or base.reference_margins is None:
+    if not isinstance(base, SupervisedClassifier):
         return detectors
-    return {**detectors, name: AlarmThreshold(name, base, false_alarm_rate)}
+    return {**detectors, name: AlarmThreshold(name, base, calibration, false_alarm_rate)}

@@ -184,11 +184,6 @@ class SupervisedClassifier(Agent):
         The chosen filter (``onset``, ``reset``, ``gamma``), None for block decisions.
     class_prior : ndarray, shape (k,)
         Class frequencies of the training blocks (the filter's likelihood scale).
-    reference_margins : ndarray or None
-        :func:`alarm_margin` of the held-out *reference* blocks under the chosen family and
-        filter (models fitted on the other episodes), sorted; ``None`` without a validation
-        split. What an alarm threshold at a given false-alarm rate is set on
-        (:class:`agents.alarm_threshold.AlarmThreshold`).
 
     Notes
     -----
@@ -214,7 +209,6 @@ class SupervisedClassifier(Agent):
         self.filter_validation: dict[str, float] = {}
         self.filter: dict[str, float] | None = None
         self.class_prior: np.ndarray | None = None
-        self.reference_margins: np.ndarray | None = None
 
     def fit(self, obs: dict[str, np.ndarray], labels: np.ndarray, groups: np.ndarray | None = None
             ) -> SupervisedClassifier:
@@ -233,7 +227,6 @@ class SupervisedClassifier(Agent):
         """
         X, y = _features(obs, self.keys), np.asarray(labels, np.int64)
         self.validation, self.filter_validation, self.filter = {}, {}, None
-        self.reference_margins = None
         self.family = self.families[0]
         if len(self.families) > 1 or self.filters:
             if groups is None:
@@ -286,11 +279,6 @@ class SupervisedClassifier(Agent):
         _, self.family, best_setting = best
         self.filter = (None if best_setting is None
                        else dict(zip(("onset", "reset", "gamma"), best_setting, strict=True)))
-        if self.family is not None and np.any(classes == 0) and classes.size > 1:
-            p = np.mean([proba[f] for f in self.family.split("+")], axis=0)
-            if best_setting is not None:
-                p = filter_episodes(p, groups[held], classes, prior, *best_setting)
-            self.reference_margins = np.sort(alarm_margin(p, classes)[y[held] == 0])
 
     def _act(self, obs, state):
         if self.filter is None:
@@ -342,7 +330,7 @@ class SupervisedClassifier(Agent):
                 "n_mlp": self.n_mlp, "family": self.family, "validation": self.validation,
                 "model": None if self.model is None else encode_model(self.model),
                 "filters": self.filters, "filter_validation": self.filter_validation, "filter": self.filter,
-                "class_prior": self.class_prior, "reference_margins": self.reference_margins}
+                "class_prior": self.class_prior}
 
     def _load_state(self, s):
         self._set_state(s, None if s["model"] is None else decode_model(s["model"]))
@@ -361,8 +349,6 @@ class SupervisedClassifier(Agent):
         self.filter_validation = dict(s.get("filter_validation", {}))
         self.filter = s.get("filter")
         self.class_prior = s.get("class_prior")
-        margins = s.get("reference_margins")  # absent in files of earlier versions
-        self.reference_margins = None if margins is None else np.asarray(margins, float)
         self.needs = self.keys
 
 

@@ -1,6 +1,6 @@
 """The alarm threshold at a false-alarm rate (:mod:`agents.alarm_threshold`): the quantile rule,
-the held-out reference margins the classifier keeps, and the false-alarm rate the thresholded
-detector reaches on fresh episodes of the same plant."""
+the margins of healthy calibration episodes, and the false-alarm rate the thresholded detector
+reaches on fresh episodes of the same plant."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 from gymnasium import spaces
 
 from agents import SupervisedClassifier, load_agent
-from agents.alarm_threshold import AlarmThreshold, alarm_threshold, thresholded
+from agents.alarm_threshold import AlarmThreshold, alarm_threshold, episode_margins, thresholded
 from agents.evaluation import predict_episodes, summarize
 from agents.supervised import alarm_margin
 
@@ -18,12 +18,12 @@ SPACE = spaces.Dict({"multi_model": spaces.Box(-10, 10, (2,), np.float32),
 MEANS = np.array([[0, 0, 0], [1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]])
 
 
-def _episodes(rng, E, T=20, onset=6, noise=0.8):
-    """Episode e: fault e % 4 from block ``onset`` on; overlapping Gaussian blocks, so the
-    argmax decision raises many false alarms."""
+def _episodes(rng, E, T=20, onset=6, noise=0.8, healthy=False):
+    """Episode e: fault e % 4 from block ``onset`` on (every episode healthy with ``healthy``);
+    overlapping Gaussian blocks, so the argmax decision raises many false alarms."""
     state = np.zeros((E, T), np.int64)
     for e in range(E):
-        state[e, onset:] = e % 4
+        state[e, onset:] = 0 if healthy else e % 4
     X = MEANS[state] + rng.normal(0, noise, (E, T, 3))
     return {"obs/multi_model": X[..., :2].astype(np.float32), "obs/transfer_factor": X[..., 2:].astype(np.float32),
             "state": state, "episode_fault": np.repeat((np.arange(E) % 4)[:, None], T, axis=1),
@@ -59,46 +59,41 @@ def test_margin_is_the_log_ratio_of_the_likeliest_fault_to_reference():
 def test_fresh_false_alarm_rate_is_near_the_target_and_alarms_are_a_subset():
     rng = np.random.default_rng(4)
     agent = _fit(_episodes(rng, 96))
-    assert agent.reference_margins is not None and agent.reference_margins.size > 100
-    assert np.all(np.diff(agent.reference_margins) >= 0)
-    det = AlarmThreshold("supervised_np", agent, 0.02)
-    assert det.threshold > 0
+    det = AlarmThreshold("supervised_np", agent, _episodes(rng, 32, healthy=True), 0.02)
+    assert det.threshold > 0 and det.calibration_blocks == 32 * 20
     fresh = _episodes(rng, 400)
     plain, np_pred = predict_episodes(agent, fresh), predict_episodes(det, fresh)
     fa_plain = summarize(plain, fresh)["false_alarm_rate"]
     fa_np = summarize(np_pred, fresh)["false_alarm_rate"]
-    # 0.02 is set on about 24 held-out episodes' reference blocks (a few hundred, correlated by the
-    # filter), so the fresh rate scatters around it; the argmax decision's is several times higher
+    # 0.02 of 640 calibration blocks of 32 episodes (correlated along an episode by the filter),
+    # so the fresh rate scatters around it; the argmax decision's is several times higher
     assert fa_plain > 0.05 and fa_np < 0.045, (fa_plain, fa_np)
-    assert np.all((np_pred == 0) | (np_pred == plain) | (plain != 0))  # an alarm only where argmax alarms
-    assert np.all(plain[np_pred != 0] != 0)
+    assert np.all(plain[np_pred != 0] != 0)  # an alarm only where the argmax decision alarms
     # the names of the faults it calls are the argmax among the faults
     assert np.mean(np_pred[np_pred != 0] == fresh["state"][np_pred != 0]) > 0.6
 
 
-def test_margins_round_trip_and_thresholded_skips_what_it_cannot_threshold(tmp_path):
-    rng = np.random.default_rng(5)
+def test_calibration_margins_run_each_episode_from_its_start():
+    rng = np.random.default_rng(6)
     agent = _fit(_episodes(rng, 48))
-    back = load_agent(agent.save(tmp_path / "s.agent"))
-    assert np.array_equal(back.reference_margins, agent.reference_margins)
-    ev = _episodes(rng, 8)
-    a, b = AlarmThreshold("x", agent, 0.01), AlarmThreshold("x", back, 0.01)
-    assert a.threshold == b.threshold and np.array_equal(predict_episodes(a, ev), predict_episodes(b, ev))
-    assert set(thresholded({"supervised": agent})) == {"supervised", "supervised_np"}
-    none = _fit(_episodes(rng, 48), filters=())  # one family, no filter: no validation split
-    assert none.reference_margins is None
-    assert set(thresholded({"supervised": none})) == {"supervised"}
-    with pytest.raises(ValueError, match="no held-out reference margins"):
-        AlarmThreshold("x", none)
+    cal = _episodes(rng, 6, healthy=True)
+    m = episode_margins(agent, cal)
+    one = episode_margins(agent, {k: v[2:3] for k, v in cal.items()})
+    assert m.shape == (6, 20) and np.allclose(m[2:3], one, rtol=0, atol=1e-12)  # episodes do not mix
+    with pytest.raises(ValueError, match="healthy"):
+        AlarmThreshold("x", agent, _episodes(rng, 4))
+    assert set(thresholded({"supervised": agent}, cal)) == {"supervised", "supervised_np"}
+    assert set(thresholded({"nearest_mean": agent}, cal)) == {"nearest_mean"}
 
 
 def test_fresh_false_alarm_rate_averages_to_the_target_over_training_sets():
     """Over four training sets (seeds 0-3) the fresh rate at a 2 % target averages 0.5-2x of it
-    (measured when written: 0.024, 0.008, 0.032, 0.016; the argmax decision's 0.062-0.077)."""
+    (measured when written: 0.007, 0.021, 0.015, 0.010; the argmax decision 0.068-0.078)."""
     rates = []
     for seed in range(4):
         rng = np.random.default_rng(seed)
-        det = AlarmThreshold("x", _fit(_episodes(rng, 96)), 0.02)
+        agent = _fit(_episodes(rng, 96))
+        det = AlarmThreshold("x", agent, _episodes(rng, 32, healthy=True), 0.02)
         fresh = _episodes(rng, 400)
         rates.append(summarize(predict_episodes(det, fresh), fresh)["false_alarm_rate"])
     assert 0.01 <= np.mean(rates) <= 0.04, rates

@@ -8,6 +8,7 @@ bookkeeping in milliseconds; the one test with real roll-outs (local pool vs Das
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -21,6 +22,8 @@ from agents.transfer.recentre import CENTRE_KEY, Recentred, recentre, recentre_b
 from agents.transfer.run import aggregate, run_transfer
 from agents.transfer.select import choose, fit_and_choose, score, split_episodes, split_units, take
 from agents.transfer.worlds import (
+    CALIBRATION_EPISODES,
+    CALIBRATION_OFFSET,
     COMMISSION_SEED_BASE,
     TRAIN_WORLD,
     IdentificationRecord,
@@ -103,6 +106,21 @@ def test_each_strategy_receives_only_what_it_may_use(tmp_path, fake, monkeypatch
     assert audit == {"commissioning", "evaluation"}
     assert all(a["states"] == [0] and a["seed_range"][0] >= COMMISSION_SEED_BASE
                for a in ctx.audit if a["purpose"] == "commissioning")
+
+
+def test_calibration_episodes_are_healthy_training_seeds_apart_from_the_training_episodes(tmp_path, fake):
+    ctx = context(tmp_path)
+    kw = ctx.env(TRAIN_WORLD)
+    ctx.train_set(kw, "nominal")
+    ctx.calibration_set(kw, "nominal")
+    train, cal = fake
+    assert len(cal) == CALIBRATION_EPISODES and all(s.options == {"fault": "reference"} for s in cal)
+    assert all(TRAIN_SEED_BASE <= s.seed < COMMISSION_SEED_BASE for s in cal)
+    assert {s.seed for s in cal}.isdisjoint({s.seed for s in train})
+    assert all(s.env_kwargs == kw for s in cal)  # the strategy's own training plant
+    assert ctx.audit[-1]["purpose"] == "calibration" and ctx.audit[-1]["states"] == [0]
+    with pytest.raises(ValueError, match="train_episodes"):
+        replace(ctx, train_episodes=CALIBRATION_OFFSET + 1).calibration_set(kw, "nominal")
 
 
 def test_fleet_training_never_sees_a_test_unit(tmp_path, fake):

@@ -58,9 +58,9 @@ from agents.transfer.select import fit_and_choose, held_out, score, split_episod
 from agents.transfer.worlds import TRAIN_WORLD, TransferContext, fleet_owner
 
 #: Detectors of the strategies trained on one plant (the bank's ``minimum_residual`` needs no training).
-#: Every strategy also gets ``ci_gated_supervised`` (:mod:`agents.transfer.gated`) from two of them,
-#: and ``supervised_np``, ``supervised`` with its alarm threshold set for a 1 % false-alarm rate on
-#: its held-out training episodes (:mod:`agents.alarm_threshold`).
+#: Every strategy also gets ``ci_gated_supervised`` (:mod:`agents.transfer.gated`) from two of them;
+#: these strategies also ``supervised_np``: ``supervised`` with its alarm threshold set for a 1 %
+#: false-alarm rate on healthy calibration episodes of the same plant (:mod:`agents.alarm_threshold`).
 PLANT_DETECTORS = ("minimum_residual", "nearest_mean", "ci_transfer_factor", "supervised")
 #: Detectors of the fleet-trained strategies.
 FLEET_DETECTORS = ("nearest_mean", "ci_transfer_factor", "supervised")
@@ -133,18 +133,19 @@ class Strategy:
 
 
 def _fit(ctx: TransferContext, env_kw: dict[str, Any], train: dict[str, np.ndarray],
-         names: tuple[str, ...]) -> dict[str, Agent]:
+         names: tuple[str, ...], calibration: dict[str, np.ndarray] | None = None) -> dict[str, Agent]:
     obs, truth = flat_blocks(train)
-    return gated(thresholded(fit_baselines(get_env(env_kw).observation_space, obs, truth, seed=ctx.seed,
-                                           names=names)))
+    dets = fit_baselines(get_env(env_kw).observation_space, obs, truth, seed=ctx.seed, names=names)
+    return gated(dets if calibration is None else thresholded(dets, calibration))
 
 
 def fit_plant(ctx: TransferContext, env_kw: dict[str, Any], train: dict[str, np.ndarray],
-              model: str | None = None) -> DetectorSet:
-    """:data:`PLANT_DETECTORS` trained on one plant's episodes, the headline chosen on the last
-    quarter of them (:func:`agents.transfer.select.split_episodes`)."""
+              calibration: dict[str, np.ndarray], model: str | None = None) -> DetectorSet:
+    """:data:`PLANT_DETECTORS` trained on one plant's episodes, ``supervised_np``'s threshold set
+    on that plant's healthy ``calibration`` episodes, the headline chosen on the last quarter of
+    the training episodes (:func:`agents.transfer.select.split_episodes`)."""
     rows = split_episodes(train)
-    dets, info = fit_and_choose(lambda r: _fit(ctx, env_kw, take(train, r), PLANT_DETECTORS),
+    dets, info = fit_and_choose(lambda r: _fit(ctx, env_kw, take(train, r), PLANT_DETECTORS, calibration),
                                 lambda a: score(a, take(train, rows[1])), rows, train["state"].shape[0])
     return DetectorSet(dets, model=model, headline=info.pop("headline"), info=info)
 
@@ -154,7 +155,7 @@ class Nominal(Strategy):
 
     def prepare(self, ctx: TransferContext) -> None:
         kw = ctx.env(TRAIN_WORLD)
-        self.set = fit_plant(ctx, kw, ctx.train_set(kw, self.name))
+        self.set = fit_plant(ctx, kw, ctx.train_set(kw, self.name), ctx.calibration_set(kw, self.name))
 
     def commission(self, unit_env_factory, commissioning_record, ctx) -> DetectorSet:
         return self.set
@@ -209,7 +210,7 @@ class BaselineNormalized(Strategy):
             x, truth["state"], groups=groups)
         fitted["supervised_recentred"] = SupervisedClassifier("supervised_recentred", sig, keys=KEYS,
                                                               seed=seed).fit(x, truth["state"], groups=groups)
-        return gated(thresholded({n: fitted[n] for n in RECENTRED_DETECTORS}))
+        return gated({n: fitted[n] for n in RECENTRED_DETECTORS})
 
     def _holdout(self, inner: dict[str, Agent], batch: dict[str, np.ndarray], owner: np.ndarray) -> dict:
         """Held-out scores: each held-out unit's episodes diagnosed with its own centre."""
@@ -240,7 +241,7 @@ class Oracle(Strategy):
             raise ValueError(f"strategy {self.name!r} needs the true unit (unit_env_factory)")
         kw = unit_env_factory(TRAIN_WORLD)
         get_env(kw)  # the bank on the true unit, built here once (then read from the disk cache by the workers)
-        return fit_plant(ctx, kw, ctx.train_set(kw, self.name), model=kw["model"])
+        return fit_plant(ctx, kw, ctx.train_set(kw, self.name), ctx.calibration_set(kw, self.name), model=kw["model"])
 
 
 class CalibratedTwin(Strategy):
@@ -254,7 +255,7 @@ class CalibratedTwin(Strategy):
                              f"(an IdentificationRecord), got {type(commissioning_record).__name__}")
         cal = calibrate_unit(commissioning_record.record, ctx.rig, commissioning_record.out_dir / "twin")
         kw = twin_env(ctx, cal["twin"])
-        dset = fit_plant(ctx, kw, ctx.train_set(kw, self.name), model=cal["twin"])
+        dset = fit_plant(ctx, kw, ctx.train_set(kw, self.name), ctx.calibration_set(kw, self.name), model=cal["twin"])
         dset.info.update(calibration=cal)
         return dset
 

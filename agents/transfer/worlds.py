@@ -15,7 +15,11 @@ Seeds (``S`` = the benchmark seed)
 * evaluation episode ``i`` of every unit: :func:`agents.episodes.eval_seed` ``(S, i)``;
 * training episode ``i`` of a strategy: :func:`agents.episodes.train_seed` ``(S, i)``;
 * the commissioning record of unit ``u``: :func:`commission_seed` ``(S, u)``, in
-  ``[COMMISSION_SEED_BASE, 2**32)``, disjoint from both.
+  ``[COMMISSION_SEED_BASE, 2**32)``, disjoint from both;
+* calibration episode ``i`` of a strategy (healthy episodes of its own training plant that set
+  the alarm threshold of ``supervised_np``, :mod:`agents.alarm_threshold`):
+  :func:`agents.episodes.train_seed` ``(S, CALIBRATION_OFFSET + i)``, training seeds disjoint
+  from the training episodes'.
 
 The commissioning record
 ------------------------
@@ -53,6 +57,11 @@ COMMISSION_POINT: dict[str, float] = {"speed_rpm": 2500.0, "flow_rel": 1.0, "tem
 BLOCK_S = 0.05
 #: Blocks of the commissioning record (20 s).
 COMMISSION_BLOCKS = 400
+#: Healthy calibration episodes a strategy trained on one plant simulates on that plant
+#: (:meth:`TransferContext.calibration_set`; 32 x 40 blocks: a 1 % rate is 12 blocks).
+CALIBRATION_EPISODES = 32
+#: Index of the first calibration episode among the training seeds (above every training episode).
+CALIBRATION_OFFSET = SEED_STRIDE // 2
 #: First seed of the commissioning records (above every evaluation and training seed).
 COMMISSION_SEED_BASE = 2_000_000_000
 #: Operating-point model of every roll-out of the benchmark (env kwarg ``operating_model``): exact
@@ -210,6 +219,17 @@ class TransferContext:
         specs = [EpisodeSpec(i, train_seed(self.seed, i), {"fault": episode_fault(i)} | (
             {"unit": self.fleet_units[(i // 4) % len(self.fleet_units)]} if fleet else {}), kw) for i in range(n)]
         return self.rollouts(specs, "train", who, f"{who} training")
+
+    def calibration_set(self, env_kw: dict[str, Any], who: str) -> dict[str, np.ndarray]:
+        """:data:`CALIBRATION_EPISODES` healthy episodes on ``env_kw``'s plant (the strategy's own
+        training plant, never an evaluation unit's truth unless the strategy may use it), at
+        training seeds after the training episodes'."""
+        if self.train_episodes > CALIBRATION_OFFSET:
+            raise ValueError(f"train_episodes = {self.train_episodes}: the calibration episodes start at training "
+                             f"episode {CALIBRATION_OFFSET}; use at most {CALIBRATION_OFFSET} training episodes")
+        specs = [EpisodeSpec(i, train_seed(self.seed, CALIBRATION_OFFSET + i), {"fault": "reference"}, dict(env_kw))
+                 for i in range(CALIBRATION_EPISODES)]
+        return self.rollouts(specs, "calibration", who, f"{who} alarm calibration")
 
     def commissioning_record(self, unit: object, unit_id: int, who: str,
                              model: str | None = None) -> dict[str, np.ndarray]:
