@@ -36,7 +36,7 @@ from agents.supervised import SupervisedClassifier, alarm_margin
 
 #: Name of the thresholded detector the transfer strategies add (``supervised`` at :data:`ALARM_RATE`).
 THRESHOLDED = "supervised_np"
-#: Its false-alarm rate on the classifier's held-out reference blocks (half the transfer
+#: Its false-alarm rate on the healthy calibration episodes (half the transfer
 #: benchmark's headline limit, :data:`agents.transfer.select.MAX_FALSE_ALARM`, leaving a margin
 #: for the shift from the training plant to the unit).
 ALARM_RATE = 0.01
@@ -56,7 +56,8 @@ def alarm_threshold(margins: np.ndarray, false_alarm_rate: float) -> float:
         raise ValueError(f"false_alarm_rate = {false_alarm_rate}: must be in (0, 1), e.g. 0.01")
     m = np.sort(np.asarray(margins, float).ravel())
     if m.size == 0:
-        raise ValueError("no reference margins: the classifier's validation split had no reference blocks")
+        raise ValueError("no reference margins: the calibration set has no blocks; simulate healthy episodes "
+                         "of the classifier's training plant")
     above = int(np.floor(false_alarm_rate * m.size))  # margins allowed above the threshold
     return max(float(m[m.size - above - 1]), 0.0)
 

@@ -250,6 +250,30 @@ def test_saved_results_are_rescored_with_the_current_rule():
     assert m["headline"] == "det" and m["accuracy"] == pytest.approx(0.75)
 
 
+def test_held_out_false_alarms_are_pooled_with_the_healthy_calibration_episodes():
+    """A detector silent on the held-out episodes but alarming on a third of the healthy
+    calibration blocks: the cap sees the pooled rate; accuracy stays on the held-out episodes."""
+    batch = stack_records([fake_record(EpisodeSpec(i, TRAIN_SEED_BASE + i, {"fault": FAULT_STATES[i % 4]},
+                                                   {"episode_blocks": 10})) for i in range(8)])
+    healthy = stack_records([fake_record(EpisodeSpec(i, TRAIN_SEED_BASE + 50 + i, {"fault": "reference"},
+                                                     {"episode_blocks": 10})) for i in range(6)])
+
+    class Scripted(AlwaysReference):
+        """Reference on the held-out batch, a fault on the first two healthy episodes."""
+
+        def _act(self, obs, state):
+            n = len(obs["multi_model"])
+            return np.where((n == 6) & (np.arange(n) < 2), 1, 0), state
+
+    plain = score({"s": Scripted("s", SIG)}, batch)["s"]
+    pooled = score({"s": Scripted("s", SIG)}, batch, healthy)["s"]
+    n_ref = int(np.count_nonzero(batch["state"] == 0))
+    assert plain["false_alarm_rate"] == 0.0 and pooled["false_alarm_rate_holdout"] == 0.0
+    assert pooled["false_alarm_rate_healthy"] == pytest.approx(1 / 3)
+    assert pooled["false_alarm_rate"] == pytest.approx(20 / (n_ref + 60))
+    assert pooled["accuracy"] == plain["accuracy"] and pooled["episode_accuracy"] == plain["episode_accuracy"]
+
+
 def test_headline_holdout_is_training_data_only_and_disjoint():
     batch = stack_records([fake_record(EpisodeSpec(i, TRAIN_SEED_BASE + i, {"fault": FAULT_STATES[i % 4]},
                                                    {"episode_blocks": 10})) for i in range(24)])

@@ -14,6 +14,11 @@ an evaluation unit or an evaluation seed:
   of the last :data:`HOLDOUT_SHARE` of the training-split units are held out
   (:func:`split_units`), so the choice is scored on units the detectors did not see.
 
+For the strategies trained on one plant, the false-alarm rate of the cap is pooled over the
+held-out episodes' healthy blocks and the plant's healthy calibration episodes
+(:meth:`agents.transfer.worlds.TransferContext.calibration_set`; :func:`score`), since the
+held-out quarter holds only about three healthy episodes.
+
 The detectors are fitted on the rest, scored on the held-out part, and then every
 detector is re-fitted on all the training data; the choice stands. The evaluation reports
 every detector, and the headline (gap closed, README table) is the chosen one.
@@ -92,9 +97,26 @@ def held_out(pred: np.ndarray, batch: dict[str, np.ndarray]) -> dict[str, Any]:
             "episode_accuracy": [float(a) for a in np.mean(pred == batch["state"], axis=1)]}
 
 
-def score(detectors: dict[str, Any], batch: dict[str, np.ndarray]) -> dict[str, dict[str, Any]]:
-    """Held-out scores (:func:`held_out`) of every detector on a stacked batch."""
-    return {name: held_out(predict_episodes(agent, batch), batch) for name, agent in detectors.items()}
+def score(detectors: dict[str, Any], batch: dict[str, np.ndarray],
+          healthy: dict[str, np.ndarray] | None = None) -> dict[str, dict[str, Any]]:
+    """Held-out scores (:func:`held_out`) of every detector on a stacked batch.
+
+    With ``healthy`` (stacked healthy episodes of the same plant the detectors were not fitted
+    on: the calibration episodes), ``false_alarm_rate`` is pooled over the reference blocks of
+    both sets (``false_alarm_rate_holdout`` and ``false_alarm_rate_healthy`` keep the parts);
+    accuracy stays on ``batch``. A 12-episode held-out set holds about three healthy episodes,
+    and a detector's false alarms come episode by episode, so the cap needs more of them.
+    """
+    out = {}
+    for name, agent in detectors.items():
+        out[name] = m = held_out(predict_episodes(agent, batch), batch)
+        if healthy is not None:
+            n_ref = int(np.count_nonzero(batch["state"] == 0))
+            fa_h = float(np.mean(predict_episodes(agent, healthy) != 0))
+            m.update(false_alarm_rate_holdout=m["false_alarm_rate"], false_alarm_rate_healthy=fa_h,
+                     false_alarm_rate=(m["false_alarm_rate"] * n_ref + fa_h * healthy["state"].size)
+                     / (n_ref + healthy["state"].size))
+    return out
 
 
 def _simplicity(name: str) -> tuple[int, str]:

@@ -143,10 +143,12 @@ def fit_plant(ctx: TransferContext, env_kw: dict[str, Any], train: dict[str, np.
               calibration: dict[str, np.ndarray], model: str | None = None) -> DetectorSet:
     """:data:`PLANT_DETECTORS` trained on one plant's episodes, ``supervised_np``'s threshold set
     on that plant's healthy ``calibration`` episodes, the headline chosen on the last quarter of
-    the training episodes (:func:`agents.transfer.select.split_episodes`)."""
+    the training episodes (:func:`agents.transfer.select.split_episodes`), false alarms pooled
+    with the calibration episodes (:func:`agents.transfer.select.score`)."""
     rows = split_episodes(train)
     dets, info = fit_and_choose(lambda r: _fit(ctx, env_kw, take(train, r), PLANT_DETECTORS, calibration),
-                                lambda a: score(a, take(train, rows[1])), rows, train["state"].shape[0])
+                                lambda a: score(a, take(train, rows[1]), calibration), rows,
+                                train["state"].shape[0])
     return DetectorSet(dets, model=model, headline=info.pop("headline"), info=info)
 
 
