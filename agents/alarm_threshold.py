@@ -15,13 +15,16 @@ The threshold is set on *calibration episodes*: healthy episodes of the plant th
 was trained on, simulated at training seeds it was not fitted on
 (:meth:`agents.transfer.worlds.TransferContext.calibration_set`). Their margins, run through
 the classifier as in an evaluation (the episode filter's belief from each episode's start),
-are out of sample; the threshold is the smallest value with at most ``false_alarm_rate`` of
-them above it, and never below 0, so the detector alarms at most where the argmax decision
-does. Why whole episodes and not the classifier's own held-out blocks: its validation split
-holds about two reference episodes, and the alarms come episode by episode, so a 1 % quantile
-of those blocks said nothing about a fresh episode (development seed 77: 0.5-9.4 % on the
-transfer benchmark's held-out episodes; ``docs/benchmarks.md``).
-It needs no data of the unit and no evaluation data.
+are out of sample; the threshold is the smallest value, never below 0 (so the detector alarms
+at most where the argmax decision does), at which the share of them above it is at most
+``false_alarm_rate`` with 95 % confidence (:func:`alarm_threshold`: an upper bound over the
+episodes, the independent samples). A plain quantile of 32 episodes lies above its target
+about half the time: on a fresh seed the oracle's thresholded detector, with no model
+mismatch at all, alarmed 1.3 % against a 1 % quantile. Why calibration episodes and not the
+classifier's own held-out blocks: its validation split holds about two healthy episodes, and
+the alarms come episode by episode, so a 1 % quantile of those blocks said nothing about a
+fresh episode (development seed 77: 0.5-9.4 % on the transfer benchmark's held-out
+episodes; ``docs/benchmarks.md``). It needs no data of the unit and no evaluation data.
 """
 
 from __future__ import annotations
@@ -40,26 +43,44 @@ THRESHOLDED = "supervised_np"
 #: benchmark's headline limit, :data:`agents.transfer.select.MAX_FALSE_ALARM`, leaving a margin
 #: for the shift from the training plant to the unit).
 ALARM_RATE = 0.01
+#: Confidence of the threshold's false-alarm bound on the calibration episodes (one-sided 95 %).
+CONFIDENCE_Z = 1.645
 
 
-def alarm_threshold(margins: np.ndarray, false_alarm_rate: float) -> float:
-    """The smallest threshold ``>= 0`` above which at most ``false_alarm_rate`` of ``margins`` lie.
+def alarm_threshold(margins: np.ndarray, false_alarm_rate: float, z: float = CONFIDENCE_Z) -> float:
+    """The smallest threshold ``>= 0`` whose false-alarm rate on ``margins`` is at most
+    ``false_alarm_rate`` with one-sided confidence ``z``.
+
+    The rate at threshold ``c`` is the share ``p(c)`` of the blocks with a margin above ``c``;
+    its bound is ``p(c) + z s(c) / sqrt(E)``, with ``s(c)`` the standard deviation of the ``E``
+    episodes' own shares (alarms come episode by episode, so the episode, not the block, is the
+    independent sample). ``z = 0`` gives the empirical upper quantile. When no threshold meets
+    the bound, the largest margin (no calibration block above it).
 
     Parameters
     ----------
-    margins : ndarray, shape (n,)
-        Margins (:func:`~agents.supervised.alarm_margin`) of reference blocks.
+    margins : ndarray, shape (E, T) or (n,)
+        Margins (:func:`~agents.supervised.alarm_margin`) of healthy blocks, one row per
+        episode; a 1-D array counts each block as an episode of its own.
     false_alarm_rate : float
         In (0, 1).
+    z : float
+        Standard-normal quantile of the bound (1.645: 95 %, one-sided).
     """
     if not 0.0 < false_alarm_rate < 1.0:
         raise ValueError(f"false_alarm_rate = {false_alarm_rate}: must be in (0, 1), e.g. 0.01")
-    m = np.sort(np.asarray(margins, float).ravel())
+    m = np.asarray(margins, float)
+    m = m.reshape(-1, 1) if m.ndim == 1 else m
     if m.size == 0:
         raise ValueError("no reference margins: the calibration set has no blocks; simulate healthy episodes "
                          "of the classifier's training plant")
-    above = int(np.floor(false_alarm_rate * m.size))  # margins allowed above the threshold
-    return max(float(m[m.size - above - 1]), 0.0)
+    E, T = m.shape
+    cand = np.unique(np.r_[0.0, m[m > 0]])  # ascending; 0 is the argmax decision
+    srt = np.sort(m, axis=1)
+    share = np.stack([T - np.searchsorted(row, cand, side="right") for row in srt]) / T  # (E, candidates)
+    sd = share.std(axis=0, ddof=1) if E > 1 else np.zeros(cand.size)
+    ok = share.mean(axis=0) + z * sd / np.sqrt(E) <= false_alarm_rate * (1 + 1e-9)  # a share equal to the rate
+    return float(cand[np.argmax(ok)] if ok.any() else cand[-1])
 
 
 def episode_margins(inner: SupervisedClassifier, batch: dict[str, np.ndarray]) -> np.ndarray:
@@ -107,7 +128,7 @@ class AlarmThreshold(Agent):
                              "set on healthy (reference) episodes only")
         self.inner, self.false_alarm_rate = inner, float(false_alarm_rate)
         margins = episode_margins(inner, calibration)
-        self.threshold = alarm_threshold(margins, self.false_alarm_rate)
+        self.threshold = alarm_threshold(margins, self.false_alarm_rate)  # episodes as the samples
         self.calibration_blocks = int(margins.size)
         self.needs = inner.needs
 

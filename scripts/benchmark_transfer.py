@@ -12,12 +12,15 @@ Usage::
 Every strategy (:mod:`agents.transfer.strategies`) commissions a detector set for each of
 the first ``N`` units of the fleet's test split, from what it may use of the unit (nothing,
 one 20 s healthy commissioning record, or the truth), its headline detector chosen before
-evaluation on held-out training data (:mod:`agents.transfer.select`),, and is scored on the same ``E``
+evaluation on held-out training data (:mod:`agents.transfer.select`), and is scored on the same ``E``
 evaluation episodes of that unit (seeds of ``S``, disjoint from training and commissioning)
 per condition: ``main`` (flow 0.7-1.3 Qn, 10-40 degC, the training range), ``off_range``
 (0.5 Qn, 60 degC) and, on request, ``effects`` (one condition per catalog effect hidden in
 the unit at a mid value). Prints a table (or, with ``--json``, one JSON object with ``strategies``,
-``commissioning_s``, ``units``, ``wall_time_s``); writes results.json, results.csv,
+``commissioning_s``, ``units``, ``wall_time_s``; per strategy and condition ``gap_closed`` and
+``ratio_to_oracle`` against the best nominal and oracle detectors picked after evaluation, and
+``gap_closed_headline`` and ``ratio_to_oracle_headline`` against their headlines, chosen by the
+same rule before evaluation: :mod:`agents.transfer.aggregate`); writes results.json, results.csv,
 per_unit.csv, accuracy_false_alarms.png and gap_closed_per_unit.png to ``--out`` (default
 ``results/transfer_rig<R>``), with the
 episode records and per-unit results there (an interrupted run resumes; a rerun with other

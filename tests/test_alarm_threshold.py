@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from gymnasium import spaces
 
-from agents import SupervisedClassifier, load_agent
+from agents import SupervisedClassifier
 from agents.alarm_threshold import AlarmThreshold, alarm_threshold, episode_margins, thresholded
 from agents.evaluation import predict_episodes, summarize
 from agents.supervised import alarm_margin
@@ -40,14 +40,31 @@ def _fit(batch, families=("qda",), filters=((0.3, 0.2, 0.5),)):
 
 def test_threshold_is_the_upper_quantile_and_never_below_the_argmax_decision():
     m = np.arange(1, 201, dtype=float)  # 200 margins 1..200
-    thr = alarm_threshold(m, 0.05)
+    thr = alarm_threshold(m, 0.05, z=0.0)
     assert np.mean(m > thr) <= 0.05 and np.mean(m >= thr) > 0.05  # the smallest such threshold
     assert alarm_threshold(-m, 0.05) == 0.0  # already below the rate: the argmax decision stands
+    assert alarm_threshold(m, 0.001) == 200.0  # no threshold meets it: none of the blocks alarms
     for bad in (0.0, 1.0, -0.1):
         with pytest.raises(ValueError, match="false_alarm_rate"):
             alarm_threshold(m, bad)
     with pytest.raises(ValueError, match="no reference margins"):
         alarm_threshold(np.array([]), 0.01)
+
+
+def test_bound_counts_episodes_not_blocks():
+    """Ten episodes of 100 blocks: at the 3 % quantile all alarms sit in one episode, or are spread
+    evenly. The episode-clustered bound keeps the spread case and moves past the clustered one;
+    for spread alarms it is the binomial bound p + z sqrt(p (1 - p) / n) with n = 10 episodes."""
+    rng = np.random.default_rng(0)
+    base = rng.uniform(-5, -1, (10, 100))
+    spread, clustered = base.copy(), base.copy()
+    spread[:, :3] = np.linspace(1, 2, 30).reshape(10, 3)  # 3 % of every episode above 0
+    clustered[0, :30] = np.linspace(1, 2, 30)  # 30 % of one episode
+    assert alarm_threshold(spread, 0.03, z=0.0) == alarm_threshold(clustered, 0.03, z=0.0) == 0.0
+    assert alarm_threshold(spread, 0.03) == 0.0  # the same share in every episode: no spread, no margin
+    thr = alarm_threshold(clustered, 0.03)
+    share = np.mean(clustered > thr, axis=1)
+    assert thr > 0 and share.mean() + 1.645 * share.std(ddof=1) / np.sqrt(10) <= 0.03
 
 
 def test_margin_is_the_log_ratio_of_the_likeliest_fault_to_reference():
@@ -87,13 +104,17 @@ def test_calibration_margins_run_each_episode_from_its_start():
 
 
 def test_fresh_false_alarm_rate_averages_to_the_target_over_training_sets():
-    """Over four training sets (seeds 0-3) the fresh rate at a 2 % target averages 0.5-2x of it
-    (measured when written: 0.007, 0.021, 0.015, 0.010; the argmax decision 0.068-0.078)."""
-    rates = []
+    """Over four training sets (seeds 0-3), 2 % target: the plain quantile (``z = 0``) averages
+    0.5-2x of the target on fresh episodes, the 95 % bound stays below it (measured when written:
+    quantile 0.007, 0.021, 0.015, 0.010; bound 0.003, 0.012, 0.011, 0.007; argmax 0.068-0.078)."""
+    plain, bound = [], []
     for seed in range(4):
         rng = np.random.default_rng(seed)
         agent = _fit(_episodes(rng, 96))
-        det = AlarmThreshold("x", agent, _episodes(rng, 32, healthy=True), 0.02)
-        fresh = _episodes(rng, 400)
-        rates.append(summarize(predict_episodes(det, fresh), fresh)["false_alarm_rate"])
-    assert 0.01 <= np.mean(rates) <= 0.04, rates
+        cal, fresh = _episodes(rng, 32, healthy=True), _episodes(rng, 400)
+        for z, out in ((0.0, plain), (1.645, bound)):
+            det = AlarmThreshold("x", agent, cal, 0.02)
+            det.threshold = alarm_threshold(episode_margins(agent, cal), 0.02, z=z)
+            out.append(summarize(predict_episodes(det, fresh), fresh)["false_alarm_rate"])
+    assert 0.01 <= np.mean(plain) <= 0.04, plain
+    assert np.mean(bound) < np.mean(plain) and np.mean(bound) <= 0.02 and max(bound) <= 0.03, bound
