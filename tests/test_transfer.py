@@ -217,6 +217,14 @@ def test_headline_ties_go_to_the_simpler_detector_whatever_the_dictionary_order(
     assert choose({"supervised": dict(over), "nearest_mean": dict(over)}) == "nearest_mean"
 
 
+def test_a_detector_superseded_by_its_thresholded_version_is_not_a_candidate():
+    tie = {"accuracy": 0.77, "false_alarm_rate": 0.001}
+    assert choose({"supervised": dict(tie), "supervised_np": dict(tie)}) == "supervised_np"
+    better = {"supervised": {"accuracy": 0.80, "false_alarm_rate": 0.0}, "supervised_np": dict(tie)}
+    assert choose(better) == "supervised_np"  # even when it looks better on the training plant
+    assert choose({"supervised": dict(tie), "nearest_mean": {**tie, "accuracy": 0.5}}) == "supervised"
+
+
 def test_one_standard_error_rule_prefers_fewer_false_alarms_within_the_noise():
     """The housing-mode case of test unit 5 (seed 5353): 0.78 / 1.7 % against 0.76 / 0 %
     on 12 held-out episodes. Within one paired standard error the rule takes the one with
