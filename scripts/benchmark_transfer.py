@@ -45,6 +45,9 @@ CONDITION_CHOICES = ("main", "off_range", "effects")
 #: agents.transfer.worlds.DEFAULT_EFFECTS (checked by the tests).
 DEFAULT_EFFECTS = ("computation_delay", "eddy_current_lag", "amplifier_bandwidth", "housing_mode",
                    "sensor_noncollocation")
+#: Largest --train-episodes: the calibration episodes start at this training index
+#: (agents.transfer.worlds.CALIBRATION_OFFSET, checked by the tests).
+MAX_TRAIN_EPISODES = 50_000
 #: Largest --seed: evaluation seeds are seed * 100000 + i below 10**9 (agents.episodes).
 MAX_SEED = 9_999
 
@@ -65,7 +68,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                          "per unit and effect, about a minute each)")
     ap.add_argument("--effects", nargs="+", default=list(DEFAULT_EFFECTS),
                     help="effect specs NAME[:k=v,...] of the effects condition (default: mid values)")
-    ap.add_argument("--train-episodes", type=cli.int_range(16, 100_000), default=48,
+    ap.add_argument("--train-episodes", type=cli.int_range(16, MAX_TRAIN_EPISODES), default=48,
                     help="training episodes of a single-plant strategy (nominal, oracle)")
     ap.add_argument("--fleet-units", type=cli.int_range(1, 10_000), default=12, help="training-split units")
     ap.add_argument("--fleet-train-episodes", type=cli.int_range(16, 100_000), default=96,

@@ -293,6 +293,9 @@ def test_script_constants_match_the_package():
 
     assert set(bt.STRATEGY_CHOICES) == set(STRATEGIES) | set(PLANNED)
     assert bt.DEFAULT_STRATEGIES == DEFAULT_STRATEGIES and bt.DEFAULT_EFFECTS == DEFAULT_EFFECTS
+    from agents.transfer.worlds import CALIBRATION_OFFSET
+
+    assert bt.MAX_TRAIN_EPISODES == CALIBRATION_OFFSET  # --train-episodes refused before any work
 
 
 # ---------------------------------------------------------------- data loss (issue 15, item 2)
